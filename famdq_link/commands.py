@@ -1,0 +1,8 @@
+"""Registry of `famdq` subcommands.
+
+Each entry is a function `register(subparsers)` that adds one subcommand and sets
+`handler=` to a function `(args) -> exit code`. Add a subcommand only when it works.
+Keep the import of heavy modules (mujoco, rerun) inside the handlers so `famdq --help` is fast.
+"""
+
+REGISTRY: list = []

@@ -1,0 +1,1 @@
+"""famdq_tools (folder `tools/`): the operator's tools — parameters, telemetry replay, reports, benchmarks."""
