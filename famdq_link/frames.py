@@ -64,14 +64,14 @@ def logm_so3(R) -> np.ndarray:
     c = min(1.0, max(-1.0, c))
     angle = math.acos(c)
     if angle < 1e-9:
-        return vee(R - R.T)
+        return vee(R)  # vee takes the antisymmetric part: sin(angle)·axis ≈ angle·axis
     if math.pi - angle < 1e-6:
         # Near π: axis from the largest diagonal of (R + I)/2.
         M = (R + np.eye(3)) * 0.5
         i = int(np.argmax(np.diag(M)))
         axis = M[:, i] / math.sqrt(max(M[i, i], 1e-300))
         return axis / np.linalg.norm(axis) * angle
-    return vee(R - R.T) * (angle / math.sin(angle))
+    return vee(R) * (angle / math.sin(angle))
 
 
 def rotation_angle(R_a, R_b) -> float:
