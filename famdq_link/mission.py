@@ -1,0 +1,340 @@
+"""Missions: what the vehicle tracks between take-off and landing, from a TOML table (H7b).
+
+`Mission.reference(t_s)` gives the global controller's reference at mission time t_s (0 = the
+start of tracking): EE position p_w, velocity v_w, acceleration a_w (world, z up, m, m/s, m/s²)
+and the desired EE attitude R_we. Every kind is smooth in time — it starts and ends at rest with
+continuous velocity and acceleration (trajectories.py) — and holds its end point after
+`duration_s`. Take-off and landing are the supervisor's, not the mission's; the supervisor flies
+from the take-off point to `reference(0)` before tracking starts.
+
+The table (a mission file's top level, or `[mission]` in a scenario or mission file):
+
+    kind = "hover" | "circle" | "attitude" | "waypoints" | "figure8"
+    ee_attitude_deg = [0, 0, 0]   # base EE attitude, roll, pitch, yaw (R_we = R_z R_y R_x), deg; all kinds
+
+    # hover — hold a point
+    point_m = [0, 0, 1]           # EE position, m
+    yaw_deg = 0                   # EE yaw added to ee_attitude_deg[2], deg
+    duration_s = 10               # s
+
+    # circle — the paper's circle experiment (r = 0.75 m, EE attitude held)
+    center_m = [0, 0, 1]          # m; the path starts at center + radius·[cos a0, sin a0, 0]
+    radius_m = 0.75               # m
+    period_s = 8                  # one lap at cruise speed, s
+    laps = 2                      # number of laps, or instead:
+    duration_s = 0                # total time including the ramps (exactly one of laps / duration_s)
+    ramp_s = 4                    # speed ramp in and out, s (default: period_s / 2)
+    start_angle_deg = 0           # a0, deg
+    clockwise = false
+
+    # attitude — EE attitude sines at a fixed point (the paper's hover attitude experiment)
+    point_m = [0, 0, 1]
+    ramp_s = 1                    # amplitude ramp in/out of each segment, s
+    gap_s = 1                     # rest between segments, s
+    [[mission.segments]]          # in order, e.g. roll, then yaw, then coupled roll + yaw
+    duration_s = 12
+    roll = { amplitude_deg = 20, period_s = 4 }     # any of roll / pitch / yaw, at least one
+    yaw = { amplitude_deg = 30, period_s = 6 }
+
+    # waypoints — straight quintic moves, at rest at each waypoint
+    max_speed_mps = 0.5           # peak speed of each move
+    [[mission.waypoints]]
+    p_m = [0, 0, 1]               # m
+    hold_s = 1                    # rest at this waypoint, s
+    yaw_deg = 0                   # EE yaw here (blended between waypoints), deg
+
+    # figure8 — lemniscate of Gerono: center + [a sin s, b sin 2s, 0]
+    center_m = [0, 0, 1]
+    size_m = [1.0, 0.5]           # a, b, m
+    period_s = 10, laps = 1 (or duration_s), ramp_s (default period_s / 2)
+
+Bad tables raise ConfigError naming file, key, line and reason.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from famdq_link.config import ConfigError, find_line, load_section, param, read_toml
+from famdq_link.frames import rot_from_euler_zyx
+from famdq_link import trajectories as tj
+
+try:  # H1's Reference; a field-compatible stand-in until famdq_link.control lands
+    from famdq_link.control import Reference
+except ImportError:  # pragma: no cover - only before the controller exists
+    @dataclass
+    class Reference:  # type: ignore[no-redef]
+        p_w: np.ndarray
+        v_w: np.ndarray
+        a_w: np.ndarray
+        R_we: np.ndarray
+
+KINDS = ("hover", "circle", "attitude", "waypoints", "figure8")
+_Z3 = np.zeros(3)
+
+
+# ---- the schema, one dataclass per kind ------------------------------------------------------
+
+@dataclass(frozen=True)
+class HoverSpec:
+    kind: str = param()
+    point_m: list[float] = param("m", length=3)
+    duration_s: float = param("s", gt=0.0)
+    yaw_deg: float = param("deg", default=0.0, min=-360.0, max=360.0)
+    ee_attitude_deg: list[float] = param("deg", default=[0.0, 0.0, 0.0], length=3, min=-180.0, max=180.0)
+
+
+@dataclass(frozen=True)
+class _Periodic:
+    """Shared checks of the periodic paths (laps xor duration, the ramps fit)."""
+
+    def validate(self):
+        if (self.laps > 0) == (self.duration_s > 0):
+            raise ValueError("laps", "give exactly one of laps or duration_s (> 0)")
+        ramp = self.ramp
+        if self.duration_s > 0 and self.duration_s < 2 * ramp:
+            raise ValueError("duration_s", f"must be ≥ 2·ramp_s = {2 * ramp} s")
+        if self.laps > 0 and self.laps * self.period_s < ramp:
+            raise ValueError("laps", f"laps·period_s must be ≥ ramp_s ({ramp} s): too short to ramp in and out")
+
+    @property
+    def ramp(self) -> float:
+        return self.ramp_s if self.ramp_s >= 0 else self.period_s / 2.0
+
+    @property
+    def total_phase(self) -> float:
+        rate = 2 * math.pi / self.period_s
+        return 2 * math.pi * self.laps if self.laps > 0 else rate * (self.duration_s - self.ramp)
+
+
+@dataclass(frozen=True)
+class CircleSpec(_Periodic):
+    kind: str = param()
+    center_m: list[float] = param("m", length=3)
+    radius_m: float = param("m", gt=0.0, max=20.0)
+    period_s: float = param("s", gt=0.0)
+    laps: float = param("", default=0.0, min=0.0)
+    duration_s: float = param("s", default=0.0, min=0.0)
+    ramp_s: float = param("s", default=-1.0)
+    start_angle_deg: float = param("deg", default=0.0, min=-360.0, max=360.0)
+    clockwise: bool = param("", default=False)
+    ee_attitude_deg: list[float] = param("deg", default=[0.0, 0.0, 0.0], length=3, min=-180.0, max=180.0)
+
+
+@dataclass(frozen=True)
+class Figure8Spec(_Periodic):
+    kind: str = param()
+    center_m: list[float] = param("m", length=3)
+    size_m: list[float] = param("m", length=2, gt=0.0)
+    period_s: float = param("s", gt=0.0)
+    laps: float = param("", default=0.0, min=0.0)
+    duration_s: float = param("s", default=0.0, min=0.0)
+    ramp_s: float = param("s", default=-1.0)
+    ee_attitude_deg: list[float] = param("deg", default=[0.0, 0.0, 0.0], length=3, min=-180.0, max=180.0)
+
+
+@dataclass(frozen=True)
+class SineSpec:
+    amplitude_deg: float = param("deg", min=0.0, max=90.0)
+    period_s: float = param("s", gt=0.0)
+
+
+@dataclass(frozen=True)
+class SegmentSpec:
+    duration_s: float = param("s", gt=0.0)
+    roll: SineSpec | None = param(default=None)
+    pitch: SineSpec | None = param(default=None)
+    yaw: SineSpec | None = param(default=None)
+
+    def validate(self):
+        if self.roll is None and self.pitch is None and self.yaw is None:
+            raise ValueError("", "a segment needs at least one of roll, pitch, yaw")
+
+
+@dataclass(frozen=True)
+class AttitudeSpec:
+    kind: str = param()
+    point_m: list[float] = param("m", length=3)
+    segments: list[SegmentSpec] = param()
+    ramp_s: float = param("s", default=1.0, min=0.0)
+    gap_s: float = param("s", default=1.0, min=0.0)
+    ee_attitude_deg: list[float] = param("deg", default=[0.0, 0.0, 0.0], length=3, min=-180.0, max=180.0)
+
+    def validate(self):
+        if not self.segments:
+            raise ValueError("segments", "needs at least one [[segments]] table")
+
+
+@dataclass(frozen=True)
+class WaypointSpec:
+    p_m: list[float] = param("m", length=3)
+    hold_s: float = param("s", default=0.0, min=0.0)
+    yaw_deg: float = param("deg", default=0.0, min=-360.0, max=360.0)
+
+
+@dataclass(frozen=True)
+class WaypointsSpec:
+    kind: str = param()
+    max_speed_mps: float = param("m/s", gt=0.0, max=10.0)
+    waypoints: list[WaypointSpec] = param()
+    ee_attitude_deg: list[float] = param("deg", default=[0.0, 0.0, 0.0], length=3, min=-180.0, max=180.0)
+
+    def validate(self):
+        if len(self.waypoints) < 1:
+            raise ValueError("waypoints", "needs at least one [[waypoints]] table")
+
+
+_SPECS = {"hover": HoverSpec, "circle": CircleSpec, "attitude": AttitudeSpec,
+          "waypoints": WaypointsSpec, "figure8": Figure8Spec}
+
+
+# ---- the mission object -----------------------------------------------------------------------
+
+@dataclass
+class Mission:
+    """A validated mission: `reference(t_s)` for t_s in [0, duration_s] (clamped outside)."""
+    kind: str
+    duration_s: float
+    spec: object
+    _sample: Callable[[float], tuple]      # t → (p_w, v_w, a_w, R_we)
+
+    def reference(self, t_s: float) -> Reference:
+        t = min(max(float(t_s), 0.0), self.duration_s)
+        p, v, a, R = self._sample(t)
+        return Reference(p_w=p, v_w=v, a_w=a, R_we=R)
+
+
+def _base_rotation(deg3, extra_yaw_deg: float = 0.0) -> np.ndarray:
+    r, p, y = (math.radians(x) for x in deg3)
+    return rot_from_euler_zyx(r, p, y + math.radians(extra_yaw_deg))
+
+
+def _hover(s: HoverSpec) -> Mission:
+    p = np.array(s.point_m, dtype=float)
+    R = _base_rotation(s.ee_attitude_deg, s.yaw_deg)
+    return Mission("hover", s.duration_s, s, lambda t: (p.copy(), _Z3.copy(), _Z3.copy(), R.copy()))
+
+
+def _periodic(kind: str, s, path) -> Mission:
+    """A closed path p(φ) run on a ramped phase: v = p′φ̇, a = p″φ̇² + p′φ̈."""
+    rate = 2 * math.pi / s.period_s
+    total, ramp = s.total_phase, s.ramp
+    R = _base_rotation(s.ee_attitude_deg)
+
+    def sample(t):
+        ph, dph, ddph = tj.ramped_phase(t, rate, ramp, total)
+        p, dp, ddp = path(ph)
+        return p, dp * dph, ddp * dph * dph + dp * ddph, R.copy()
+
+    return Mission(kind, tj.ramped_duration(rate, ramp, total), s, sample)
+
+
+def _circle(s: CircleSpec) -> Mission:
+    c = np.array(s.center_m, dtype=float)
+    r, a0 = s.radius_m, math.radians(s.start_angle_deg)
+    sign = -1.0 if s.clockwise else 1.0
+
+    def path(ph):
+        a = a0 + sign * ph
+        ca, sa = math.cos(a), math.sin(a)
+        return (c + r * np.array([ca, sa, 0.0]), sign * r * np.array([-sa, ca, 0.0]), -r * np.array([ca, sa, 0.0]))
+
+    return _periodic("circle", s, path)
+
+
+def _figure8(s: Figure8Spec) -> Mission:
+    c = np.array(s.center_m, dtype=float)
+    ax, by = s.size_m
+
+    def path(ph):
+        s1, c1, s2, c2 = math.sin(ph), math.cos(ph), math.sin(2 * ph), math.cos(2 * ph)
+        return (c + np.array([ax * s1, by * s2, 0.0]), np.array([ax * c1, 2 * by * c2, 0.0]),
+                np.array([-ax * s1, -4 * by * s2, 0.0]))
+
+    return _periodic("figure8", s, path)
+
+
+def _attitude(s: AttitudeSpec) -> Mission:
+    p = np.array(s.point_m, dtype=float)
+    base = [math.radians(x) for x in s.ee_attitude_deg]
+    starts, t = [], 0.0
+    for seg in s.segments:
+        starts.append(t)
+        t += seg.duration_s + s.gap_s
+    duration = t - s.gap_s
+
+    def sample(t):
+        angles = list(base)
+        for t0, seg in zip(starts, s.segments):
+            if t0 <= t < t0 + seg.duration_s:
+                for i, axis in enumerate((seg.roll, seg.pitch, seg.yaw)):
+                    if axis is not None:
+                        angles[i] += tj.sine_with_envelope(t - t0, math.radians(axis.amplitude_deg), axis.period_s,
+                                                           seg.duration_s, s.ramp_s)[0]
+                break
+        return p.copy(), _Z3.copy(), _Z3.copy(), rot_from_euler_zyx(*angles)
+
+    return Mission("attitude", duration, s, sample)
+
+
+def _waypoints(s: WaypointsSpec) -> Mission:
+    pts = [np.array(w.p_m, dtype=float) for w in s.waypoints]
+    legs, t = [], 0.0        # (t_start, T, i, j): rest at i (i == j) or quintic move i → j
+    for i, w in enumerate(s.waypoints):
+        if w.hold_s > 0:
+            legs.append((t, w.hold_s, i, i))
+            t += w.hold_s
+        if i + 1 < len(pts):
+            T = tj.quintic_duration(float(np.linalg.norm(pts[i + 1] - pts[i])), s.max_speed_mps)
+            yaw_move = abs(s.waypoints[i + 1].yaw_deg - w.yaw_deg)
+            T = max(T, 1.875 * math.radians(yaw_move) / 1.0)   # EE yaw at most 1 rad/s
+            if T > 0:
+                legs.append((t, T, i, i + 1))
+                t += T
+    duration = max(t, 1e-3)
+
+    def rest(k):
+        return pts[k].copy(), _Z3.copy(), _Z3.copy(), _base_rotation(s.ee_attitude_deg, s.waypoints[k].yaw_deg)
+
+    def sample(t):
+        for t0, T, i, j in legs:
+            if t < t0 + T:
+                break
+        else:                       # past the last leg: rest at the last waypoint
+            return rest(len(pts) - 1)
+        if i == j:
+            return rest(i)
+        pos, vel, acc = tj.segment(pts[i], pts[j], t - t0, T)
+        sq = tj.quintic(t - t0, T)[0]
+        yaw = (1 - sq) * s.waypoints[i].yaw_deg + sq * s.waypoints[j].yaw_deg
+        return pos, vel, acc, _base_rotation(s.ee_attitude_deg, yaw)
+
+    return Mission("waypoints", duration, s, sample)
+
+
+_BUILDERS = {"hover": _hover, "circle": _circle, "attitude": _attitude, "waypoints": _waypoints, "figure8": _figure8}
+
+
+def mission_from_dict(data: dict, path: str | Path | None = None, prefix: str = "") -> Mission:
+    """Validate a mission table and build the Mission. Raises ConfigError (file, key, line, reason)."""
+    key = f"{prefix}.kind" if prefix else "kind"
+    if not isinstance(data, dict) or "kind" not in data:
+        raise ConfigError(path, key, f"missing key: the mission kind, one of {list(KINDS)}", find_line(path, prefix or key))
+    kind = data["kind"]
+    if kind not in _SPECS:
+        raise ConfigError(path, key, f"must be one of {list(KINDS)}, got {kind!r}", find_line(path, key))
+    spec = load_section(_SPECS[kind], data, path, prefix)
+    return _BUILDERS[kind](spec)
+
+
+def load_mission(path: str | Path) -> Mission:
+    """A mission file: the table at top level, or under `[mission]` (the scenario schema)."""
+    data = read_toml(path)
+    if "kind" not in data and isinstance(data.get("mission"), dict):
+        return mission_from_dict(data["mission"], path, "mission")
+    return mission_from_dict(data, path, "")
