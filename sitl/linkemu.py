@@ -1,0 +1,316 @@
+"""Link emulation: latency, jitter, loss and outages per direction, in memory or as a UDP relay.
+
+Two ways to use it (ARCHITECTURE.md "Time"):
+  * lock-step: `MemoryLink(clock, spec_ab, spec_ba, seed)` gives two byte-transport endpoints;
+    delivery is judged by the handed Clock (a SimClock owned by the simulator), so nothing
+    here sleeps or reads the wall clock. `open_connection(end_a, source_system=255)` turns an
+    endpoint into a pymavlink mavfile (famdq_link.mavlink.transport.TransportMavfile).
+  * real time: `UdpLinkProxy(listen, forward, spec)` relays loopback UDP datagrams both ways on
+    a thread, applying the same LinkSpec, e.g. between `famdq sitl serve` and `famdq fly`.
+
+Semantics of a LinkSpec, per packet (one write call / one datagram = one MAVLink frame):
+  * a packet sent at clock time t inside an outage window [t_start_s, t_end_s) is dropped;
+  * otherwise it is dropped with probability `loss`;
+  * otherwise it is delivered at t + latency_s + U(0, jitter_s), never earlier than the packet
+    sent before it on the same direction: the link is FIFO (like a serial radio), so jitter
+    never reorders frames.
+Random draws come from one seeded generator per direction, two draws per packet whatever the
+outcome, so a run is repeatable for a seed and the draws do not shift when a spec changes.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import random
+import select
+import socket
+import threading
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any
+
+from famdq_link.clock import Clock, WallClock
+from famdq_link.mavlink.transport import TransportMavfile
+
+__all__ = ["LinkSpec", "LinkCounters", "Direction", "Endpoint", "MemoryLink", "UdpLinkProxy", "TransportMavfile"]
+
+
+@dataclass(frozen=True)
+class LinkSpec:
+    """One direction of a link. latency_s, jitter_s ≥ 0 (s); loss in [0, 1]; outages: list of
+    (t_start_s, t_end_s) windows on the link's clock, t_end_s > t_start_s."""
+
+    latency_s: float = 0.010
+    jitter_s: float = 0.0
+    loss: float = 0.0
+    outages: tuple[tuple[float, float], ...] = ()
+
+    def __post_init__(self):
+        for name in ("latency_s", "jitter_s"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"LinkSpec.{name} must be a finite number ≥ 0, got {value!r}")
+        if not (isinstance(self.loss, (int, float)) and 0.0 <= self.loss <= 1.0):
+            raise ValueError(f"LinkSpec.loss must be in [0, 1], got {self.loss!r}")
+        windows = []
+        for i, window in enumerate(self.outages):
+            try:
+                t0, t1 = (float(v) for v in window)
+            except (TypeError, ValueError):
+                raise ValueError(f"LinkSpec.outages[{i}] must be a pair (t_start_s, t_end_s), got {window!r}") from None
+            if not (math.isfinite(t0) and math.isfinite(t1) and t1 > t0):
+                raise ValueError(f"LinkSpec.outages[{i}] needs finite t_end_s > t_start_s, got {window!r}")
+            windows.append((t0, t1))
+        object.__setattr__(self, "outages", tuple(windows))
+
+    def in_outage(self, t_s: float) -> bool:
+        return any(t0 <= t_s < t1 for t0, t1 in self.outages)
+
+
+@dataclass
+class LinkCounters:
+    """Per-direction counts since the link was made."""
+
+    sent: int = 0
+    delivered: int = 0
+    dropped_loss: int = 0
+    dropped_outage: int = 0
+    bytes_sent: int = 0
+    bytes_delivered: int = 0
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class Direction:
+    """The pure timing/loss decision of one direction (no I/O): `admit(t_s, size)` returns the
+    delivery time of a packet sent at t_s, or None if it is dropped; it updates the counters."""
+
+    spec: LinkSpec
+    seed: int
+    counters: LinkCounters = field(default_factory=LinkCounters)
+
+    def __post_init__(self):
+        self._rng = random.Random(self.seed)
+        self._last_delivery_s = -math.inf
+
+    def admit(self, t_s: float, size: int) -> float | None:
+        loss_draw, jitter_draw = self._rng.random(), self._rng.random()
+        c = self.counters
+        c.sent += 1
+        c.bytes_sent += size
+        if self.spec.in_outage(t_s):
+            c.dropped_outage += 1
+            return None
+        if loss_draw < self.spec.loss:
+            c.dropped_loss += 1
+            return None
+        deliver_s = max(t_s + self.spec.latency_s + jitter_draw * self.spec.jitter_s, self._last_delivery_s)
+        self._last_delivery_s = deliver_s
+        return deliver_s
+
+    def delivered(self, size: int) -> None:
+        self.counters.delivered += 1
+        self.counters.bytes_delivered += size
+
+
+class Endpoint:
+    """One end of a MemoryLink: a byte transport (write/read/close) for TransportMavfile."""
+
+    def __init__(self, name: str, clock: Clock, outgoing: Direction, lock: threading.Lock):
+        self.name = name
+        self._clock = clock
+        self._out = outgoing
+        self._lock = lock
+        self._in_flight: deque[tuple[float, bytes]] = deque()  # packets heading TO this endpoint
+        self._rx = bytearray()
+        self.peer: Endpoint | None = None
+        self.closed = False
+
+    @property
+    def counters(self) -> LinkCounters:
+        """Counters of the direction this endpoint sends on."""
+        return self._out.counters
+
+    def write(self, data: bytes) -> int:
+        """Send one packet to the peer at the clock's current time; returns len(data)."""
+        if self.closed:
+            raise OSError(f"link endpoint {self.name} is closed")
+        data = bytes(data)
+        with self._lock:
+            deliver_s = self._out.admit(self._clock.now_s(), len(data))
+            if deliver_s is not None and self.peer is not None and not self.peer.closed:
+                self.peer._in_flight.append((deliver_s, data))
+        return len(data)
+
+    def _collect(self) -> None:
+        now = self._clock.now_s()
+        while self._in_flight and self._in_flight[0][0] <= now:
+            _, data = self._in_flight.popleft()
+            self._rx.extend(data)
+            self.peer._out.delivered(len(data))
+
+    def read(self, n: int | None = None) -> bytes:
+        """Bytes delivered by now (up to n); b"" if none. Never blocks."""
+        with self._lock:
+            if self.closed:
+                return b""
+            self._collect()
+            count = len(self._rx) if n is None else min(n, len(self._rx))
+            data = bytes(self._rx[:count])
+            del self._rx[:count]
+            return data
+
+    def pending(self) -> int:
+        """Packets still in flight towards this endpoint."""
+        with self._lock:
+            return len(self._in_flight)
+
+    def next_delivery_s(self) -> float | None:
+        """Clock time of the next packet due here (lets a simulator skip idle time), or None."""
+        with self._lock:
+            return self._in_flight[0][0] if self._in_flight else None
+
+    def close(self) -> None:
+        with self._lock:
+            self.closed = True
+            self._in_flight.clear()
+            self._rx.clear()
+
+
+class MemoryLink:
+    """A two-ended in-memory link driven by `clock`. Unpack it: `end_a, end_b = MemoryLink(...)`.
+
+    spec_ab: the direction a → b; spec_ba: b → a (default: same as spec_ab). seed: int; the two
+    directions use the derived seeds 2·seed and 2·seed + 1.
+    """
+
+    def __init__(self, clock: Clock, spec_ab: LinkSpec | None = None, spec_ba: LinkSpec | None = None, seed: int = 0, name: str = "link"):
+        spec_ab = spec_ab if spec_ab is not None else LinkSpec()
+        spec_ba = spec_ba if spec_ba is not None else spec_ab
+        lock = threading.Lock()
+        self.ab = Direction(spec_ab, 2 * int(seed))
+        self.ba = Direction(spec_ba, 2 * int(seed) + 1)
+        self.end_a = Endpoint(f"{name}.a", clock, self.ab, lock)
+        self.end_b = Endpoint(f"{name}.b", clock, self.ba, lock)
+        self.end_a.peer, self.end_b.peer = self.end_b, self.end_a
+
+    def __iter__(self):
+        return iter((self.end_a, self.end_b))
+
+    def counters(self) -> dict[str, dict[str, int]]:
+        return {"ab": self.ab.counters.as_dict(), "ba": self.ba.counters.as_dict()}
+
+
+def _address(value: Any, what: str) -> tuple[str, int]:
+    """("127.0.0.1", 14541) from a (host, port) pair or "host:port"."""
+    if isinstance(value, str):
+        host, _, port = value.rpartition(":")
+        value = (host, port)
+    try:
+        host, port = value
+        port = int(port)
+    except (TypeError, ValueError):
+        raise ValueError(f"UdpLinkProxy {what}: expected (host, port) or 'host:port', got {value!r}") from None
+    if not host or not 0 <= port <= 65535:
+        raise ValueError(f"UdpLinkProxy {what}: bad address {value!r}")
+    return host, port
+
+
+class UdpLinkProxy:
+    """A loopback UDP relay applying LinkSpecs in both directions, on its own thread.
+
+    listen: address the proxy binds for the "near" side (port 0 = ephemeral; see
+    `listen_address`); datagrams arriving there go to `forward` (the far side, e.g. the
+    `udpin` of `famdq fly`) from a second socket of the proxy; the far side's replies to that
+    socket go back to the near side's most recent source address. spec: near → far;
+    spec_back: far → near (default: spec). clock: WallClock unless given (it is real time).
+    Use as a context manager, or start() / close().
+    """
+
+    def __init__(self, listen: Any, forward: Any, spec: LinkSpec | None = None, spec_back: LinkSpec | None = None,
+                 clock: Clock | None = None, seed: int = 0):
+        self.forward_address = _address(forward, "forward")
+        listen_address = _address(listen, "listen")
+        spec = spec if spec is not None else LinkSpec()
+        self.clock = clock if clock is not None else WallClock()
+        self.up = Direction(spec, 2 * int(seed))
+        self.down = Direction(spec_back if spec_back is not None else spec, 2 * int(seed) + 1)
+        self._near = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._far = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._near.bind(listen_address)
+            self._far.bind((listen_address[0], 0))
+        except OSError as exc:
+            self._near.close()
+            self._far.close()
+            raise OSError(f"UdpLinkProxy cannot bind {listen_address[0]}:{listen_address[1]}: {exc}") from exc
+        self.listen_address: tuple[str, int] = self._near.getsockname()
+        self._near_peer: tuple[str, int] | None = None
+        self._queue: list[tuple[float, int, bool, bytes]] = []  # (deliver_s, order, upward, data)
+        self._order = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="UdpLinkProxy", daemon=True)
+        self.send_errors = 0
+
+    def start(self) -> "UdpLinkProxy":
+        self._thread.start()
+        return self
+
+    def __enter__(self) -> "UdpLinkProxy":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def counters(self) -> dict[str, dict[str, int]]:
+        return {"up": self.up.counters.as_dict(), "down": self.down.counters.as_dict()}
+
+    def _receive(self, sock: socket.socket, upward: bool) -> None:
+        try:
+            data, source = sock.recvfrom(65535)
+        except OSError:
+            return
+        if upward:
+            self._near_peer = source
+        direction = self.up if upward else self.down
+        deliver_s = direction.admit(self.clock.now_s(), len(data))
+        if deliver_s is not None:
+            heapq.heappush(self._queue, (deliver_s, self._order, upward, data))
+            self._order += 1
+
+    def _flush(self) -> None:
+        now = self.clock.now_s()
+        while self._queue and self._queue[0][0] <= now:
+            _, _, upward, data = heapq.heappop(self._queue)
+            target = self.forward_address if upward else self._near_peer
+            if target is None:
+                continue
+            try:
+                (self._far if upward else self._near).sendto(data, target)
+                (self.up if upward else self.down).delivered(len(data))
+            except OSError:
+                self.send_errors += 1  # far side not listening yet: a lost datagram, as on a real link
+
+    def _run(self) -> None:
+        sockets = [self._near, self._far]
+        while not self._stop.is_set():
+            timeout = 0.05
+            if self._queue:
+                timeout = min(timeout, max(self._queue[0][0] - self.clock.now_s(), 0.0))
+            try:
+                ready, _, _ = select.select(sockets, [], [], timeout)
+            except (OSError, ValueError):
+                break
+            for sock in ready:
+                self._receive(sock, upward=sock is self._near)
+            self._flush()
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        self._near.close()
+        self._far.close()
