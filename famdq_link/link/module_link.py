@@ -1,0 +1,501 @@
+"""The central controller's MAVLink link to one module flight controller (issue 4, "Module links").
+
+Owner: H7a. Pure I/O around a pymavlink connection; handed a `Clock`, never reads the wall clock, never
+blocks: `poll()` reads what is pending and sends what is due (heartbeat 1 Hz, TIMESYNC, command retries,
+parameter reads), the `send_*` methods encode and write one message each and return at once.
+
+Identity of the companion (this side), chosen and documented:
+  system id 245, component 191 (MAV_COMP_ID_ONBOARD_COMPUTER), heartbeat type MAV_TYPE_ONBOARD_CONTROLLER.
+  Not 255, so a ground station on its usual 255 can talk to the same modules without id clashes.
+The module FC is `target_system` (1 or 2), component 1; every message we send names both explicitly.
+
+Frames: telemetry comes in NED/FRD and is stored z-up/FLU; setpoints go out NED/FRD. All conversions go
+through `famdq_link.frames` (the one conversion point).
+
+Refused input — each is ignored, counted in `stats.counters`, and never acted on:
+  `foreign`       frames from a system id other than target_system
+  `other_component` frames from the target system but another component (telemetry only from the FC)
+  `bad_frame`     CRC / length / unknown-id garbage the parser rejected
+  `nonfinite`     telemetry with NaN/Inf fields; `bad_value` e.g. a zero quaternion
+  `not_for_us`    COMMAND_ACKs addressed to another system
+  `unsigned_dropped`, `bad_signature` when signing is on (from pymavlink's signing counters)
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil (FACTS.md)
+from pymavlink import mavutil  # noqa: E402
+
+from famdq_link import frames  # noqa: E402
+from famdq_link.mavlink import open_connection, signing_stats  # noqa: E402
+from famdq_link.link.commands import CommandResult, CommandSpec, PendingCommand  # noqa: E402
+from famdq_link.link.link_stats import LinkStats  # noqa: E402
+from famdq_link.link.params import ParamRead  # noqa: E402
+
+m = mavutil.mavlink
+
+COMPANION_SYSTEM_ID = 245
+COMPANION_COMPONENT_ID = m.MAV_COMP_ID_ONBOARD_COMPUTER          # 191
+FORCE_MAGIC = 21196                                               # PX4's "force" value for arm/disarm param2
+PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED", 8: "RATTITUDE"}
+PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET", 9: "PRECLAND"}
+PX4_MAIN_OFFBOARD, PX4_MAIN_AUTO, PX4_AUTO_LAND = 6, 4, 6
+WARNING_SEVERITY = m.MAV_SEVERITY_WARNING                         # texts at this level or worse explain refusals
+TIMESYNC_MAX_OUTSTANDING = 16
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    """PX4's custom_mode (main << 16 | sub << 24) → 'OFFBOARD', 'AUTO.LAND', ... ('MODE_<n>' when unknown)."""
+    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+    name = PX4_MAIN_MODES.get(main, f"MODE_{main}")
+    if main == PX4_MAIN_AUTO and sub:
+        name += "." + PX4_AUTO_SUB_MODES.get(sub, str(sub))
+    return name
+
+
+@dataclass
+class Heartbeat:
+    """The target's latest HEARTBEAT, decoded."""
+    t_s: float                       # receive time on our clock
+    mav_type: int
+    autopilot: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+    armed: bool                      # base_mode & MAV_MODE_FLAG_SAFETY_ARMED
+    main_mode: int                   # (custom_mode >> 16) & 0xFF
+    sub_mode: int                    # (custom_mode >> 24) & 0xFF
+    mode_name: str
+
+
+@dataclass
+class ModuleAttitude:
+    """Module attitude from ATTITUDE_QUATERNION, converted to the z-up world / FLU body."""
+    t_s: float                       # receive time on our clock
+    time_boot_ms: int                # the FC's own stamp
+    q_wi: np.ndarray                 # [w, x, y, z], module FLU → world z-up
+    R_wi: np.ndarray
+    omega_i: np.ndarray              # body rates in FLU, rad/s
+
+
+@dataclass
+class SysStatus:
+    t_s: float
+    voltage_v: float                 # NaN when the FC reports it unknown
+    current_a: float
+    remaining_pct: float
+    load_pct: float
+
+
+@dataclass
+class StatusText:
+    t_s: float
+    severity: int                    # MAV_SEVERITY (0 emergency … 7 debug)
+    text: str
+
+
+def _finite(*values) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def open_link_connection(conn, *, source_system: int, source_component: int, signing_key: bytes | None):
+    """A mavfile for `conn`: an already open mavfile is used as is; anything else (connection string,
+    in-memory byte transport) goes through famdq_link.mavlink.open_connection (dialect + signing)."""
+    if hasattr(conn, "mav") and hasattr(conn, "recv_msg"):
+        return conn
+    return open_connection(conn, source_system=source_system, source_component=source_component,
+                           signing_key=signing_key)
+
+
+class ModuleLink:
+    """One module's link. Call `poll()` every controller tick; read the latest state from the attributes.
+
+    Args:
+        conn: pymavlink connection string (`udpin:127.0.0.1:14541`, `tcp:…`, `/dev/pts/N`, …), an in-memory
+              endpoint of famdq_sitl.linkemu, or an open mavfile.
+        target_system: the module FC's system id (1 or 2); target_component its component (1).
+        clock: a famdq_link.clock.Clock; all times in this object are on it, seconds.
+        signing_key: 32-byte MAVLink 2 secret, or None for no signing.
+        servo_range_rad: servo half-travel; `send_servo` sends angle / range ∈ [−1, 1] (vehicle.servo.range_rad).
+    """
+
+    def __init__(self, conn, *, target_system: int, clock, target_component: int = 1,
+                 source_system: int = COMPANION_SYSTEM_ID, source_component: int = COMPANION_COMPONENT_ID,
+                 signing_key: bytes | None = None, name: str = "module1", servo_range_rad: float = 2.094,
+                 heartbeat_period_s: float = 1.0, timesync_period_s: float = 1.0,
+                 max_messages_per_poll: int = 2000, events_kept: int = 500):
+        if not 1 <= int(target_system) <= 255:
+            raise ValueError(f"{name}: target_system must be 1..255, got {target_system!r}")
+        if not servo_range_rad > 0:
+            raise ValueError(f"{name}: servo_range_rad must be > 0, got {servo_range_rad!r}")
+        self.name = name
+        self.clock = clock
+        self.target_system, self.target_component = int(target_system), int(target_component)
+        self.source_system, self.source_component = int(source_system), int(source_component)
+        self.signing = signing_key is not None
+        self.servo_range_rad = float(servo_range_rad)
+        self.heartbeat_period_s, self.timesync_period_s = float(heartbeat_period_s), float(timesync_period_s)
+        self.max_messages_per_poll = int(max_messages_per_poll)
+        self.conn = open_link_connection(conn, source_system=self.source_system,
+                                         source_component=self.source_component, signing_key=signing_key)
+        self.mav = self.conn.mav
+        self.stats = LinkStats()
+        self.heartbeat: Heartbeat | None = None
+        self.attitude: ModuleAttitude | None = None
+        self.sys_status: SysStatus | None = None
+        self.events: deque[StatusText] = deque(maxlen=events_kept)
+        self.last_error = ""
+        self.servo_last_refusal = ""
+        self._commands: dict[int, PendingCommand] = {}
+        self._param_reads: list[ParamRead] = []
+        self._timesync_sent: dict[int, float] = {}
+        self._next_heartbeat_s = -math.inf
+        self._next_timesync_s = -math.inf
+        self._recently_refused: list[PendingCommand] = []   # refusals whose STATUSTEXT may still come
+        self._has_ff = hasattr(self.mav, "famdq_module_ff_send")
+
+    # ---- state read by the flight code ------------------------------------------------------
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.heartbeat and self.heartbeat.armed)
+
+    @property
+    def mode_name(self) -> str:
+        return self.heartbeat.mode_name if self.heartbeat else "UNKNOWN"
+
+    @property
+    def in_offboard(self) -> bool:
+        return bool(self.heartbeat and self.heartbeat.main_mode == PX4_MAIN_OFFBOARD)
+
+    @property
+    def counters(self) -> dict[str, int]:
+        """Every refusal counter of this link, signing rejections included."""
+        c = dict(self.stats.counters)
+        if self.signing:
+            try:
+                sig = signing_stats(self.conn)
+            except TypeError:           # a mavfile not bound to the project dialect: no classified counts
+                sig = {}
+            c["unsigned_dropped"] = int(sig.get("dropped_unsigned", 0))
+            c["bad_signature"] = int(sig.get("dropped_bad_signature", 0))
+            c["replay_dropped"] = int(sig.get("dropped_replay", 0))
+        return c
+
+    def since_heartbeat_s(self) -> float:
+        return self.stats.since_heartbeat_s(self.clock.now_s())
+
+    # ---- the tick ---------------------------------------------------------------------------
+
+    def poll(self) -> int:
+        """Read every pending message (bounded), then send what is due. Returns the messages handled."""
+        handled = 0
+        for _ in range(self.max_messages_per_poll):
+            try:
+                msg = self.conn.recv_msg()
+            except Exception as exc:  # a transport fault must not stop the controller
+                self.stats.count("recv_error")
+                self.last_error = f"recv: {exc!r}"
+                break
+            if msg is None:
+                break
+            handled += 1
+            try:
+                self._handle(msg, self.clock.now_s())
+            except Exception as exc:  # a bug in a handler: counted and visible, never fatal in flight
+                self.stats.count("handler_error")
+                self.last_error = f"{msg.get_type()}: {exc!r}"
+        self._service(self.clock.now_s())
+        return handled
+
+    def _handle(self, msg, t_s: float) -> None:
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            self.stats.count("bad_frame")
+            return
+        if msg.get_srcSystem() != self.target_system:
+            self.stats.count("foreign")
+            return
+        src_comp = msg.get_srcComponent()
+        self.stats.on_message(t_s, mtype, msg.get_srcSystem(), src_comp, msg.get_seq())
+        if src_comp != self.target_component and mtype not in ("STATUSTEXT",):
+            self.stats.count("other_component")
+            return
+        handler = self._HANDLERS.get(mtype)
+        if handler is not None:
+            handler(self, msg, t_s)
+
+    def _on_heartbeat(self, msg, t_s: float) -> None:
+        if msg.type in (m.MAV_TYPE_GCS, m.MAV_TYPE_ONBOARD_CONTROLLER):
+            return
+        cm = int(msg.custom_mode)
+        self.heartbeat = Heartbeat(t_s, msg.type, msg.autopilot, msg.base_mode, cm, msg.system_status,
+                                   bool(msg.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED),
+                                   (cm >> 16) & 0xFF, (cm >> 24) & 0xFF, px4_mode_name(cm))
+        self.stats.on_heartbeat(t_s)
+
+    def _on_attitude_quaternion(self, msg, t_s: float) -> None:
+        q_ned = (msg.q1, msg.q2, msg.q3, msg.q4)
+        rates_frd = (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        if not _finite(*q_ned, *rates_frd):
+            self.stats.count("nonfinite")
+            return
+        if not 0.5 < math.sqrt(sum(v * v for v in q_ned)) < 1.5:
+            self.stats.count("bad_value")
+            return
+        q_wi = frames.quat_ned_frd_to_enu_flu(q_ned)
+        self.attitude = ModuleAttitude(t_s, int(msg.time_boot_ms), q_wi, frames.quat_to_rot(q_wi),
+                                       frames.vec_frd_to_flu(rates_frd))
+
+    def _on_sys_status(self, msg, t_s: float) -> None:
+        v = math.nan if msg.voltage_battery == 0xFFFF else msg.voltage_battery / 1000.0
+        a = math.nan if msg.current_battery < 0 else msg.current_battery / 100.0
+        pct = math.nan if msg.battery_remaining < 0 else float(msg.battery_remaining)
+        self.sys_status = SysStatus(t_s, v, a, pct, msg.load / 10.0)
+
+    def _on_statustext(self, msg, t_s: float) -> None:
+        text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
+        text = text.rstrip("\x00")
+        self.events.append(StatusText(t_s, int(msg.severity), text))
+        if msg.severity <= WARNING_SEVERITY:
+            for pending in self._commands.values():
+                pending.on_statustext(t_s, text)
+            for pending in self._recently_refused:
+                pending.on_statustext(t_s, text)
+
+    def _on_command_ack(self, msg, t_s: float) -> None:
+        target = getattr(msg, "target_system", 0)
+        if target not in (0, self.source_system):
+            self.stats.count("not_for_us")
+            return
+        pending = self._commands.get(msg.command)
+        if pending is None:
+            if msg.command == m.MAV_CMD_DO_SET_ACTUATOR:
+                if msg.result == m.MAV_RESULT_ACCEPTED:
+                    self.stats.count("servo_ack_ok")
+                else:
+                    self.stats.count("servo_ack_refused")
+                    self.servo_last_refusal = mavutil.mavlink.enums["MAV_RESULT"][msg.result].name \
+                        if msg.result in mavutil.mavlink.enums["MAV_RESULT"] else str(msg.result)
+            else:
+                self.stats.count("ack_unexpected")
+            return
+        pending.on_ack(t_s, msg.result)
+        if pending.result.done:
+            self._retire(msg.command, pending)
+
+    def _on_param_value(self, msg, t_s: float) -> None:
+        name = msg.param_id if isinstance(msg.param_id, str) else bytes(msg.param_id).decode("ascii", "replace")
+        name = name.rstrip("\x00")
+        if not math.isfinite(msg.param_value):
+            self.stats.count("nonfinite")
+            return
+        for read in self._param_reads:
+            read.on_value(t_s, name, msg.param_value, msg.param_type)
+
+    def _on_timesync(self, msg, t_s: float) -> None:
+        if msg.tc1 == 0:
+            # The FC asks: answer with our time (PX4 does the same for its peers).
+            self._send("timesync", lambda: self.mav.timesync_send(self._now_ns(t_s), msg.ts1))
+            return
+        t_sent = self._timesync_sent.pop(msg.ts1, None)
+        if t_sent is None:
+            self.stats.count("timesync_unmatched")
+            return
+        self.stats.on_rtt(t_s - t_sent)
+
+    _HANDLERS = {
+        "HEARTBEAT": _on_heartbeat, "ATTITUDE_QUATERNION": _on_attitude_quaternion, "SYS_STATUS": _on_sys_status,
+        "STATUSTEXT": _on_statustext, "COMMAND_ACK": _on_command_ack, "PARAM_VALUE": _on_param_value,
+        "TIMESYNC": _on_timesync,
+    }
+
+    def _service(self, t_s: float) -> None:
+        if t_s >= self._next_heartbeat_s:
+            self._next_heartbeat_s = t_s + self.heartbeat_period_s
+            self._send("heartbeat", lambda: self.mav.heartbeat_send(
+                m.MAV_TYPE_ONBOARD_CONTROLLER, m.MAV_AUTOPILOT_INVALID, 0, 0, m.MAV_STATE_ACTIVE))
+        if t_s >= self._next_timesync_s:
+            self._next_timesync_s = t_s + self.timesync_period_s
+            ts1 = self._now_ns(t_s)
+            if len(self._timesync_sent) >= TIMESYNC_MAX_OUTSTANDING:  # replies lost: forget the oldest
+                self._timesync_sent.pop(next(iter(self._timesync_sent)))
+            self._timesync_sent[ts1] = t_s
+            self._send("timesync", lambda: self.mav.timesync_send(0, ts1))
+        for command_id, pending in list(self._commands.items()):
+            self._service_one(command_id, pending, t_s)
+        for read in self._param_reads:
+            for name in read.due(t_s):
+                self._send("param_request", lambda: self.mav.param_request_read_send(
+                    self.target_system, self.target_component, name.encode("ascii"), -1))
+        self._param_reads = [r for r in self._param_reads if not r.done]
+        if self._recently_refused:
+            self._recently_refused = [p for p in self._recently_refused if t_s - p.result.t_done_s <= 0.5]
+
+    def _retire(self, command_id: int, pending: PendingCommand) -> None:
+        if self._commands.get(command_id) is pending:
+            del self._commands[command_id]
+        if pending.result.status == "refused":
+            self._recently_refused = [*self._recently_refused, pending]
+
+    # ---- sending ----------------------------------------------------------------------------
+
+    def _now_ns(self, t_s: float) -> int:
+        return int(t_s * 1e9) + 1          # +1: never 0, which TIMESYNC reserves for "request"
+
+    def _boot_ms(self) -> int:
+        return int(self.clock.now_s() * 1000.0) & 0xFFFFFFFF
+
+    def _send(self, what: str, write) -> bool:
+        try:
+            write()
+            return True
+        except Exception as exc:  # a full socket buffer or an unplugged radio: count, do not crash
+            self.stats.count("send_error")
+            self.last_error = f"send {what}: {exc!r}"
+            return False
+
+    def send_setpoint(self, sp) -> bool:
+        """SET_ATTITUDE_TARGET + FAMDQ_MODULE_FF for this module (paper §IV-B inputs). Returns False if refused.
+
+        `sp`: famdq_link.state.ModuleSetpoint — R_wi_d (z-up ← FLU) sent as the NED ← FRD quaternion,
+        thrust_norm ∈ [0, 1] as thrust, omega_d_i (FLU, rad/s) sent as FRD body rates (type_mask 0: rates
+        used as feed-forward). The feed-forward carries tau_ff_nm about y_b and z_c_w, both in NED; the
+        torque axis is `sp.tau_axis_w` when present, else y_b = z_c × x_i (module-1's hinge keeps x_1 = x_b).
+        Non-finite input is refused (counter `setpoint_nonfinite`), nothing is sent."""
+        R = np.asarray(sp.R_wi_d, dtype=float)
+        omega = np.asarray(sp.omega_d_i, dtype=float)
+        z_c = np.asarray(sp.z_c_w, dtype=float)
+        thrust = float(sp.thrust_norm)
+        tau = float(sp.tau_ff_nm)
+        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(omega)) and np.all(np.isfinite(z_c))
+                and math.isfinite(thrust) and math.isfinite(tau)):
+            self.stats.count("setpoint_nonfinite")
+            return False
+        q_ned = frames.rot_to_quat(frames.rot_enu_flu_to_ned_frd(R))
+        rates_frd = frames.vec_flu_to_frd(omega)
+        boot_ms = self._boot_ms()
+        ok = self._send("setpoint", lambda: self.mav.set_attitude_target_send(
+            boot_ms, self.target_system, self.target_component, 0, q_ned,
+            rates_frd[0], rates_frd[1], rates_frd[2], min(1.0, max(0.0, thrust))))
+        if self._has_ff:
+            axis_w = getattr(sp, "tau_axis_w", None)
+            if axis_w is None:
+                axis_w = np.cross(z_c, R[:, 0])
+            axis_w = np.asarray(axis_w, dtype=float)
+            n_axis, n_zc = float(np.linalg.norm(axis_w)), float(np.linalg.norm(z_c))
+            if n_axis > 1e-9 and n_zc > 1e-9:
+                axis_ned = frames.vec_enu_to_ned(axis_w / n_axis)
+                z_c_ned = frames.vec_enu_to_ned(z_c / n_zc)
+                ok &= self._send("feed-forward", lambda: self.mav.famdq_module_ff_send(
+                    boot_ms, self.target_system, self.target_component, tau, axis_ned, z_c_ned))
+            else:
+                self.stats.count("ff_degenerate_axis")
+        else:
+            self.stats.count("ff_no_dialect")
+        return ok
+
+    def send_servo(self, angle_rad: float) -> bool:
+        """MAV_CMD_DO_SET_ACTUATOR, param1 = angle / servo_range_rad clipped to [−1, 1]; fire and forget
+        (ACKs are counted as servo_ack_ok / servo_ack_refused). Params 2–6 NaN = "leave unchanged"."""
+        if not math.isfinite(angle_rad):
+            self.stats.count("servo_nonfinite")
+            return False
+        value = min(1.0, max(-1.0, angle_rad / self.servo_range_rad))
+        nan = math.nan
+        return self._send("servo", lambda: self.mav.command_long_send(
+            self.target_system, self.target_component, m.MAV_CMD_DO_SET_ACTUATOR, 0,
+            value, nan, nan, nan, nan, nan, 0))
+
+    def send_odometry(self, p_w, q_wb, v_w, t_s: float, omega_b=None) -> bool:
+        """ODOMETRY (frame LOCAL_NED, child BODY_FRD, estimator VISION) of this module's mocap pose.
+
+        p_w (m), v_w (m/s) in the z-up world, q_wb [w,x,y,z] FLU body → z-up world, t_s the capture time
+        on our clock. Velocity is sent in the child (body FRD) frame as the message defines; body rates
+        omega_b (FLU, rad/s) or NaN (unknown); covariances unknown (NaN first element)."""
+        p = np.asarray(p_w, dtype=float)
+        q = np.asarray(q_wb, dtype=float)
+        v = np.asarray(v_w, dtype=float)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q)) and np.all(np.isfinite(v))
+                and math.isfinite(t_s)) or float(np.dot(q, q)) < 0.25:
+            self.stats.count("odometry_nonfinite")
+            return False
+        R_ned_frd = frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(q))
+        q_ned = frames.rot_to_quat(R_ned_frd)
+        p_ned = frames.vec_enu_to_ned(p)
+        v_frd = R_ned_frd.T @ frames.vec_enu_to_ned(v)
+        w_frd = (math.nan,) * 3 if omega_b is None else frames.vec_flu_to_frd(omega_b)
+        cov = [math.nan] + [0.0] * 20
+        return self._send("odometry", lambda: self.mav.odometry_send(
+            int(max(0.0, t_s) * 1e6), m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_FRD,
+            p_ned[0], p_ned[1], p_ned[2], q_ned, v_frd[0], v_frd[1], v_frd[2],
+            w_frd[0], w_frd[1], w_frd[2], cov, cov, 0, m.MAV_ESTIMATOR_TYPE_VISION, 100))
+
+    # ---- commands ---------------------------------------------------------------------------
+
+    def _request(self, spec: CommandSpec) -> CommandResult:
+        t_s = self.clock.now_s()
+        old = self._commands.get(spec.command)
+        if old is not None:
+            old.supersede(t_s)
+        pending = PendingCommand(spec, t_s)
+        self._commands[spec.command] = pending
+        self._service_one(spec.command, pending, t_s)
+        return pending.result
+
+    def _service_one(self, command_id: int, pending: PendingCommand, t_s: float) -> None:
+        confirmation = pending.due(t_s)
+        if confirmation is not None:
+            p = pending.spec.params
+            self._send("command", lambda: self.mav.command_long_send(
+                self.target_system, self.target_component, pending.spec.command, confirmation, *p))
+        if pending.result.done:
+            self._retire(command_id, pending)
+
+    def request_offboard(self) -> CommandResult:
+        """DO_SET_MODE (param1 = CUSTOM_MODE_ENABLED, param2 = 6 OFFBOARD); done when the heartbeat shows OFFBOARD."""
+        return self._request(CommandSpec("offboard", m.MAV_CMD_DO_SET_MODE,
+                                         (m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_OFFBOARD, 0, 0, 0, 0, 0),
+                                         confirm=lambda: self.in_offboard))
+
+    def request_land(self) -> CommandResult:
+        """DO_SET_MODE to PX4's AUTO.LAND (param2 = 4 AUTO, param3 = 6 LAND); done when the heartbeat shows
+        AUTO.LAND or the module is disarmed (landed already)."""
+        return self._request(CommandSpec("land", m.MAV_CMD_DO_SET_MODE,
+                                         (m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_AUTO, PX4_AUTO_LAND, 0, 0, 0, 0),
+                                         confirm=lambda: self.heartbeat is not None and (
+                                             not self.heartbeat.armed or (self.heartbeat.main_mode == PX4_MAIN_AUTO
+                                                                          and self.heartbeat.sub_mode == PX4_AUTO_LAND))))
+
+    def request_arm(self, force: bool = False) -> CommandResult:
+        """COMPONENT_ARM_DISARM(1, 21196 if force); done when the heartbeat shows armed."""
+        return self._request(CommandSpec("arm", m.MAV_CMD_COMPONENT_ARM_DISARM,
+                                         (1, FORCE_MAGIC if force else 0, 0, 0, 0, 0, 0), confirm=lambda: self.armed))
+
+    def request_disarm(self, force: bool = False) -> CommandResult:
+        """COMPONENT_ARM_DISARM(0, 21196 if force); done when the heartbeat shows disarmed."""
+        return self._request(CommandSpec("disarm", m.MAV_CMD_COMPONENT_ARM_DISARM,
+                                         (0, FORCE_MAGIC if force else 0, 0, 0, 0, 0, 0),
+                                         confirm=lambda: self.heartbeat is not None and not self.heartbeat.armed))
+
+    def read_params(self, names, *, max_tries: int = 3, retry_s: float = 0.5) -> ParamRead:
+        """Start reading parameters by name (PARAM_REQUEST_READ); non-blocking, see ParamRead."""
+        read = ParamRead(names, self.clock.now_s(), max_tries=max_tries, retry_s=retry_s)
+        self._param_reads.append(read)
+        for name in read.due(self.clock.now_s()):
+            self._send("param_request", lambda: self.mav.param_request_read_send(
+                self.target_system, self.target_component, name.encode("ascii"), -1))
+        return read
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        except Exception:  # closing twice or a dead transport: nothing left to do
+            pass

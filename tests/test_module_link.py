@@ -1,0 +1,381 @@
+"""ModuleLink against a small pymavlink peer standing in for a module FC, over real loopback UDP.
+
+The link is handed a SimClock (its timers: heartbeat, retries, TIMESYNC), the bytes cross real sockets.
+Checks: heartbeats both ways; setpoints arrive with the right NED quaternion, thrust, rates and feed-forward;
+commands get ACKs / refusals with reasons, retries on lost ACKs; foreign sysid and NaN telemetry ignored and
+counted; TIMESYNC RTT measured; loss from seq gaps; garbage bytes counted; signing drops unsigned input.
+"""
+
+import math
+import os
+import socket
+import struct
+import time
+
+import numpy as np
+import pytest
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+from famdq_link import frames  # noqa: E402
+from famdq_link.clock import SimClock  # noqa: E402
+from famdq_link.link import ModuleLink  # noqa: E402
+from famdq_link.mavlink import local_port, open_connection  # noqa: E402
+from famdq_link.state import ModuleSetpoint  # noqa: E402
+
+m = mavutil.mavlink
+OFFBOARD = 6 << 16
+AUTO_LAND = (4 << 16) | (6 << 24)
+
+
+class Peer:
+    """A minimal module FC: heartbeats on demand, records what it receives, answers by policy."""
+
+    def __init__(self, port, sysid=1, signing_key=None):
+        self.m = open_connection(f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=1,
+                                 signing_key=signing_key)
+        self.received = []
+        self.custom_mode, self.armed = 0, False
+        self.command_policy = None        # callable(msg) -> None; default: no answer
+        self.timesync_reply = False
+
+    def heartbeat(self):
+        base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (m.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        self.m.mav.heartbeat_send(m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_PX4, base, self.custom_mode,
+                                  m.MAV_STATE_ACTIVE)
+
+    def service(self):
+        for _ in range(1000):
+            msg = self.m.recv_msg()
+            if msg is None:
+                return
+            if msg.get_type() == "BAD_DATA":
+                continue
+            self.received.append(msg)
+            if msg.get_type() == "COMMAND_LONG" and self.command_policy:
+                self.command_policy(msg)
+            if msg.get_type() == "TIMESYNC" and msg.tc1 == 0 and self.timesync_reply:
+                self.m.mav.timesync_send(123456789, msg.ts1)
+
+    def of_type(self, mtype):
+        return [x for x in self.received if x.get_type() == mtype]
+
+    def ack(self, msg, result):
+        self.m.mav.command_ack_send(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+
+    def close(self):
+        self.m.close()
+
+
+def pump(link, peers, until, timeout_s=5.0):
+    """Poll both sides until `until()` holds (bounded in wall time)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        link.poll()
+        for p in peers:
+            p.service()
+        if until():
+            return True
+        time.sleep(0.0005)
+    return False
+
+
+@pytest.fixture
+def rig():
+    clock = SimClock(10.0)
+    link = ModuleLink("udpin:127.0.0.1:0", target_system=1, clock=clock, name="module1")
+    port = local_port(link.conn)
+    peer = Peer(port)
+    peer.heartbeat()
+    assert pump(link, [peer], lambda: link.heartbeat is not None)
+    yield clock, link, peer, port
+    peer.close()
+    link.close()
+
+
+def test_heartbeats_both_ways_and_mode_decoding(rig):
+    clock, link, peer, _ = rig
+    assert link.heartbeat.mode_name == "MODE_0" and not link.armed
+    clock.advance(1.0)                                           # our 1 Hz heartbeat is due
+    assert pump(link, [peer], lambda: peer.of_type("HEARTBEAT"))
+    hb = peer.of_type("HEARTBEAT")[0]
+    assert hb.type == m.MAV_TYPE_ONBOARD_CONTROLLER
+    assert (hb.get_srcSystem(), hb.get_srcComponent()) == (245, 191)
+    peer.custom_mode, peer.armed = OFFBOARD, True
+    peer.heartbeat()
+    assert pump(link, [peer], lambda: link.armed)
+    assert link.mode_name == "OFFBOARD" and link.in_offboard
+    peer.custom_mode = AUTO_LAND
+    peer.heartbeat()
+    assert pump(link, [peer], lambda: link.mode_name == "AUTO.LAND")
+    clock.advance(0.25)
+    assert link.since_heartbeat_s() == pytest.approx(0.25)
+
+
+@pytest.mark.parametrize("R_wi_d, q_ned_expected", [
+    (frames.rot_z(math.pi / 2), [1.0, 0.0, 0.0, 0.0]),                     # nose north in ENU = NED yaw 0
+    (np.eye(3), [math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)]),  # nose east = NED yaw +90°
+    (frames.rot_z(0.4) @ frames.rot_y(0.3) @ frames.rot_x(-0.2), None),
+])
+def test_setpoint_arrives_as_ned_quaternion_thrust_rates_and_feedforward(rig, R_wi_d, q_ned_expected):
+    clock, link, peer, _ = rig
+    sp = ModuleSetpoint(R_wi_d=R_wi_d, thrust_n=2.0, thrust_norm=0.4, omega_d_i=np.array([0.1, 0.2, 0.3]),
+                        tau_ff_nm=0.05, z_c_w=R_wi_d[:, 2])
+    assert link.send_setpoint(sp)
+    assert pump(link, [peer], lambda: peer.of_type("SET_ATTITUDE_TARGET") and peer.of_type("FAMDQ_MODULE_FF"))
+    sat = peer.of_type("SET_ATTITUDE_TARGET")[0]
+    assert (sat.target_system, sat.target_component, sat.type_mask) == (1, 1, 0)
+    q = np.array(sat.q)
+    if q_ned_expected is not None:
+        assert abs(abs(np.dot(q, q_ned_expected)) - 1.0) < 1e-6
+    # Independent check: every body vector maps the same way in both conventions.
+    R_ned_frd = frames.quat_to_rot(q)
+    for b_flu in np.eye(3):
+        assert np.allclose(R_ned_frd @ frames.vec_flu_to_frd(b_flu), frames.vec_enu_to_ned(R_wi_d @ b_flu), atol=1e-6)
+    assert sat.thrust == pytest.approx(0.4, abs=1e-6)
+    assert [sat.body_roll_rate, sat.body_pitch_rate, sat.body_yaw_rate] == pytest.approx([0.1, -0.2, -0.3], abs=1e-6)
+    ff = peer.of_type("FAMDQ_MODULE_FF")[0]
+    assert (ff.target_system, ff.target_component) == (1, 1)
+    assert ff.tau_ff_nm == pytest.approx(0.05, abs=1e-7)
+    assert np.allclose(ff.z_c_ned, frames.vec_enu_to_ned(R_wi_d[:, 2]), atol=1e-6)
+    # y_b = z_c × x_i, which for z_c = z_i is the module's own y axis
+    assert np.allclose(ff.tau_axis_ned, frames.vec_enu_to_ned(R_wi_d[:, 1]), atol=1e-6)
+
+
+def test_nonfinite_setpoint_is_refused_and_counted(rig):
+    _, link, peer, _ = rig
+    sp = ModuleSetpoint(R_wi_d=np.eye(3), thrust_n=math.nan, thrust_norm=math.nan)
+    assert not link.send_setpoint(sp)
+    assert not link.send_servo(math.inf)
+    assert link.counters["setpoint_nonfinite"] == 1 and link.counters["servo_nonfinite"] == 1
+    pump(link, [peer], lambda: False, timeout_s=0.1)
+    assert not peer.of_type("SET_ATTITUDE_TARGET")
+
+
+def test_servo_and_odometry_encoding(rig):
+    _, link, peer, _ = rig
+    assert link.send_servo(-1.047)                              # half of the ±2.094 rad range
+    yaw = 0.3
+    q_wb = frames.rot_to_quat(frames.rot_z(yaw))
+    assert link.send_odometry([1.0, 2.0, 3.0], q_wb, [0.5, 0.0, 0.0], t_s=12.5)
+    assert pump(link, [peer], lambda: peer.of_type("COMMAND_LONG") and peer.of_type("ODOMETRY"))
+    cmd = peer.of_type("COMMAND_LONG")[0]
+    assert cmd.command == m.MAV_CMD_DO_SET_ACTUATOR and cmd.param1 == pytest.approx(-0.5, abs=1e-6)
+    assert math.isnan(cmd.param2) and cmd.param7 == 0
+    odo = peer.of_type("ODOMETRY")[0]
+    assert (odo.frame_id, odo.child_frame_id, odo.estimator_type) == (
+        m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_FRD, m.MAV_ESTIMATOR_TYPE_VISION)
+    assert [odo.x, odo.y, odo.z] == pytest.approx([2.0, 1.0, -3.0])
+    assert odo.time_usec == 12_500_000
+    # ENU yaw 0.3 from east = NED yaw (π/2 − 0.3) from north
+    roll, pitch, yaw_ned = frames.euler_zyx(frames.quat_to_rot(odo.q))
+    assert yaw_ned == pytest.approx(math.pi / 2 - yaw, abs=1e-6)
+    # velocity in the body FRD frame: 0.5 m/s east, body yawed 0.3 rad left of east
+    assert [odo.vx, odo.vy, odo.vz] == pytest.approx([0.5 * math.cos(yaw), 0.5 * math.sin(yaw), 0.0], abs=1e-6)
+
+
+def test_arm_accepted_then_confirmed_by_heartbeat(rig):
+    _, link, peer, _ = rig
+
+    def policy(msg):
+        if msg.command == m.MAV_CMD_COMPONENT_ARM_DISARM:
+            peer.ack(msg, m.MAV_RESULT_ACCEPTED)
+            peer.armed = msg.param1 == 1
+            peer.heartbeat()
+    peer.command_policy = policy
+    res = link.request_arm()
+    assert not res.done
+    assert pump(link, [peer], lambda: res.done)
+    assert res.ok and res.tries == 1 and res.ack_name == "ACCEPTED"
+    cmd = peer.of_type("COMMAND_LONG")[0]
+    assert (cmd.target_system, cmd.target_component, cmd.param1, cmd.param2) == (1, 1, 1, 0)
+    res2 = link.request_disarm(force=True)
+    assert pump(link, [peer], lambda: res2.done) and res2.ok and not link.armed
+    assert peer.of_type("COMMAND_LONG")[-1].param2 == 21196
+
+
+def test_refusal_carries_result_name_and_statustext(rig):
+    _, link, peer, _ = rig
+
+    def policy(msg):
+        peer.m.mav.statustext_send(m.MAV_SEVERITY_CRITICAL, b"Offboard denied: no setpoint stream")
+        peer.ack(msg, m.MAV_RESULT_DENIED)
+    peer.command_policy = policy
+    res = link.request_offboard()
+    assert pump(link, [peer], lambda: res.done)
+    assert res.status == "refused"
+    assert res.reason == "DENIED: Offboard denied: no setpoint stream"
+    cmd = peer.of_type("COMMAND_LONG")[0]
+    assert (cmd.command, cmd.param1, cmd.param2) == (m.MAV_CMD_DO_SET_MODE, m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 6)
+    assert any("Offboard denied" in e.text for e in link.events)
+
+
+def test_retry_after_lost_ack_uses_confirmation_counter(rig):
+    clock, link, peer, _ = rig
+
+    def policy(msg):
+        if msg.confirmation == 0:
+            return                                            # the first ACK is "lost"
+        peer.ack(msg, m.MAV_RESULT_ACCEPTED)
+        peer.custom_mode = OFFBOARD
+        peer.heartbeat()
+    peer.command_policy = policy
+    res = link.request_offboard()
+    assert pump(link, [peer], lambda: peer.of_type("COMMAND_LONG"))
+    pump(link, [peer], lambda: False, timeout_s=0.05)
+    assert not res.done and res.tries == 1
+    clock.advance(0.5)                                        # retry is due
+    assert pump(link, [peer], lambda: res.done)
+    assert res.ok and res.tries == 2
+    assert [c.confirmation for c in peer.of_type("COMMAND_LONG")] == [0, 1]
+
+
+def test_no_answer_times_out_after_three_tries(rig):
+    clock, link, peer, _ = rig
+    peer.armed = True                                         # (a disarmed module counts as landed)
+    peer.heartbeat()
+    assert pump(link, [peer], lambda: link.armed)
+    res = link.request_land()
+    for _ in range(4):
+        pump(link, [peer], lambda: False, timeout_s=0.05)
+        clock.advance(0.5)
+    pump(link, [peer], lambda: res.done, timeout_s=1.0)
+    assert res.status == "timeout" and res.tries == 3
+    assert len(peer.of_type("COMMAND_LONG")) == 3
+
+
+def test_foreign_sysid_and_nonfinite_telemetry_ignored_and_counted(rig):
+    _, link, peer, port = rig
+    intruder = Peer(port, sysid=7)
+    try:
+        intruder.custom_mode, intruder.armed = OFFBOARD, True
+        intruder.heartbeat()
+        intruder.m.mav.attitude_quaternion_send(0, 1, 0, 0, 0, 0, 0, 0)
+        assert pump(link, [peer], lambda: link.counters.get("foreign", 0) >= 2)
+        assert not link.armed and link.attitude is None
+        # valid attitude: NED yaw 0 (nose north) = ENU rotation of +90° about z
+        peer.m.mav.attitude_quaternion_send(100, 1, 0, 0, 0, 0.1, 0.2, 0.3)
+        assert pump(link, [peer], lambda: link.attitude is not None)
+        assert np.allclose(link.attitude.R_wi, frames.rot_z(math.pi / 2), atol=1e-6)
+        assert link.attitude.omega_i == pytest.approx([0.1, -0.2, -0.3], abs=1e-6)
+        peer.m.mav.attitude_quaternion_send(200, math.nan, 0, 0, 0, 0, 0, 0)
+        peer.m.mav.attitude_quaternion_send(300, 1, 0, 0, 0, math.inf, 0, 0)
+        peer.m.mav.attitude_quaternion_send(400, 0, 0, 0, 0, 0, 0, 0)
+        assert pump(link, [peer], lambda: link.counters.get("nonfinite", 0) == 2
+                    and link.counters.get("bad_value", 0) == 1)
+        assert link.attitude.time_boot_ms == 100                 # the last good sample is kept
+        assert link.counters.get("handler_error", 0) == 0
+    finally:
+        intruder.close()
+
+
+def test_timesync_rtt_measured_on_the_link_clock(rig):
+    clock, link, peer, _ = rig
+    peer.timesync_reply = True
+    clock.advance(1.0)
+    link.poll()                                               # sends the TIMESYNC request at t
+    assert pump(link, [peer], lambda: False or peer.of_type("TIMESYNC"), timeout_s=5.0)
+    clock.advance(0.042)                                      # the reply is read 42 ms later on our clock
+    assert pump(link, [peer], lambda: link.stats.rtt_samples >= 1)
+    assert link.stats.rtt_s == pytest.approx(0.042, abs=1e-9)
+
+
+def test_timesync_request_from_the_fc_is_answered(rig):
+    _, link, peer, _ = rig
+    peer.m.mav.timesync_send(0, 777)
+    assert pump(link, [peer], lambda: any(t.ts1 == 777 and t.tc1 != 0 for t in peer.of_type("TIMESYNC")))
+
+
+def test_loss_from_sequence_gaps(rig):
+    _, link, peer, _ = rig
+    base_received = link.stats.received
+    for k in range(10):
+        if k in (3, 7):
+            peer.m.mav.seq = (peer.m.mav.seq + 2) % 256          # two frames "lost" on the way, twice
+        peer.m.mav.attitude_quaternion_send(k, 1, 0, 0, 0, 0, 0, 0)
+    assert pump(link, [peer], lambda: link.stats.received - base_received == 10)
+    assert link.stats.lost == 4
+    assert link.stats.snapshot(link.clock.now_s()).loss_fraction == pytest.approx(4 / (link.stats.received + 4))
+
+
+def test_garbage_bytes_counted_link_keeps_working(rig):
+    _, link, peer, port = rig
+    rng = np.random.default_rng(1)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for _ in range(20):
+            s.sendto(rng.integers(0, 256, 60, dtype=np.uint8).tobytes(), ("127.0.0.1", port))
+        # a truncated valid frame, then a frame with a corrupted CRC
+        frame = peer.m.mav.attitude_quaternion_encode(1, 1, 0, 0, 0, 0, 0, 0).pack(peer.m.mav)
+        s.sendto(frame[:10], ("127.0.0.1", port))
+        bad = bytearray(frame)
+        bad[-1] ^= 0xFF
+        s.sendto(bytes(bad), ("127.0.0.1", port))
+    finally:
+        s.close()
+    peer.m.mav.attitude_quaternion_send(555, 1, 0, 0, 0, 0, 0, 0)
+    assert pump(link, [peer], lambda: link.attitude is not None and link.attitude.time_boot_ms == 555)
+    assert link.counters["bad_frame"] > 0
+    assert link.counters.get("handler_error", 0) == 0
+
+
+def test_param_read_int32_float_and_missing(rig):
+    clock, link, peer, _ = rig
+    table = {"MAV_TYPE": (struct.unpack("<f", struct.pack("<i", 2))[0], m.MAV_PARAM_TYPE_INT32),
+             "FDQ_ATT_KR": (0.06, m.MAV_PARAM_TYPE_REAL32)}
+    requests = []
+
+    def on_req(msg):
+        name = msg.param_id.rstrip("\x00")
+        requests.append(name)
+        if name in table:
+            v, t = table[name]
+            peer.m.mav.param_value_send(name.encode(), v, t, len(table), list(table).index(name))
+        else:
+            peer.m.mav.statustext_send(m.MAV_SEVERITY_ERROR, f"unknown param {name}".encode())
+
+    orig_service = peer.service
+
+    def service():
+        n = len(peer.received)
+        orig_service()
+        for msg in peer.received[n:]:
+            if msg.get_type() == "PARAM_REQUEST_READ":
+                on_req(msg)
+    peer.service = service
+    read = link.read_params(["MAV_TYPE", "FDQ_ATT_KR", "NO_SUCH_P"])
+    assert pump(link, [peer], lambda: len(read.values) == 2)
+    assert read.values["MAV_TYPE"] == 2 and isinstance(read.values["MAV_TYPE"], int)
+    assert read.values["FDQ_ATT_KR"] == pytest.approx(0.06)
+    for _ in range(3):
+        clock.advance(0.5)
+        pump(link, [peer], lambda: False, timeout_s=0.05)
+    assert read.done and read.missing == ["NO_SUCH_P"]
+    assert requests.count("NO_SUCH_P") == 3
+
+
+def test_signing_drops_unsigned_and_wrong_key(tmp_path):
+    key = bytes(range(32))
+    clock = SimClock(0.0)
+    link = ModuleLink("udpin:127.0.0.1:0", target_system=1, clock=clock, signing_key=key)
+    port = local_port(link.conn)
+    good, unsigned, wrong = Peer(port, signing_key=key), Peer(port), Peer(port, signing_key=bytes(32))
+    try:
+        unsigned.heartbeat()                                   # HEARTBEAT may pass unsigned (PX4)
+        assert pump(link, [good], lambda: link.heartbeat is not None)
+        unsigned.m.mav.attitude_quaternion_send(1, 1, 0, 0, 0, 0, 0, 0)
+        wrong.m.mav.attitude_quaternion_send(2, 1, 0, 0, 0, 0, 0, 0)
+        assert pump(link, [good], lambda: link.counters["unsigned_dropped"] >= 1
+                    and link.counters["bad_signature"] >= 1)
+        assert link.attitude is None
+        good.m.mav.attitude_quaternion_send(3, 1, 0, 0, 0, 0, 0, 0)
+        assert pump(link, [good], lambda: link.attitude is not None)
+        assert link.attitude.time_boot_ms == 3
+        # what the link sends is signed: the good peer accepts a command from it
+        link.request_arm()
+        assert pump(link, [good], lambda: good.of_type("COMMAND_LONG"))
+    finally:
+        for p in (good, unsigned, wrong):
+            p.close()
+        link.close()
