@@ -69,7 +69,7 @@ class RatesConfig:
 @dataclass(frozen=True)
 class EstimatorConfig:
     position_noise_m: float = param("m", default=0.0005, gt=0.0)       # mocap position noise (1σ)
-    accel_noise_mps2: float = param("m/s²", default=8.0, gt=0.0)       # process noise of the constant-velocity model
+    accel_noise_mps2: float = param("m/s²", default=2.0, gt=0.0)       # process noise of the constant-velocity model
     attitude_gain: float = param("", default=0.5, gt=0.0, max=1.0)     # SO(3) α: share of the innovation taken
     rate_gain: float = param("", default=0.15, gt=0.0, max=1.0)        # SO(3) β: share of innovation/dt into ω
     stale_s: float = param("s", default=0.05, gt=0.0, max=5.0)         # no accepted frame for longer → stale
