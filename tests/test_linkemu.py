@@ -182,6 +182,9 @@ def test_udp_proxy_delays_real_packets_both_ways():
         # Loose bounds: never early; late by at most a loaded machine's scheduling.
         assert latency * 0.95 <= up_s < latency + 1.0
         assert latency * 0.95 <= down_s < latency + 1.0
+        deadline = time.monotonic() + 2.0  # the relay thread counts just after its sendto returns
+        while proxy.counters()["down"]["delivered"] < 1 and time.monotonic() < deadline:
+            time.sleep(0.005)
         c = proxy.counters()
         assert c["up"]["delivered"] == 1 and c["down"]["delivered"] == 1
     finally:
@@ -199,9 +202,9 @@ def test_udp_proxy_applies_loss():
             for _ in range(20):
                 sitl.mav.heartbeat_send(2, 12, 0, 0, 3)
             deadline = time.monotonic() + 5.0
-            while proxy.counters()["up"]["sent"] < 20 and time.monotonic() < deadline:
+            while proxy.counters()["up"]["dropped_loss"] < 20 and time.monotonic() < deadline:
                 time.sleep(0.01)
-            assert proxy.counters()["up"]["dropped_loss"] == 20
+            assert proxy.counters()["up"]["dropped_loss"] == proxy.counters()["up"]["sent"] == 20
             assert fly.recv_match(type="HEARTBEAT", blocking=True, timeout=0.2) is None
         finally:
             sitl.close()

@@ -42,6 +42,9 @@ def test_heartbeat_crosses_both_ways_and_close_leaks_nothing():
         gcs.mav.famdq_module_ff_send(7, 1, 1, 0.75, [0.0, 1.0, 0.0], [0.0, 0.0, -1.0])
         ff = recv(fc, "FAMDQ_MODULE_FF")
         assert ff is not None and ff.tau_ff_nm == 0.75
+        deadline = time.monotonic() + 2.0  # the pump counts just after its write returns
+        while radio.counters()["ba"]["bytes_delivered"] < radio.counters()["ba"]["bytes_sent"] and time.monotonic() < deadline:
+            time.sleep(0.005)
         c = radio.counters()
         assert c["ab"]["bytes_delivered"] == c["ab"]["bytes_sent"] > 0
         assert c["ba"]["bytes_delivered"] == c["ba"]["bytes_sent"] > 0
