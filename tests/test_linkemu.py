@@ -214,3 +214,35 @@ def test_udp_proxy_applies_loss():
 def test_udp_proxy_bad_address():
     with pytest.raises(ValueError, match="forward"):
         UdpLinkProxy(("127.0.0.1", 0), "nowhere", LinkSpec())
+
+
+def test_garbage_and_truncated_frames_do_not_hide_valid_ones():
+    import random
+
+    clock = SimClock()
+    link, gcs, fc = mav_pair(clock, LinkSpec(latency_s=0.0))
+    rng = random.Random(5)
+    frame = gcs.mav.famdq_module_ff_encode(3, 1, 1, 0.5, [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]).pack(gcs.mav)
+    link.end_a.write(bytes(rng.randrange(256) for _ in range(300)))  # noise
+    link.end_a.write(frame[:20])  # truncated frame
+    corrupted = bytearray(frame)
+    corrupted[15] ^= 0xFF  # bad CRC
+    link.end_a.write(bytes(corrupted))
+    for t_ms in range(100, 110):
+        send_ff(gcs, t_ms)
+    stamps = [m.time_boot_ms for m in drain(fc, "FAMDQ_MODULE_FF")]
+    # A bogus header can swallow up to one maximal frame (280 B) of what follows, as in any
+    # MAVLink parser; after that the stream resynchronises and nothing invalid gets through.
+    assert stamps == list(range(110 - len(stamps), 110)) and len(stamps) >= 10 - 280 // len(frame) - 1
+
+
+def test_signed_memory_link():
+    key = bytes(range(32))
+    clock = SimClock()
+    link = MemoryLink(clock, LinkSpec(latency_s=0.004))
+    gcs = open_connection(link.end_a, source_system=255, signing_key=key)
+    fc = open_connection(link.end_b, source_system=1, signing_key=key)
+    send_ff(gcs, 5)
+    clock.advance(0.004)
+    (msg,) = drain(fc, "FAMDQ_MODULE_FF")
+    assert msg.get_signed() and msg.time_boot_ms == 5

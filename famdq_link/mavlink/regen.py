@@ -16,7 +16,6 @@ import argparse
 import contextlib
 import difflib
 import io
-import os
 import shutil
 import sys
 import tempfile
@@ -58,15 +57,12 @@ def generate(xml_path: Path = XML_PATH) -> str:
         # duplicates, field types and ids, and the test suite checks the result.
         opts = mavgen.Opts(str(out_py), wire_protocol=mavparse.PROTOCOL_2_0, language="Python3", validate=False)
         log = io.StringIO()
-        cwd = os.getcwd()
         try:
-            os.chdir(tmp_dir)  # mavgen prints relative names into the header: keep them path-free
+            # mavgen writes only the XMLs' base names into the module header: no path leaks in.
             with contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
-                ok = mavgen.mavgen(opts, ["famdq.xml"])
+                ok = mavgen.mavgen(opts, [str(xml_copy)])
         except SystemExit as exc:  # mavgen calls exit() on some errors
             raise RuntimeError(f"mavgen failed on {xml_path}:\n{log.getvalue()}") from exc
-        finally:
-            os.chdir(cwd)
         if ok is False or not out_py.is_file():
             raise RuntimeError(f"mavgen failed on {xml_path}:\n{log.getvalue()}")
         return out_py.read_text(encoding="utf-8")
