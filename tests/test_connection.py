@@ -246,3 +246,19 @@ def test_port_in_use_is_an_oserror_naming_the_string(pair):
     conn = f"udpin:127.0.0.1:{local_port(a)}"
     with pytest.raises(OSError, match="cannot open MAVLink connection"):
         open_connection(conn, source_system=1)
+
+
+def test_tcp_round_trip():
+    server = open_connection("tcpin:127.0.0.1:0", source_system=1)
+    client = None
+    try:
+        client = open_connection(f"tcp:127.0.0.1:{local_port(server)}", source_system=255, source_component=190)
+        send_ff(client, tau=-0.5)
+        msg = recv(server, "FAMDQ_MODULE_FF")
+        assert msg is not None and msg.tau_ff_nm == -0.5 and msg.get_srcSystem() == 255
+        heartbeat(server)
+        assert recv(client, "HEARTBEAT") is not None
+    finally:
+        server.close()
+        if client is not None:
+            client.close()

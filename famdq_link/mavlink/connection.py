@@ -107,7 +107,9 @@ def open_connection(
     baud: serial baud rate (a ",BAUD" suffix in the string wins). input: for "udp:" only,
       listen (True) or send (False). link_id: signing link id stamped by this end.
     Raises ValueError for a bad string, ids or an absent serial device; OSError (naming conn)
-    when the OS refuses the socket or device.
+    when the OS refuses the socket or device, or when a udpin port is already held (pymavlink
+    would share it silently). A udpin link answers whoever sent to it last: with two vehicles on
+    one socket, every outgoing frame reaches both (FACTS.md), so open one connection per module.
     """
     if not 1 <= int(source_system) <= 255:
         raise ValueError(f"source_system must be 1..255, got {source_system}")
@@ -150,5 +152,6 @@ def open_connection(
 
 
 def local_port(m: Any) -> int:
-    """The local UDP/TCP port a mavfile is bound to (for "udpin:127.0.0.1:0" in tests)."""
-    return m.port.getsockname()[1]
+    """The local UDP/TCP port a mavfile is bound to (for "udpin:127.0.0.1:0" or "tcpin:…:0")."""
+    sock = getattr(m, "listen", None) or m.port  # tcpin: the listening socket
+    return sock.getsockname()[1]
