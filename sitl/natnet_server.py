@@ -1,0 +1,423 @@
+"""An emulated OptiTrack Motive NatNet server (unicast, NatNet 3.x), for the real-time SITL.
+
+The flight side reads it through libmotioncapture's `optitrack` client exactly as in a lab:
+
+  client ──NAT_CONNECT──▶ command port        ◀── NAT_SERVERINFO (NatNet 3.0, data port D)
+  client ──NAT_REQUEST_MODELDEF──▶            ◀── NAT_MODELDEF (names and ids)
+                            FRAMEOFDATA at rate_hz ──▶ (client IP, D)
+
+libmotioncapture binds 0.0.0.0:D itself (D is the port NAT_SERVERINFO reports, FACTS.md) and
+closes the socket it sent NAT_CONNECT from, so frames go to the client's IP at the data port
+(send_to="data_port", the default). Clients that read frames at their command socket (the
+pure-Python `natnet` package) want send_to="command_address"; "both" serves either. The server
+never binds D itself (it would steal the client's datagrams on a shared host): it sends from
+its command socket.
+
+Poses: `get_bodies(t)` gives the truth, name → (p_w (3,) m, q_wb [w,x,y,z]) in the z-up world
+at server time t (s, on `clock`). They pass through a MocapEmulator (rate cadence, latency,
+noise, dropouts, freeze/jump faults; noiseless by default) and are sent in Motive's default
+y-up axes (famdq_link.mocap.axes), so the flight side's axis conversion is exercised.
+
+Run `python -m famdq_sitl.natnet_server --help` for a stand-alone server with demo scenes.
+Everything binds `bind_ip` (127.0.0.1 by default); one thread; bounded by a stop event.
+
+Owner: H5 (mocap).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import select
+import socket
+import sys
+import threading
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from famdq_link.clock import Clock, WallClock
+from famdq_link.frames import quat_to_rot, rot_to_quat, rot_x, rot_y, rot_z
+from famdq_link.mocap import axes as mocap_axes
+from famdq_link.mocap.source import DEFAULT_BODY_NAMES, sample_is_finite
+from famdq_sitl import natnet_packets as nn
+from famdq_sitl.mocap_emu import MocapEmulator
+
+SEND_MODES = ("data_port", "command_address", "both")
+
+
+@dataclass
+class ServerStats:
+    frames_sent: int = 0          # FRAMEOFDATA packets handed to the socket (all clients)
+    frames_captured: int = 0      # captures that produced a frame (dropout windows produce none)
+    commands: int = 0             # well-formed command packets answered
+    bad_packets: int = 0          # short, lying or unknown packets (answered or ignored, counted)
+    send_errors: int = 0
+    get_bodies_errors: int = 0    # the truth callable raised or gave non-finite poses
+    overruns: int = 0             # captures skipped because the loop fell behind
+
+
+class NatNetServer:
+    """Emulated Motive. Ports 0 pick free ones (read `.command_port` after start()).
+
+    bind_ip: address of the command socket (127.0.0.1 unless told otherwise).
+    command_port: Motive's command port (1510 by default). data_port: the port reported in
+    NAT_SERVERINFO and streamed to (1511). rate_hz: capture rate (None = the emulator's).
+    get_bodies: callable(t_s) → {name: (p_w, q_wb)}, z-up/FLU. emulator: noise, latency,
+    dropouts, faults (default: none). axes: the convention streamed ("optitrack" = y up).
+    """
+
+    def __init__(self, bind_ip: str = "127.0.0.1", command_port: int = 1510, data_port: int = 1511,
+                 rate_hz: float | None = 240.0, get_bodies=None, *, emulator: MocapEmulator | None = None,
+                 clock: Clock | None = None, body_names=None, axes: str = "optitrack",
+                 natnet_version=(3, 0, 0, 0), send_to: str = "data_port", max_clients: int = 8):
+        if get_bodies is None:
+            raise ValueError("NatNetServer needs get_bodies(t) -> {name: (p_w, q_wb)}")
+        if send_to not in SEND_MODES:
+            raise ValueError(f"send_to {send_to!r}: choose one of {SEND_MODES}")
+        if emulator is None:
+            emulator = MocapEmulator(rate_hz=rate_hz or 240.0, latency_s=0.0, noise_pos_m=0.0, noise_rot_rad=0.0)
+        elif rate_hz is not None and abs(rate_hz - emulator.rate_hz) > 1e-9:
+            raise ValueError(f"rate_hz {rate_hz} differs from the emulator's {emulator.rate_hz}: give one")
+        for port, what in ((command_port, "command_port"), (data_port, "data_port")):
+            if not (isinstance(port, int) and 0 <= port <= 65535):
+                raise ValueError(f"{what} {port!r} must be an integer in [0, 65535]")
+        mocap_axes.axes_matrix(axes)  # validates the name
+        self.bind_ip = bind_ip
+        self.command_port = command_port
+        self.data_port = data_port
+        self.get_bodies = get_bodies
+        self.emulator = emulator
+        self.rate_hz = emulator.rate_hz
+        self.clock = clock or WallClock()
+        self.axes = axes
+        self.natnet_version = nn.check_version(natnet_version)
+        self.send_to = send_to
+        self.max_clients = int(max_clients)
+        self.body_names = tuple(body_names) if body_names is not None else None
+        self.stats = ServerStats()
+        self.clients: deque[tuple[str, int]] = deque()      # command addresses, oldest first
+        self._sock: socket.socket | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._pending: deque[tuple[float, bytes]] = deque()  # (send at, packet), in time order
+        self._last_frame: bytes | None = None
+        self._ids: dict[str, int] = {}
+
+    # ---- life cycle ----------------------------------------------------------------------
+    def bind(self) -> None:
+        """Open the command socket (done by start(); separate so a caller can learn the port)."""
+        if self._sock is not None:
+            return
+        if self.body_names is None:
+            self.body_names = tuple(self.get_bodies(0.0).keys()) or DEFAULT_BODY_NAMES
+        self._ids = {name: i + 1 for i, name in enumerate(self.body_names)}
+        self._modeldef = nn.encode_modeldef([(n, i) for n, i in self._ids.items()])
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.bind((self.bind_ip, self.command_port))
+        except OSError:
+            s.close()
+            raise
+        s.setblocking(False)
+        self._sock = s
+        self.command_port = s.getsockname()[1]
+
+    def start(self) -> "NatNetServer":
+        self.bind()
+        self._stop.clear()
+        self._thread = threading.Thread(target=self.serve_forever, name="natnet-server", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self, timeout_s: float = 2.0) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+            self._thread = None
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    # ---- the loop ------------------------------------------------------------------------
+    def serve_forever(self, duration_s: float | None = None) -> None:
+        """Answer commands and stream frames until stop() (or duration_s of clock time)."""
+        self.bind()
+        sock = self._sock
+        period = 1.0 / self.rate_hz
+        t_start = self.clock.now_s()
+        t_end = math.inf if duration_s is None else t_start + duration_s
+        next_capture = t_start
+        while not self._stop.is_set():
+            now = self.clock.now_s()
+            if now >= t_end:
+                break
+            if now >= next_capture:
+                self._capture(now)
+                next_capture += period
+                if now - next_capture > period:  # fell behind: skip, don't burst
+                    skipped = int((now - next_capture) / period)
+                    self.stats.overruns += skipped
+                    next_capture += skipped * period
+            while self._pending and self._pending[0][0] <= now:
+                self._send_frame(self._pending.popleft()[1], now)
+            wake = min(next_capture, self._pending[0][0] if self._pending else math.inf, t_end)
+            timeout = min(0.05, max(0.0, wake - self.clock.now_s()))
+            try:
+                readable, _, _ = select.select([sock], [], [], timeout)
+            except (OSError, ValueError):
+                break  # socket closed under us by stop()
+            if readable:
+                self._drain(sock)
+
+    def _drain(self, sock: socket.socket) -> None:
+        for _ in range(64):  # bounded: frames must keep flowing under a command flood
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            self._handle(data, addr)
+            r, _, _ = select.select([sock], [], [], 0)
+            if not r:
+                return
+
+    def _reply(self, pkt: bytes, addr) -> None:
+        try:
+            self._sock.sendto(pkt, addr)
+        except OSError:
+            self.stats.send_errors += 1
+
+    def _handle(self, data: bytes, addr) -> None:
+        try:
+            mid, payload = nn.split(data)
+        except nn.PacketError:
+            self.stats.bad_packets += 1
+            return
+        if mid == nn.NAT_CONNECT:
+            self._register(addr)
+            self._reply(nn.encode_server_info(self.data_port, natnet_version=self.natnet_version), addr)
+        elif mid == nn.NAT_REQUEST_MODELDEF:
+            self._reply(self._modeldef, addr)
+        elif mid == nn.NAT_REQUEST_FRAMEOFDATA:
+            if self._last_frame is not None:
+                self._reply(self._last_frame, addr)
+        elif mid == nn.NAT_KEEPALIVE:
+            self._register(addr)
+        elif mid == nn.NAT_DISCONNECT:
+            if addr in self.clients:
+                self.clients.remove(addr)
+        elif mid == nn.NAT_REQUEST:
+            # Motive's text commands (TimelinePlay, SetPlaybackTakeName, ...): nothing to do
+            # in an emulation, answered with the integer 0 ("done") as Motive does.
+            self._reply(nn.packet(nn.NAT_RESPONSE, b"\0\0\0\0"), addr)
+        else:
+            self.stats.bad_packets += 1
+            self._reply(nn.packet(nn.NAT_UNRECOGNIZED_REQUEST), addr)
+            return
+        self.stats.commands += 1
+
+    def _register(self, addr) -> None:
+        if addr in self.clients:
+            return
+        self.clients.append(addr)
+        while len(self.clients) > self.max_clients:
+            self.clients.popleft()
+
+    def destinations(self) -> list[tuple[str, int]]:
+        out: list[tuple[str, int]] = []
+        for ip, port in self.clients:
+            if self.send_to in ("data_port", "both") and (ip, self.data_port) not in out:
+                out.append((ip, self.data_port))
+            if self.send_to in ("command_address", "both") and (ip, port) not in out:
+                out.append((ip, port))
+        return out
+
+    # ---- frames --------------------------------------------------------------------------
+    def _truth(self, t: float) -> dict:
+        """name → (p_w, R_w) of the configured bodies; bodies that cannot be used are left out."""
+        try:
+            raw = self.get_bodies(t)
+        except Exception:  # the truth callable is someone else's code: never let it kill us
+            self.stats.get_bodies_errors += 1
+            return {}
+        out = {}
+        for name in self.body_names:
+            pose = raw.get(name)
+            if pose is None:
+                continue
+            p_w, q_wb = pose
+            if not sample_is_finite(p_w, q_wb):
+                self.stats.get_bodies_errors += 1
+                continue
+            out[name] = (np.asarray(p_w, dtype=float), quat_to_rot(q_wb))
+        return out
+
+    def _capture(self, t: float) -> None:
+        frame = self.emulator.sample(t, self._truth(t))
+        if frame is None:
+            return
+        hz = 10_000_000
+        bodies = []
+        for name in self.body_names:
+            s = frame.bodies.get(name)
+            if s is None or not s.valid:
+                bodies.append(nn.RigidBodyData(self._ids[name], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), 0.0, False))
+                continue
+            p_o, q_o = mocap_axes.pose_from_world(s.p_w, s.q_wb, self.axes)
+            bodies.append(nn.RigidBodyData(self._ids[name], tuple(p_o), (q_o[1], q_o[2], q_o[3], q_o[0]), 0.0002, True))
+        t_send = t + self.emulator.latency_s
+        pkt = nn.encode_frame(frame.frame_number, bodies, timestamp_s=t, mid_exposure_ticks=int(t * hz),
+                              data_received_ticks=int(t * hz), transmit_ticks=int(t_send * hz),
+                              models_changed=self.stats.frames_captured == 0)
+        self.stats.frames_captured += 1
+        self._pending.append((t_send, pkt))
+
+    def _send_frame(self, pkt: bytes, now: float) -> None:
+        self._last_frame = pkt
+        for dest in self.destinations():
+            try:
+                self._sock.sendto(pkt, dest)
+                self.stats.frames_sent += 1
+            except OSError:
+                self.stats.send_errors += 1
+
+
+# ---- demo scenes and the stand-alone command -------------------------------------------------
+
+def demo_scene(name: str):
+    """A callable(t) → {name: (p_w, q_wb)} for tests and manual runs.
+
+    "static": four bodies at fixed, distinct poses (one pitched 90°, one rolled and yawed).
+    "circle": the frame on a 1 m circle at 1 m height, period 4 s, yawing along.
+    """
+    if name == "static":
+        poses = {
+            "frame": (np.array([0.5, -0.25, 1.0]), rot_to_quat(rot_z(0.3))),
+            "module1": (np.array([0.5, 0.2, 1.05]), rot_to_quat(rot_y(math.pi / 2))),
+            "module2": (np.array([0.5, -0.7, 0.95]), rot_to_quat(rot_z(-1.0) @ rot_x(0.4))),
+            "end_effector": (np.array([0.62, -0.25, 0.98]), rot_to_quat(rot_y(-0.6))),
+        }
+        return lambda t: poses
+    if name == "circle":
+        def circle(t):
+            a = 2 * math.pi * t / 4.0
+            p = np.array([math.cos(a), math.sin(a), 1.0])
+            q = rot_to_quat(rot_z(a + math.pi / 2))
+            return {"frame": (p, q), "module1": (p + [0, 0, 0.05], q), "module2": (p - [0, 0, 0.05], q),
+                    "end_effector": (p, q)}
+        return circle
+    raise ValueError(f"unknown demo scene {name!r}: choose 'static' or 'circle'")
+
+
+def _window(text: str) -> tuple[float, float]:
+    try:
+        a, b = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"dropout window {text!r}: write T0:T1 in seconds") from None
+    return a, b
+
+
+def free_udp_port(ip: str = "127.0.0.1") -> int:
+    """A UDP port that was free a moment ago (for data ports the client binds itself)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((ip, 0))
+        return s.getsockname()[1]
+
+
+class ServerProcess:
+    """The stand-alone server as a child process (`python -m famdq_sitl.natnet_server ARGS`).
+
+    libmotioncapture's connect() holds the GIL while it waits for the server, so a client and
+    a server in one Python process deadlock: the server must live in another process.
+    Waits (bounded by ready_timeout_s) for the READY line; `.command_port`, `.data_port`;
+    stop() terminates it (then kills after 2 s). A context manager.
+    """
+
+    def __init__(self, args: list[str], ready_timeout_s: float = 15.0):
+        import subprocess
+
+        self.proc = subprocess.Popen([sys.executable, "-m", "famdq_sitl.natnet_server", *args],
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        ready = threading.Event()
+        self.lines: list[str] = []
+
+        def reader():
+            for line in self.proc.stdout:
+                self.lines.append(line.strip())
+                if line.startswith("READY"):
+                    ready.set()
+
+        self._reader = threading.Thread(target=reader, daemon=True)
+        self._reader.start()
+        if not ready.wait(ready_timeout_s):
+            self.stop()
+            err = self.proc.stderr.read() if self.proc.stderr else ""
+            raise RuntimeError(f"natnet_server did not become ready in {ready_timeout_s} s: {err.strip()}")
+        _, cmd, data = self.lines[-1].split()[:3]
+        self.command_port, self.data_port = int(cmd), int(data)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(2.0)
+            except Exception:
+                self.proc.kill()
+                self.proc.wait(2.0)
+        self._reader.join(2.0)  # it ends at EOF; close the pipes only after it
+        for f in (self.proc.stdout, self.proc.stderr):
+            if f is not None:
+                f.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.stop()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m famdq_sitl.natnet_server", description="Emulated OptiTrack NatNet server (unicast).")
+    ap.add_argument("--bind", default="127.0.0.1")
+    ap.add_argument("--command-port", type=int, default=1510)
+    ap.add_argument("--data-port", type=int, default=1511)
+    ap.add_argument("--rate", type=float, default=240.0, help="Hz")
+    ap.add_argument("--latency", type=float, default=0.0, help="s")
+    ap.add_argument("--noise-pos", type=float, default=0.0, help="m (1 σ)")
+    ap.add_argument("--noise-rot", type=float, default=0.0, help="rad (1 σ)")
+    ap.add_argument("--dropout", type=_window, action="append", default=[], help="T0:T1 s after start; repeatable")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--scene", default="static", choices=("static", "circle"))
+    ap.add_argument("--send-to", default="data_port", choices=SEND_MODES)
+    ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    a = ap.parse_args(argv)
+    try:
+        emu = MocapEmulator(rate_hz=a.rate, latency_s=a.latency, noise_pos_m=a.noise_pos,
+                            noise_rot_rad=a.noise_rot, dropouts=a.dropout, seed=a.seed)
+        srv = NatNetServer(a.bind, a.command_port, a.data_port, None, demo_scene(a.scene), emulator=emu, send_to=a.send_to)
+        srv.bind()
+    except (ValueError, OSError) as exc:
+        print(f"natnet_server: {exc}", file=sys.stderr)
+        return 2
+    print(f"READY {srv.command_port} {srv.data_port}", flush=True)
+    try:
+        srv.serve_forever(a.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        srv.stop()
+    print(f"DONE frames_sent={srv.stats.frames_sent} commands={srv.stats.commands}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

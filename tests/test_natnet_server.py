@@ -1,0 +1,264 @@
+"""sitl/natnet_server.py + natnet_packets.py: the emulated Motive, read by real clients over loopback.
+
+libmotioncapture's connect() holds the GIL while it waits for the server, so the client tests
+run the server as a child process (ServerProcess) and the client in a thread of this one.
+Pure-Python checks of the protocol (handshake, bad packets, dropouts) use an in-process server.
+"""
+
+import math
+import socket
+import struct
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from famdq_link.frames import quat_to_rot, rotation_angle
+from famdq_link.mocap import axes
+from famdq_sitl import natnet_packets as nn
+from famdq_sitl.mocap_emu import MocapEmulator
+from famdq_sitl.natnet_server import NatNetServer, ServerProcess, demo_scene, free_udp_port
+
+F32 = 2e-7  # relative float32 precision, with margin
+
+
+# ---- the wire format ---------------------------------------------------------------------------
+
+def test_packet_round_trips():
+    info = nn.decode_server_info(nn.encode_server_info(4321, natnet_version=(3, 1, 0, 0)))
+    assert info["data_port"] == 4321 and info["natnet_version"] == (3, 1, 0, 0) and not info["multicast"]
+    assert len(nn.encode_server_info(1)) == 4 + 279  # the SDK's sSender_Server size
+    assert nn.decode_modeldef(nn.encode_modeldef([("frame", 1), ("end_effector", 4)])) == [("frame", 1), ("end_effector", 4)]
+    rb = nn.RigidBodyData(3, (1.0, 2.0, 3.0), (0.0, 0.0, 0.6, 0.8), 0.001, False)
+    f = nn.decode_frame(nn.encode_frame(77, [rb], timestamp_s=1.25, transmit_ticks=99))
+    assert f["frame_number"] == 77 and f["timestamp_s"] == 1.25 and f["transmit_ticks"] == 99
+    (b,) = f["bodies"]
+    assert b.id == 3 and b.position == (1.0, 2.0, 3.0) and not b.tracked
+    assert b.quat_xyzw == pytest.approx((0.0, 0.0, 0.6, 0.8), rel=F32)
+
+
+def test_frame_layout_matches_the_sdk_offsets():
+    # One body: header 4 + frame/sets/other 12 + count 4 + body 38 + 4 counts 16 + tail 46 = 120 bytes
+    # (tail: timecode 4, sub 4, timestamp 8, three high-res stamps 24, params 2, eod 4).
+    pkt = nn.encode_frame(1, [nn.RigidBodyData(1, (0, 0, 0), (0, 0, 0, 1))], timestamp_s=0.0)
+    assert len(pkt) == 120 and struct.unpack_from("<HH", pkt) == (7, 116)
+    assert struct.unpack_from("<h", pkt, 4 + 12 + 4 + 36)[0] == 1  # params: tracked bit
+
+
+def test_decoders_refuse_truncated_and_lying_packets():
+    pkt = nn.encode_frame(1, [nn.RigidBodyData(1, (0, 0, 0), (0, 0, 0, 1))], timestamp_s=0.0)
+    with pytest.raises(nn.PacketError, match="shorter than the 4-byte header"):
+        nn.split(b"\x07")
+    with pytest.raises(nn.PacketError, match="declares"):
+        nn.decode_frame(pkt[:50])
+    lying = struct.pack("<HH", 7, 20) + pkt[4:24]  # honest header, payload cut inside the bodies
+    with pytest.raises(nn.PacketError, match="truncated"):
+        nn.decode_frame(lying)
+    with pytest.raises(ValueError, match="3.x"):
+        nn.encode_server_info(1, natnet_version=(4, 1, 0, 0))
+
+
+# ---- an in-process server, a raw-socket client ----------------------------------------------------
+
+class RawClient:
+    """A minimal NatNet client: command socket + its own data socket at the reported port."""
+
+    def __init__(self, cmd_port):
+        self.cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.cmd.bind(("127.0.0.1", 0))
+        self.cmd.settimeout(2.0)
+        self.server = ("127.0.0.1", cmd_port)
+
+    def ask(self, mid, payload=b""):
+        self.cmd.sendto(struct.pack("<HH", mid, len(payload)) + payload, self.server)
+        return self.cmd.recvfrom(65535)[0]
+
+    def close(self):
+        self.cmd.close()
+
+
+@pytest.fixture
+def server_and_data():
+    data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    data.bind(("127.0.0.1", 0))
+    data.settimeout(2.0)
+    servers = []
+
+    def make(**kw):
+        s = NatNetServer("127.0.0.1", 0, data.getsockname()[1], kw.pop("rate_hz", 200.0), demo_scene("static"), **kw)
+        servers.append(s.start())
+        return s
+
+    yield make, data
+    for s in servers:
+        s.stop()
+    data.close()
+
+
+def test_handshake_modeldef_and_frames_in_y_up(server_and_data):
+    make, data = server_and_data
+    srv = make()
+    c = RawClient(srv.command_port)
+    try:
+        info = nn.decode_server_info(c.ask(nn.NAT_CONNECT))
+        assert info["natnet_version"][:2] == (3, 0) and info["data_port"] == data.getsockname()[1]
+        names = dict(nn.decode_modeldef(c.ask(nn.NAT_REQUEST_MODELDEF)))
+        assert set(names) == {"frame", "module1", "module2", "end_effector"}
+        f = nn.decode_frame(data.recvfrom(65535)[0])
+        truth = demo_scene("static")(0.0)
+        for b in f["bodies"]:
+            name = {i: n for n, i in names.items()}[b.id]
+            p_w, q_wb = truth[name]
+            np.testing.assert_allclose(b.position, axes.position_from_world(p_w, "optitrack"), rtol=F32, atol=1e-7)
+            x, y, z, w = b.quat_xyzw
+            R = axes.rotation_to_world(quat_to_rot([w, x, y, z]), "optitrack")
+            assert rotation_angle(R, quat_to_rot(q_wb)) < 1e-6
+        # Unknown and malformed commands: answered or ignored, counted, the stream goes on.
+        assert struct.unpack_from("<H", c.ask(55))[0] == nn.NAT_UNRECOGNIZED_REQUEST
+        c.cmd.sendto(b"\x01", c.server)
+        c.cmd.sendto(struct.pack("<HH", 4, 500), c.server)
+        n0 = srv.stats.frames_sent
+        deadline = time.monotonic() + 5
+        while srv.stats.frames_sent < n0 + 5 and time.monotonic() < deadline:
+            data.recvfrom(65535)
+        assert srv.stats.bad_packets == 3 and srv.stats.frames_sent >= n0 + 5
+    finally:
+        c.close()
+
+
+def test_dropout_window_stops_the_stream(server_and_data):
+    make, data = server_and_data
+    t0 = time.monotonic()
+    srv = make(rate_hz=None, emulator=MocapEmulator(rate_hz=200, noise_pos_m=0, noise_rot_rad=0, dropouts=[(0.3, 0.8)]))
+    c = RawClient(srv.command_port)
+    try:
+        c.ask(nn.NAT_CONNECT)
+        stamps = []
+        while time.monotonic() - t0 < 1.3:
+            try:
+                f = nn.decode_frame(data.recvfrom(65535)[0])
+            except socket.timeout:
+                break
+            stamps.append(f["timestamp_s"])
+        gaps = np.diff(stamps)
+        assert gaps.max() > 0.4  # the 0.5 s window, less scheduling slack
+        assert any(t < 0.3 for t in stamps) and any(t >= 0.8 for t in stamps)
+        assert not any(0.3 <= t < 0.8 for t in stamps)
+    finally:
+        c.close()
+
+
+def test_bad_construction_is_refused():
+    with pytest.raises(ValueError, match="get_bodies"):
+        NatNetServer("127.0.0.1", 0, 0, 100.0, None)
+    with pytest.raises(ValueError, match="send_to"):
+        NatNetServer("127.0.0.1", 0, 0, 100.0, demo_scene("static"), send_to="everyone")
+    with pytest.raises(ValueError, match="data_port"):
+        NatNetServer("127.0.0.1", 0, 70000, 100.0, demo_scene("static"))
+
+
+def test_a_failing_truth_callable_does_not_stop_the_server(server_and_data):
+    make, data = server_and_data
+    calls = {"n": 0}
+
+    def flaky(t):
+        calls["n"] += 1
+        if calls["n"] % 2:
+            raise RuntimeError("plant busy")
+        return {"frame": ([0.0, 0.0, float("nan")], [1, 0, 0, 0]), "module1": ([0, 0, 1.0], [1, 0, 0, 0])}
+
+    srv = NatNetServer("127.0.0.1", 0, data.getsockname()[1], 200.0, flaky, body_names=("frame", "module1")).start()
+    c = RawClient(srv.command_port)
+    try:
+        c.ask(nn.NAT_CONNECT)
+        f = nn.decode_frame(data.recvfrom(65535)[0])
+        tracked = {b.id: b.tracked for b in f["bodies"]}
+        assert tracked == {1: False, 2: True}  # the NaN body goes out untracked
+        assert srv.stats.get_bodies_errors >= 2
+    finally:
+        c.close()
+        srv.stop()
+
+
+# ---- libmotioncapture's optitrack client ---------------------------------------------------------
+
+def lmc_connect(cmd_port, timeout_s=10.0):
+    import motioncapture
+
+    box = {}
+
+    def run():
+        try:
+            box["mc"] = motioncapture.connect("optitrack", {"hostname": "127.0.0.1", "port_command": str(cmd_port)})
+        except Exception as exc:  # pragma: no cover - reported below
+            box["err"] = exc
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    th.join(timeout_s)
+    assert "mc" in box, f"libmotioncapture did not connect: {box.get('err')}"
+    return box["mc"]
+
+
+def lmc_wake(data_port):
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.sendto(b"\0\0\0\0", ("127.0.0.1", data_port))
+
+
+def test_libmotioncapture_reads_names_poses_and_rate():
+    with ServerProcess(["--command-port", "0", "--data-port", str(free_udp_port()), "--rate", "240",
+                        "--scene", "static", "--duration", "20"]) as sp:
+        mc = lmc_connect(sp.command_port)
+        out = {}
+
+        def reader():
+            mc.waitForNextFrame()
+            t0 = time.monotonic()
+            n = 0
+            while time.monotonic() - t0 < 1.0:
+                mc.waitForNextFrame()
+                n += 1
+            out["rate"] = n / (time.monotonic() - t0)
+            out["bodies"] = {k: (np.array(v.position), [v.rotation.w, v.rotation.x, v.rotation.y, v.rotation.z])
+                             for k, v in mc.rigidBodies.items()}
+
+        th = threading.Thread(target=reader, daemon=True)
+        th.start()
+        th.join(8.0)
+        if th.is_alive():
+            lmc_wake(sp.data_port)
+        assert "rate" in out, "no frames reached libmotioncapture"
+        assert 0.8 * 240 <= out["rate"] <= 1.2 * 240
+        truth = demo_scene("static")(0.0)
+        assert set(out["bodies"]) == set(truth)
+        for name, (p_o, q_o) in out["bodies"].items():
+            p_w, q_wb = axes.pose_to_world(p_o, q_o, "optitrack")
+            np.testing.assert_allclose(p_w, truth[name][0], rtol=F32, atol=2e-7)
+            assert rotation_angle(quat_to_rot(q_wb), quat_to_rot(truth[name][1])) < 1e-6
+        del mc
+
+
+def test_libmotioncapture_sees_the_dropout_as_staleness():
+    with ServerProcess(["--command-port", "0", "--data-port", str(free_udp_port()), "--rate", "200",
+                        "--dropout", "1.5:2.2", "--duration", "20"]) as sp:
+        mc = lmc_connect(sp.command_port)
+        stamps = []
+
+        def reader():
+            t_end = time.monotonic() + 2.5
+            while time.monotonic() < t_end:
+                mc.waitForNextFrame()
+                stamps.append(time.monotonic())
+
+        th = threading.Thread(target=reader, daemon=True)
+        th.start()
+        th.join(6.0)
+        if th.is_alive():
+            lmc_wake(sp.data_port)
+            th.join(2.0)
+        gaps = np.diff(stamps)
+        assert len(stamps) > 100
+        assert gaps.max() > 0.5   # 0.7 s without frames, less slack
+        assert np.sort(gaps)[-2] < 0.2  # only one long gap
+        del mc
