@@ -6,3 +6,6 @@ Keep the import of heavy modules (mujoco, rerun) inside the handlers so `famdq -
 """
 
 REGISTRY: list = []
+
+from famdq_link.fly import register as _register_fly  # noqa: E402  (H7a)
+REGISTRY.append(_register_fly)

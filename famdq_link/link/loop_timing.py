@@ -1,0 +1,116 @@
+"""Real-time loop timing: measured rate, jitter and overruns of a fixed-rate loop (issue 4 "Time").
+
+Owner: H7a (kept in famdq_link/link/ beside the links it paces). `LoopTiming` is pure (fed the scheduled, start and end time of each tick, seconds on one
+clock); `run_fixed_rate` is the thin loop that sleeps on a clock with `sleep_until` (famdq_link.clock.WallClock
+in flight, a simulated one in tests) and calls a step function on schedule.
+
+Definitions (what the report's numbers mean):
+  lateness  = t_start − t_scheduled of a tick (≥ 0 when the OS wakes us late); jitter is its distribution.
+  overrun   = a tick that ended after the next tick's scheduled time (its work + lateness exceeded one period).
+  skipped   = scheduled slots dropped after an overrun longer than a period: the schedule re-anchors instead
+              of bursting to catch up (a burst would send setpoints in clumps).
+  rate_hz   = (ticks − 1) / (last start − first start): measured, not assumed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass
+class LoopReport:
+    """Loop statistics; times in seconds."""
+    ticks: int
+    target_hz: float
+    rate_hz: float                   # measured from tick start times
+    lateness_median_s: float
+    lateness_p99_s: float
+    lateness_max_s: float
+    tick_median_s: float             # work per tick (step duration)
+    tick_p99_s: float
+    tick_max_s: float
+    overruns: int
+    skipped: int
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    def text(self) -> str:
+        us = 1e6
+        return (f"loop: {self.ticks} ticks at {self.rate_hz:.1f} Hz (target {self.target_hz:g}); "
+                f"lateness median {self.lateness_median_s * us:.0f} µs, p99 {self.lateness_p99_s * us:.0f} µs, "
+                f"max {self.lateness_max_s * us:.0f} µs; tick median {self.tick_median_s * us:.0f} µs, "
+                f"p99 {self.tick_p99_s * us:.0f} µs; overruns {self.overruns}, skipped slots {self.skipped}")
+
+
+class LoopTiming:
+    """Accumulates per-tick timing. Keeps the last `keep` ticks for percentiles; counts cover all ticks."""
+
+    def __init__(self, rate_hz: float, keep: int = 60_000):
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"loop rate must be a positive number of Hz, got {rate_hz!r}")
+        self.rate_hz = float(rate_hz)
+        self.period_s = 1.0 / self.rate_hz
+        self._late = np.zeros(keep)
+        self._work = np.zeros(keep)
+        self._n = 0
+        self.overruns = 0
+        self.skipped = 0
+        self._first_start_s = math.nan
+        self._last_start_s = math.nan
+
+    def on_tick(self, t_scheduled_s: float, t_start_s: float, t_end_s: float) -> None:
+        i = self._n % self._late.size
+        self._late[i] = t_start_s - t_scheduled_s
+        self._work[i] = t_end_s - t_start_s
+        self._n += 1
+        if self._n == 1:
+            self._first_start_s = t_start_s
+        self._last_start_s = t_start_s
+        if t_end_s > t_scheduled_s + self.period_s:
+            self.overruns += 1
+
+    def on_skipped(self, n: int) -> None:
+        self.skipped += int(n)
+
+    @property
+    def ticks(self) -> int:
+        return self._n
+
+    def report(self) -> LoopReport:
+        n = min(self._n, self._late.size)
+        late, work = self._late[:n], self._work[:n]
+        span = self._last_start_s - self._first_start_s
+        rate = (self._n - 1) / span if self._n > 1 and span > 0 else math.nan
+
+        def pct(a, q):
+            return float(np.percentile(a, q)) if a.size else math.nan
+        return LoopReport(self._n, self.rate_hz, rate, pct(late, 50), pct(late, 99),
+                          float(late.max()) if n else math.nan, pct(work, 50), pct(work, 99),
+                          float(work.max()) if n else math.nan, self.overruns, self.skipped)
+
+
+def run_fixed_rate(step: Callable[[], None], clock, timing: LoopTiming, should_stop: Callable[[], bool],
+                   max_ticks: int | None = None) -> None:
+    """Call `step()` every `timing.period_s` on `clock` (which must have `now_s()` and `sleep_until(t_s)`)
+    until `should_stop()` is true (checked before every tick) or `max_ticks` ticks ran."""
+    period = timing.period_s
+    t_next = clock.now_s()
+    ticks = 0
+    while not should_stop() and (max_ticks is None or ticks < max_ticks):
+        clock.sleep_until(t_next)
+        t_start = clock.now_s()
+        step()
+        t_end = clock.now_s()
+        timing.on_tick(t_next, t_start, t_end)
+        ticks += 1
+        t_next += period
+        if t_end > t_next:
+            # Overran past the next slot: drop the slots already missed and re-anchor on the grid.
+            missed = int((t_end - t_next) // period) + 1
+            timing.on_skipped(missed)
+            t_next += missed * period

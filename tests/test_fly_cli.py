@@ -1,0 +1,178 @@
+"""`famdq fly`: bad flags and files exit 2 naming what was wrong (and nothing flies); the mocap spec parser;
+the --sitl command line; the real-time loop's measured rate, lateness, overruns and skipped slots."""
+
+import math
+import socket
+import sys
+
+import pytest
+
+from famdq_link import cli
+from famdq_link.clock import SimClock, WallClock
+from famdq_link.fly import FlagError, MocapSpec, parse_mocap_spec, sitl_command, apply_flags
+from famdq_link.flight_config import load_flight_config
+from famdq_link.link.loop_timing import LoopTiming, run_fixed_rate
+
+
+def fly(argv, capsys):
+    try:
+        code = cli.main(["fly", *argv])
+    except SystemExit as exc:                       # argparse's own errors
+        code = exc.code
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["--rate", "5"], "--rate: 5 Hz is outside 20..1000 Hz"),
+    (["--rate", "fast"], "--rate"),
+    (["--duration", "-1"], "--duration"),
+    (["--mocap", "kinect:1.2.3.4"], "--mocap: 'kinect:1.2.3.4' is not a mocap source"),
+    (["--mocap", "natnet:localhost"], "must be an IP address literal"),
+    (["--mocap", "natnet:127.0.0.1:99999"], "must be 1..65535"),
+    (["--module1", "bogus:thing"], "--module1: bad MAVLink connection string 'bogus:thing'"),
+    (["--module1", "udpin:127.0.0.1:14600", "--module2", "udpin:127.0.0.1:14600"], "--module2: must differ"),
+    (["--signing-key", "/nonexistent/key.hex"], "--signing-key: no such file"),
+    (["--sitl", "--module1", "tcp:127.0.0.1:5760"], "--sitl: module1 connection 'tcp:127.0.0.1:5760' must be udpin"),
+    (["--sitl", "--mocap", "vrpn:127.0.0.1"], "--sitl: the SITL serves an OptiTrack NatNet stream"),
+])
+def test_bad_flags_exit_2_naming_the_flag(argv, needle, capsys):
+    code, err = fly(argv, capsys)
+    assert code == 2
+    assert needle in err
+
+
+def test_bad_files_exit_2_naming_file_and_key(tmp_path, capsys):
+    cfg = tmp_path / "flight.toml"
+    cfg.write_text('[module1]\nconnection = "udpin:127.0.0.1:14541"\nsystem_id = 1\n'
+                   '[module2]\nconnection = "udpin:127.0.0.1:14542"\nsystem_id = 2\n'
+                   '[rates]\ncontroller_hz = "fast"\n')
+    code, err = fly(["--config", str(cfg)], capsys)
+    assert code == 2 and str(cfg) in err and "rates.controller_hz" in err
+
+    key = tmp_path / "key.hex"
+    key.write_text("not hex at all")
+    code, err = fly(["--signing-key", str(key)], capsys)
+    assert code == 2 and str(key) in err and "64 hex digits" in err
+
+    mission = tmp_path / "mission.toml"
+    mission.write_text('kind = "spiral"\n')
+    code, err = fly(["--mission", str(mission)], capsys)
+    assert code == 2 and str(mission) in err and "kind" in err
+
+
+def test_nothing_opens_on_bad_input(capsys):
+    # Hold a port: if fly opened its link before validating, it would fail with exit 1, not 2.
+    held = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    held.bind(("127.0.0.1", 0))
+    try:
+        port = held.getsockname()[1]
+        code, err = fly(["--module1", f"udpin:127.0.0.1:{port}", "--rate", "2000"], capsys)
+        assert code == 2 and "--rate" in err
+    finally:
+        held.close()
+
+
+@pytest.mark.parametrize("text, spec", [
+    ("natnet:127.0.0.1", MocapSpec("optitrack", "127.0.0.1", 1510)),
+    ("natnet:10.0.0.5:1600", MocapSpec("optitrack", "10.0.0.5", 1600)),
+    ("vicon:192.168.1.2", MocapSpec("vicon", "192.168.1.2", 0)),
+    ("qualisys:192.168.1.3:22223", MocapSpec("qualisys", "192.168.1.3", 22223)),
+    ("vrpn:tracker.local", MocapSpec("vrpn", "tracker.local", 0)),
+    ("mavlink-odometry:udpin:127.0.0.1:14550", MocapSpec("mavlink-odometry", "udpin:127.0.0.1:14550", 0)),
+])
+def test_parse_mocap_spec(text, spec):
+    assert parse_mocap_spec(text) == spec
+
+
+def test_sitl_command_mirrors_our_endpoints(tmp_path):
+    class Args:
+        module1, module2, mocap, signing_key, rate, duration = (
+            "udpin:127.0.0.1:15541", "udpin:127.0.0.1:15542", "natnet:127.0.0.1:16510", None, 100.0, None)
+        sitl_config = None
+    cfg = apply_flags(load_flight_config(), Args)
+    assert cfg.rates.controller_hz == 100.0 and cfg.rates.setpoint_hz == 100.0
+    cmd = sitl_command(cfg, Args)
+    assert cmd[:5] == [sys.executable, "-m", "famdq_link.cli", "sitl", "serve"]
+    assert cmd[5:] == ["--module1", "udpout:127.0.0.1:15541", "--module2", "udpout:127.0.0.1:15542",
+                       "--mocap-port", "16510"]
+
+
+# ---- the fixed-rate loop -----------------------------------------------------------------------
+
+class SteppedClock(SimClock):
+    """A simulated clock whose sleep_until jumps (plus a scripted wake-up delay)."""
+
+    def __init__(self, wake_delay_s=0.0):
+        super().__init__(0.0)
+        self.wake_delay_s = wake_delay_s
+
+    def sleep_until(self, t_s):
+        if t_s > self.now_s():
+            self.set(t_s)
+        self.advance(self.wake_delay_s)
+
+
+def test_loop_on_schedule_measures_rate_and_lateness():
+    clock = SteppedClock(wake_delay_s=0.0002)
+    timing = LoopTiming(200.0)
+    run_fixed_rate(lambda: clock.advance(0.001), clock, timing, lambda: False, max_ticks=400)
+    r = timing.report()
+    assert r.ticks == 400 and r.overruns == 0 and r.skipped == 0
+    assert r.rate_hz == pytest.approx(200.0, rel=1e-6)
+    assert r.lateness_median_s == pytest.approx(0.0002, abs=1e-9)
+    assert r.tick_p99_s == pytest.approx(0.001, abs=1e-9)
+
+
+def test_loop_overrun_skips_slots_instead_of_bursting():
+    clock = SteppedClock()
+    timing = LoopTiming(100.0)                     # 10 ms period
+    works = iter([0.001] * 5 + [0.035] + [0.001] * 5)
+    starts = []
+
+    def step():
+        starts.append(clock.now_s())
+        clock.advance(next(works))
+    run_fixed_rate(step, clock, timing, lambda: False, max_ticks=11)
+    r = timing.report()
+    assert r.overruns == 1
+    assert r.skipped == 3                          # the 35 ms tick covered slots 6, 7, 8
+    assert starts[6] == pytest.approx(0.090)       # next start on the grid, not a burst at 0.085
+    assert all(b - a >= 0.01 - 1e-12 for a, b in zip(starts, starts[1:]))
+
+
+def test_loop_stops_on_request_and_runs_on_the_wall_clock():
+    clock = WallClock()
+    timing = LoopTiming(200.0)
+    t_end = clock.now_s() + 0.3
+    run_fixed_rate(lambda: None, clock, timing, lambda: clock.now_s() >= t_end)
+    r = timing.report()
+    # Generous bounds: the machine is shared; this checks the loop paces itself, not the OS.
+    assert 20 <= r.ticks <= 62
+    assert 50.0 < r.rate_hz < 210.0
+    assert r.lateness_median_s >= 0.0
+
+
+def test_loop_rejects_bad_rate():
+    with pytest.raises(ValueError, match="positive"):
+        LoopTiming(0.0)
+    with pytest.raises(ValueError):
+        LoopTiming(math.nan)
+
+
+def test_sitl_child_that_fails_gives_exit_1(tmp_path, capsys, monkeypatch):
+    """With --sitl, a SITL that dies before the modules answer is a run-time failure (exit 1), cleaned up."""
+    import famdq_link.fly as fly_mod
+    monkeypatch.setattr(fly_mod, "sitl_command",
+                        lambda cfg, args: [sys.executable, "-c", "import sys; sys.exit(3)"])
+    ports = []
+    for _ in range(2):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        ports.append(s.getsockname()[1])
+        s.close()
+    summary = tmp_path / "summary.json"
+    code, err = fly(["--sitl", "--module1", f"udpin:127.0.0.1:{ports[0]}", "--module2", f"udpin:127.0.0.1:{ports[1]}",
+                     "--connect-timeout", "20", "--summary-json", str(summary)], capsys)
+    assert code == 1
+    assert "the SITL exited with code 3" in err
+    assert summary.is_file()
