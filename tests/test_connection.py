@@ -262,3 +262,22 @@ def test_tcp_round_trip():
         server.close()
         if client is not None:
             client.close()
+
+
+def test_signing_interoperates_with_stock_pymavlink():
+    # A stock pymavlink peer (its own signer and checker, default dialect) and ours agree on signatures.
+    from pymavlink import mavutil
+
+    ours = open_connection("udpin:127.0.0.1:0", source_system=255, signing_key=KEY)
+    stock = mavutil.mavlink_connection(f"udpout:127.0.0.1:{local_port(ours)}", source_system=1, source_component=1)
+    try:
+        stock.setup_signing(KEY, sign_outgoing=True, allow_unsigned_callback=lambda mav, msg_id: False)
+        stock.mav.command_long_send(255, 0, dialect.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        cmd = recv(ours, "COMMAND_LONG")
+        assert cmd is not None and cmd.get_signed() and signing_stats(ours)["accepted_signed"] == 1
+        ours.mav.command_ack_send(dialect.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 1, 1)
+        ack = recv(stock, "COMMAND_ACK")
+        assert ack is not None and ack.get_signed() and stock.mav.signing.goodsig_count == 1
+    finally:
+        ours.close()
+        stock.close()

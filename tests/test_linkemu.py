@@ -246,3 +246,19 @@ def test_signed_memory_link():
     clock.advance(0.004)
     (msg,) = drain(fc, "FAMDQ_MODULE_FF")
     assert msg.get_signed() and msg.time_boot_ms == 5
+
+
+def test_signed_lock_step_bytes_repeat_with_a_fixed_signing_timestamp():
+    def run():
+        clock = SimClock()
+        link = MemoryLink(clock, LinkSpec(latency_s=0.002, loss=0.3), seed=11)
+        tx = open_connection(link.end_a, source_system=255, signing_key=bytes(32), signing_timestamp=10**12)
+        received = bytearray()
+        for i in range(50):
+            send_ff(tx, i)
+            clock.advance(0.001)
+            received += link.end_b.read()
+        return bytes(received)
+
+    first = run()
+    assert len(first) > 0 and first == run()

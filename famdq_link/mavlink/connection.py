@@ -97,6 +97,7 @@ def open_connection(
     baud: int = 921600,
     input: bool = True,
     link_id: int = 0,
+    signing_timestamp: int | None = None,
 ) -> Any:
     """Open a MAVLink 2 link speaking the famdq dialect; returns a pymavlink mavfile.
 
@@ -106,6 +107,8 @@ def open_connection(
       incoming frames without a valid signature are dropped unless named in allow_unsigned.
     baud: serial baud rate (a ",BAUD" suffix in the string wins). input: for "udp:" only,
       listen (True) or send (False). link_id: signing link id stamped by this end.
+    signing_timestamp: initial signing timestamp (10 µs units since 2015-01-01; default: now by
+      the wall clock) — fix it in lock-step runs whose bytes must repeat.
     Raises ValueError for a bad string, ids or an absent serial device; OSError (naming conn)
     when the OS refuses the socket or device, or when a udpin port is already held (pymavlink
     would share it silently). A udpin link answers whoever sent to it last: with two vehicles on
@@ -144,7 +147,7 @@ def open_connection(
     _bind_dialect(m, source_system, source_component)
     if signing_key is not None:
         try:
-            setup_signing(m, signing_key, allow_unsigned=allowed, link_id=link_id)
+            setup_signing(m, signing_key, allow_unsigned=allowed, link_id=link_id, initial_timestamp=signing_timestamp)
         except Exception:
             m.close()
             raise
