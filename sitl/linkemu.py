@@ -254,6 +254,7 @@ class UdpLinkProxy:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="UdpLinkProxy", daemon=True)
         self.send_errors = 0
+        self.unroutable = 0
 
     def start(self) -> "UdpLinkProxy":
         self._thread.start()
@@ -287,6 +288,7 @@ class UdpLinkProxy:
             _, _, upward, data = heapq.heappop(self._queue)
             target = self.forward_address if upward else self._near_peer
             if target is None:
+                self.unroutable += 1  # a reply before the near side ever sent: nobody to give it to
                 continue
             try:
                 (self._far if upward else self._near).sendto(data, target)
