@@ -1,0 +1,524 @@
+"""The flight supervisor: a pure state machine from connect to done, with every failsafe (H7b).
+
+`Supervisor.update(inputs) -> Output` once per controller tick. Inputs are what the glue
+(famdq_link/flight.py) saw this tick — per-module link state, the results of the commands the
+supervisor asked for, the estimate and its health, whether the controller's last output was finite
+and saturated. The output says which phase it is, how to drive the modules (`control`), the
+reference to track, the commands to send, and the events (with reasons) that happened. No clock,
+no I/O: every transition is testable with plain numbers.
+
+Normal sequence (issue 4): connect (both heartbeats) → preflight (parameters match the files,
+mocap fresh, estimate sane, signing as configured) → stream (idle setpoints ≥ 0.5 s; PX4 needs a
+stream before offboard) → offboard (both) → arm (both or neither: a refusal disarms the other and
+reports the reason) → takeoff (spool at idle, quintic climb at the climb rate, settle) → transfer
+(to the mission's first reference) → track → land (descent at the descent rate; touchdown from the
+estimate) → disarm → done. Pre-arm failures end in `aborted` (nothing flew).
+
+Controls (how flight.py drives the modules):
+  none       send nothing;
+  idle       level setpoints (each module's current yaw) at zero thrust — armed motors idle;
+  track      the global controller on `reference`;
+  level      level setpoints with the thrust pair `thrust_n` (coordinated descent, blind landing).
+
+Failsafes (each: an Event with the reason, a counter, a defined reaction):
+  mocap_stale   no fresh estimate: `mocap_hold` — hold position on the prediction for mocap_hold_s
+                (fresh again → resume), then `blind_land`: both modules level, total thrust
+                M(g − a) until the descent speed is reached, then M g, until the predicted touchdown
+                + blind_margin_s → disarm. Mocap back during blind_land → closed-loop `land`.
+  link_loss     no heartbeat from module i for link_loss_s: `descent` — both modules commanded level
+                (the vehicle stays upright: equal vertical thrusts make no torque about x_e), thrust
+                from a vertical-speed loop to −descent_mps on the estimate (open-loop as in
+                blind_land without mocap); the lost module relies on its own COM_OF_LOSS_T → Land.
+                Touchdown (or the blind time) → disarm both.
+  offboard_lost a module leaves offboard or disarms in flight: `descent` as above, and the other
+                module... is the one we keep flying; the leaving module is sent AUTO.LAND.
+                Refusals before arming: offboard refused → aborted; arm refused → disarm the other.
+  nonfinite     the controller's output not finite: flight.py refuses it and re-sends the last safe
+                setpoints; persisting for nonfinite_s → blind_land.
+  saturation    allocation saturated continuously for saturation_s → land.
+  geofence      the estimate outside the box → land.
+Operator: request_land() → land, request_hold() → hold at the current point, request_kill() →
+force-disarm both now (`killed`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from famdq_link.flight_config import FlightConfig
+from famdq_link.frames import expm_so3, logm_so3, rot_z, rotation_angle
+from famdq_link.mission import Mission, Reference
+from famdq_link import trajectories as tj
+from famdq_link.vehicle import GRAVITY_MPS2
+
+FLYING = ("takeoff", "transfer", "track", "hold", "land", "mocap_hold", "blind_land", "descent")
+PREARM = ("connect", "preflight", "stream", "offboard", "arm")
+TERMINAL = ("done", "aborted", "killed")
+
+
+@dataclass
+class Event:
+    t_s: float
+    level: str          # "info" | "warning" | "error"
+    kind: str           # e.g. "phase", "failsafe", "refused", "preflight"
+    text: str
+
+
+@dataclass
+class ModuleInputs:
+    """One module as the link sees it this tick."""
+    heartbeat_age_s: float = math.inf
+    armed: bool = False
+    offboard: bool = False
+    signing: bool = False
+    params: dict | None = None          # name → value read so far (None: no read started)
+    params_done: bool = False
+    params_missing: tuple = ()
+
+
+@dataclass
+class Inputs:
+    t_s: float
+    modules: tuple[ModuleInputs, ModuleInputs]
+    state: object = None                # famdq_link.state.VehicleState or None
+    fresh: bool = False                 # estimator health: fresh
+    results: dict = field(default_factory=dict)   # (command, i) → CommandResult-like (status, reason)
+    command_finite: bool = True
+    saturated: bool = False
+    module_yaw_rad: tuple[float, float] = (0.0, 0.0)
+
+
+@dataclass
+class Output:
+    phase: str
+    control: str = "none"
+    reference: Reference | None = None
+    thrust_n: tuple[float, float] | None = None
+    commands: list = field(default_factory=list)     # [(name, i)]: offboard, arm, disarm, force_disarm, land, read_params
+    events: list = field(default_factory=list)
+
+
+def _hold(p, R) -> Reference:
+    return Reference(p_w=np.array(p, dtype=float), v_w=np.zeros(3), a_w=np.zeros(3), R_we=np.array(R, dtype=float))
+
+
+def _yaw_of(R) -> float:
+    return math.atan2(R[1, 0], R[0, 0])
+
+
+class Supervisor:
+    """The state machine. `expected_params[i]`: name → value the module must report (may be empty)."""
+
+    def __init__(self, config: FlightConfig, vehicle, mission: Mission, expected_params=({}, {})):
+        self.cfg, self.vehicle, self.mission = config, vehicle, mission
+        self.expected = tuple(dict(e) for e in expected_params)
+        self.phase = "connect"
+        self.t_phase = None                 # entry time of the phase
+        self.failsafes: list[str] = []
+        self.counters: dict[str, int] = {}
+        self.mission_completed = False
+        self._events: list[Event] = []
+        self._cmds: list = []
+        self._requests: set[str] = set()
+        self._t_start = None
+        self._ground = None                 # ground point at arming (p_w)
+        self._ground_R = np.eye(3)          # EE attitude for take-off: level, the yaw at arming
+        self._ref = None                    # the last reference issued
+        self._hold_p = self._hold_R = None
+        self._resume = None                 # phase to resume after mocap_hold
+        self._t_mission = None
+        self._climb = self._transfer = self._land = None
+        self._blind = None                  # (t0, z0) of a blind descent
+        self._blind_why = ""                # "mocap" (may recover) | "nonfinite" | "" (descent)
+        self._touch_since = None
+        self._nonfinite_since = self._saturated_since = None
+        self._offboard_sent = False
+        self._abort_reason = ""
+
+    # ---- operator ---------------------------------------------------------------------------
+    def request_land(self):
+        self._requests.add("land")
+
+    def request_hold(self):
+        self._requests.add("hold")
+
+    def request_kill(self):
+        self._requests.add("kill")
+
+    @property
+    def terminal(self) -> bool:
+        return self.phase in TERMINAL
+
+    # ---- helpers ------------------------------------------------------------------------------
+    def _event(self, t, level, kind, text):
+        self._events.append(Event(t, level, kind, text))
+
+    def _failsafe(self, t, kind, text):
+        self.failsafes.append(kind)
+        self.counters[kind] = self.counters.get(kind, 0) + 1
+        self._event(t, "warning", "failsafe", f"{kind}: {text}")
+
+    def _enter(self, t, phase, why=""):
+        if phase != self.phase:
+            self._event(t, "info", "phase", f"{self.phase} → {phase}" + (f" ({why})" if why else ""))
+        self.phase, self.t_phase = phase, t
+
+    def _both(self, name):
+        self._cmds += [(name, 0), (name, 1)]
+
+    def _since(self, t):
+        return t - self.t_phase
+
+    # ---- the tick -----------------------------------------------------------------------------
+    def update(self, inp: Inputs) -> Output:
+        t = inp.t_s
+        self._events, self._cmds = [], []
+        if self._t_start is None:
+            self._t_start = self.t_phase = t
+        out = self._step(t, inp)
+        out.commands, out.events = self._cmds, self._events
+        return out
+
+    def _step(self, t, inp: Inputs) -> Output:
+        if "kill" in self._requests and self.phase != "killed":
+            self._requests.discard("kill")
+            self._enter(t, "killed", "operator kill")
+            self.counters["kill"] = self.counters.get("kill", 0) + 1
+            self._both("force_disarm")
+            self._event(t, "warning", "operator", "kill: both modules force-disarmed")
+        if self.phase in PREARM:
+            return self._prearm(t, inp)
+        if self.phase in FLYING:
+            self._watch(t, inp)
+            if self.phase in FLYING:
+                return self._fly(t, inp)
+        if self.phase == "disarm":
+            return self._disarming(t, inp)
+        if self.phase == "killed":
+            if any(m.armed for m in inp.modules) and self._since(t) > 0.5:   # keep trying
+                self.t_phase = t
+                self._cmds += [("force_disarm", i) for i, m in enumerate(inp.modules) if m.armed]
+            return Output(self.phase)
+        return Output(self.phase)
+
+    # ---- before arming -------------------------------------------------------------------------
+    def _abort(self, t, reason, disarm=False):
+        self._abort_reason = reason
+        self._event(t, "error", "abort", reason)
+        if disarm:
+            self._both("disarm")
+            self._enter(t, "disarm", "aborted: " + reason)
+        else:
+            self._enter(t, "aborted", reason)
+        return Output(self.phase)
+
+    def _preflight_problems(self, inp: Inputs) -> list[str]:
+        pf, problems = self.cfg.preflight, []
+        for i, m in enumerate(inp.modules):
+            name = f"module{i + 1}"
+            want = self.expected[i]
+            if want:
+                if m.params is None or not m.params_done:
+                    problems.append(f"{name}: parameters not read yet")
+                elif m.params_missing:
+                    problems.append(f"{name}: no answer for parameter(s) {', '.join(m.params_missing)}")
+                else:
+                    for key, value in want.items():
+                        got = m.params.get(key)
+                        if got is None or abs(got - value) > pf.param_tolerance * max(1.0, abs(value)):
+                            problems.append(f"{name}: parameter {key} = {got}, the file says {value}")
+            expect_signing = bool(self.cfg.signing.key_file)
+            if m.signing != expect_signing:
+                problems.append(f"{name}: signing {'off' if expect_signing else 'on'}, configured "
+                                f"{'on' if expect_signing else 'off'}")
+        s = inp.state
+        if s is None or not inp.fresh:
+            problems.append("mocap: no fresh pose of the frame")
+        else:
+            tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(s.R_wb[2, 2])))))
+            if not (np.all(np.isfinite(s.p_w)) and np.all(np.isfinite(s.v_w))):
+                problems.append("estimate: not finite")
+            elif tilt > pf.max_tilt_deg:
+                problems.append(f"estimate: frame tilted {tilt:.1f}° > {pf.max_tilt_deg}°")
+            elif np.linalg.norm(s.v_w) > pf.max_speed_mps:
+                problems.append(f"estimate: moving at {np.linalg.norm(s.v_w):.2f} m/s")
+            elif not self._inside(s.p_w):
+                problems.append(f"estimate: {np.round(s.p_w, 2).tolist()} outside the geofence")
+        return problems
+
+    def _prearm(self, t, inp: Inputs) -> Output:
+        pf = self.cfg.preflight
+        if self._requests & {"land", "hold"}:
+            self._requests -= {"land", "hold"}
+            return self._abort(t, "operator stop before take-off", disarm=self.phase == "arm")
+        lost = [i for i, m in enumerate(inp.modules) if m.heartbeat_age_s > self.cfg.failsafe.link_loss_s]
+        if self.phase == "connect":
+            if not lost:
+                self._enter(t, "preflight", "both modules answer")
+                if any(self.expected):
+                    self._cmds += [("read_params", i) for i in range(2) if self.expected[i]]
+            elif t - self._t_start > pf.timeout_s:
+                return self._abort(t, "no heartbeat from " + " and ".join(f"module{i + 1}" for i in lost))
+            return Output(self.phase)
+        if lost:
+            return self._abort(t, "lost the heartbeat of " + " and ".join(f"module{i + 1}" for i in lost),
+                               disarm=self.phase == "arm")
+        if self.phase == "preflight":
+            problems = self._preflight_problems(inp)
+            if not problems:
+                self._event(t, "info", "preflight", "passed: parameters, signing, mocap, estimate")
+                self._enter(t, "stream")
+                return Output(self.phase, control="idle")        # the stream starts this tick
+            elif t - self._t_start > pf.timeout_s or any("the file says" in p or "no answer" in p or "signing" in p
+                                                         for p in problems):
+                return self._abort(t, "preflight: " + "; ".join(problems))
+            return Output(self.phase)
+        if self.phase == "stream":
+            if self._since(t) >= pf.stream_before_offboard_s:
+                self._both("offboard")
+                self._enter(t, "offboard", f"streamed {self._since(t):.2f} s")
+            return Output(self.phase, control="idle")
+        if self.phase == "offboard":
+            return self._await_both(t, inp, "offboard", lambda m: m.offboard, next_phase="arm")
+        return self._await_both(t, inp, "arm", lambda m: m.armed, next_phase="takeoff")
+
+    def _await_both(self, t, inp, name, confirmed, next_phase) -> Output:
+        """Both modules must confirm `name`; a refusal or timeout of either stops it for both."""
+        for i in range(2):
+            r = inp.results.get((name, i))
+            status = getattr(r, "status", "pending")
+            if status in ("refused", "timeout", "superseded"):
+                reason = getattr(r, "reason", "") or status
+                self.counters[f"{name}_refused"] = self.counters.get(f"{name}_refused", 0) + 1
+                self._event(t, "error", "refused", f"module{i + 1} refused {name}: {reason}")
+                other = "the other module disarmed" if name == "arm" else "nothing armed"
+                return self._abort(t, f"module{i + 1} refused {name} ({reason}); {other}", disarm=name == "arm")
+        if all(confirmed(m) for m in inp.modules):
+            if next_phase == "arm":
+                self._both("arm")
+                self._enter(t, "arm", "both in offboard")
+            else:
+                self._ground = np.array(inp.state.p_w, dtype=float) if inp.state is not None else np.zeros(3)
+                self._ground_R = rot_z(_yaw_of(inp.state.R_we)) if inp.state is not None else np.eye(3)
+                self._enter(t, "takeoff", "both armed")
+            return Output(self.phase, control="idle")
+        if self._since(t) > self.cfg.preflight.command_timeout_s:
+            slow = [f"module{i + 1}" for i, m in enumerate(inp.modules) if not confirmed(m)]
+            return self._abort(t, f"{name} not confirmed by {' and '.join(slow)} within "
+                                  f"{self.cfg.preflight.command_timeout_s} s", disarm=name == "arm")
+        return Output(self.phase, control="idle")
+
+    # ---- watching for failsafes while flying ---------------------------------------------------
+    def _inside(self, p) -> bool:
+        g = self.cfg.geofence
+        return all(g.min_m[k] <= p[k] <= g.max_m[k] for k in range(3))
+
+    def _watch(self, t, inp: Inputs):
+        fs = self.cfg.failsafe
+        if self.phase == "descent":
+            return
+        for i, m in enumerate(inp.modules):
+            if m.heartbeat_age_s > fs.link_loss_s:
+                self._failsafe(t, "link_loss", f"no heartbeat from module{i + 1} for {m.heartbeat_age_s:.2f} s; "
+                                               "coordinated level descent, module relies on COM_OF_LOSS_T → Land")
+                return self._start_descent(t, inp)
+            if not (m.offboard and m.armed):
+                what = "disarmed" if not m.armed else "left offboard"
+                self._failsafe(t, "offboard_lost", f"module{i + 1} {what} in flight; the other descends level")
+                self._cmds.append(("land", i))
+                return self._start_descent(t, inp)
+        if self.phase == "blind_land" and self._blind_why != "mocap":
+            return                          # committed: the controller is not trusted any more
+        if not inp.command_finite:
+            if self._nonfinite_since is None:
+                self._nonfinite_since = t
+                self.counters["nonfinite"] = self.counters.get("nonfinite", 0) + 1
+                self._event(t, "warning", "nonfinite", "controller output not finite: last safe setpoint held")
+            elif t - self._nonfinite_since > fs.nonfinite_s and self.phase != "blind_land":
+                self._failsafe(t, "nonfinite", f"non-finite output for {t - self._nonfinite_since:.2f} s; blind landing")
+                return self._start_blind(t, inp, why="nonfinite")
+        else:
+            self._nonfinite_since = None
+        if not inp.fresh:
+            if self.phase not in ("mocap_hold", "blind_land"):
+                self._failsafe(t, "mocap_stale", "no fresh mocap; holding on the prediction")
+                self._resume = self.phase
+                s = inp.state
+                self._hold_p = np.array(s.p_w if s is not None else self._ref.p_w)
+                self._hold_R = self._ref.R_we if self._ref is not None else np.eye(3)
+                self._enter(t, "mocap_hold")
+            return
+        if self.phase == "mocap_hold":
+            self._event(t, "info", "recovered", "mocap fresh again; resuming " + self._resume)
+            self._enter(t, self._resume)
+            return
+        if self.phase == "blind_land":
+            self._event(t, "info", "recovered", "mocap fresh again; closed-loop landing")
+            return self._start_land(t, inp)
+        s = inp.state
+        if not self._inside(s.p_w) and self.phase != "land":
+            self._failsafe(t, "geofence", f"estimate {np.round(s.p_w, 2).tolist()} outside the box; landing")
+            return self._start_land(t, inp)
+        if inp.saturated:
+            self._saturated_since = t if self._saturated_since is None else self._saturated_since
+            if t - self._saturated_since > fs.saturation_s and self.phase != "land":
+                self._failsafe(t, "saturation", f"thrust saturated for {t - self._saturated_since:.2f} s; landing")
+                return self._start_land(t, inp)
+        else:
+            self._saturated_since = None
+        if "hold" in self._requests:
+            self._requests.discard("hold")
+            self._hold_p, self._hold_R = np.array(s.p_w), self._ref.R_we if self._ref is not None else s.R_we
+            self._event(t, "info", "operator", "hold at the current point")
+            self._enter(t, "hold", "operator")
+        if "land" in self._requests:
+            self._requests.discard("land")
+            self._event(t, "info", "operator", "land now")
+            self._start_land(t, inp)
+
+    def _start_land(self, t, inp):
+        s = inp.state
+        p0 = np.array(s.p_w if s is not None else self._ref.p_w)
+        R = self._ref.R_we if self._ref is not None else np.eye(3)
+        self._land = (t, p0, R)
+        self._touch_since = None
+        self._enter(t, "land")
+
+    def _start_blind(self, t, inp, phase="blind_land", why=""):
+        self._blind_why = why
+        z0 = float(inp.state.p_w[2]) if inp.state is not None else float(self._ground[2]) + self.cfg.takeoff.altitude_m
+        self._blind = (t, z0)
+        self._touch_since = None
+        self._enter(t, phase)
+
+    def _start_descent(self, t, inp):
+        self._start_blind(t, inp, "descent")
+
+    # ---- references while flying ---------------------------------------------------------------
+    def _blind_thrust(self, t) -> tuple[tuple[float, float], bool]:
+        """Open-loop level descent: total M(g − a) until v_d, then M g; (pair, done)."""
+        fs, M = self.cfg.failsafe, self.vehicle.total_mass_kg
+        t0, z0 = self._blind
+        tau = t - t0
+        t_acc = fs.blind_descent_mps / fs.blind_accel_mps2
+        h = max(0.0, z0 - float(self._ground[2]))
+        d_acc = 0.5 * fs.blind_descent_mps * t_acc
+        t_touch = t_acc + max(0.0, h - d_acc) / fs.blind_descent_mps
+        total = M * (GRAVITY_MPS2 - fs.blind_accel_mps2) if tau < t_acc else M * GRAVITY_MPS2
+        return (total / 2, total / 2), tau > t_touch + fs.blind_margin_s
+
+    def _descent_thrust(self, inp) -> tuple[float, float]:
+        fs, M = self.cfg.failsafe, self.vehicle.total_mass_kg
+        v_z = float(inp.state.v_w[2])
+        f = 0.5 * M * (GRAVITY_MPS2 + fs.descent_gain_per_s * (-self.cfg.landing.descent_mps - v_z))
+        lo, hi = self.vehicle.module_min_thrust_n, self.vehicle.module_max_thrust_n
+        f = min(hi, max(lo, f))
+        return (f, f)
+
+    def _touchdown(self, t, inp) -> bool:
+        ld, s = self.cfg.landing, inp.state
+        low = s is not None and inp.fresh and s.p_w[2] < self._ground[2] + ld.touchdown_height_m \
+            and abs(s.v_w[2]) < ld.touchdown_speed_mps
+        if not low:
+            self._touch_since = None
+            return False
+        self._touch_since = t if self._touch_since is None else self._touch_since
+        return t - self._touch_since >= ld.touchdown_hold_s
+
+    def _to_disarm(self, t, why):
+        self._event(t, "info", "landed", why)
+        self._both("disarm")
+        self._enter(t, "disarm", why)
+        return Output(self.phase, control="idle")
+
+    def _fly(self, t, inp: Inputs) -> Output:
+        to, ld = self.cfg.takeoff, self.cfg.landing
+        tau = self._since(t)
+        ref = None
+        if self.phase == "takeoff":
+            if tau < to.spool_s:
+                return Output(self.phase, control="idle")
+            if self._climb is None:
+                top = self._ground + np.array([0.0, 0.0, to.altitude_m])
+                self._climb = (t, self._ground.copy(), top, tj.quintic_duration(to.altitude_m, to.climb_mps))
+            t0, a, b, T = self._climb
+            p, v, acc = tj.segment(a, b, t - t0, T)
+            ref = Reference(p_w=p, v_w=v, a_w=acc, R_we=self._ground_R)
+            if t - t0 >= T + to.settle_s:
+                self._enter(t, "transfer", f"at {to.altitude_m} m")
+        elif self.phase == "transfer":
+            if self._transfer is None:
+                start, goal = self.mission.reference(0.0), self._climb[2]
+                d = float(np.linalg.norm(start.p_w - goal))
+                ang = rotation_angle(self._ground_R, start.R_we)
+                T = max(tj.quintic_duration(d, to.transfer_speed_mps), 1.875 * ang / 0.5, 0.5)
+                self._transfer = (t, goal, start, T, logm_so3(self._ground_R.T @ start.R_we))
+            t0, a, goal, T, w = self._transfer
+            p, v, acc = tj.segment(a, goal.p_w, t - t0, T)
+            ref = Reference(p_w=p, v_w=v, a_w=acc, R_we=self._ground_R @ expm_so3(tj.quintic(t - t0, T)[0] * w))
+            if t - t0 >= T:
+                self._t_mission = t
+                self._enter(t, "track", f"mission {self.mission.kind} for {self.mission.duration_s:.1f} s")
+        elif self.phase == "track":
+            ref = self.mission.reference(t - self._t_mission)
+            if t - self._t_mission >= self.mission.duration_s:
+                self.mission_completed = True
+                self._event(t, "info", "mission", "mission completed")
+                self._start_land(t, inp)
+        elif self.phase in ("hold", "mocap_hold"):
+            if self.phase == "mocap_hold" and tau > self.cfg.failsafe.mocap_hold_s:
+                self._event(t, "warning", "failsafe", f"mocap stale for {tau:.2f} s; blind landing")
+                self._start_blind(t, inp, why="mocap")
+                return self._fly(t, inp)
+            ref = _hold(self._hold_p, self._hold_R)
+        if self.phase == "land":
+            t0, p0, R = self._land
+            dist = tj.ramped_phase(t - t0, ld.descent_mps, 0.5, 1e6)
+            floor = float(self._ground[2]) - ld.below_ground_m
+            z = max(p0[2] - dist[0], floor)
+            vz, az = (-dist[1], -dist[2]) if z > floor else (0.0, 0.0)
+            ref = Reference(p_w=np.array([p0[0], p0[1], z]), v_w=np.array([0.0, 0.0, vz]),
+                            a_w=np.array([0.0, 0.0, az]), R_we=R)
+            if self._touchdown(t, inp):
+                return self._to_disarm(t, "touchdown")
+            if tau > self.cfg.failsafe.landing_timeout_s:
+                return self._to_disarm(t, f"landing timeout {tau:.1f} s")
+        if self.phase == "blind_land":
+            pair, done = self._blind_thrust(t)
+            if done:
+                return self._to_disarm(t, "blind landing: predicted touchdown passed")
+            return Output(self.phase, control="level", thrust_n=pair)
+        if self.phase == "descent":
+            if inp.fresh and inp.state is not None:
+                if self._touchdown(t, inp):
+                    return self._to_disarm(t, "touchdown (coordinated descent)")
+                pair = self._descent_thrust(inp)
+                if self._since(t) > self.cfg.failsafe.landing_timeout_s:
+                    return self._to_disarm(t, "coordinated descent timeout")
+            else:
+                pair, done = self._blind_thrust(t)
+                if done:
+                    return self._to_disarm(t, "coordinated descent: predicted touchdown passed")
+            return Output(self.phase, control="level", thrust_n=pair)
+        self._ref = ref
+        return Output(self.phase, control="track", reference=ref)
+
+    # ---- after landing ---------------------------------------------------------------------------
+    def _disarming(self, t, inp: Inputs) -> Output:
+        if not any(m.armed for m in inp.modules):
+            if self._abort_reason:
+                self._enter(t, "aborted", self._abort_reason)
+            else:
+                self._enter(t, "done", "both disarmed")
+            return Output(self.phase)
+        if self._since(t) > self.cfg.preflight.command_timeout_s:
+            still = [i for i, m in enumerate(inp.modules) if m.armed]
+            self.counters["force_disarm"] = self.counters.get("force_disarm", 0) + 1
+            self._event(t, "warning", "disarm", "disarm not confirmed by " +
+                        " and ".join(f"module{i + 1}" for i in still) + "; forcing")
+            self._cmds += [("force_disarm", i) for i in still]
+            self.t_phase = t
+        return Output(self.phase, control="idle")

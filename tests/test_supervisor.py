@@ -1,0 +1,295 @@
+"""Supervisor: the normal sequence and every failsafe, on a fake clock with fake modules and a toy
+vehicle (ideal tracking of the reference; the level modes integrate z̈ = Σf/M − g with a ground)."""
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+import pytest
+
+from famdq_link.flight_config import load_flight_config
+from famdq_link.mission import mission_from_dict
+from famdq_link.state import VehicleState
+from famdq_link.supervisor import Inputs, ModuleInputs, Supervisor
+from famdq_link.vehicle import GRAVITY_MPS2, load_vehicle
+
+VEHICLE = load_vehicle()
+CFG = load_flight_config()
+Z_GROUND = 0.05
+DT = 0.01
+
+
+@dataclass
+class Result:          # field-compatible with famdq_link.link.CommandResult
+    status: str
+    reason: str = ""
+
+
+class World:
+    """Fake modules that obey (or refuse) commands, and a toy vehicle."""
+
+    def __init__(self, sup, *, refuse=None, params=({}, {}), signing=(False, False)):
+        self.sup = sup
+        self.refuse = refuse or {}                     # (command, i) → reason
+        self.mods = [ModuleInputs(heartbeat_age_s=0.0, signing=signing[i]) for i in range(2)]
+        self.params = params
+        self.results = {}
+        self.p = np.array([0.2, -0.1, Z_GROUND])
+        self.v = np.zeros(3)
+        self.fresh = True
+        self.finite = True
+        self.saturated = False
+        self.t = 0.0
+        self.phases = [sup.phase]
+        self.commands = []
+        self.events = []
+        self.outputs = []
+        self.max_tilt = 0.0
+
+    def state(self):
+        return VehicleState(t_s=self.t, p_w=self.p.copy(), v_w=self.v.copy(), R_wb=np.eye(3), omega_b=np.zeros(3),
+                            R_we=np.eye(3), phi_rad=(0.0, 0.0), theta_rad=(0.0, 0.0))
+
+    def step(self):
+        inp = Inputs(self.t, tuple(replace(m) for m in self.mods), state=self.state(), fresh=self.fresh,
+                     results=dict(self.results), command_finite=self.finite, saturated=self.saturated)
+        out = self.sup.update(inp)
+        self.outputs.append(out)
+        self.events += out.events
+        if not self.phases or self.phases[-1] != out.phase:
+            self.phases.append(out.phase)
+        for name, i in out.commands:
+            self.commands.append((name, i))
+            m = self.mods[i]
+            if (name, i) in self.refuse:
+                self.results[(name, i)] = Result("refused", self.refuse[(name, i)])
+                continue
+            self.results[(name, i)] = Result("done")
+            if name == "offboard":
+                m.offboard = True
+            elif name == "arm":
+                m.armed = True
+            elif name in ("disarm", "force_disarm"):
+                m.armed = False
+            elif name == "read_params":
+                m.params, m.params_done = dict(self.params[i]), True
+        self._dynamics(out)
+        self.t = round(self.t + DT, 9)
+        return out
+
+    def _dynamics(self, out):
+        if out.control == "track":
+            self.v = (out.reference.p_w - self.p) / DT if self.t > 0 else out.reference.v_w
+            self.p = out.reference.p_w.copy()
+        elif out.control == "level":
+            a = sum(out.thrust_n) / VEHICLE.total_mass_kg - GRAVITY_MPS2
+            self.v = self.v + np.array([0, 0, a]) * DT
+            self.p = self.p + self.v * DT
+        elif self.p[2] > Z_GROUND + 1e-9:         # idle/none in the air: falls
+            self.v = self.v + np.array([0, 0, -GRAVITY_MPS2]) * DT
+            self.p = self.p + self.v * DT
+        if self.p[2] <= Z_GROUND:
+            self.p[2], self.v[2] = Z_GROUND, 0.0
+            self.v[:] = 0.0
+
+    def run_until(self, cond, max_s=120.0):
+        end = self.t + max_s
+        while self.t < end:
+            self.step()
+            if cond(self):
+                return True
+        return False
+
+    def text(self):
+        return "\n".join(f"{e.t_s:.2f} {e.kind}: {e.text}" for e in self.events)
+
+
+HOVER = mission_from_dict({"kind": "hover", "point_m": [0.0, 0.0, 1.0], "duration_s": 3.0})
+CIRCLE = mission_from_dict({"kind": "circle", "center_m": [0, 0, 1], "radius_m": 0.5, "period_s": 4, "laps": 1})
+
+
+def flown(mission=HOVER, cfg=CFG, **kw):
+    return World(Supervisor(cfg, VEHICLE, mission, **{k: v for k, v in kw.items() if k == "expected_params"}),
+                 **{k: v for k, v in kw.items() if k != "expected_params"})
+
+
+def test_normal_flight_from_connect_to_done():
+    w = flown(CIRCLE)
+    assert w.run_until(lambda w: w.sup.terminal), w.text()
+    assert w.phases == ["connect", "preflight", "stream", "offboard", "arm", "takeoff", "transfer", "track",
+                        "land", "disarm", "done"], w.phases
+    assert w.sup.mission_completed and w.sup.failsafes == []
+    assert not any(m.armed for m in w.mods)
+    assert w.p[2] == pytest.approx(Z_GROUND)
+    # offboard before arming, and only after ≥ 0.5 s of streaming
+    first = {name: next(k for k, o in enumerate(w.outputs) if (name, 0) in o.commands) for name in ("offboard", "arm")}
+    streamed = [o for o in w.outputs[:first["offboard"]] if o.control == "idle"]
+    assert len(streamed) * DT >= 0.5 and first["offboard"] < first["arm"]
+    # the take-off climbs no faster than the climb rate, the transfer reaches the mission start
+    vz = [o.reference.v_w[2] for o in w.outputs if o.phase == "takeoff" and o.reference is not None]
+    assert max(vz) == pytest.approx(CFG.takeoff.climb_mps, rel=1e-3)
+    track = [o for o in w.outputs if o.phase == "track"]
+    np.testing.assert_allclose(track[0].reference.p_w, CIRCLE.reference(0.0).p_w, atol=1e-3)
+    land = [o.reference.v_w[2] for o in w.outputs if o.phase == "land"]
+    assert min(land) == pytest.approx(-CFG.landing.descent_mps, rel=1e-3)
+
+
+def test_preflight_parameter_mismatch_aborts_before_anything_arms():
+    want = ({"COM_OF_LOSS_T": 0.5}, {"COM_OF_LOSS_T": 0.5})
+    w = flown(expected_params=want, params=({"COM_OF_LOSS_T": 0.5}, {"COM_OF_LOSS_T": 2.0}))
+    assert w.run_until(lambda w: w.sup.terminal, 20)
+    assert w.sup.phase == "aborted"
+    assert "module2: parameter COM_OF_LOSS_T = 2.0, the file says 0.5" in w.text()
+    assert not any(c[0] in ("offboard", "arm") for c in w.commands)
+    ok = flown(expected_params=want, params=want)
+    assert ok.run_until(lambda w: w.sup.phase == "stream", 5)
+
+
+def test_preflight_signing_and_stale_mocap():
+    cfg = replace(CFG, signing=replace(CFG.signing, key_file="k.hex"))
+    w = flown(cfg=cfg, signing=(True, False))
+    assert w.run_until(lambda w: w.sup.terminal, 20)
+    assert w.sup.phase == "aborted" and "module2: signing off, configured on" in w.text()
+    w = flown()
+    w.fresh = False
+    assert w.run_until(lambda w: w.sup.terminal, 20)
+    assert w.sup.phase == "aborted" and "no fresh pose" in w.text() and w.t > CFG.preflight.timeout_s
+
+
+def test_no_heartbeat_aborts():
+    w = flown()
+    w.mods[1].heartbeat_age_s = math.inf
+    assert w.run_until(lambda w: w.sup.terminal, 20)
+    assert w.sup.phase == "aborted" and "no heartbeat from module2" in w.text()
+
+
+def test_offboard_refusal_aborts_and_never_arms():
+    w = flown(refuse={("offboard", 1): "COMMAND_ACK DENIED: no setpoints"})
+    assert w.run_until(lambda w: w.sup.terminal, 20)
+    assert w.sup.phase == "aborted"
+    assert "module2 refused offboard (COMMAND_ACK DENIED: no setpoints)" in w.text()
+    assert not any(c[0] == "arm" for c in w.commands)
+
+
+def test_coordinated_arming_refusal_disarms_the_other():
+    w = flown(refuse={("arm", 1): "TEMPORARILY_REJECTED: Arming denied: battery low"})
+    assert w.run_until(lambda w: w.sup.terminal, 20)
+    assert w.sup.phase == "aborted"
+    assert ("disarm", 0) in w.commands and not w.mods[0].armed
+    assert "module2 refused arm (TEMPORARILY_REJECTED: Arming denied: battery low)" in w.text()
+    assert "takeoff" not in w.phases
+
+
+def _fly_to_track(mission=HOVER, **kw):
+    w = flown(mission, **kw)
+    assert w.run_until(lambda w: w.sup.phase == "track", 60), w.text()
+    return w
+
+
+def _ends_down_disarmed(w, max_s=60):
+    assert w.run_until(lambda w: w.sup.terminal, max_s), w.text()
+    assert w.sup.phase == "done", w.text()
+    assert not any(m.armed for m in w.mods)
+    assert w.p[2] == pytest.approx(Z_GROUND)
+
+
+def test_short_mocap_dropout_holds_then_resumes():
+    w = _fly_to_track()
+    w.fresh = False
+    for _ in range(20):                                    # 0.2 s < mocap_hold_s
+        w.step()
+    assert w.sup.phase == "mocap_hold" and w.outputs[-1].control == "track"
+    assert np.linalg.norm(w.outputs[-1].reference.v_w) == 0.0
+    w.fresh = True
+    w.step()
+    assert w.sup.phase == "track" and w.sup.failsafes == ["mocap_stale"]
+    _ends_down_disarmed(w)
+
+
+def test_long_mocap_loss_lands_blind_and_disarms():
+    w = _fly_to_track()
+    w.fresh = False
+    assert w.run_until(lambda w: w.sup.phase == "blind_land", 2)
+    assert w.t - w.events[-1].t_s < 0.02
+    levels = []
+    assert w.run_until(lambda w: (levels.append(w.outputs[-1]) or w.sup.terminal), 30), w.text()
+    thrusts = [sum(o.thrust_n) for o in levels if o.control == "level"]
+    assert thrusts[0] < VEHICLE.weight_n and thrusts[-1] == pytest.approx(VEHICLE.weight_n)
+    assert w.sup.phase == "done" and w.p[2] == pytest.approx(Z_GROUND)
+    assert not any(m.armed for m in w.mods)
+    assert "mocap_stale" in w.sup.failsafes
+
+
+def test_link_loss_gives_a_level_descent_to_touchdown():
+    w = _fly_to_track()
+    w.mods[0].heartbeat_age_s = 1.0
+    w.step()
+    assert w.sup.phase == "descent" and w.sup.failsafes == ["link_loss"]
+    assert w.outputs[-1].control == "level"
+    vz = []
+    assert w.run_until(lambda w: (vz.append(w.v[2]) or w.sup.terminal), 30), w.text()
+    assert min(vz) > -2 * CFG.landing.descent_mps                 # a slow descent, not a drop
+    assert w.sup.phase == "done" and not any(m.armed for m in w.mods)
+    assert "module1" in w.text() and "COM_OF_LOSS_T" in w.text()
+
+
+def test_module_leaving_offboard_lands_it_and_descends_the_other():
+    w = _fly_to_track()
+    w.mods[1].offboard = False
+    w.step()
+    assert ("land", 1) in w.commands and w.sup.phase == "descent"
+    assert "module2 left offboard" in w.text()
+    _ends_down_disarmed(w)
+
+
+def test_nonfinite_output_brief_then_persistent():
+    w = _fly_to_track()
+    w.finite = False
+    w.step()
+    w.finite = True
+    w.step()
+    assert w.sup.phase == "track" and w.sup.counters["nonfinite"] == 1 and w.sup.failsafes == []
+    w.finite = False
+    assert w.run_until(lambda w: w.sup.phase == "blind_land", 1)
+    assert w.sup.failsafes == ["nonfinite"]
+    _ends_down_disarmed(w)
+
+
+def test_persistent_saturation_lands():
+    w = _fly_to_track(mission_from_dict({"kind": "hover", "point_m": [0, 0, 1], "duration_s": 30.0}))
+    w.saturated = True
+    for _ in range(50):
+        w.step()
+    assert w.sup.phase == "track"                         # 0.5 s < saturation_s
+    assert w.run_until(lambda w: w.sup.phase == "land", 1)
+    assert w.sup.failsafes == ["saturation"]
+    w.saturated = False
+    _ends_down_disarmed(w)
+
+
+def test_geofence_breach_lands():
+    w = _fly_to_track(mission_from_dict({"kind": "waypoints", "max_speed_mps": 1.0, "waypoints": [
+        {"p_m": [0, 0, 1]}, {"p_m": [3.5, 0, 1]}]}))
+    assert w.run_until(lambda w: w.sup.phase == "land", 20)
+    assert w.sup.failsafes == ["geofence"] and w.p[0] > 3.0
+    _ends_down_disarmed(w)
+
+
+def test_operator_hold_land_and_kill():
+    w = _fly_to_track(mission_from_dict({"kind": "hover", "point_m": [0, 0, 1], "duration_s": 30.0}))
+    here = w.p.copy()
+    w.sup.request_hold()
+    w.step()
+    assert w.sup.phase == "hold"
+    for _ in range(100):
+        w.step()
+    np.testing.assert_allclose(w.p, here, atol=1e-9)
+    w.sup.request_land()
+    w.step()
+    assert w.sup.phase == "land"
+    _ends_down_disarmed(w)
+    k = _fly_to_track()
+    k.sup.request_kill()
+    k.step()
+    assert k.sup.phase == "killed" and ("force_disarm", 0) in k.commands and ("force_disarm", 1) in k.commands
+    assert not any(m.armed for m in k.mods)
