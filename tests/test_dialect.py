@@ -125,3 +125,13 @@ def test_common_messages_decode_through_the_dialect():
     rx, _ = _encoder()
     types = [rx.parse_char(frame).get_type() for frame in sink.frames]
     assert types == ["HEARTBEAT", "SET_ATTITUDE_TARGET"]
+
+
+def test_regen_check_as_a_command():
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "famdq_link.mavlink.regen", "--check"], capture_output=True,
+                          text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert "up to date" in done.stdout
