@@ -370,36 +370,42 @@ class ModuleLink:
         used as feed-forward). The feed-forward carries tau_ff_nm about y_b and z_c_w, both in NED; the
         torque axis is `sp.tau_axis_w` when present, else y_b = z_c × x_i (module-1's hinge keeps x_1 = x_b).
         Non-finite input is refused (counter `setpoint_nonfinite`), nothing is sent."""
+        # Scalar math on purpose: this runs twice per tick at 200 Hz, and numpy's small-array calls
+        # (cross, norm, isfinite) cost more than the MAVLink encoding (measured for both modules, 4 frames
+        # with UDP writes: median 183 µs with numpy, 62 µs like this).
         R = np.asarray(sp.R_wi_d, dtype=float)
-        omega = np.asarray(sp.omega_d_i, dtype=float)
-        z_c = np.asarray(sp.z_c_w, dtype=float)
+        wx, wy, wz = (float(v) for v in sp.omega_d_i)
+        zx, zy, zz = (float(v) for v in sp.z_c_w)
         thrust = float(sp.thrust_norm)
         tau = float(sp.tau_ff_nm)
-        if not (np.all(np.isfinite(R)) and np.all(np.isfinite(omega)) and np.all(np.isfinite(z_c))
-                and math.isfinite(thrust) and math.isfinite(tau)):
+        if not (R.shape == (3, 3) and math.isfinite(float(R.sum()))
+                and math.isfinite(wx + wy + wz + zx + zy + zz + thrust + tau)):
             self.stats.count("setpoint_nonfinite")
             return False
         q_ned = frames.rot_to_quat(frames.rot_enu_flu_to_ned_frd(R))
-        rates_frd = frames.vec_flu_to_frd(omega)
+        rx, ry, rz = frames.vec_flu_to_frd((wx, wy, wz))
         boot_ms = self._boot_ms()
         ok = self._send("setpoint", lambda: self.mav.set_attitude_target_send(
-            boot_ms, self.target_system, self.target_component, 0, q_ned,
-            rates_frd[0], rates_frd[1], rates_frd[2], min(1.0, max(0.0, thrust))))
-        if self._has_ff:
-            axis_w = getattr(sp, "tau_axis_w", None)
-            if axis_w is None:
-                axis_w = np.cross(z_c, R[:, 0])
-            axis_w = np.asarray(axis_w, dtype=float)
-            n_axis, n_zc = float(np.linalg.norm(axis_w)), float(np.linalg.norm(z_c))
-            if n_axis > 1e-9 and n_zc > 1e-9:
-                axis_ned = frames.vec_enu_to_ned(axis_w / n_axis)
-                z_c_ned = frames.vec_enu_to_ned(z_c / n_zc)
-                ok &= self._send("feed-forward", lambda: self.mav.famdq_module_ff_send(
-                    boot_ms, self.target_system, self.target_component, tau, axis_ned, z_c_ned))
-            else:
-                self.stats.count("ff_degenerate_axis")
-        else:
+            boot_ms, self.target_system, self.target_component, 0, q_ned.tolist(),
+            rx, ry, rz, min(1.0, max(0.0, thrust))))
+        if not self._has_ff:
             self.stats.count("ff_no_dialect")
+            return ok
+        axis_w = getattr(sp, "tau_axis_w", None)
+        if axis_w is None:
+            x1x, x1y, x1z = float(R[0, 0]), float(R[1, 0]), float(R[2, 0])
+            ax, ay, az = zy * x1z - zz * x1y, zz * x1x - zx * x1z, zx * x1y - zy * x1x   # z_c × x_i
+        else:
+            ax, ay, az = (float(v) for v in axis_w)
+        n_axis = math.sqrt(ax * ax + ay * ay + az * az)
+        n_zc = math.sqrt(zx * zx + zy * zy + zz * zz)
+        if not (n_axis > 1e-9 and n_zc > 1e-9 and math.isfinite(n_axis)):
+            self.stats.count("ff_degenerate_axis")
+            return ok
+        axis_ned = frames.vec_enu_to_ned((ax / n_axis, ay / n_axis, az / n_axis)).tolist()
+        z_c_ned = frames.vec_enu_to_ned((zx / n_zc, zy / n_zc, zz / n_zc)).tolist()
+        ok &= self._send("feed-forward", lambda: self.mav.famdq_module_ff_send(
+            boot_ms, self.target_system, self.target_component, tau, axis_ned, z_c_ned))
         return ok
 
     def send_servo(self, angle_rad: float) -> bool:
