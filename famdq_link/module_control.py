@@ -145,8 +145,8 @@ class ModuleAttitudeController:
         self.set_gains(k_R, k_omega)
 
     def set_gains(self, k_R: float, k_omega: float) -> None:
-        if not (np.isfinite(k_R) and np.isfinite(k_omega) and k_R > 0 and k_omega > 0):
-            raise ValueError(f"attitude gains must be finite and > 0, got k_R={k_R}, k_omega={k_omega}")
+        if not (np.isfinite(k_R) and np.isfinite(k_omega) and k_R >= 0 and k_omega >= 0):
+            raise ValueError(f"attitude gains must be finite and >= 0, got k_R={k_R}, k_omega={k_omega}")
         self.k_R = float(k_R)
         self.k_omega = float(k_omega)
 

@@ -1,0 +1,63 @@
+"""The module FC's attitude estimate: the plant's truth plus IMU-grade noise and bias, seeded.
+
+Owner: H3. Pure (a small class of its inputs and a seeded generator; no clock of its own).
+
+What a PX4 module with an ICM-class IMU and EKF2 fed by mocap delivers to its attitude loop:
+  * body rates  ω̂ = ω + b_g + n_g, n_g white (filtered gyro), b_g a slow random walk (residual bias
+    after EKF2's bias estimation), both per axis in F_i;
+  * attitude    R̂ = R · exp([δ]×), δ a first-order Gauss–Markov tilt/heading error (EKF2 accuracy).
+Numbers ("chosen", typical of the class, documented here in one place):
+  gyro noise density 0.0035 rad/s/√Hz (ICM-20602 class) seen through PX4's 30 Hz gyro low-pass
+  → σ_n = 0.0035·√30 ≈ 0.019 rad/s; residual bias σ 0.002 rad/s with random walk 1e-4 rad/s/√s;
+  attitude error σ 0.2° roll/pitch and 0.5° heading, correlation time 2 s.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from famdq_link.frames import expm_so3
+
+
+@dataclass(frozen=True)
+class ImuSpec:
+    gyro_noise_rad_s: float = 0.0035 * math.sqrt(30.0)     # σ of the white rate noise per sample
+    gyro_bias_rad_s: float = 0.002                         # σ of the turn-on residual bias
+    gyro_bias_walk_rad_s_sqrt_s: float = 1.0e-4            # bias random walk
+    tilt_error_rad: float = math.radians(0.2)              # σ of the roll/pitch estimate error
+    heading_error_rad: float = math.radians(0.5)           # σ of the heading estimate error
+    error_time_constant_s: float = 2.0                     # Gauss–Markov correlation time
+
+
+class ImuModel:
+    """Truth (R_wi, ω_i) → the estimate the FC's attitude loop sees. noise=False passes truth through."""
+
+    def __init__(self, seed: int = 0, spec: ImuSpec | None = None, noise: bool = True):
+        self.spec = spec or ImuSpec()
+        self.noise = bool(noise)
+        self._rng = np.random.default_rng(seed)
+        s = self.spec
+        self.bias_rad_s = self._rng.normal(0.0, s.gyro_bias_rad_s, 3) if self.noise else np.zeros(3)
+        self._sigma_att = np.array([s.tilt_error_rad, s.tilt_error_rad, s.heading_error_rad])
+        self.att_error_rad = self._rng.normal(0.0, 1.0, 3) * self._sigma_att if self.noise else np.zeros(3)
+
+    def sample(self, R_wi, omega_i, dt_s: float):
+        """One estimate. R_wi: true attitude (z-up world ← FLU module); omega_i: true rates (rad/s, F_i);
+        dt_s: time since the last sample (s). Returns (R_wi_est, omega_i_est)."""
+        R = np.asarray(R_wi, dtype=float)
+        w = np.asarray(omega_i, dtype=float)
+        if not self.noise:
+            return R, w
+        s = self.spec
+        dt = max(0.0, float(dt_s))
+        if dt > 0.0:
+            self.bias_rad_s = self.bias_rad_s + self._rng.normal(0.0, s.gyro_bias_walk_rad_s_sqrt_s * math.sqrt(dt), 3)
+            a = math.exp(-dt / s.error_time_constant_s)
+            self.att_error_rad = a * self.att_error_rad + math.sqrt(1.0 - a * a) * self._sigma_att * self._rng.normal(size=3)
+        w_est = w + self.bias_rad_s + self._rng.normal(0.0, s.gyro_noise_rad_s, 3)
+        # heading error about the world vertical, tilt error about the body axes
+        R_est = expm_so3([0.0, 0.0, self.att_error_rad[2]]) @ R @ expm_so3([self.att_error_rad[0], self.att_error_rad[1], 0.0])
+        return R_est, w_est

@@ -1,0 +1,308 @@
+"""The emulated PX4 flight controller of one FAM-DQ propulsion module (issue 3; MODEL.md "At the MAVLink boundary").
+
+Owner: H3. Thin glue around pure parts: famdq_link.module_control (paper §IV-B controller and mixer),
+fc_modes (commander), fc_params (parameter protocol), fc_telemetry (streams), imu (estimate).
+It never touches the plant: the simulator hands it an IMU sample and takes rotor commands back.
+
+    fc = ModuleFC(1, vehicle, "udpout:127.0.0.1:14541", clock, params_path=..., state_dir=..., signing_key=key)
+    fc.service()                                   # MAVLink in/out; call often (cheap when idle)
+    u4 = fc.control_step(R_wi, omega_i, dt_s)     # 250 Hz attitude loop → motor commands [0, 1]
+    plant.set_servo_target(fc.servo_target_rad)   # module-1's EE servo (AUX1)
+
+MAVLink behaviour is PX4's (see fc_modes, fc_params, fc_telemetry for the details):
+  * SET_ATTITUDE_TARGET: type_mask bits 0–2 ignore body rates, bit 6 thrust, bit 7 attitude;
+    quaternion NED←FRD, thrust [0, 1] (1 = four rotors at max). Non-finite or out-of-range fields →
+    the whole setpoint is dropped and counted (rx_nonfinite / rx_out_of_range). MAV_TYPE 0 (generic)
+    → thrust dropped, as PX4 does.
+  * FAMDQ_MODULE_FF: constrained axis z_c and τ_d1 (NED); older than FDQ_FF_TMO → project out own body z.
+  * COMMAND_LONG/COMMAND_INT: every one answered by COMMAND_ACK (ACCEPTED / DENIED / UNSUPPORTED /
+    TEMPORARILY_REJECTED), a refusal with a STATUSTEXT saying why.
+  * Servo (module-1, AUX1): DO_SET_SERVO (instance 9, 1000–2000 µs ↦ ±servo.range_rad), DO_SET_ACTUATOR
+    (param1 ∈ [−1, 1] ↦ ±range, NaN = no change); reported as servo9_raw of SERVO_OUTPUT_RAW.
+  * Signing (signing_key): everything sent is signed; unsigned / wrongly signed / replayed input is dropped
+    and counted (HEARTBEAT and RADIO_STATUS may pass unsigned).
+Offboard control: Land descends at LAND_THRUST_FRACTION of the module's hover share, attitude level.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections import deque
+
+os.environ["MAVLINK20"] = "1"  # before any pymavlink import (FACTS.md)
+
+import numpy as np  # noqa: E402
+
+from famdq_link.frames import rot_ned_frd_to_enu_flu, quat_to_rot, rot_z, vec_ned_to_enu  # noqa: E402
+from famdq_link.mavlink import famdq as mavlink  # noqa: E402
+from famdq_link.mavlink.connection import open_connection  # noqa: E402
+from famdq_link.mavlink.signing import setup_signing, signing_stats  # noqa: E402
+from famdq_link.module_control import Mixer, ModuleAttitudeController, mix, rotor_commands  # noqa: E402
+from famdq_link.thrust_curve import newtons_from_normalized  # noqa: E402
+from famdq_sitl import fc_telemetry as tm  # noqa: E402
+from famdq_sitl.fc_commands import handle_command  # noqa: E402
+from famdq_sitl.fc_modes import AutoSub, Commander, Main  # noqa: E402
+from famdq_sitl.fc_params import ParamProtocol, ParamStore  # noqa: E402
+from famdq_sitl.imu import ImuModel  # noqa: E402
+
+MAX_RX_PER_SERVICE = 256        # bound the work of one service() call
+LAND_THRUST_FRACTION = 0.93     # of the module's hover share: ≈ −0.7 m/s² descent, a gentle PX4-like land
+MAX_TAU_FF_NM = 5.0             # |τ_d1| beyond this is out of range (≈ 5× the vehicle's attainable torque)
+MAX_RATE_RAD_S = 40.0           # body-rate setpoints beyond this are out of range
+IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE, IGNORE_THRUST, IGNORE_ATTITUDE = 1, 2, 4, 64, 128
+E3 = np.array([0.0, 0.0, 1.0])
+
+
+class ModuleFC:
+    """One emulated module FC. sysid: MAVLink system id (1 = module-1 with the EE servo, 2 = module-2);
+    vehicle: famdq_link.vehicle.Vehicle; conn: pymavlink connection string, byte transport, or an open
+    mavfile; clock: famdq_link.clock.Clock. params_path: QGC .params to boot from; state_dir: where
+    changed parameters persist; signing_key: 32-byte MAVLink 2 secret; seed / imu_noise: the estimate."""
+
+    def __init__(self, sysid: int, vehicle, conn, clock, *, params_path=None, state_dir=None, signing_key=None,
+                 seed: int = 0, imu_noise: bool = True, compid: int = 1):
+        self.sysid, self.compid = int(sysid), int(compid)
+        self.vehicle, self.clock = vehicle, clock
+        self.params = ParamStore(self.sysid, params_path, state_dir)
+        if hasattr(conn, "mav") and hasattr(conn, "recv_msg"):
+            self.link = conn
+            if signing_key is not None:
+                setup_signing(conn, signing_key)
+        else:
+            self.link = open_connection(conn, source_system=self.sysid, source_component=self.compid,
+                                        signing_key=signing_key)
+        self.mav = self.link.mav
+        self.signing = signing_key is not None
+        self.commander = Commander(self.params)
+        self.ctrl = ModuleAttitudeController(vehicle, self.params["FDQ_ATT_KR"], self.params["FDQ_ATT_KW"])
+        self.mixer = Mixer.from_vehicle(vehicle)
+        self.imu = ImuModel(seed=int(seed) * 7919 + self.sysid, noise=imu_noise)
+        self.streams = tm.StreamScheduler()
+        self.battery = tm.Battery(cells=int(self.params.get("BAT1_N_CELLS", 3) or 3))
+        self.param_proto = ParamProtocol(self.params, self.mav, self.statustext, self._on_param_change)
+        self.has_servo = self.sysid == 1
+        self.servo_target_rad = 0.0
+        self.events: deque[tuple[float, int, str]] = deque(maxlen=200)    # (t_s, severity, text) sent
+        self.tx_count = 0
+        self.load_permille = 0
+        self._t0_s = clock.now_s()
+        self._c = {k: 0 for k in ("rx_msgs", "rx_bad_crc", "rx_bad_data", "rx_unknown_cmd", "rx_nonfinite",
+                                  "rx_out_of_range", "rx_not_for_us", "rx_setpoints", "rx_ff", "imu_nonfinite",
+                                  "mix_saturated", "thrust_dropped_generic", "control_steps")}
+        # setpoint (z-up/FLU), feed-forward, estimate, outputs
+        self.sp_R_wi_d: np.ndarray | None = None
+        self.sp_omega_d_i = np.zeros(3)
+        self.sp_thrust_n = 0.0
+        self.sp_thrust_norm = 0.0
+        self.ff_t_s: float | None = None
+        self.ff_z_c_w = E3.copy()
+        self.ff_tau_w = np.zeros(3)
+        self.R_wi_est = np.eye(3)
+        self.omega_i_est = np.zeros(3)
+        self.u4 = np.zeros(4)
+        self.torque_i = np.zeros(3)
+        self._generic_warned = False
+        for w in self.params.load_warnings:
+            self.statustext(4, w)
+
+    # ---- public state ------------------------------------------------------------------------
+    @property
+    def armed(self) -> bool:
+        return self.commander.armed
+
+    @property
+    def mode_name(self) -> str:
+        return self.commander.mode_name
+
+    @property
+    def counters_raw(self) -> dict:
+        return self._c
+
+    @property
+    def counters(self) -> dict:
+        """Every counter of this FC (rx_*, signing, commander, parameters)."""
+        out = dict(self._c)
+        if self.signing:
+            s = signing_stats(self.link)
+            out["rx_unsigned_dropped"] = s["dropped_unsigned"]
+            out["rx_bad_signature"] = s["dropped_bad_signature"]
+            out["rx_replay_dropped"] = s["dropped_replay"]
+        else:
+            out["rx_unsigned_dropped"] = out["rx_bad_signature"] = out["rx_replay_dropped"] = 0
+        out.update(self.commander.counters)
+        out.update(self.param_proto.counters)
+        return out
+
+    def set_landed(self, landed: bool) -> None:
+        """The land detector's verdict (from the simulator's contacts): drives EXTENDED_SYS_STATE and auto-disarm."""
+        self.commander.set_landed(landed, self.clock.now_s())
+
+    def time_boot_ms(self) -> int:
+        return int((self.clock.now_s() - self._t0_s) * 1000) & 0xFFFFFFFF
+
+    def statustext(self, severity: int, text: str) -> None:
+        """STATUSTEXT, split into 50-character chunks with a common id as MAVLink 2 does."""
+        self.events.append((self.clock.now_s(), severity, text))
+        data = text.encode("utf-8", errors="replace")
+        chunks = [data[i:i + 50] for i in range(0, len(data), 50)] or [b""]
+        msg_id = 0 if len(chunks) == 1 else (len(self.events) % 65535) + 1
+        for seq, chunk in enumerate(chunks):
+            self.mav.statustext_send(severity, chunk, msg_id, seq)
+            self.tx_count += 1
+
+    def close(self) -> None:
+        self.link.close()
+
+    # ---- MAVLink in/out ----------------------------------------------------------------------
+    def service(self) -> None:
+        """Read every pending message (at most MAX_RX_PER_SERVICE), handle it, send what is due."""
+        now = self.clock.now_s()
+        for _ in range(MAX_RX_PER_SERVICE):
+            try:
+                msg = self.link.recv_msg()
+            except Exception:            # a malformed frame the parser could not classify: count, go on
+                self._c["rx_bad_data"] += 1
+                continue
+            if msg is None:
+                break
+            self._handle(msg, now)
+        for sev, text in self.commander.update(now):
+            self.statustext(sev, text)
+        self.param_proto.pump()
+        for mid in self.streams.due(now):
+            tm.send(self, mid)
+
+    def _handle(self, msg, now: float) -> None:
+        t = msg.get_type()
+        if t == "BAD_DATA":
+            reason = str(getattr(msg, "reason", ""))
+            if "signature" in reason.lower():
+                return                   # counted by the signing layer
+            self._c["rx_bad_crc" if "crc" in reason.lower() else "rx_bad_data"] += 1
+            return
+        self._c["rx_msgs"] += 1
+        target = getattr(msg, "target_system", None)
+        if target is not None and target not in (0, self.sysid):
+            self._c["rx_not_for_us"] += 1
+            return
+        if t == "SET_ATTITUDE_TARGET":
+            self._on_setpoint(msg, now)
+        elif t == "FAMDQ_MODULE_FF":
+            self._on_ff(msg, now)
+        elif t in ("COMMAND_LONG", "COMMAND_INT"):
+            handle_command(self, msg, now)
+        elif t == "TIMESYNC":
+            if msg.tc1 == 0:             # a request: answer with our time (ns), echo theirs
+                self.mav.timesync_send(int(self.clock.now_s() * 1e9), msg.ts1)
+                self.tx_count += 1
+        elif t.startswith("PARAM_"):
+            self.param_proto.handle(msg)
+
+    def _on_setpoint(self, msg, now: float) -> None:
+        mask = int(msg.type_mask)
+        use_att, use_thrust = not mask & IGNORE_ATTITUDE, not mask & IGNORE_THRUST
+        rates = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], dtype=float)
+        rate_used = np.array([not mask & IGNORE_ROLL_RATE, not mask & IGNORE_PITCH_RATE, not mask & IGNORE_YAW_RATE])
+        q = np.array(msg.q, dtype=float)
+        fields = list(rates[rate_used]) + (list(q) if use_att else []) + ([msg.thrust] if use_thrust else [])
+        if not all(math.isfinite(v) for v in fields):
+            self._c["rx_nonfinite"] += 1
+            return
+        qn = float(np.linalg.norm(q))
+        if (use_att and abs(qn - 1.0) > 0.1) or (use_thrust and not 0.0 <= msg.thrust <= 1.0) \
+                or np.any(np.abs(rates[rate_used]) > MAX_RATE_RAD_S):
+            self._c["rx_out_of_range"] += 1
+            return
+        self._c["rx_setpoints"] += 1
+        self.commander.note_setpoint(now)
+        self.sp_R_wi_d = rot_ned_frd_to_enu_flu(quat_to_rot(q)) if use_att else None
+        # FRD body rates → FLU (B = diag(1, −1, −1)); ignored axes track zero rate
+        self.sp_omega_d_i = np.where(rate_used, rates, 0.0) * np.array([1.0, -1.0, -1.0])
+        if use_thrust:
+            if int(self.params["MAV_TYPE"]) == 0:
+                self._c["thrust_dropped_generic"] += 1
+                if not self._generic_warned:
+                    self._generic_warned = True
+                    self.statustext(4, "MAV_TYPE is generic (0): attitude setpoint thrust ignored")
+            else:
+                self.sp_thrust_norm = float(msg.thrust)
+                self.sp_thrust_n = newtons_from_normalized(self.sp_thrust_norm, self.vehicle.rotor.max_thrust_n)
+
+    def _on_ff(self, msg, now: float) -> None:
+        vals = [msg.tau_ff_nm, *msg.tau_axis_ned, *msg.z_c_ned]
+        if not all(math.isfinite(v) for v in vals):
+            self._c["rx_nonfinite"] += 1
+            return
+        axis, z_c = np.array(msg.tau_axis_ned, float), np.array(msg.z_c_ned, float)
+        na, nz = float(np.linalg.norm(axis)), float(np.linalg.norm(z_c))
+        if abs(msg.tau_ff_nm) > MAX_TAU_FF_NM or not 0.5 < nz < 1.5 or (msg.tau_ff_nm != 0.0 and not 0.5 < na < 1.5):
+            self._c["rx_out_of_range"] += 1
+            return
+        self._c["rx_ff"] += 1
+        self.ff_t_s = now
+        self.ff_z_c_w = vec_ned_to_enu(z_c / nz)
+        self.ff_tau_w = vec_ned_to_enu(axis / na) * float(msg.tau_ff_nm) if na > 0 else np.zeros(3)
+
+    def _on_param_change(self, name: str, value) -> None:
+        if name in ("FDQ_ATT_KR", "FDQ_ATT_KW"):
+            self.ctrl.set_gains(self.params["FDQ_ATT_KR"], self.params["FDQ_ATT_KW"])
+
+    # ---- servo ---------------------------------------------------------------------------------
+    def set_servo_normalized(self, value: float) -> None:
+        """AUX1 in [−1, 1] ↦ servo angle ±servo.range_rad (module-1's EE servo)."""
+        self.servo_target_rad = float(np.clip(value, -1.0, 1.0)) * self.vehicle.servo.range_rad
+
+    def servo_pwm(self) -> float:
+        lo, hi = self.params.get("PWM_AUX_MIN1", 1000), self.params.get("PWM_AUX_MAX1", 2000)
+        x = self.servo_target_rad / self.vehicle.servo.range_rad
+        return 0.5 * (lo + hi) + 0.5 * (hi - lo) * x
+
+    def motor_pwm(self) -> np.ndarray:
+        if not self.armed:
+            return np.full(4, 1000.0)
+        return 1000.0 + 1000.0 * self.u4
+
+    # ---- the 250 Hz attitude loop ---------------------------------------------------------------
+    def control_step(self, R_wi, omega_i, dt_s: float) -> np.ndarray:
+        """True module attitude R_wi (z-up world ← FLU) and rates omega_i (rad/s, F_i), time step dt_s (s)
+        → motor commands u4 ∈ [0, 1] (PX4 thrust model, THR_MDL_FAC). Zeros when disarmed."""
+        now = self.clock.now_s()
+        self._c["control_steps"] += 1
+        R_wi = np.asarray(R_wi, dtype=float)
+        omega_i = np.asarray(omega_i, dtype=float)
+        if not (np.isfinite(R_wi).all() and np.isfinite(omega_i).all()):
+            self._c["imu_nonfinite"] += 1   # keep the last output; the estimate goes stale → arming refused
+            return self.u4.copy()
+        R, w = self.imu.sample(R_wi, omega_i, dt_s)
+        self.R_wi_est, self.omega_i_est = R, w
+        self.commander.note_attitude(now)
+        c = self.commander
+        if not c.armed:
+            self.u4 = np.zeros(4)
+            self.torque_i = np.zeros(3)
+            self.battery.step(0.0, dt_s)
+            return self.u4.copy()
+        hover_share_n = 0.5 * self.vehicle.weight_n
+        omega_d = np.zeros(3)
+        if c.main == Main.OFFBOARD:
+            R_d = self.sp_R_wi_d if self.sp_R_wi_d is not None else R
+            omega_d = self.sp_omega_d_i
+            thrust_n = self.sp_thrust_n
+        else:
+            R_d = rot_z(math.atan2(R[1, 0], R[0, 0]))           # level, keep heading
+            if c.main == Main.AUTO and c.sub == AutoSub.LAND:
+                thrust_n = LAND_THRUST_FRACTION * hover_share_n
+            else:                                               # Hold: idle on the ground, hover share aloft
+                thrust_n = hover_share_n if c.landed is False else 0.0
+        if self.ff_t_s is not None and now - self.ff_t_s <= float(self.params["FDQ_FF_TMO"]):
+            z_c_i, tau_ff_i = R.T @ self.ff_z_c_w, R.T @ self.ff_tau_w
+        else:
+            z_c_i, tau_ff_i = E3, None                          # stale: project out own body z
+        self.torque_i = self.ctrl.update(R, w, R_d, omega_d, z_c_i, tau_ff_i)
+        res = mix(thrust_n, self.torque_i, self.mixer)
+        if res.saturated and thrust_n > 0.0:     # idle on the ground always clips: not news
+            self._c["mix_saturated"] += 1
+        self.u4 = rotor_commands(res.rotor_thrust_n, self.vehicle.rotor.max_thrust_n, float(self.params["THR_MDL_FAC"]))
+        self.battery.step(float(res.rotor_thrust_n.sum()), dt_s)
+        return self.u4.copy()

@@ -1,0 +1,410 @@
+"""The emulated PX4 module FC against a real pymavlink peer: lock-step over an in-memory link
+(SimClock, deterministic), plus real-time over loopback UDP and a pseudo-terminal pair."""
+
+import math
+import os
+import struct
+import time
+
+os.environ["MAVLINK20"] = "1"
+
+import numpy as np
+import pytest
+
+from famdq_link.clock import SimClock, WallClock
+from famdq_link.frames import quat_enu_flu_to_ned_frd, quat_to_rot, rot_to_quat, rot_x, rot_y, rot_z, vec_enu_to_ned
+from famdq_link.mavlink import famdq as mavlink
+from famdq_link.mavlink.connection import local_port, open_connection
+from famdq_link.module_control import Mixer
+from famdq_link.thrust_curve import command_from_thrust, thrust_from_command
+from famdq_link.vehicle import load_vehicle
+from famdq_sitl.fc_runner import FCRunner
+from famdq_sitl.linkemu import LinkSpec, MemoryLink
+from famdq_sitl.module_fc import LAND_THRUST_FRACTION, ModuleFC
+from famdq_sitl import px4_params
+
+VEH = load_vehicle()
+DT = 0.004
+
+
+class Rig:
+    """One FC and a ground peer over an in-memory link, time owned by the test."""
+
+    def __init__(self, tmp_path, sysid=1, imu_noise=False, params_path=None, state_dir=None):
+        self.clock = SimClock()
+        a, b = MemoryLink(self.clock, LinkSpec(latency_s=0.0), name=f"m{sysid}")
+        self.fc = ModuleFC(sysid, VEH, a, self.clock, params_path=params_path,
+                           state_dir=state_dir if state_dir is not None else tmp_path / "state", imu_noise=imu_noise)
+        self.gcs = open_connection(b, source_system=255, source_component=190)
+        self.sysid = sysid
+        self.R, self.w = np.eye(3), np.zeros(3)
+        self.inbox = []
+
+    def step(self, seconds=DT, setpoint=None, every=1):
+        n = max(1, int(round(seconds / DT)))
+        out = None
+        for k in range(n):
+            if setpoint is not None and k % every == 0:
+                setpoint()
+            self.fc.service()
+            out = self.fc.control_step(self.R, self.w, DT)
+            self.clock.advance(DT)
+            self.drain()
+        return out
+
+    def drain(self):
+        while (m := self.gcs.recv_msg()) is not None:
+            if m.get_type() != "BAD_DATA":
+                self.inbox.append(m)
+
+    def take(self, type_):
+        got = [m for m in self.inbox if m.get_type() == type_]
+        self.inbox = [m for m in self.inbox if m.get_type() != type_]
+        return got
+
+    def command(self, cmd, *p):
+        p = list(p) + [0.0] * (7 - len(p))
+        self.gcs.mav.command_long_send(self.sysid, 1, cmd, 0, *p)
+        self.step()
+        acks = [a for a in self.take("COMMAND_ACK") if a.command == cmd]
+        assert len(acks) == 1, f"expected one ACK for {cmd}, got {acks}"
+        assert acks[0].target_system == 255 and acks[0].target_component == 190
+        return acks[0].result
+
+    def setpoint(self, R_wi_d=np.eye(3), thrust=0.1, mask=0b111, rates=(0.0, 0.0, 0.0)):
+        q = quat_enu_flu_to_ned_frd(rot_to_quat(R_wi_d))
+        self.gcs.mav.set_attitude_target_send(0, self.sysid, 1, mask, [float(v) for v in q], *rates, thrust)
+
+    def texts(self):
+        return [m.text for m in self.take("STATUSTEXT")]
+
+
+@pytest.fixture
+def rig(tmp_path):
+    r = Rig(tmp_path)
+    yield r
+    r.fc.close()
+    r.gcs.close()
+
+
+def test_heartbeat_identifies_a_px4_quadrotor_in_hold(rig):
+    rig.step(1.1)
+    hbs = rig.take("HEARTBEAT")
+    assert 1 <= len(hbs) <= 3
+    hb = hbs[-1]
+    assert hb.get_srcSystem() == 1 and hb.get_srcComponent() == 1
+    assert hb.type == mavlink.MAV_TYPE_QUADROTOR and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+    assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED and not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.custom_mode == (4 << 16) | (3 << 24)          # AUTO.LOITER (Hold)
+    assert hb.system_status == mavlink.MAV_STATE_STANDBY
+    # the other streams are there at their default rates (1.1 s of sim time)
+    assert 45 <= len(rig.take("ATTITUDE_QUATERNION")) <= 60
+    for t in ("SYS_STATUS", "BATTERY_STATUS", "EXTENDED_SYS_STATE"):
+        assert len(rig.take(t)) >= 1
+    assert rig.fc.counters["rx_bad_crc"] == 0
+
+
+def test_attitude_telemetry_is_ned_frd(rig):
+    rig.R = rot_z(0.4) @ rot_x(0.3)                      # z-up world, FLU body
+    rig.w = np.array([0.1, 0.2, -0.3])
+    rig.step(0.1)
+    q = rig.take("ATTITUDE_QUATERNION")[-1]
+    q_ned = np.array([q.q1, q.q2, q.q3, q.q4])
+    expect = quat_enu_flu_to_ned_frd(rot_to_quat(rig.R))
+    assert np.allclose(q_ned, expect, atol=1e-6) or np.allclose(q_ned, -expect, atol=1e-6)
+    assert np.allclose([q.rollspeed, q.pitchspeed, q.yawspeed], [0.1, -0.2, 0.3], atol=1e-6)
+    att = rig.take("ATTITUDE")[-1]
+    assert math.isclose(att.roll, 0.3, abs_tol=1e-6)          # roll about x: same axis in FLU and FRD
+    assert math.isclose(att.yaw, math.pi / 2 - 0.4, abs_tol=1e-6)   # ENU yaw 0.4 = heading 90° − 0.4
+
+
+def _all_params(rig):
+    rig.gcs.mav.param_request_list_send(rig.sysid, 1)
+    rig.step(0.1)
+    return rig.take("PARAM_VALUE")
+
+
+def test_param_list_exact_count_contiguous_bytewise(rig):
+    values = _all_params(rig)
+    n = len(px4_params.PARAMS)
+    assert len(values) == n and {v.param_count for v in values} == {n}
+    assert sorted(v.param_index for v in values) == list(range(n))
+    by_name = {v.param_id: v for v in values}
+    assert list(by_name) == list(px4_params.PARAMS)
+    sysid = by_name["MAV_SYS_ID"]
+    assert sysid.param_type == mavlink.MAV_PARAM_TYPE_INT32
+    assert struct.unpack("<i", struct.pack("<f", sysid.param_value))[0] == 1    # byte-wise, not 1.0
+    assert struct.unpack("<i", struct.pack("<f", by_name["MAV_TYPE"].param_value))[0] == 2
+    assert by_name["FDQ_ATT_KR"].param_type == mavlink.MAV_PARAM_TYPE_REAL32
+    assert math.isclose(by_name["FDQ_ATT_KR"].param_value, 0.06, rel_tol=1e-6)
+
+
+def test_param_read_by_name_and_index_and_unknown(rig):
+    rig.gcs.mav.param_request_read_send(1, 1, b"COM_OF_LOSS_T", -1)
+    idx = px4_params.index_of("FDQ_FF_TMO")
+    rig.gcs.mav.param_request_read_send(1, 1, b"", idx)
+    rig.gcs.mav.param_request_read_send(1, 1, b"NO_SUCH_PARAM", -1)
+    rig.step()
+    got = rig.take("PARAM_VALUE")
+    assert [g.param_id for g in got] == ["COM_OF_LOSS_T", "FDQ_FF_TMO"]
+    assert got[1].param_index == idx
+    assert any("NO_SUCH_PARAM" in t for t in rig.texts())     # STATUSTEXT only, no PARAM_VALUE
+
+
+def _set(rig, name, value, ptype):
+    wire = struct.unpack("<f", struct.pack("<i", value))[0] if ptype == mavlink.MAV_PARAM_TYPE_INT32 else value
+    rig.gcs.mav.param_set_send(rig.sysid, 1, name.encode(), wire, ptype)
+    rig.step()
+    return rig.take("PARAM_VALUE")
+
+
+def test_param_set_echo_effect_refusal_and_persistence(tmp_path):
+    state = tmp_path / "persist"
+    rig = Rig(tmp_path, state_dir=state)
+    echo = _set(rig, "FDQ_ATT_KR", 0.08, mavlink.MAV_PARAM_TYPE_REAL32)
+    assert len(echo) == 1 and math.isclose(echo[0].param_value, 0.08, rel_tol=1e-6)
+    assert math.isclose(rig.fc.ctrl.k_R, 0.08, rel_tol=1e-6)            # takes effect at once
+    echo = _set(rig, "COM_OBL_RC_ACT", 7, mavlink.MAV_PARAM_TYPE_INT32)
+    assert struct.unpack("<i", struct.pack("<f", echo[0].param_value))[0] == 7
+    assert rig.fc.params["COM_OBL_RC_ACT"] == 7
+    # refused: out of range → unchanged value echoed and a reason
+    echo = _set(rig, "FDQ_ATT_KR", 50.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    assert math.isclose(echo[0].param_value, 0.08, rel_tol=1e-6)
+    assert any("refused" in t for t in rig.texts())
+    # unknown: no PARAM_VALUE at all
+    assert _set(rig, "NOPE_PARAM", 1.0, mavlink.MAV_PARAM_TYPE_REAL32) == []
+    rig.fc.close()
+    rig.gcs.close()
+    again = Rig(tmp_path, state_dir=state)                                  # a restart on the same state_dir
+    assert math.isclose(again.fc.params["FDQ_ATT_KR"], 0.08, rel_tol=1e-6) and again.fc.params["COM_OBL_RC_ACT"] == 7
+    assert math.isclose(again.fc.ctrl.k_R, 0.08, rel_tol=1e-6)
+    again.fc.close()
+    again.gcs.close()
+    fresh = Rig(tmp_path, state_dir=tmp_path / "other")
+    assert math.isclose(fresh.fc.params["FDQ_ATT_KR"], 0.06, rel_tol=1e-6)
+    fresh.fc.close()
+    fresh.gcs.close()
+
+
+def test_offboard_needs_a_stream_then_fails_safe_to_land(rig):
+    rig.step(0.2)
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_DENIED
+    assert any("Offboard" in t for t in rig.texts())
+    rig.step(0.3, setpoint=lambda: rig.setpoint(thrust=0.05), every=5)    # 50 Hz
+    rig.setpoint(thrust=0.05)
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+    rig.setpoint(thrust=0.05)
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    rig.fc.set_landed(False)
+    rig.step(1.0, setpoint=lambda: rig.setpoint(thrust=0.6), every=5)
+    hb = rig.take("HEARTBEAT")[-1]
+    assert hb.custom_mode == 6 << 16 and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+    assert rig.fc.mode_name == "OFFBOARD"
+    # level attitude = level setpoint, no noise: equal rotors at thrust/4 through the thrust curve
+    u = rig.step()
+    f_rotor = 0.6 * VEH.rotor.max_thrust_n
+    assert np.allclose(u, command_from_thrust(f_rotor, VEH.rotor.max_thrust_n, rig.fc.params["THR_MDL_FAC"]), atol=1e-9)
+    # the stream stops: after COM_OF_LOSS_T (0.5 s in module1.params) → Land with a STATUSTEXT
+    loss_t = rig.fc.params["COM_OF_LOSS_T"]
+    rig.step(loss_t - 0.05)
+    assert rig.fc.mode_name == "OFFBOARD"
+    rig.step(0.1)
+    assert rig.fc.mode_name == "AUTO.LAND" and rig.fc.armed
+    assert any("offboard signal lost" in t.lower() for t in rig.texts())
+    u = rig.step(0.1)
+    total = thrust_from_command(u, VEH.rotor.max_thrust_n, rig.fc.params["THR_MDL_FAC"]).sum()
+    assert math.isclose(total, LAND_THRUST_FRACTION * VEH.weight_n / 2, rel_tol=1e-6)     # reduced, level
+    # landed: auto-disarm after COM_DISARM_LAND (set here: the module file disables it with −1)
+    _set(rig, "COM_DISARM_LAND", 1.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    rig.fc.set_landed(True)
+    rig.step(0.9)
+    assert rig.fc.armed
+    rig.step(0.2)
+    assert not rig.fc.armed and np.all(rig.step() == 0.0)
+    assert rig.fc.counters["failsafe_offboard_loss"] == 1 and rig.fc.counters["auto_disarm"] == 1
+
+
+def test_offboard_loss_disarm_action(rig):
+    _set(rig, "COM_OBL_RC_ACT", 7, mavlink.MAV_PARAM_TYPE_INT32)
+    rig.step(0.3, setpoint=lambda: rig.setpoint(thrust=0.05), every=5)
+    rig.setpoint(thrust=0.05)
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+    rig.setpoint(thrust=0.05)
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    rig.step(rig.fc.params["COM_OF_LOSS_T"] + 0.1)
+    assert not rig.fc.armed and any("Disarm" in t for t in rig.texts())
+
+
+def test_arming_checks_refuse_with_reasons(tmp_path):
+    rig = Rig(tmp_path)
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_DENIED   # no attitude yet
+    assert any("attitude" in t for t in rig.texts())
+    rig.step(0.1)
+    assert rig.command(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_DENIED   # Land is not armable
+    assert any("armable" in t for t in rig.texts())
+    rig.step(0.3, setpoint=lambda: rig.setpoint(thrust=0.7), every=5)
+    rig.setpoint(thrust=0.7)
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+    rig.setpoint(thrust=0.7)
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_DENIED   # thrust not low
+    assert any("thrust" in t for t in rig.texts())
+    rig.setpoint(thrust=0.7)
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196) == mavlink.MAV_RESULT_ACCEPTED  # forced
+    rig.fc.set_landed(False)
+    rig.setpoint(thrust=0.7)
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_DENIED   # in the air
+    rig.setpoint(thrust=0.7)
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == mavlink.MAV_RESULT_ACCEPTED
+    assert not rig.fc.armed
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 1, 0) == mavlink.MAV_RESULT_DENIED      # manual: no RC
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 0, 6, 0) == mavlink.MAV_RESULT_DENIED      # no custom flag
+    rig.fc.close()
+    rig.gcs.close()
+
+
+def test_set_attitude_target_conversion_and_type_mask(rig):
+    R_d = rot_z(1.0) @ rot_y(0.3)
+    rig.setpoint(R_d, thrust=0.5, mask=0, rates=(0.1, 0.2, 0.3))
+    rig.step()
+    assert np.allclose(rig.fc.sp_R_wi_d, R_d, atol=1e-6)
+    assert math.isclose(rig.fc.sp_thrust_n, 0.5 * 4 * VEH.rotor.max_thrust_n, rel_tol=1e-6)
+    assert np.allclose(rig.fc.sp_omega_d_i, [0.1, -0.2, -0.3], atol=1e-6)               # FRD → FLU
+    rig.setpoint(R_d, thrust=0.9, mask=0b111 | 64)                                       # thrust ignored
+    rig.step()
+    assert math.isclose(rig.fc.sp_thrust_n, 0.5 * 4 * VEH.rotor.max_thrust_n, rel_tol=1e-6)
+    assert np.allclose(rig.fc.sp_omega_d_i, 0.0)
+    rig.setpoint(R_d, thrust=0.2, mask=128)                                              # attitude ignored
+    rig.step()
+    assert rig.fc.sp_R_wi_d is None and rig.fc.counters["rx_setpoints"] == 3
+
+
+def test_generic_mav_type_drops_thrust(rig):
+    _set(rig, "MAV_TYPE", 0, mavlink.MAV_PARAM_TYPE_INT32)
+    rig.setpoint(thrust=0.5)
+    rig.step()
+    assert rig.fc.sp_thrust_n == 0.0 and rig.fc.counters["thrust_dropped_generic"] == 1
+    assert any("generic" in t for t in rig.texts())
+
+
+def test_feed_forward_sets_constrained_axis_and_goes_stale(rig):
+    rig.step(0.3, setpoint=lambda: rig.setpoint(rot_x(0.2), thrust=0.05), every=5)
+    rig.setpoint(rot_x(0.2), thrust=0.05)
+    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+    rig.setpoint(rot_x(0.2), thrust=0.05)
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    z_c_w = np.array([0.0, 0.6, 0.8])
+    y_w = np.array([0.0, 1.0, 0.0])
+    rig.gcs.mav.famdq_module_ff_send(0, 1, 1, 0.03, list(vec_enu_to_ned(y_w)), list(vec_enu_to_ned(z_c_w)))
+    rig.setpoint(rot_x(0.2), thrust=0.3)
+    rig.step()
+    assert rig.fc.counters["rx_ff"] == 1
+    rig.setpoint(rot_x(0.2), thrust=0.3)
+    rig.step()
+    tau = rig.fc.torque_i            # R = I, so F_i = world
+    # the controller's part has no z_c component; the τ_d1 feed-forward adds 0.03 N·m about y_w
+    assert math.isclose(float(tau @ z_c_w), 0.03 * float(y_w @ z_c_w), abs_tol=1e-9)
+    rig.step(rig.fc.params["FDQ_FF_TMO"] + 0.05, setpoint=lambda: rig.setpoint(rot_x(0.2), thrust=0.3), every=5)
+    assert abs(rig.fc.torque_i[2]) < 1e-12                                    # stale: own body z projected out
+    assert rig.fc.torque_i[0] > 0                                             # still turning towards rot_x(0.2)
+
+
+def test_message_intervals_and_requests(rig):
+    att = mavlink.MAVLINK_MSG_ID_ATTITUDE
+    assert rig.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, att, 100000) == mavlink.MAV_RESULT_ACCEPTED
+    rig.take("ATTITUDE")
+    rig.step(1.0)
+    assert 9 <= len(rig.take("ATTITUDE")) <= 11                              # 10 Hz now
+    assert rig.command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, att) == mavlink.MAV_RESULT_ACCEPTED
+    mi = rig.take("MESSAGE_INTERVAL")
+    assert mi[-1].message_id == att and mi[-1].interval_us == 100000
+    assert rig.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, att, -1) == mavlink.MAV_RESULT_ACCEPTED
+    rig.take("ATTITUDE")
+    rig.step(0.5)
+    assert rig.take("ATTITUDE") == []
+    assert rig.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, att, 0) == mavlink.MAV_RESULT_ACCEPTED   # default again
+    rig.step(0.5)
+    assert len(rig.take("ATTITUDE")) >= 20
+    assert rig.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000) == mavlink.MAV_RESULT_DENIED
+    assert rig.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == mavlink.MAV_RESULT_ACCEPTED
+    av = rig.take("AUTOPILOT_VERSION")[-1]
+    for cap in (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2, mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE,
+                mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET):
+        assert av.capabilities & cap
+    assert rig.command(mavlink.MAV_CMD_REQUEST_MESSAGE, 395) == mavlink.MAV_RESULT_UNSUPPORTED
+
+
+def test_servo_commands_and_servo_output_raw(tmp_path):
+    rig = Rig(tmp_path, sysid=1)
+    rng = VEH.servo.range_rad
+    assert rig.command(mavlink.MAV_CMD_DO_SET_SERVO, 9, 2000) == mavlink.MAV_RESULT_ACCEPTED
+    assert math.isclose(rig.fc.servo_target_rad, rng)
+    assert rig.command(mavlink.MAV_CMD_DO_SET_SERVO, 9, 1250) == mavlink.MAV_RESULT_ACCEPTED
+    assert math.isclose(rig.fc.servo_target_rad, -0.5 * rng)
+    assert rig.command(mavlink.MAV_CMD_DO_SET_SERVO, 9, 2500) == mavlink.MAV_RESULT_DENIED
+    assert rig.command(mavlink.MAV_CMD_DO_SET_SERVO, 1, 1500) == mavlink.MAV_RESULT_DENIED    # a motor output
+    assert rig.command(mavlink.MAV_CMD_DO_SET_ACTUATOR, 0.25) == mavlink.MAV_RESULT_ACCEPTED
+    assert math.isclose(rig.fc.servo_target_rad, 0.25 * rng)
+    assert rig.command(mavlink.MAV_CMD_DO_SET_ACTUATOR, float("nan")) == mavlink.MAV_RESULT_ACCEPTED  # no change
+    assert math.isclose(rig.fc.servo_target_rad, 0.25 * rng)
+    assert rig.command(mavlink.MAV_CMD_DO_SET_ACTUATOR, 1.5) == mavlink.MAV_RESULT_DENIED
+    rig.take("SERVO_OUTPUT_RAW")
+    rig.step(0.2)
+    sor = rig.take("SERVO_OUTPUT_RAW")[-1]
+    assert sor.servo9_raw == 1625 and sor.servo1_raw == 1000                   # AUX1; motors disarmed
+    rig.fc.close()
+    rig.gcs.close()
+    two = Rig(tmp_path, sysid=2)
+    assert two.command(mavlink.MAV_CMD_DO_SET_ACTUATOR, 0.5) == mavlink.MAV_RESULT_DENIED
+    assert any("no servo" in t for t in two.texts())
+    two.fc.close()
+    two.gcs.close()
+
+
+def test_timesync_responder(rig):
+    rig.step(0.5)
+    rig.gcs.mav.timesync_send(0, 123456789)
+    rig.step()
+    ts = [m for m in rig.take("TIMESYNC") if m.ts1 == 123456789]
+    assert len(ts) == 1
+    assert abs(ts[0].tc1 - (rig.fc.clock.now_s() - DT) * 1e9) < 1e3       # the FC's time (ns) when it answered
+
+
+def _talk_over(conn_fc, conn_gcs_factory, tmp_path):
+    """Real-time: an FC on its thread, a pymavlink peer reading params and arming."""
+    gcs, fc_conn = conn_gcs_factory()
+    fc = ModuleFC(1, VEH, fc_conn, WallClock(), state_dir=tmp_path / "rt")
+    with FCRunner([fc]) as runner:
+        hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=5)
+        assert hb is not None and hb.autopilot == mavlink.MAV_AUTOPILOT_PX4
+        gcs.mav.param_request_read_send(1, 1, b"FDQ_ATT_KW", -1)
+        pv = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
+        assert pv is not None and math.isclose(pv.param_value, 0.006, rel_tol=1e-6)
+        gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        deadline = time.monotonic() + 5
+        ack = None
+        while ack is None and time.monotonic() < deadline:
+            ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.5)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
+        q = gcs.recv_match(type="ATTITUDE_QUATERNION", blocking=True, timeout=5)
+        assert q is not None
+        assert not runner.errors
+    gcs.close()
+    return fc
+
+
+def test_realtime_over_loopback_udp(tmp_path):
+    def make():
+        gcs = open_connection("udpin:127.0.0.1:0", source_system=255, source_component=190)
+        return gcs, f"udpout:127.0.0.1:{local_port(gcs)}"
+    fc = _talk_over(None, make, tmp_path)
+    assert fc.counters["rx_bad_crc"] == 0
+
+
+def test_realtime_over_pseudo_terminal_pair(tmp_path):
+    ptylink = pytest.importorskip("famdq_sitl.ptylink")
+    with ptylink.PtyPair() as radio:
+        def make():
+            return open_connection(radio.device_b, source_system=255, source_component=190), radio.device_a
+        fc = _talk_over(None, make, tmp_path)
+    assert fc.counters["rx_bad_crc"] == 0
