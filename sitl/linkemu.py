@@ -10,8 +10,11 @@ Two ways to use it (ARCHITECTURE.md "Time"):
 
 Semantics of a LinkSpec, per packet (one write call / one datagram = one MAVLink frame):
   * a packet sent at clock time t inside an outage window [t_start_s, t_end_s) is dropped;
-  * otherwise it is dropped with probability `loss`;
-  * otherwise it is delivered at t + latency_s + U(0, jitter_s), never earlier than the packet
+  * with a bandwidth, it waits behind the bytes queued before it and takes size·8/bandwidth_bps
+    on the air (dropped if the sender's buffer_bytes would overflow); call t' the time its last
+    bit leaves (t' = t without a bandwidth);
+  * otherwise it is dropped with probability `loss` (a lost packet still used the air time);
+  * otherwise it is delivered at t' + latency_s + U(0, jitter_s), never earlier than the packet
     sent before it on the same direction: the link is FIFO (like a serial radio), so jitter
     never reorders frames.
 Random draws come from one seeded generator per direction, two draws per packet whatever the
@@ -39,15 +42,20 @@ __all__ = ["LinkSpec", "LinkCounters", "Direction", "Endpoint", "MemoryLink", "U
 @dataclass(frozen=True)
 class LinkSpec:
     """One direction of a link. latency_s, jitter_s ≥ 0 (s); loss in [0, 1]; outages: list of
-    (t_start_s, t_end_s) windows on the link's clock, t_end_s > t_start_s."""
+    (t_start_s, t_end_s) windows on the link's clock, t_end_s > t_start_s.
+    bandwidth_bps: bits per second on the air (0 = unlimited; a UART at 57600 baud 8N1 carries
+    46080 bit/s of bytes); buffer_bytes: the sender's queue (0 = unlimited) — a packet that does
+    not fit behind the bytes still waiting to go out is dropped (a radio's buffer overflowing)."""
 
     latency_s: float = 0.010
     jitter_s: float = 0.0
     loss: float = 0.0
     outages: tuple[tuple[float, float], ...] = ()
+    bandwidth_bps: float = 0.0
+    buffer_bytes: int = 0
 
     def __post_init__(self):
-        for name in ("latency_s", "jitter_s"):
+        for name in ("latency_s", "jitter_s", "bandwidth_bps", "buffer_bytes"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"LinkSpec.{name} must be a finite number ≥ 0, got {value!r}")
@@ -76,6 +84,7 @@ class LinkCounters:
     delivered: int = 0
     dropped_loss: int = 0
     dropped_outage: int = 0
+    dropped_overflow: int = 0
     bytes_sent: int = 0
     bytes_delivered: int = 0
 
@@ -95,6 +104,13 @@ class Direction:
     def __post_init__(self):
         self._rng = random.Random(self.seed)
         self._last_delivery_s = -math.inf
+        self._tx_free_s = -math.inf  # when the sender's queue will have drained (bandwidth model)
+
+    def backlog_bytes(self, t_s: float) -> float:
+        """Bytes queued at the sender and not yet on the air at t_s (0 without a bandwidth)."""
+        if self.spec.bandwidth_bps <= 0:
+            return 0.0
+        return max(self._tx_free_s - t_s, 0.0) * self.spec.bandwidth_bps / 8.0
 
     def admit(self, t_s: float, size: int) -> float | None:
         loss_draw, jitter_draw = self._rng.random(), self._rng.random()
@@ -104,10 +120,18 @@ class Direction:
         if self.spec.in_outage(t_s):
             c.dropped_outage += 1
             return None
-        if loss_draw < self.spec.loss:
+        spec = self.spec
+        if spec.buffer_bytes > 0 and self.backlog_bytes(t_s) + size > spec.buffer_bytes + 1e-9:
+            c.dropped_overflow += 1
+            return None
+        on_air_s = t_s
+        if spec.bandwidth_bps > 0:  # serialisation: queue behind earlier bytes, then size·8/B on the air
+            self._tx_free_s = max(t_s, self._tx_free_s) + size * 8.0 / spec.bandwidth_bps
+            on_air_s = self._tx_free_s
+        if loss_draw < spec.loss:
             c.dropped_loss += 1
             return None
-        deliver_s = max(t_s + self.spec.latency_s + jitter_draw * self.spec.jitter_s, self._last_delivery_s)
+        deliver_s = max(on_air_s + spec.latency_s + jitter_draw * spec.jitter_s, self._last_delivery_s)
         self._last_delivery_s = deliver_s
         return deliver_s
 

@@ -262,3 +262,34 @@ def test_signed_lock_step_bytes_repeat_with_a_fixed_signing_timestamp():
 
     first = run()
     assert len(first) > 0 and first == run()
+
+
+def test_bandwidth_serialises_packets_in_closed_form():
+    clock = SimClock()
+    latency, bandwidth = 0.005, 80_000.0  # 100 B take 0.01 s on the air
+    link = MemoryLink(clock, LinkSpec(latency_s=latency, bandwidth_bps=bandwidth))
+    for k in range(5):
+        link.end_a.write(bytes([k]) * 100)  # a burst at t = 0
+    arrivals = []
+    for _ in range(80):  # 1 ms steps to 80 ms
+        clock.advance(0.001)
+        data = link.end_b.read()
+        arrivals += [(round(clock.now_s(), 6), data[i]) for i in range(0, len(data), 100)]
+    # The k-th packet (k = 1..5) leaves after k·0.01 s and arrives latency later.
+    assert arrivals == [(round(k * 0.010 + latency, 6), k - 1) for k in range(1, 6)]
+
+
+def test_sender_buffer_overflow_drops_and_counts():
+    clock = SimClock()
+    link = MemoryLink(clock, LinkSpec(latency_s=0.0, bandwidth_bps=80_000.0, buffer_bytes=250))
+    for _ in range(4):
+        link.end_a.write(b"x" * 100)  # 100 B, 200 B queued; the third would make 300 > 250
+    c = link.counters()["ab"]
+    assert c["dropped_overflow"] == 2 and c["sent"] == 4
+    clock.advance(0.015)  # one packet on the air for 10 ms is gone, the second half-way: 50 B queued
+    link.end_a.write(b"y" * 100)  # 150 B queued
+    link.end_a.write(b"z" * 100)  # 250 B: exactly full, still fits
+    link.end_a.write(b"w" * 100)  # would be 350 B
+    assert link.counters()["ab"]["dropped_overflow"] == 3
+    clock.advance(1.0)
+    assert link.end_b.read() == b"x" * 200 + b"y" * 100 + b"z" * 100
