@@ -1,0 +1,235 @@
+"""MotionCaptureSource: libmotioncapture's backends (optitrack, vicon, qualisys, vrpn, mock) on a thread.
+
+libmotioncapture (`import motioncapture`, 1.1) facts this design rests on (measured here):
+  * `connect(kind, {"hostname": ..., ...})` blocks until the server answers and **holds the GIL
+    while it waits** — with no server the whole Python process freezes. For OptiTrack we
+    therefore first ask the server ourselves (NAT_CONNECT from a Python socket, bounded by
+    `probe_timeout_s`, retried until close()) and call connect() only once it has answered.
+    (Corollary: a NatNet server in the same Python process would deadlock connect(); the SITL
+    runs its server in its own process, as a lab runs Motive.) Other backends have no such
+    probe: connect() is called directly on the reader thread.
+  * `waitForNextFrame()` releases the GIL, has no timeout and blocks forever without data;
+    it returns after the newest datagram. `rigidBodies` is then a dict name → RigidBody with
+    `.position` (numpy (3,), m) and `.rotation` (`.w .x .y .z`); untracked bodies are absent.
+    The Python binding exposes no timestamp or frame number: t_capture_s is t_received_s −
+    `latency_s` (configured), and frame_number is this source's own count.
+  * OptiTrack's hostname must be an IP literal (checked here with a clear message).
+
+How the thread ends: close() sets a stop flag, then (OptiTrack) sends a 4-byte datagram to
+127.0.0.1 at the data port the server reported — libmotioncapture ignores packets of ≤ 4 bytes,
+so waitForNextFrame() returns, the thread sees the flag and exits. For other backends close()
+waits at most `close_timeout_s` for the next frame to arrive; if none comes, the daemon thread
+stays parked in the C++ call (it holds no lock of ours and dies with the process) and
+`stats_dict()["thread_alive"]` says so. close() never hangs.
+
+Poses are converted to F_w (z up, FLU) by axes.py (`axes`: "optitrack" y-up, "vicon", "zup").
+
+Owner: H5 (mocap).
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import socket
+import struct
+import threading
+
+import numpy as np
+
+from famdq_link.clock import Clock
+from famdq_link.mocap import axes as mocap_axes
+from famdq_link.mocap.source import (DEFAULT_BODY_NAMES, MocapFrame, RigidBodySample, SourceStats,
+                                     normalized_quat, sample_is_finite)
+
+KINDS = ("optitrack", "vicon", "qualisys", "vrpn", "mock")
+DEFAULT_AXES = {"optitrack": "optitrack", "vicon": "vicon", "qualisys": "zup", "vrpn": "zup", "mock": "zup"}
+NAT_CONNECT, NAT_SERVERINFO = 0, 1
+
+
+class MocapConnectError(RuntimeError):
+    """The mocap server could not be reached (names the server and what was tried)."""
+
+
+def probe_natnet(hostname: str, port_command: int, timeout_s: float) -> int:
+    """Ask a NatNet server for NAT_SERVERINFO; returns the data port it reports.
+
+    Raises MocapConnectError when nothing valid answers within timeout_s.
+    """
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.settimeout(timeout_s)
+        s.sendto(struct.pack("<HH", NAT_CONNECT, 0), (hostname, port_command))
+        data, _ = s.recvfrom(65535)
+    except OSError as exc:
+        raise MocapConnectError(f"NatNet server {hostname}:{port_command} did not answer NAT_CONNECT "
+                                f"within {timeout_s} s ({exc.__class__.__name__})") from None
+    finally:
+        s.close()
+    if len(data) < 4 + 279 or struct.unpack_from("<H", data)[0] != NAT_SERVERINFO:
+        raise MocapConnectError(f"NatNet server {hostname}:{port_command} answered with something "
+                                f"that is not NAT_SERVERINFO ({len(data)} bytes)")
+    return struct.unpack_from("<H", data, 4 + 256 + 16)[0]
+
+
+class MotionCaptureSource:
+    """A MocapSource reading one libmotioncapture backend on a daemon thread.
+
+    kind: one of KINDS. hostname: the mocap server (an IP literal for optitrack).
+    clock: stamps t_received_s (the consumer's clock). body_names: rigid bodies to report.
+    axes: the server's convention (default per kind). port_command: OptiTrack's command port
+    (1510). interface_ip: local interface for the data socket (libmotioncapture's option).
+    options: extra libmotioncapture options (e.g. mock's "rigid_bodies"). latency_s: assumed
+    transport latency (t_capture_s = t_received_s − latency_s).
+    """
+
+    def __init__(self, kind: str, hostname: str, clock: Clock, *, body_names=DEFAULT_BODY_NAMES,
+                 axes: str | None = None, port_command: int = 1510, interface_ip: str | None = None,
+                 options: dict | None = None, latency_s: float = 0.0, probe_timeout_s: float = 0.5,
+                 close_timeout_s: float = 1.0):
+        if kind not in KINDS:
+            raise ValueError(f"mocap kind {kind!r}: choose one of {KINDS}")
+        if kind == "optitrack":
+            try:
+                ipaddress.ip_address(hostname)
+            except ValueError:
+                raise ValueError(f"mocap hostname {hostname!r}: libmotioncapture's optitrack backend needs an "
+                                 f"IP literal (e.g. 127.0.0.1), not a host name") from None
+            if not (isinstance(port_command, int) and 0 < port_command <= 65535):
+                raise ValueError(f"mocap port_command {port_command!r} must be in 1..65535")
+        self.axes = axes if axes is not None else DEFAULT_AXES[kind]
+        mocap_axes.axes_matrix(self.axes)
+        self.kind = kind
+        self.hostname = hostname
+        self.clock = clock
+        self.body_names = tuple(body_names)
+        self.port_command = port_command
+        self.interface_ip = interface_ip
+        self.options = dict(options or {})
+        self.latency_s = float(latency_s)
+        self.probe_timeout_s = float(probe_timeout_s)
+        self.close_timeout_s = float(close_timeout_s)
+        self.stats = SourceStats()
+        self.state = "idle"              # idle → connecting → streaming → closed
+        self.last_error: str | None = None
+        self.data_port: int | None = None
+        self._latest: MocapFrame | None = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._first = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._count = 0
+
+    # ---- life cycle ------------------------------------------------------------------------
+    def start(self) -> None:
+        if self._thread is not None:
+            return
+        self.state = "connecting"
+        self._thread = threading.Thread(target=self._run, name=f"mocap-{self.kind}", daemon=True)
+        self._thread.start()
+
+    def wait_first_frame(self, timeout_s: float) -> bool:
+        """Block up to timeout_s for the first frame (for start-up only, never in the loop)."""
+        return self._first.wait(timeout_s)
+
+    def close(self) -> None:
+        self._stop.set()
+        th = self._thread
+        if th is not None and th.is_alive() and self.data_port is not None:
+            self._wake()
+        if th is not None:
+            th.join(self.close_timeout_s)
+            if th.is_alive() and self.data_port is not None:
+                self._wake()
+                th.join(self.close_timeout_s)
+        self.state = "closed"
+
+    def _wake(self) -> None:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            s.sendto(b"\0\0\0\0", (self.interface_ip or "127.0.0.1", self.data_port))
+        except OSError:
+            pass
+        finally:
+            s.close()
+
+    def latest(self) -> MocapFrame | None:
+        with self._lock:
+            return self._latest
+
+    def stats_dict(self) -> dict:
+        d = self.stats.as_dict()
+        d.update(state=self.state, last_error=self.last_error,
+                 thread_alive=bool(self._thread is not None and self._thread.is_alive()))
+        return d
+
+    # ---- the reader thread -------------------------------------------------------------------
+    def _connect(self):
+        import motioncapture  # imported here: the library is only needed when this source is used
+
+        opts = {"hostname": self.hostname, **{k: str(v) for k, v in self.options.items()}}
+        if self.kind == "optitrack":
+            while not self._stop.is_set():
+                try:
+                    self.data_port = probe_natnet(self.hostname, self.port_command, self.probe_timeout_s)
+                    break
+                except MocapConnectError as exc:
+                    self.last_error = str(exc)
+            if self._stop.is_set():
+                return None
+            opts["port_command"] = str(self.port_command)
+            if self.interface_ip:
+                opts["interface_ip"] = self.interface_ip
+        return motioncapture.connect(self.kind, opts)
+
+    def _run(self) -> None:
+        try:
+            mc = self._connect()
+        except Exception as exc:  # a library error must not escape the thread: record it
+            self.last_error = f"{self.kind} connect to {self.hostname} failed: {exc}"
+            self.state = "failed"
+            return
+        if mc is None:
+            return
+        self.state = "streaming"
+        while not self._stop.is_set():
+            try:
+                mc.waitForNextFrame()
+            except Exception as exc:
+                self.last_error = f"{self.kind} read failed: {exc}"
+                self.stats.on_reject()
+                continue
+            if self._stop.is_set():
+                break
+            t = self.clock.now_s()
+            try:
+                rbs = mc.rigidBodies
+            except Exception as exc:
+                self.last_error = f"{self.kind} rigidBodies failed: {exc}"
+                self.stats.on_reject()
+                continue
+            self._publish(t, rbs)
+
+    def _publish(self, t: float, rbs) -> None:
+        bodies = {}
+        n_invalid = 0
+        for name in self.body_names:
+            rb = rbs.get(name)
+            if rb is None:
+                n_invalid += 1
+                continue
+            r = rb.rotation
+            p_src = np.asarray(rb.position, dtype=float)
+            q_src = np.array([r.w, r.x, r.y, r.z], dtype=float)
+            if not sample_is_finite(p_src, q_src):
+                n_invalid += 1
+                self.stats.on_reject()
+                bodies[name] = RigidBodySample(name, np.full(3, np.nan), np.array([1.0, 0, 0, 0]), False)
+                continue
+            p_w, q_wb = mocap_axes.pose_to_world(p_src, normalized_quat(q_src), self.axes)
+            bodies[name] = RigidBodySample(name, p_w, q_wb, True)
+        self._count += 1
+        frame = MocapFrame(t_capture_s=t - self.latency_s, t_received_s=t, frame_number=self._count, bodies=bodies)
+        with self._lock:
+            self._latest = frame
+        self.stats.on_frame(t, None, n_invalid)
+        self._first.set()
