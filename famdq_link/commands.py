@@ -7,5 +7,8 @@ Keep the import of heavy modules (mujoco, rerun) inside the handlers so `famdq -
 
 REGISTRY: list = []
 
+from famdq_tools.params_cmd import register as _register_params  # noqa: E402  (H6: famdq params)
+REGISTRY.append(_register_params)
+
 from famdq_link.fly import register as _register_fly  # noqa: E402  (H7a)
 REGISTRY.append(_register_fly)

@@ -1,0 +1,237 @@
+"""`famdq params upload|download|diff` — module parameters on and off the vehicles (issue 5).
+
+Owner: H6. CONTRACT.md: `famdq params upload|download|diff --connect CONN --file FILE [--dry-run]`;
+exit 0 success, 2 bad input (nothing written), 1 failure at run time.
+
+Both modules in one call: repeat the pair, `--connect C1 --file F1 --connect C2 --file F2`
+(the i-th --file goes with the i-th --connect). `diff` with two --file and no --connect
+compares the files. Order of an upload, for every module before any write:
+connect → HEARTBEAT → fetch every parameter → validate the whole file (famdq_tools.params_plan);
+only when all modules validate: backup of each module's current values
+(`FILE.backup-<sysid>-<UTC>.params` beside FILE, or --backup PATH) → write, each value read back
+(famdq_tools.params_client) → report changed / already matched / failed. A lost link is
+exit 1 with what was and was not written; the backup stays, and a rerun finishes the job
+(values already written now match and are skipped).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+from famdq_link.config import ConfigError
+from famdq_link.params_file import ParamEntry, read_params_file, write_qgc_params
+
+EXIT_OK, EXIT_RUNTIME, EXIT_BAD_INPUT = 0, 1, 2
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "params", help="module parameters: upload, download, diff (QGroundControl .params)",
+        description="Put a .params file on a module flight controller, fetch one, or compare. "
+                    "Both modules at once: --connect C1 --file F1 --connect C2 --file F2.")
+    p.add_argument("action", choices=["upload", "download", "diff"])
+    p.add_argument("--connect", action="append", default=[], metavar="CONN",
+                   help="pymavlink connection string of a module (e.g. udpin:127.0.0.1:14541); repeat for module 2")
+    p.add_argument("--file", action="append", default=[], metavar="FILE",
+                   help="parameter file (QGC .params, or NAME VALUE / NAME,VALUE); repeat, paired with --connect")
+    p.add_argument("--dry-run", action="store_true", help="upload: print what would change, write nothing")
+    p.add_argument("--backup", action="append", default=[], metavar="PATH",
+                   help="upload: where to save the vehicle's current values (default FILE.backup-<sysid>-<UTC>.params)")
+    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing secret (64 hex digits)")
+    p.add_argument("--system", type=int, action="append", default=[], metavar="SYSID",
+                   help="expected system id per --connect (default: the file's sysid, else the first vehicle heard)")
+    p.add_argument("--encoding", choices=["auto", "bytewise", "ccast"], default="auto",
+                   help="INT parameter encoding (auto: ArduPilot C-cast, otherwise byte-wise as PX4)")
+    p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="seconds to wait for a vehicle (default 5)")
+    p.add_argument("--retries", type=int, default=3, help="re-sends per parameter (default 3)")
+    p.add_argument("--link-timeout", type=float, default=3.0, metavar="S",
+                   help="silence from the vehicle that means the link is lost (default 3)")
+    p.add_argument("--verbose", "-v", action="store_true", help="also list values that already match")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
+    p.set_defaults(handler=run)
+
+
+@dataclass
+class _Job:
+    conn: str
+    file: Path
+    client: object = None
+    mav: object = None
+    remote: dict | None = None
+    pf: object = None
+    plan: object = None
+    sysid: int | None = None
+    backup: Path | None = None
+
+
+def _progress_bar(label: str, enabled: bool):
+    if not enabled:
+        return None
+
+    def show(done, total, name):
+        width = 30
+        filled = int(width * done / total) if total else width
+        sys.stderr.write(f"\r{label} [{'#' * filled}{'.' * (width - filled)}] {done}/{total} {name:<16}")
+        if done >= total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+    return show
+
+
+def backup_path(file: Path, sysid: int, now_utc: _dt.datetime) -> Path:
+    """`FILE.backup-<sysid>-<YYYYmmddTHHMMSSZ>.params` beside FILE (never overwrites one)."""
+    stamp = now_utc.strftime("%Y%m%dT%H%M%SZ")
+    base = file.with_name(f"{file.name}.backup-{sysid}-{stamp}.params")
+    n, candidate = 1, base
+    while candidate.exists():
+        candidate = base.with_name(f"{file.name}.backup-{sysid}-{stamp}-{n}.params")
+        n += 1
+    return candidate
+
+
+def _entries_of(remote: dict, sysid: int, compid: int) -> list[ParamEntry]:
+    return [ParamEntry(p.name, p.value, p.type, sysid, compid) for p in remote.values()]
+
+
+def _open(job: _Job, args, key, expected):
+    from famdq_link.mavlink import open_connection
+    from famdq_tools.params_client import GCS_COMPID, GCS_SYSID, ParamClient
+    try:
+        job.mav = open_connection(job.conn, source_system=GCS_SYSID, source_component=GCS_COMPID, signing_key=key)
+    except ValueError as exc:
+        raise ConfigError(None, "--connect", str(exc)) from None
+    byte_wise = {"auto": None, "bytewise": True, "ccast": False}[args.encoding]
+    job.client = ParamClient(job.mav, target_system=expected, byte_wise=byte_wise, retries=args.retries,
+                             link_timeout_s=args.link_timeout)
+
+
+def run(args) -> int:
+    """The `famdq params` handler; returns the exit code."""
+    from famdq_tools.params_client import LinkLost
+    from famdq_tools.params_plan import diff_files, format_file_diff, format_plan, plan_upload
+
+    out = sys.stdout
+    if args.action == "diff" and not args.connect:
+        if len(args.file) != 2:
+            raise ConfigError(None, "--file", "diff without --connect compares two files: give --file A --file B")
+        a, b = (read_params_file(f) for f in args.file)
+        print("\n".join(format_file_diff(diff_files(a, b), args.file[0], args.file[1])), file=out)
+        return EXIT_OK
+    if not args.connect:
+        raise ConfigError(None, "--connect", "give --connect CONN (one per module)")
+    if len(args.file) != len(args.connect):
+        raise ConfigError(None, "--file", f"{len(args.connect)} --connect but {len(args.file)} --file: give one file per connection")
+    if args.backup and len(args.backup) != len(args.connect):
+        raise ConfigError(None, "--backup", "give one --backup per --connect, or none")
+    if args.system and len(args.system) != len(args.connect):
+        raise ConfigError(None, "--system", "give one --system per --connect, or none")
+    key = None
+    if args.signing_key:
+        from famdq_link.mavlink import load_signing_key
+        try:
+            key = load_signing_key(args.signing_key)
+        except ValueError as exc:
+            raise ConfigError(args.signing_key, "--signing-key", str(exc)) from None
+    jobs = [_Job(c, Path(f)) for c, f in zip(args.connect, args.file)]
+    show_bar = sys.stderr.isatty() and not args.no_progress
+    try:
+        # 1. read and check the files first (exit 2 before touching any link)
+        for i, job in enumerate(jobs):
+            expected = args.system[i] if args.system else None
+            if args.action in ("upload", "diff"):
+                job.pf = read_params_file(job.file)
+                ids = job.pf.sysids
+                if expected is None and len(ids) == 1:   # mixed sysids: lines of the others are refused later
+                    expected = next(iter(ids))
+            job.sysid = expected
+            _open(job, args, key, expected)
+        # 2. every vehicle, every parameter, every check — before anything is written
+        for job in jobs:
+            try:
+                info = job.client.wait_vehicle(args.timeout)
+            except LinkLost as exc:
+                if job.client.other_systems and job.sysid is not None:
+                    raise ConfigError(job.file, "sysid", f"the file is for system {job.sysid}, but {job.conn} has "
+                                      f"system(s) {sorted(job.client.other_systems)}") from None
+                raise
+            job.sysid = info.sysid
+            job.remote = job.client.fetch_all(progress=_progress_bar(f"fetch {info.sysid}", show_bar))
+            if args.action == "download":
+                continue
+            from famdq_sitl.px4_params import PARAMS
+            declared = PARAMS if info.byte_wise else None
+            job.plan = plan_upload(job.pf, job.remote, info.sysid, declared=declared)
+        if args.action == "download":
+            for job in jobs:
+                info = job.client.vehicle
+                write_qgc_params(job.file, _entries_of(job.remote, info.sysid, info.compid),
+                                 header=f"Onboard parameters for Vehicle {info.sysid}\n\n"
+                                        f"Stack: {info.autopilot_name}\nDownloaded by famdq params from {job.conn}")
+                print(f"system {info.sysid}: {len(job.remote)} parameters -> {job.file}", file=out)
+            return EXIT_OK
+        bad = [job for job in jobs if not job.plan.ok]
+        if bad or args.action == "diff" or args.dry_run:
+            verb = "differ" if args.action == "diff" else "would change"
+            for job in jobs:
+                print("\n".join(format_plan(job.plan, verb=verb, verbose=args.verbose)), file=out)
+            if bad:
+                n = sum(len(j.plan.errors) for j in bad)
+                print(f"famdq params: {n} problem(s) in the file(s); nothing was written", file=sys.stderr)
+                for job in bad:
+                    for err in job.plan.errors:
+                        print(f"famdq: error: {err}", file=sys.stderr)
+                return EXIT_BAD_INPUT
+            return EXIT_OK
+        # 3. backups, then the writes
+        now = _dt.datetime.now(_dt.timezone.utc)
+        for i, job in enumerate(jobs):
+            if not job.plan.changes:
+                continue
+            info = job.client.vehicle
+            path = Path(args.backup[i]) if args.backup else backup_path(job.file, info.sysid, now)
+            write_qgc_params(path, _entries_of(job.remote, info.sysid, info.compid),
+                             header=f"Backup of system {info.sysid} before famdq params upload of {job.file} "
+                                    f"({now.strftime('%Y-%m-%d %H:%M:%S')} UTC)")
+            job.backup = path
+        status = EXIT_OK
+        for job in jobs:
+            status = max(status, _upload_one(job, out, show_bar))
+        return status
+    except (LinkLost, OSError) as exc:
+        print(f"famdq params: {exc}", file=sys.stderr)
+        return EXIT_RUNTIME
+    finally:
+        for job in jobs:
+            if job.mav is not None:
+                job.mav.close()
+
+
+def _upload_one(job: _Job, out, show_bar: bool) -> int:
+    from famdq_link.params_file import format_value
+    plan, info = job.plan, job.client.vehicle
+    if not plan.changes:
+        print(f"system {info.sysid}: nothing to change, {len(plan.unchanged)} already match", file=out)
+        return EXIT_OK
+    items = [(c.name, c.new, c.type) for c in plan.changes]
+    res = job.client.write(items, progress=_progress_bar(f"write {info.sysid}", show_bar))
+    print(f"system {info.sysid}: {len(res.confirmed)} changed, {len(plan.unchanged)} already matched, "
+          f"{len(res.failed) + len(res.not_sent)} failed; backup {job.backup}", file=out)
+    for c in plan.changes:
+        if c.name in res.confirmed:
+            print(f"  ~ {c.name:<16} {format_value(c.old, c.type):>14} -> {format_value(res.confirmed[c.name], c.type)}", file=out)
+    for name, why in res.failed.items():
+        print(f"  ! {name:<16} FAILED: {why}", file=out)
+    for name in res.not_sent:
+        print(f"  ! {name:<16} NOT WRITTEN (never sent)", file=out)
+    if res.link_lost:
+        print(f"famdq params: link to system {info.sysid} lost: {len(res.confirmed)} of {len(items)} written and "
+              f"confirmed, {len(res.failed) + len(res.not_sent)} not confirmed; the backup {job.backup} is intact — "
+              f"rerun the same command to finish", file=sys.stderr)
+        return EXIT_RUNTIME
+    if res.failed:
+        print(f"famdq params: {len(res.failed)} parameter(s) of system {info.sysid} failed", file=sys.stderr)
+        return EXIT_RUNTIME
+    return EXIT_OK
