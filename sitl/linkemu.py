@@ -28,6 +28,7 @@ import math
 import random
 import select
 import socket
+import sys
 import threading
 from collections import deque
 from dataclasses import dataclass, field
@@ -230,6 +231,7 @@ class MemoryLink:
 
 def _address(value: Any, what: str) -> tuple[str, int]:
     """("127.0.0.1", 14541) from a (host, port) pair or "host:port"."""
+    given = value
     if isinstance(value, str):
         host, _, port = value.rpartition(":")
         value = (host, port)
@@ -237,9 +239,9 @@ def _address(value: Any, what: str) -> tuple[str, int]:
         host, port = value
         port = int(port)
     except (TypeError, ValueError):
-        raise ValueError(f"UdpLinkProxy {what}: expected (host, port) or 'host:port', got {value!r}") from None
+        raise ValueError(f"UdpLinkProxy {what}: expected (host, port) or 'host:port', got {given!r}") from None
     if not host or not 0 <= port <= 65535:
-        raise ValueError(f"UdpLinkProxy {what}: bad address {value!r}")
+        raise ValueError(f"UdpLinkProxy {what}: bad address {given!r}")
     return host, port
 
 
@@ -340,3 +342,40 @@ class UdpLinkProxy:
             self._thread.join(timeout=2.0)
         self._near.close()
         self._far.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m famdq_sitl.linkemu --listen HOST:PORT --forward HOST:PORT [--latency-s …]`: run a
+    UdpLinkProxy until Ctrl-C (e.g. `famdq sitl serve --module1 udpout:127.0.0.1:14641` and this
+    relaying 14641 → `famdq fly`'s udpin:127.0.0.1:14541). Exit 0, or 2 on bad arguments."""
+    import argparse
+    import time
+
+    parser = argparse.ArgumentParser(prog="python -m famdq_sitl.linkemu", description="Loopback UDP link emulator")
+    parser.add_argument("--listen", required=True, help="HOST:PORT the near side sends to")
+    parser.add_argument("--forward", required=True, help="HOST:PORT of the far side (a udpin listener)")
+    parser.add_argument("--latency-s", type=float, default=0.010)
+    parser.add_argument("--jitter-s", type=float, default=0.0)
+    parser.add_argument("--loss", type=float, default=0.0)
+    parser.add_argument("--bandwidth-bps", type=float, default=0.0)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    try:
+        spec = LinkSpec(latency_s=args.latency_s, jitter_s=args.jitter_s, loss=args.loss, bandwidth_bps=args.bandwidth_bps)
+        proxy = UdpLinkProxy(args.listen, args.forward, spec, seed=args.seed)
+    except (ValueError, OSError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    with proxy:
+        print(f"relaying {proxy.listen_address[0]}:{proxy.listen_address[1]} <-> {args.forward} with {spec}", flush=True)
+        try:
+            while True:
+                time.sleep(1.0)
+        except KeyboardInterrupt:
+            pass
+    print(f"counters: {proxy.counters()}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -293,3 +293,43 @@ def test_sender_buffer_overflow_drops_and_counts():
     assert link.counters()["ab"]["dropped_overflow"] == 3
     clock.advance(1.0)
     assert link.end_b.read() == b"x" * 200 + b"y" * 100 + b"z" * 100
+
+
+def test_proxy_command_relays_and_stops_on_interrupt():
+    import signal
+    import subprocess
+    import sys
+
+    fly = open_connection("udpin:127.0.0.1:0", source_system=255)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "famdq_sitl.linkemu", "--listen", "127.0.0.1:0", "--forward",
+         f"127.0.0.1:{local_port(fly)}", "--latency-s", "0.02"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    sitl = None
+    try:
+        line = proc.stdout.readline()  # "relaying 127.0.0.1:PORT <-> ..."
+        assert line.startswith("relaying 127.0.0.1:"), line + proc.stderr.read()
+        port = int(line.split()[1].rsplit(":", 1)[1])
+        sitl = open_connection(f"udpout:127.0.0.1:{port}", source_system=1)
+        sitl.mav.heartbeat_send(2, 12, 0, 0, 3)
+        assert recv(fly, "HEARTBEAT") is not None
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=10)
+        assert proc.returncode == 0 and "'delivered': 1" in out
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate(timeout=10)
+        fly.close()
+        if sitl is not None:
+            sitl.close()
+
+
+def test_proxy_command_bad_arguments():
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "famdq_sitl.linkemu", "--listen", "127.0.0.1:0", "--forward", "bad"],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2 and "'bad'" in done.stderr
