@@ -147,15 +147,20 @@ def sitl_command(cfg, args) -> list[str]:
 
 
 def build_mocap(cfg, clock):
-    """The mocap source named by cfg.mocap (famdq_link.mocap, H5), not yet started."""
+    """The mocap source named by cfg.mocap (famdq_link.mocap, H5), not yet started.
+
+    mavlink-odometry: the bridge at `mocap.address` sends one ODOMETRY stream per rigid body, from
+    component ids 1, 2, 3, 4 = frame, module-1, module-2, end-effector (chosen convention, documented here)."""
     mc = cfg.mocap
-    names = {"frame": mc.frame_body, "module1": mc.module1_body, "module2": mc.module2_body,
-             "end_effector": mc.end_effector_body}
+    names = (mc.frame_body, mc.module1_body, mc.module2_body, mc.end_effector_body)
     if mc.kind == "mavlink-odometry":
+        from famdq_link.link import COMPANION_COMPONENT_ID, COMPANION_SYSTEM_ID
+        from famdq_link.mavlink import open_connection
         from famdq_link.mocap.odometry_source import MavlinkOdometrySource
-        return MavlinkOdometrySource(mc.address, clock)
+        conn = open_connection(mc.address, source_system=COMPANION_SYSTEM_ID, source_component=COMPANION_COMPONENT_ID)
+        return MavlinkOdometrySource(conn, clock, body_map={i + 1: name for i, name in enumerate(names)})
     from famdq_link.mocap.motioncapture_source import MotionCaptureSource
-    return MotionCaptureSource(mc.kind, mc.address, clock, body_names=names, axes=mc.axes, port=mc.port)
+    return MotionCaptureSource(mc.kind, mc.address, clock, body_names=names, axes=mc.axes, port_command=mc.port)
 
 
 def build_links(cfg, clock, vehicle, signing_key):

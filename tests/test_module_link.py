@@ -211,6 +211,16 @@ def test_refusal_carries_result_name_and_statustext(rig):
     assert any("Offboard denied" in e.text for e in link.events)
 
 
+def test_chunked_statustext_is_reassembled(rig):
+    _, link, peer, _ = rig
+    text = "Arming denied: " + "x" * 60 + " end"
+    chunks = [text[i:i + 50] for i in range(0, len(text), 50)]
+    for seq, chunk in enumerate(chunks):
+        peer.m.mav.statustext_send(m.MAV_SEVERITY_CRITICAL, chunk.encode(), 9, seq)
+    assert pump(link, [peer], lambda: any(e.text == text for e in link.events))
+    assert len(chunks) == 2 and not any(e.text == chunks[0] for e in link.events)
+
+
 def test_retry_after_lost_ack_uses_confirmation_counter(rig):
     clock, link, peer, _ = rig
 
@@ -379,3 +389,120 @@ def test_signing_drops_unsigned_and_wrong_key(tmp_path):
         for p in (good, unsigned, wrong):
             p.close()
         link.close()
+
+
+# ---- against the emulated PX4 module (famdq_sitl.module_fc.ModuleFC) over real UDP ------------------
+
+class FCRig:
+    """ModuleLink ↔ ModuleFC over loopback UDP, both on one SimClock advanced 4 ms per iteration."""
+
+    def __init__(self, tmp_path, sysid=1, signing_key=None):
+        from famdq_link.vehicle import load_vehicle
+        from famdq_sitl.module_fc import ModuleFC
+        self.clock = SimClock(0.0)
+        self.vehicle = load_vehicle()
+        self.link = ModuleLink("udpin:127.0.0.1:0", target_system=sysid, clock=self.clock,
+                               servo_range_rad=self.vehicle.servo.range_rad, signing_key=signing_key)
+        port = local_port(self.link.conn)
+        self.fc = ModuleFC(sysid, self.vehicle, f"udpout:127.0.0.1:{port}", self.clock, state_dir=tmp_path,
+                           imu_noise=False, signing_key=signing_key)
+        self.R_wi = frames.rot_z(0.5)
+        self.setpoint = None
+
+    def run(self, until, sim_s=5.0, timeout_s=10.0):
+        deadline = time.monotonic() + timeout_s
+        t_end = self.clock.now_s() + sim_s
+        k = 0
+        while self.clock.now_s() < t_end and time.monotonic() < deadline:
+            self.fc.service()
+            self.fc.control_step(self.R_wi, np.zeros(3), 0.004)
+            if self.setpoint is not None and k % 5 == 0:
+                self.link.send_setpoint(self.setpoint)          # 50 Hz stream
+            self.link.poll()
+            if until():
+                return True
+            self.clock.advance(0.004)
+            k += 1
+            if k % 20 == 0:
+                time.sleep(0.0005)                             # let the kernel deliver
+        return until()
+
+    def close(self):
+        self.fc.close()
+        self.link.close()
+
+
+@pytest.fixture
+def fc_rig(tmp_path):
+    r = FCRig(tmp_path)
+    yield r
+    r.close()
+
+
+def test_module_fc_offboard_refused_without_stream_then_accepted_and_armed(fc_rig):
+    r, link = fc_rig, fc_rig.link
+    assert r.run(lambda: link.heartbeat is not None)
+    assert link.heartbeat.autopilot == m.MAV_AUTOPILOT_PX4 and not link.armed
+    res = link.request_offboard()
+    assert r.run(lambda: res.done)
+    assert res.status == "refused" and res.ack_name == "DENIED"
+    assert "no setpoint stream" in res.reason
+    r.setpoint = ModuleSetpoint(R_wi_d=frames.rot_z(0.5), thrust_n=0.0, thrust_norm=0.0)
+    assert r.run(lambda: False, sim_s=0.6) is False         # stream for 0.6 s first (PX4's rule)
+    res = link.request_offboard()
+    assert r.run(lambda: res.done)
+    assert res.ok and link.mode_name == "OFFBOARD", res.reason
+    arm = link.request_arm()
+    assert r.run(lambda: arm.done)
+    assert arm.ok and link.armed and r.fc.armed, arm.reason
+    land = link.request_land()
+    assert r.run(lambda: land.done)
+    assert land.ok and link.mode_name == "AUTO.LAND", land.reason
+
+
+def test_module_fc_receives_setpoint_ff_servo_and_we_get_its_attitude(fc_rig):
+    r, link = fc_rig, fc_rig.link
+    R_d = frames.rot_z(0.2) @ frames.rot_y(0.3) @ frames.rot_x(0.1)
+    r.setpoint = ModuleSetpoint(R_wi_d=R_d, thrust_n=2.0, thrust_norm=0.35, omega_d_i=np.array([0.0, 0.1, 0.0]),
+                                tau_ff_nm=0.04, z_c_w=R_d[:, 2])
+    assert not link.send_servo(0.1)                              # udpin: the FC's address is not known yet
+    assert link.counters["send_no_peer"] >= 1
+    assert r.run(lambda: link.heartbeat is not None)
+    assert link.send_servo(0.5 * r.vehicle.servo.range_rad)
+    assert r.run(lambda: r.fc.sp_R_wi_d is not None and r.fc.ff_t_s is not None and link.attitude is not None
+                 and link.attitude.time_boot_ms >= 100 and abs(r.fc.servo_target_rad - 0.5 * r.vehicle.servo.range_rad) < 1e-6)
+    assert np.allclose(r.fc.sp_R_wi_d, R_d, atol=1e-5)           # the FC decoded our NED quaternion back
+    assert r.fc.sp_thrust_norm == pytest.approx(0.35, abs=1e-6)
+    assert r.fc.sp_omega_d_i == pytest.approx([0.0, 0.1, 0.0], abs=1e-6)
+    assert np.allclose(r.fc.ff_z_c_w, R_d[:, 2], atol=1e-6)
+    assert np.allclose(r.fc.ff_tau_w, 0.04 * R_d[:, 1], atol=1e-6)  # τ_d1 about y (z_c × x)
+    assert np.allclose(link.attitude.R_wi, r.R_wi, atol=1e-5)     # its ATTITUDE_QUATERNION, in z-up/FLU
+    assert r.fc.counters["rx_nonfinite"] == 0 and r.fc.counters["rx_out_of_range"] == 0
+
+
+def test_module_fc_params_timesync_and_counters(fc_rig):
+    r, link = fc_rig, fc_rig.link
+    read = link.read_params(["MAV_SYS_ID", "COM_OF_LOSS_T", "NO_SUCH_PARAM"])
+    assert r.run(lambda: read.done, sim_s=3.0)
+    assert read.values["MAV_SYS_ID"] == 1 and isinstance(read.values["MAV_SYS_ID"], int)
+    assert read.values["COM_OF_LOSS_T"] > 0
+    assert read.missing == ["NO_SUCH_PARAM"]
+    assert r.run(lambda: link.stats.rtt_samples >= 2, sim_s=3.0)
+    assert 0.0 <= link.stats.rtt_s < 0.1                          # on the sim clock: a few 4 ms iterations
+    snap = link.stats.snapshot(r.clock.now_s())
+    assert snap.rates_hz.get("ATTITUDE_QUATERNION", 0) > 10 and snap.lost == 0
+    assert link.counters.get("handler_error", 0) == 0 and link.counters.get("foreign", 0) == 0
+
+
+def test_module_fc_signed_link(tmp_path):
+    key = bytes(range(1, 33))
+    r = FCRig(tmp_path, sysid=2, signing_key=key)
+    try:
+        arm = None
+        assert r.run(lambda: r.link.heartbeat is not None)
+        res = r.link.request_offboard()
+        assert r.run(lambda: res.done)
+        assert res.ack_name == "DENIED"                            # signed both ways: the FC answered us
+        assert r.link.counters["unsigned_dropped"] == 0 and r.fc.counters["rx_unsigned_dropped"] == 0
+    finally:
+        r.close()

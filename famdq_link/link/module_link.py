@@ -49,6 +49,8 @@ PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "R
 PX4_MAIN_OFFBOARD, PX4_MAIN_AUTO, PX4_AUTO_LAND = 6, 4, 6
 WARNING_SEVERITY = m.MAV_SEVERITY_WARNING                         # texts at this level or worse explain refusals
 TIMESYNC_MAX_OUTSTANDING = 16
+STATUSTEXT_CHUNK_LEN = 50                                        # STATUSTEXT.text is char[50]
+CHUNK_TIMEOUT_S = 0.5                                             # chosen: an unfinished chunked text is emitted after this
 
 
 def px4_mode_name(custom_mode: int) -> str:
@@ -158,6 +160,7 @@ class ModuleLink:
         self._timesync_sent: dict[int, float] = {}
         self._next_heartbeat_s = -math.inf
         self._next_timesync_s = -math.inf
+        self._chunk: list | None = None                     # [id, severity, t_s, parts] of a chunked STATUSTEXT
         self._recently_refused: list[PendingCommand] = []   # refusals whose STATUSTEXT may still come
         self._has_ff = hasattr(self.mav, "famdq_module_ff_send")
 
@@ -261,10 +264,30 @@ class ModuleLink:
         self.sys_status = SysStatus(t_s, v, a, pct, msg.load / 10.0)
 
     def _on_statustext(self, msg, t_s: float) -> None:
+        # Long texts come in 50-character chunks sharing a nonzero `id` (chunk_seq 0, 1, …); the last
+        # chunk is the one shorter than 50. id 0 is a whole text.
         text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
-        text = text.rstrip("\x00")
-        self.events.append(StatusText(t_s, int(msg.severity), text))
-        if msg.severity <= WARNING_SEVERITY:
+        text = text.split("\x00", 1)[0]
+        chunk_id = int(getattr(msg, "id", 0) or 0)
+        if chunk_id == 0:
+            self._emit_text(t_s, int(msg.severity), text)
+            return
+        if self._chunk is not None and self._chunk[0] != chunk_id:
+            self._flush_chunk()                       # a new text started: the old one lost its tail
+        if self._chunk is None:
+            self._chunk = [chunk_id, int(msg.severity), t_s, []]
+        self._chunk[3].append(text)
+        if len(text) < STATUSTEXT_CHUNK_LEN:
+            self._flush_chunk()
+
+    def _flush_chunk(self) -> None:
+        chunk_id, severity, t_s, parts = self._chunk
+        self._chunk = None
+        self._emit_text(t_s, severity, "".join(parts))
+
+    def _emit_text(self, t_s: float, severity: int, text: str) -> None:
+        self.events.append(StatusText(t_s, severity, text))
+        if severity <= WARNING_SEVERITY:
             for pending in self._commands.values():
                 pending.on_statustext(t_s, text)
             for pending in self._recently_refused:
@@ -318,6 +341,8 @@ class ModuleLink:
     }
 
     def _service(self, t_s: float) -> None:
+        if self._chunk is not None and t_s - self._chunk[2] > CHUNK_TIMEOUT_S:
+            self._flush_chunk()
         if t_s >= self._next_heartbeat_s:
             self._next_heartbeat_s = t_s + self.heartbeat_period_s
             self._send("heartbeat", lambda: self.mav.heartbeat_send(
@@ -354,6 +379,10 @@ class ModuleLink:
         return int(self.clock.now_s() * 1000.0) & 0xFFFFFFFF
 
     def _send(self, what: str, write) -> bool:
+        if getattr(self.conn, "udp_server", False) and not getattr(self.conn, "clients", True):
+            # udpin learns where the FC is from its first datagram; until then a write goes nowhere.
+            self.stats.count("send_no_peer")
+            return False
         try:
             write()
             return True
