@@ -262,3 +262,37 @@ def test_libmotioncapture_sees_the_dropout_as_staleness():
         assert gaps.max() > 0.5   # 0.7 s without frames, less slack
         assert np.sort(gaps)[-2] < 0.2  # only one long gap
         del mc
+
+
+# ---- the pure-Python `natnet` client (reads unicast frames at its command socket) -------------------
+
+def test_natnet_python_client_reads_the_emulation():
+    natnet = pytest.importorskip("natnet")
+    srv = NatNetServer("127.0.0.1", 0, 0, 240.0, demo_scene("static"), send_to="command_address").start()
+    frames, descs = [], []
+    c = natnet.NatNetClient(server_ip_address="127.0.0.1", local_ip_address="127.0.0.1",
+                            command_port=srv.command_port, use_multicast=False)
+    c.on_data_frame_received_event.handlers.append(frames.append)
+    c.on_data_description_received_event.handlers.append(descs.append)
+    try:
+        c.connect(timeout=5.0)
+        v = c.server_info.nat_net_protocol_version
+        assert (v.major, v.minor) == (3, 0)
+        c.run_async()
+        c.request_modeldef()
+        deadline = time.monotonic() + 5
+        while (len(frames) < 20 or not descs) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert descs and len(frames) >= 20
+        names = {rb.id_num: rb.name for rb in descs[0].rigid_bodies}
+        assert set(names.values()) == {"frame", "module1", "module2", "end_effector"}
+        truth = demo_scene("static")(0.0)
+        for rb in frames[-1].rigid_bodies:
+            assert rb.tracking_valid
+            p_w, q_wb = axes.pose_to_world(rb.pos, [rb.rot[3], *rb.rot[:3]], "optitrack")
+            np.testing.assert_allclose(p_w, truth[names[rb.id_num]][0], rtol=F32, atol=2e-7)
+            assert rotation_angle(quat_to_rot(q_wb), quat_to_rot(truth[names[rb.id_num]][1])) < 1e-6
+        assert frames[-1].prefix.frame_number > frames[0].prefix.frame_number
+    finally:
+        c.shutdown()
+        srv.stop()
