@@ -106,9 +106,7 @@ def format_value(value: int | float, type_name: str | None) -> str:
                 break
         except OverflowError:             # rounded text just past FLT_MAX: take more digits
             continue
-    if "e" not in text and "." not in text and "inf" not in text and "nan" not in text:
-        text += ".0"                          # keep REAL32 visibly a real in the file
-    return text
+    return repr(float(text))                  # "10.0" not "1e+01"; keeps REAL32 visibly a real
 
 
 def encode_param_value(value: int | float, type_name: str, *, byte_wise: bool = True) -> float:

@@ -35,6 +35,7 @@ from famdq_tools.params_plan import RemoteParam  # noqa: E402
 
 MAV_AUTOPILOT_GENERIC, MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_INVALID, MAV_AUTOPILOT_PX4 = 0, 3, 8, 12
 MAV_TYPE_GCS = 6
+MAV_CMD_REQUEST_MESSAGE = 512
 GCS_SYSID, GCS_COMPID = 255, 190               # MAV_COMP_ID_MISSIONPLANNER, what QGC uses
 
 Progress = Callable[[int, int, str], None]
@@ -105,10 +106,14 @@ class ParamClient:
 
     # ---- discovery -----------------------------------------------------------------------
     def _heartbeat_out(self) -> None:
-        """A GCS heartbeat every 0.5 s, so a vehicle behind udpout/tcp learns where we are."""
+        """A GCS heartbeat every 0.5 s, so a vehicle behind udpout/tcp learns where we are, and a
+        REQUEST_MESSAGE(HEARTBEAT) so a vehicle beating at 1 Hz answers at once (read-only;
+        a vehicle that does not support it just refuses it)."""
         now = self.clock.now_s()
         if now - self._last_hb_sent >= 0.5:
             self.mav.mav.heartbeat_send(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            self.mav.mav.command_long_send(self.target_system or 0, self.target_component or 0,
+                                           MAV_CMD_REQUEST_MESSAGE, 0, 0, 0, 0, 0, 0, 0, 0)
             self._last_hb_sent = now
 
     def wait_vehicle(self, timeout_s: float = 5.0) -> VehicleInfo:

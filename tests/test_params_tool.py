@@ -1,0 +1,266 @@
+"""`famdq params` engine: the upload plan (pure), backups and argument errors, then the whole tool
+against the SITL's emulated PX4 module FCs (famdq_sitl.module_fc) over real loopback UDP —
+upload of firmware_params/, read-back, diff, dry-run, download, refusal, signing, both modules,
+an outage mid-upload."""
+
+import datetime as dt
+import socket
+import threading
+
+import pytest
+
+from famdq_link.cli import main as famdq
+from famdq_link.clock import WallClock
+from famdq_link.config import ConfigError
+from famdq_link.params_file import parse_params_text, read_params_file, to_float32
+from famdq_link.vehicle import load_vehicle
+from famdq_sitl import px4_params
+from famdq_tools.params_cmd import backup_path
+from famdq_tools.params_plan import RemoteParam, diff_files, format_plan, plan_upload
+
+REMOTE = {
+    "MC_ROLL_P": RemoteParam("MC_ROLL_P", 4.0, "REAL32", 0),
+    "COM_RC_IN_MODE": RemoteParam("COM_RC_IN_MODE", 3, "INT32", 1),
+    "MAV_TYPE": RemoteParam("MAV_TYPE", 2, "INT32", 2),
+    "OTHER": RemoteParam("OTHER", 7, "INT32", 3),
+}
+
+
+# ---- the plan: pure --------------------------------------------------------------------------
+def test_plan_splits_changes_matches_and_vehicle_only():
+    pf = parse_params_text("1\t1\tMC_ROLL_P\t6.5\t9\n1\t1\tCOM_RC_IN_MODE\t4\t6\n1\t1\tMAV_TYPE\t2\t6\n", "f.params")
+    plan = plan_upload(pf, REMOTE, 1, declared=px4_params.PARAMS)
+    assert plan.ok
+    assert [(c.name, c.old, c.new, c.line) for c in plan.changes] == [("MC_ROLL_P", 4.0, 6.5, 1), ("COM_RC_IN_MODE", 3, 4, 2)]
+    assert plan.unchanged == ["MAV_TYPE"] and plan.vehicle_only == ["OTHER"]
+    assert "2 would change, 1 already match, 1 on the vehicle not in the file" in format_plan(plan)[0]
+
+
+def test_plan_collects_every_error_with_its_line():
+    text = ("1\t1\tMC_ROLL_P\t60\t9\n"        # above PX4's max 12
+            "2\t1\tMAV_TYPE\t2\t6\n"          # another system's line
+            "1\t1\tNOPE\t1\t6\n"              # not on the vehicle
+            "1\t1\tCOM_RC_IN_MODE\t4.0\t9\n"  # type mismatch
+            "1\t1\tOTHER\t99\t6\n")           # not declared: no range check, fine
+    plan = plan_upload(parse_params_text(text, "f.params"), REMOTE, 1, declared=px4_params.PARAMS)
+    assert [(e.line, e.key) for e in plan.errors] == [(1, "MC_ROLL_P"), (2, "MAV_TYPE"), (3, "NOPE"), (4, "COM_RC_IN_MODE")]
+    assert all(isinstance(e, ConfigError) and e.path == "f.params" for e in plan.errors)
+    assert [c.name for c in plan.changes] == ["OTHER"]
+    # a foreign autopilot: the declared PX4 ranges do not apply
+    plan = plan_upload(parse_params_text("1\t1\tMC_ROLL_P\t60\t9\n"), REMOTE, 1, declared=None)
+    assert plan.ok and plan.changes[0].new == 60.0
+
+
+def test_plan_two_column_values_take_the_vehicles_type():
+    pf = parse_params_text("MC_ROLL_P 5\nCOM_RC_IN_MODE 4\nMAV_TYPE 2.5\n")
+    plan = plan_upload(pf, REMOTE, 1, declared=px4_params.PARAMS)
+    assert [(c.name, c.new, type(c.new)) for c in plan.changes] == [("MC_ROLL_P", 5.0, float), ("COM_RC_IN_MODE", 4, int)]
+    assert [e.key for e in plan.errors] == ["MAV_TYPE"] and "integer" in plan.errors[0].reason
+
+
+def test_float32_rounding_counts_as_a_match():
+    pf = parse_params_text("1\t1\tMC_ROLL_P\t0.1\t9\n")
+    remote = {"MC_ROLL_P": RemoteParam("MC_ROLL_P", to_float32(0.1), "REAL32", 0)}
+    assert plan_upload(pf, remote, 1).unchanged == ["MC_ROLL_P"]
+
+
+def test_file_diff():
+    a = parse_params_text("A 1\nB 2.5\nC 3\n")
+    b = parse_params_text("1\t1\tA\t1\t6\n1\t1\tB\t2.75\t9\n1\t1\tD\t4\t6\n")
+    d = diff_files(a, b)
+    assert d.same == ["A"] and d.differ == [("B", 2.5, 2.75, "REAL32")] and d.only_a == ["C"] and d.only_b == ["D"]
+
+
+def test_backup_name_never_overwrites(tmp_path):
+    f = tmp_path / "module1.params"
+    now = dt.datetime(2026, 12, 13, 10, 20, 30, tzinfo=dt.timezone.utc)
+    first = backup_path(f, 1, now)
+    assert first.name == "module1.params.backup-1-20261213T102030Z.params"
+    first.write_text("x")
+    assert backup_path(f, 1, now) != first
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["params", "upload", "--file", "x.params"], "--connect"),
+    (["params", "upload", "--connect", "udpin:127.0.0.1:0"], "one file per connection"),
+    (["params", "diff", "--file", "a"], "two files"),
+    (["params", "upload", "--connect", "bogus", "--file", "F"], "bad MAVLink connection"),
+    (["params", "upload", "--connect", "udpin:127.0.0.1:0", "--file", "F", "--signing-key", "/nonexistent/k"], "signing key"),
+    (["params", "upload", "--connect", "udpin:127.0.0.1:0", "--file", "/nonexistent/f.params"], "cannot read"),
+])
+def test_bad_arguments_exit_2(argv, words, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "F").write_text("A 1\n")
+    assert famdq(argv) == 2
+    assert words in capsys.readouterr().err
+
+
+# ---- against the emulated PX4 module FCs ----------------------------------------------------
+VEH = load_vehicle()
+
+
+class Rig:
+    """Module FCs (booted from PX4 defaults) on a runner thread, each listening on loopback UDP."""
+
+    def __init__(self, tmp_path, sysids=(1,), signing_key=None):
+        from famdq_link.mavlink import local_port
+        from famdq_sitl.fc_runner import FCRunner
+        from famdq_sitl.module_fc import ModuleFC
+        boot = tmp_path / "defaults.params"
+        boot.write_text("# PX4 defaults only\n")
+        self.fcs = [ModuleFC(s, VEH, "udpin:127.0.0.1:0", WallClock(), params_path=boot, state_dir=tmp_path / "state",
+                             signing_key=signing_key) for s in sysids]
+        self.conns = [f"udpout:127.0.0.1:{local_port(fc.link)}" for fc in self.fcs]
+        self.runner = FCRunner(self.fcs).start()
+
+    def value(self, i, name):
+        return self.runner.call(lambda: self.fcs[i].params[name])
+
+    def close(self):
+        self.runner.stop()
+        assert not self.runner.errors, self.runner.errors
+
+
+@pytest.fixture
+def rig(tmp_path):
+    r = Rig(tmp_path)
+    yield r
+    r.close()
+
+
+def _copy(src, dst):
+    dst.write_text(src.read_text())
+    return dst
+
+
+def test_firmware_params_onto_a_fresh_module_then_everything_matches(rig, tmp_path, capsys):
+    f = _copy(px4_params.firmware_params_path(1), tmp_path / "module1.params")
+    assert famdq(["params", "diff", "--connect", rig.conns[0], "--file", str(f)]) == 0
+    n_diff = int(capsys.readouterr().out.split("system 1: ")[1].split(" differ")[0])
+    assert n_diff > 30
+    assert famdq(["params", "upload", "--dry-run", "--connect", rig.conns[0], "--file", str(f)]) == 0
+    assert f"{n_diff} would change" in capsys.readouterr().out
+    assert rig.value(0, "COM_RC_IN_MODE") == 3                           # dry run wrote nothing
+    assert famdq(["params", "upload", "--connect", rig.conns[0], "--file", str(f)]) == 0
+    assert f"system 1: {n_diff} changed" in capsys.readouterr().out
+    want = px4_params.module_values(1)
+    for e in read_params_file(f).entries:                                # INT32 and REAL32, as declared
+        assert rig.value(0, e.name) == want[e.name], e.name
+    assert rig.value(0, "SYS_AUTOSTART") == 4001 and rig.value(0, "FDQ_ATT_KR") == to_float32(0.06)
+    (backup,) = tmp_path.glob("module1.params.backup-1-*.params")
+    assert {e.name: e.value for e in read_params_file(backup).entries}["COM_RC_IN_MODE"] == 3
+    # download: the module now equals module_values(1), every declared parameter present
+    down = tmp_path / "down.params"
+    assert famdq(["params", "download", "--connect", rig.conns[0], "--file", str(down)]) == 0
+    got = {e.name: e.value for e in read_params_file(down).entries}
+    assert list(got) == list(px4_params.PARAMS) and got == want
+    assert famdq(["params", "upload", "--connect", rig.conns[0], "--file", str(f)]) == 0
+    assert "nothing to change" in capsys.readouterr().out
+
+
+def test_refused_values_are_reported_as_failed(rig, tmp_path, capsys):
+    # C-cast INT32 to a byte-wise PX4: 4 arrives as the bits of 4.0 (1082130432), out of range → refused
+    f = tmp_path / "m.params"
+    f.write_text("1\t1\tCOM_RC_IN_MODE\t4\t6\n1\t1\tMC_ROLL_P\t6.5\t9\n")
+    rc = famdq(["params", "upload", "--encoding", "ccast", "--retries", "1", "--connect", rig.conns[0], "--file", str(f)])
+    out = capsys.readouterr().out
+    assert rc == 1
+    assert "COM_RC_IN_MODE" in out and "FAILED" in out and "1 changed" in out
+    assert rig.value(0, "COM_RC_IN_MODE") == 3 and rig.value(0, "MC_ROLL_P") == 6.5
+
+
+def test_signed_link(tmp_path, capsys):
+    key_hex = "a5" * 32
+    key_file = tmp_path / "key.hex"
+    key_file.write_text(key_hex + "\n")
+    rig = Rig(tmp_path, signing_key=bytes.fromhex(key_hex))
+    try:
+        f = tmp_path / "m.params"
+        f.write_text("1\t1\tMC_ROLL_P\t6.5\t9\n")
+        assert famdq(["params", "upload", "--signing-key", str(key_file), "--connect", rig.conns[0], "--file", str(f)]) == 0
+        assert rig.value(0, "MC_ROLL_P") == 6.5
+        f.write_text("1\t1\tMC_ROLL_P\t7.5\t9\n")
+        # unsigned: the heartbeat gets through, the parameter requests are dropped → runtime failure
+        rc = famdq(["params", "upload", "--retries", "1", "--connect", rig.conns[0], "--file", str(f)])
+        assert rc == 1 and "sent no parameters" in capsys.readouterr().err
+        assert rig.value(0, "MC_ROLL_P") == 6.5
+    finally:
+        rig.close()
+
+
+def test_both_modules_from_firmware_params(tmp_path, capsys):
+    rig = Rig(tmp_path, sysids=(1, 2))
+    try:
+        f1 = _copy(px4_params.firmware_params_path(1), tmp_path / "module1.params")
+        f2 = _copy(px4_params.firmware_params_path(2), tmp_path / "module2.params")
+        # swapped files: nothing may be written to either module
+        rc = famdq(["params", "upload", "--timeout", "1", "--connect", rig.conns[0], "--file", str(f2),
+                    "--connect", rig.conns[1], "--file", str(f1)])
+        assert rc == 2 and rig.value(0, "MAV_TYPE") == 0 and rig.value(1, "MAV_TYPE") == 0
+        capsys.readouterr()
+        assert famdq(["params", "upload", "--connect", rig.conns[0], "--file", str(f1),
+                      "--connect", rig.conns[1], "--file", str(f2)]) == 0
+        assert rig.value(0, "PWM_AUX_FUNC1") == 301 and rig.value(1, "PWM_AUX_FUNC1") == 0
+        assert rig.value(0, "MAV_TYPE") == 2 and rig.value(1, "MAV_TYPE") == 2
+    finally:
+        rig.close()
+
+
+class BlackoutRelay:
+    """Loopback UDP relay that goes dark after `after` PARAM_SET frames (MAVLink 2 msgid 23)."""
+
+    def __init__(self, far_port, after):
+        self.near, self.far = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+        for s in (self.near, self.far):
+            s.bind(("127.0.0.1", 0))
+            s.settimeout(0.05)
+        self.port, self.far_addr, self.after, self.sets, self.peer = self.near.getsockname()[1], ("127.0.0.1", far_port), after, 0, None
+        self.stop = threading.Event()
+        self.threads = [threading.Thread(target=self._pump, args=(up,), daemon=True) for up in (True, False)]
+        for t in self.threads:
+            t.start()
+
+    def _pump(self, up):
+        src = self.near if up else self.far
+        while not self.stop.is_set():
+            try:
+                data, addr = src.recvfrom(65535)
+            except (socket.timeout, OSError):
+                continue
+            if up:
+                self.peer = addr
+                if len(data) > 9 and data[0] == 0xFD and int.from_bytes(data[7:10], "little") == 23:
+                    self.sets += 1
+            if self.sets > self.after:
+                continue
+            try:
+                self.far.sendto(data, self.far_addr) if up else (self.peer and self.near.sendto(data, self.peer))
+            except OSError:
+                pass
+
+    def close(self):
+        self.stop.set()
+        for t in self.threads:
+            t.join(2)
+        self.near.close()
+        self.far.close()
+
+
+def test_outage_mid_upload_then_rerun_finishes(rig, tmp_path, capsys):
+    f = _copy(px4_params.firmware_params_path(1), tmp_path / "module1.params")
+    relay = BlackoutRelay(int(rig.conns[0].rsplit(":", 1)[1]), after=15)
+    try:
+        rc = famdq(["params", "upload", "--retries", "1", "--link-timeout", "1",
+                    "--connect", f"udpout:127.0.0.1:{relay.port}", "--file", str(f)])
+        err = capsys.readouterr().err
+        assert rc == 1 and "rerun the same command to finish" in err
+    finally:
+        relay.close()
+    want = px4_params.module_values(1)
+    names = [e.name for e in read_params_file(f).entries]
+    done = [n for n in names if rig.value(0, n) == want[n]]
+    assert len(done) < len(names)
+    (backup,) = tmp_path.glob("module1.params.backup-1-*.params")
+    assert {e.name: e.value for e in read_params_file(backup).entries}["MAV_TYPE"] == 0     # intact: values before
+    assert famdq(["params", "upload", "--connect", rig.conns[0], "--file", str(f)]) == 0
+    assert all(rig.value(0, n) == want[n] for n in names)
