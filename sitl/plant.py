@@ -1,0 +1,380 @@
+"""The MuJoCo plant of FAM-DQ: the truth the controller is tested against (MODEL.md "Bodies and joints").
+
+Owner: H2 (SITL physics). Its physics is its own (sitl/mjcf.py builds the model from the Vehicle);
+it never uses the controller's simplified wrench model or allocation.
+
+    plant = Plant(vehicle, fixture=None, wind=None, seed=0)
+    plant.set_rotor_commands(0, [u1, u2, u3, u4])   # module-1, normalised commands u ∈ [0, 1]
+    plant.set_servo_target(theta1_rad)
+    plant.step(4)                                   # 4 × 1 ms
+    tr = plant.truth()                              # PlantTruth (poses, rates, joints, thrusts, contacts)
+
+What is simulated beyond the rigid bodies and joints (friction, damping, limits from the Vehicle):
+  * rotors: thrust curve f = f_max(fac·u² + (1−fac)·u) (thrust_curve.thrust_from_command with the plant's own
+    f_max, fac), first-order lag of the thrust with τ (MuJoCo filterexact), reaction torque −spin·k_m/k_f·f.
+  * servo: slew-rate-limited setpoint at servo.speed_rad_s, stiff PD torque-limited to servo.max_torque_nm.
+  * aerodynamics, relative to the wind's air velocity: linear drag −c·(m_b/M)·v_rel on every body at its
+    centre of mass (sums to −c·v_rel for a translating vehicle, adds no moment about the CoM), and rotor
+    induced drag −k_rd·f_module·(I − z zᵀ)·v_rel on each module at its rotor plane centre.
+    Both are held constant over at most HOLD_STEPS physics steps (a zero-order hold of ≤ 5 ms).
+  * contacts: feet and floor; `crashed` latches when a non-foot part touches the floor or the frame tilts
+    beyond CRASH_TILT_RAD (its z_b more than 80° from world z).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from famdq_link.frames import rot_to_quat, rot_z
+from famdq_link.thrust_curve import thrust_from_command
+from famdq_link.vehicle import Vehicle
+from famdq_sitl.mjcf import BODY_NAMES, REST_HEIGHT_M, PlantOverrides, build_mjcf
+from famdq_sitl.wind import Wind, WindField
+
+__all__ = ["Plant", "PlantOverrides", "PlantTruth", "BodyTruth", "StartPose", "CRASH_TILT_RAD", "HOLD_STEPS"]
+
+HOLD_STEPS = 5                       # physics steps per chunk between drag/servo/fixture updates
+CRASH_TILT_RAD = math.radians(80.0)  # frame tilt beyond which the run counts as crashed
+_COS_CRASH_TILT = math.cos(CRASH_TILT_RAD)
+_FRAME, _M1, _M2, _CF, _EE = range(5)  # row order of PlantTruth arrays = BODY_NAMES
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a × b along the last axis (np.cross costs ≈ 40 µs of Python for these tiny arrays)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+
+
+@dataclass(frozen=True)
+class StartPose:
+    """Initial pose: O_b position (m, world), frame attitude R_wb, servo angle θ1 (rad)."""
+    p_w: tuple[float, float, float]
+    R_wb: np.ndarray
+    servo_rad: float = 0.0
+
+
+class BodyTruth:
+    """True state of one body (views into the PlantTruth arrays, no copies).
+    p_w origin position, m; R_w body → world; v_w origin velocity in the world, m/s; omega_body rad/s in the body frame."""
+    __slots__ = ("p_w", "R_w", "v_w", "omega_body")
+
+    def __init__(self, p_w, R_w, v_w, omega_body):
+        self.p_w, self.R_w, self.v_w, self.omega_body = p_w, R_w, v_w, omega_body
+
+
+@dataclass
+class PlantTruth:
+    """A snapshot of the plant. Arrays have one row per body in BODY_NAMES order
+    (frame, module1, module2, cframe, end_effector); use the properties for named access."""
+    t_s: float
+    p_w: np.ndarray            # (5, 3) body origins, m, world z up
+    R_w: np.ndarray            # (5, 3, 3) body → world
+    v_w: np.ndarray            # (5, 3) origin velocities, m/s, world
+    omega_body: np.ndarray     # (5, 3) body rates in each body's frame, rad/s
+    phi1: float                # module-1 hinge about x_b, rad
+    theta1: float              # servo angle = pitch of the frame relative to the EE about y, rad
+    cframe: float              # C-frame hinge about y_b, rad (θ2 − θ1)
+    phi2: float                # module-2 hinge about x_c, rad
+    theta2: float              # θ1 + cframe, rad
+    servo_setpoint_rad: float  # the servo's slewing setpoint (where the horn is being driven)
+    rotor_thrust_n: np.ndarray  # (2, 4) actual (lagged) thrust of each rotor, N
+    on_ground: bool            # a foot touches the floor
+    ground_force_n: float      # total normal force on the feet (touch sensors), N
+    crashed: bool              # latched: a non-foot part touched the floor or the tilt passed 80°
+    crash_reason: str = ""
+    fixture_kind: str = ""     # "", "torque_dock" or "screw"
+    docked: bool = False       # the tool is held by the fixture
+    torque_x_nm: float = 0.0   # dock: torque the vehicle applies about x_e, quantised to the sensor's resolution
+    dock_force_n: np.ndarray | None = None  # dock: force the vehicle applies to the mount, N, world
+    screw_depth_m: float = 0.0
+    screw_axial_force_n: float = 0.0  # push of the bit along the screw axis (into the work), N
+    screw_torque_nm: float = 0.0      # torque of the bit about the screw axis (tightening positive), N·m
+
+    def _body(self, i: int) -> BodyTruth:
+        return BodyTruth(self.p_w[i], self.R_w[i], self.v_w[i], self.omega_body[i])
+
+    frame = property(lambda self: self._body(_FRAME))
+    module1 = property(lambda self: self._body(_M1))
+    module2 = property(lambda self: self._body(_M2))
+    cframe_body = property(lambda self: self._body(_CF))
+    end_effector = property(lambda self: self._body(_EE))
+
+    @property
+    def total_thrust_n(self) -> float:
+        return float(self.rotor_thrust_n.sum())
+
+
+class Plant:
+    """The simulated vehicle. Time advances only through `step`; nothing here reads a clock."""
+
+    def __init__(self, vehicle: Vehicle, *, overrides: PlantOverrides | None = None, fixture=None,
+                 wind: Wind | None = None, seed: int = 0, timestep_s: float = 0.001,
+                 start_xy_m=(0.0, 0.0), start_yaw_rad: float = 0.0, start_z_m: float | None = None):
+        if not (math.isfinite(timestep_s) and 1e-5 <= timestep_s <= 0.01):
+            raise ValueError(f"Plant timestep_s: must be in [1e-5, 0.01] s, got {timestep_s!r}")
+        self.vehicle = vehicle
+        self.overrides = overrides or PlantOverrides()
+        self.fixture = fixture
+        self.xml = build_mjcf(vehicle, self.overrides, fixture, timestep_s)
+        self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.data = mujoco.MjData(self.model)
+        m, d = self.model, self.data
+        self.dt_s = float(m.opt.timestep)
+        self._wind = WindField(wind, seed)
+
+        name = lambda kind, n: mujoco.mj_name2id(m, kind, n)  # noqa: E731
+        self._bid = np.array([name(mujoco.mjtObj.mjOBJ_BODY, b) for b in BODY_NAMES])
+        self._frame_id = int(self._bid[_FRAME])
+        self._jq = {j: int(m.jnt_qposadr[name(mujoco.mjtObj.mjOBJ_JOINT, j)])
+                    for j in ("phi1", "servo", "cframe", "phi2")}
+        self._jqs = np.array([self._jq[j] for j in ("phi1", "servo", "cframe", "phi2")])
+        self._servo_act = int(m.actuator_actadr[name(mujoco.mjtObj.mjOBJ_ACTUATOR, "servo")])
+        self._servo_ctrl = name(mujoco.mjtObj.mjOBJ_ACTUATOR, "servo")
+        assert list(m.actuator_actadr[:8]) == list(range(8)), "rotor activations must be act[0:8]"
+
+        # Aerodynamic coefficients (plant's own, scaled by the overrides).
+        aero = vehicle.aero
+        masses = m.body_mass[self._bid]
+        self._lin_drag = (aero.drag_n_per_mps * self.overrides.drag_scale) * masses / masses.sum()
+        self._rotor_drag = aero.rotor_drag_per_mps * self.overrides.drag_scale
+        self._f_max = self.overrides.rotor_max_thrust_n(vehicle)
+        self._fac = self.overrides.rotor_fac(vehicle)
+        self._servo_speed = vehicle.servo.speed_rad_s * self.overrides.servo_speed_scale
+        self._servo_range = vehicle.servo.range_rad
+        self._u = np.zeros(8)
+
+        # Geom classes for contact bookkeeping: 1 = foot, 2 = any other vehicle geom, 0 = world/fixture.
+        self._floor = name(mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        vehicle_bodies = set(int(b) for b in self._bid)
+        cls = np.zeros(m.ngeom, dtype=np.int8)
+        for g in range(m.ngeom):
+            if int(m.geom_bodyid[g]) in vehicle_bodies and m.geom_contype[g]:
+                gname = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
+                cls[g] = 1 if "_foot" in gname else 2
+        self._geom_class = cls
+        self._geom_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}" for g in range(m.ngeom)]
+        self._force6 = np.zeros(6)
+        self._vel6 = np.zeros(6)
+
+        self.crashed = False
+        self.crash_reason = ""
+        self.bad_command_count = 0   # non-finite rotor commands or servo targets (treated as 0 / ignored)
+        self._kin_time = -1.0
+        self._since_update = HOLD_STEPS   # forces an update before the first step
+
+        start = fixture.start_pose(vehicle) if fixture is not None and hasattr(fixture, "start_pose") else None
+        if start is None:
+            z = REST_HEIGHT_M if start_z_m is None else float(start_z_m)
+            start = StartPose((float(start_xy_m[0]), float(start_xy_m[1]), z), rot_z(float(start_yaw_rad)), 0.0)
+        rq = int(m.jnt_qposadr[name(mujoco.mjtObj.mjOBJ_JOINT, "root")])   # fixtures' joints may come first
+        d.qpos[rq:rq + 3] = start.p_w
+        d.qpos[rq + 3:rq + 7] = rot_to_quat(np.asarray(start.R_wb, dtype=float))
+        d.qpos[self._jq["servo"]] = start.servo_rad
+        d.act[self._servo_act] = start.servo_rad
+        self._servo_target = float(start.servo_rad)
+        mujoco.mj_forward(m, d)
+        if fixture is not None:
+            fixture.bind(self)
+            mujoco.mj_forward(m, d)
+        self._kin_time = d.time
+
+    # ---- commands ------------------------------------------------------------------------------
+    def set_rotor_commands(self, module_index: int, u4) -> None:
+        """Normalised rotor commands u ∈ [0, 1] (clipped) of module `module_index` (0 = module-1, 1 = module-2),
+        in rotor_xy_m order. The target thrust follows the plant's thrust curve; the actual thrust lags it
+        by τ. A non-finite command stops that rotor (target 0) and counts in `bad_command_count`."""
+        if module_index not in (0, 1):
+            raise IndexError(f"module_index must be 0 or 1, got {module_index!r}")
+        u = np.asarray(u4, dtype=float).reshape(4)
+        bad = ~np.isfinite(u)
+        if bad.any():
+            self.bad_command_count += int(bad.sum())
+            u = np.where(bad, 0.0, u)
+        u = np.clip(u, 0.0, 1.0)
+        s = 4 * module_index
+        self._u[s:s + 4] = u
+        self.data.ctrl[s:s + 4] = thrust_from_command(u, self._f_max, self._fac)
+
+    def set_servo_target(self, angle_rad: float) -> None:
+        """Servo target θ1, rad (clipped to ±range). The setpoint slews toward it at the servo's speed.
+        A non-finite target is ignored (the servo holds) and counted."""
+        a = float(angle_rad)
+        if not math.isfinite(a):
+            self.bad_command_count += 1
+            return
+        self._servo_target = min(self._servo_range, max(-self._servo_range, a))
+
+    def set_joint_angle(self, joint: str, angle_rad: float) -> None:
+        """Place a joint ("phi1", "servo", "cframe", "phi2") at an angle, rad, at rest (initial conditions of a
+        scenario or test). The servo's setpoint and target move with it, so it holds there."""
+        if joint not in self._jq:
+            raise KeyError(f"unknown joint {joint!r}; expected one of {sorted(self._jq)}")
+        a = float(angle_rad)
+        if not math.isfinite(a):
+            raise ValueError(f"joint angle of {joint} must be finite, got {angle_rad!r}")
+        d = self.data
+        d.qpos[self._jq[joint]] = a
+        d.qvel[self.model.jnt_dofadr[self.model.joint(joint).id]] = 0.0
+        if joint == "servo":
+            d.act[self._servo_act] = a
+            self._servo_target = a
+        mujoco.mj_forward(self.model, d)
+        self._kin_time = d.time
+
+    def settle_motors(self) -> None:
+        """Set every rotor's actual thrust to its target at once (motors already spun up; for start-ups and tests)."""
+        self.data.act[:8] = self.data.ctrl[:8]
+
+    # ---- time --------------------------------------------------------------------------------
+    @property
+    def t_s(self) -> float:
+        return float(self.data.time)
+
+    def step(self, n: int = 1) -> None:
+        """Advance n physics steps (mujoco.mj_step with nstep in C between updates). Commands hold; drag,
+        wind, fixture laws and the crash check update every HOLD_STEPS steps, the servo slew at every call."""
+        m, d = self.model, self.data
+        left = int(n)
+        while left > 0:
+            if self._since_update >= HOLD_STEPS:
+                self._slow_update()
+            k = min(left, HOLD_STEPS - self._since_update)
+            # Slew: a setpoint velocity that lands exactly on the target after k steps, or full speed.
+            vel = (self._servo_target - d.act[self._servo_act]) / (k * self.dt_s)
+            d.ctrl[self._servo_ctrl] = vel if -self._servo_speed < vel < self._servo_speed else \
+                math.copysign(self._servo_speed, vel)
+            mujoco.mj_step(m, d, nstep=k)
+            self._since_update += k
+            left -= k
+
+    def _slow_update(self) -> None:
+        """Every HOLD_STEPS steps: crash check, wind, aerodynamic forces, fixture law (zero-order hold)."""
+        self._refresh_kinematics()
+        if not self.crashed:
+            self._check_crash()
+        self._wind.advance(self._since_update * self.dt_s)
+        self._apply_aero()
+        if self.fixture is not None:
+            self.fixture.pre_chunk(self, HOLD_STEPS)
+        self._since_update = 0
+
+    # ---- internals ---------------------------------------------------------------------------
+    def _refresh_kinematics(self) -> None:
+        """Bring positions and velocities (xpos, xmat, cvel, …) up to the current qpos, qvel (mj_step leaves
+        them one step old). Pure function of the state: calling it never changes the simulation."""
+        d = self.data
+        if self._kin_time != d.time:
+            mujoco.mj_kinematics(self.model, d)
+            mujoco.mj_comPos(self.model, d)
+            mujoco.mj_comVel(self.model, d)
+            self._kin_time = d.time
+
+    def _velocities(self, points_w: np.ndarray) -> np.ndarray:
+        """World velocity of a point fixed in each vehicle body (rows in BODY_NAMES order)."""
+        d = self.data
+        cv = d.cvel[self._bid]
+        return cv[:, 3:] + _cross(cv[:, :3], points_w - d.subtree_com[self._frame_id])
+
+    def _apply_aero(self) -> None:
+        """Drag forces into xfrc_applied (world frame, at each body's CoM), held until the next update.
+
+        Linear drag −c·(v_cm − air) of the whole vehicle, shared by mass (each body gets m_b/M of it, so it acts
+        at the vehicle's CoM); rotor induced drag −k_rd·f_i·(I − z_i z_iᵀ)(v_i − air) on module i at its rotor
+        plane centre (the module origin), f_i the sum of its four actual thrusts."""
+        m, d = self.model, self.data
+        air = self._wind.velocity_w()
+        mujoco.mj_subtreeVel(m, d)
+        rel = d.subtree_linvel[self._frame_id] - air
+        d.xfrc_applied[self._bid, :3] = -self._lin_drag[:, None] * rel
+        d.xfrc_applied[self._bid, 3:] = 0.0
+        if self._rotor_drag <= 0.0:
+            return
+        v6 = self._vel6
+        for row, s in ((_M1, 0), (_M2, 4)):
+            b = int(self._bid[row])
+            f_i = d.act[s] + d.act[s + 1] + d.act[s + 2] + d.act[s + 3]
+            if f_i <= 0.0:
+                continue
+            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_XBODY, b, v6, 0)
+            z = d.xmat[b, 2::3]                      # thrust axis z_i in the world (third column of R_wi)
+            r = v6[3:] - air
+            fr = -self._rotor_drag * f_i * (r - z * (z @ r))
+            d.xfrc_applied[b, :3] += fr
+            arm = d.xpos[b] - d.xipos[b]
+            d.xfrc_applied[b, 3:] = (arm[1] * fr[2] - arm[2] * fr[1], arm[2] * fr[0] - arm[0] * fr[2],
+                                     arm[0] * fr[1] - arm[1] * fr[0])
+
+    def _check_crash(self) -> None:
+        d = self.data
+        if d.xmat[self._frame_id, 8] < _COS_CRASH_TILT:
+            self.crashed, self.crash_reason = True, f"tilt > {math.degrees(CRASH_TILT_RAD):.0f}° at t={d.time:.3f} s"
+            return
+        n = d.ncon
+        if n:
+            g = d.contact.geom[:n]
+            cls = self._geom_class[g]
+            hit = ((g[:, 0] == self._floor) & (cls[:, 1] == 2)) | ((g[:, 1] == self._floor) & (cls[:, 0] == 2))
+            if hit.any():
+                i = int(np.argmax(hit))
+                part = g[i, 1] if g[i, 0] == self._floor else g[i, 0]
+                self.crashed = True
+                self.crash_reason = f"{self._geom_names[part]} touched the floor at t={d.time:.3f} s"
+
+    def _ground(self) -> tuple[bool, float]:
+        """Feet touch sensors (sensordata[0:8], N): whether a foot carries load and the total normal force."""
+        f = float(self.data.sensordata[:8].sum())
+        return f > 0.0, f
+
+    # ---- truth -------------------------------------------------------------------------------
+    def truth(self) -> PlantTruth:
+        """The plant's state now (copies; cheap: a few small arrays). Contact and fixture forces are those
+        of the last physics step."""
+        self._refresh_kinematics()
+        d = self.data
+        bid = self._bid
+        p = d.xpos[bid].copy()
+        R = d.xmat[bid].reshape(5, 3, 3).copy()
+        cv = d.cvel[bid]
+        v = cv[:, 3:] + _cross(cv[:, :3], p - d.subtree_com[self._frame_id])
+        omega_b = np.einsum("bji,bj->bi", R, cv[:, :3])
+        phi1, th1, cf, phi2 = (float(x) for x in d.qpos[self._jqs])
+        on_ground, f_ground = self._ground()
+        tr = PlantTruth(
+            t_s=float(d.time), p_w=p, R_w=R, v_w=v, omega_body=omega_b,
+            phi1=phi1, theta1=th1, cframe=cf, phi2=phi2, theta2=th1 + cf,
+            servo_setpoint_rad=float(d.act[self._servo_act]),
+            rotor_thrust_n=d.act[:8].reshape(2, 4).copy(),
+            on_ground=on_ground, ground_force_n=f_ground,
+            crashed=self.crashed, crash_reason=self.crash_reason)
+        if self.fixture is not None:
+            self.fixture.fill_truth(self, tr)
+        return tr
+
+    def imu(self, module_index: int) -> tuple[np.ndarray, np.ndarray]:
+        """True attitude R_wi (module FLU → world z up) and body rates ω_i in F_i (rad/s) of module i (0 or 1)."""
+        if module_index not in (0, 1):
+            raise IndexError(f"module_index must be 0 or 1, got {module_index!r}")
+        self._refresh_kinematics()
+        b = self._bid[_M1 if module_index == 0 else _M2]
+        R = self.data.xmat[b].reshape(3, 3).copy()
+        return R, R.T @ self.data.cvel[b, :3]
+
+    def kinematic_truth(self) -> tuple[np.ndarray, np.ndarray]:
+        """Joint angles and rates [φ1, θ1 (servo), cframe, φ2] (rad, rad/s)."""
+        d = self.data
+        dof = self.model.jnt_dofadr[[self.model.joint(j).id for j in ("phi1", "servo", "cframe", "phi2")]]
+        return d.qpos[self._jqs].copy(), d.qvel[dof].copy()
+
+    @property
+    def rotor_commands(self) -> np.ndarray:
+        """The last normalised commands (2, 4)."""
+        return self._u.reshape(2, 4).copy()
+
+    @property
+    def wind_w_mps(self) -> np.ndarray:
+        return self._wind.velocity_w().copy()
