@@ -289,3 +289,10 @@ def test_no_vehicle_is_a_runtime_failure(home, tmp_path, capsys):
     rc = famdq(["params", "upload", "--timeout", "0.5", "--connect", f"udpout:127.0.0.1:{free_udp_port()}", "--file", str(f)])
     assert rc == 1
     assert "no HEARTBEAT" in capsys.readouterr().err
+
+
+def test_upload_benchmark_runs_and_confirms_every_parameter(home):
+    from famdq_tools.params_bench import bench_params_upload
+    r = bench_params_upload(40)
+    assert (r["confirmed"], r["failed"], r["n"]) == (40, 0, 40)
+    assert r["write_s"] < 10.0              # bounded, not a timing assert (the machine is shared)
