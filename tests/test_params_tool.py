@@ -264,3 +264,86 @@ def test_outage_mid_upload_then_rerun_finishes(rig, tmp_path, capsys):
     assert {e.name: e.value for e in read_params_file(backup).entries}["MAV_TYPE"] == 0     # intact: values before
     assert famdq(["params", "upload", "--connect", rig.conns[0], "--file", str(f)]) == 0
     assert all(rig.value(0, n) == want[n] for n in names)
+
+
+class FakeArduPilot:
+    """A minimal ArduPilot-like parameter server on loopback UDP: HEARTBEAT autopilot 3 and
+    C-cast integer parameters (the float *value*, not its bits)."""
+
+    def __init__(self, params):
+        from famdq_link.mavlink import local_port, open_connection
+        self.link = open_connection("udpin:127.0.0.1:0", source_system=1, source_component=1)
+        self.conn = f"udpout:127.0.0.1:{local_port(self.link)}"
+        self.params = dict(params)                 # name → [value, MAV_PARAM_TYPE code]
+        self.wire_seen = {}
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _send(self, name):
+        names = list(self.params)
+        value, code = self.params[name]
+        self.link.mav.param_value_send(name.encode(), float(value), code, len(names), names.index(name))
+
+    def _run(self):
+        import time
+        last_hb = 0.0
+        while not self.stop.is_set():
+            if time.monotonic() - last_hb > 0.2 and self.link.mav is not None:
+                try:
+                    self.link.mav.heartbeat_send(2, 3, 0, 0, 4)
+                except OSError:
+                    pass                        # nobody has spoken to us yet
+                last_hb = time.monotonic()
+            msg = self.link.recv_match(blocking=True, timeout=0.02)
+            if msg is None:
+                continue
+            t = msg.get_type()
+            if t == "PARAM_REQUEST_LIST":
+                for name in list(self.params):
+                    self._send(name)
+            elif t == "PARAM_REQUEST_READ":
+                names = list(self.params)
+                name = msg.param_id if msg.param_index < 0 else names[msg.param_index]
+                self._send(name)
+            elif t == "PARAM_SET" and msg.param_id in self.params:
+                self.wire_seen[msg.param_id] = msg.param_value
+                code = self.params[msg.param_id][1]
+                self.params[msg.param_id][0] = msg.param_value if code == 9 else int(round(msg.param_value))
+                self._send(msg.param_id)
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(2)
+        self.link.close()
+
+
+def test_ardupilot_gets_c_cast_integers_and_no_px4_ranges(tmp_path, capsys):
+    ap = FakeArduPilot({"ANGLE_MAX": [3000, 4], "BIG_INT": [100000, 6], "ATC_ANG_RLL_P": [4.5, 9], "MC_ROLL_P": [1.0, 9]})
+    try:
+        f = tmp_path / "ap.params"
+        f.write_text("1\t1\tANGLE_MAX\t4500\t4\n1\t1\tBIG_INT\t123456\t6\n1\t1\tATC_ANG_RLL_P\t6.0\t9\n"
+                     "1\t1\tMC_ROLL_P\t60.0\t9\n")         # PX4's range (≤ 12) is not ArduPilot's business
+        backup = tmp_path / "mine.params"
+        assert famdq(["params", "upload", "--backup", str(backup), "--connect", ap.conn, "--file", str(f)]) == 0
+        assert ap.wire_seen["ANGLE_MAX"] == 4500.0 and ap.wire_seen["BIG_INT"] == 123456.0   # C cast, not bits
+        assert ap.params["ANGLE_MAX"][0] == 4500 and ap.params["BIG_INT"][0] == 123456
+        assert ap.params["ATC_ANG_RLL_P"][0] == 6.0 and ap.params["MC_ROLL_P"][0] == 60.0
+        assert {e.name: e.value for e in read_params_file(backup).entries}["ANGLE_MAX"] == 3000
+        assert "4 changed" in capsys.readouterr().out
+    finally:
+        ap.close()
+
+
+def test_progress_bar_draws_on_a_terminal(monkeypatch):
+    import io
+    from famdq_tools.params_cmd import _progress_bar
+    buf = io.StringIO()
+    monkeypatch.setattr("sys.stderr", buf)
+    assert _progress_bar("write 1", enabled=False) is None
+    bar = _progress_bar("write 1", enabled=True)
+    bar(15, 30, "MC_ROLL_P")
+    bar(30, 30, "MC_YAW_P")
+    text = buf.getvalue()
+    assert "\rwrite 1 [###############...............] 15/30 MC_ROLL_P" in text
+    assert "30/30" in text and text.endswith("\n")
