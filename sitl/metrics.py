@@ -53,9 +53,12 @@ class RunMetrics:
     sim_time_s: float = 0.0
     wall_time_s: float = 0.0
     extra: dict = field(default_factory=dict)
+    window_offset_s: float | None = 0.0   # None: the window's origin (e.g. the mission start) is not known yet
 
     def in_window(self, t_s: float) -> bool:
-        return self.window[0] <= t_s <= self.window[1]
+        if self.window_offset_s is None:
+            return False
+        return self.window[0] <= t_s - self.window_offset_s <= self.window[1]
 
     def add_tracking(self, t_s: float, p_true_w, p_ref_w, R_true_we, R_ref_we) -> None:
         if not self.in_window(t_s):
@@ -79,7 +82,7 @@ class RunMetrics:
             "attitude_error_max_deg": [round(float(v), 4) for v in self.attitude.max_abs],
             "attitude_error_rms_deg": [round(float(v), 4) for v in self.attitude.rms],
             "fixture": {"max_torque_nm": round(self.max_torque_nm, 4), "screw_depth_m": round(self.screw_depth_m, 5)},
-            "window_s": list(self.window),
+            "window_s": [w + (self.window_offset_s or 0.0) for w in self.window],
             "window_samples": self.position.n,
         }
         out.update(self.extra)

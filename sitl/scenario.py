@@ -12,6 +12,7 @@ Keys (all SI; every table but `[mission]` optional, defaults shown in the datacl
     [window]                         # metrics window (after take-off settles, before landing)
     start_s = 10.0
     end_s = 30.0
+    relative_to = "start"            # "start": simulated time; "mission": time since tracking began
     [mission]                        # what to fly: see famdq_link/mission.py (hover, circle, sines, waypoints, figure8)
     [plant]                          # the plant only — the controller keeps the nominal vehicle
     vehicle = ""                     # another vehicle TOML for the plant ("" = the bundled one)
@@ -53,6 +54,7 @@ from famdq_link.config import ConfigError, find_line, load_section, param, read_
 class Window:
     start_s: float = param("s", min=0.0)
     end_s: float = param("s", gt=0.0)
+    relative_to: str = param(default="start", choices={"start", "mission"})
 
     def validate(self):
         if self.end_s <= self.start_s:
@@ -148,7 +150,7 @@ class Scenario:
     path: str = field(default="<memory>", compare=False)
 
     def validate(self):
-        if self.window.end_s > self.duration_s:
+        if self.window.relative_to == "start" and self.window.end_s > self.duration_s:
             raise ValueError("window.end_s", f"must not pass duration_s ({self.duration_s} s)")
 
 

@@ -1,0 +1,244 @@
+"""Lock-step SITL: the plant, both module FCs and the central controller advance together.
+
+The simulator owns time (a SimClock). Every physics step (1 ms by default):
+  * the module FCs run at `rates.module_hz`: `service()` (MAVLink in/out), `control_step()` on the
+    plant's true module attitude (the FC adds its own IMU noise), rotor commands → plant;
+    module-1's auxiliary output drives the EE servo;
+  * the mocap emulator captures the truth at its rate; frames reach the central controller's
+    MemorySource after the mocap latency;
+  * the central controller `step()`s at `rates.controller_hz`;
+  * the plant steps.
+The central controller and the FCs exchange real MAVLink 2 bytes through in-memory links with the
+scenario's latency, jitter, loss and outages (famdq_sitl.linkemu), so what they do is exactly what
+they would do over UDP or a radio — only time is simulated. Same scenario + seed → same run.
+
+Metrics come from the plant's truth (sitl/metrics.py), never from the controller's estimate.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from famdq_link.clock import SimClock
+from famdq_link.vehicle import Vehicle, load_vehicle
+from famdq_sitl.scenario import Scenario
+
+FIRMWARE_PARAMS_DIR = Path(__file__).resolve().parent.parent / "firmware_params"
+MOCAP_BODIES = ("frame", "module1", "module2", "end_effector")
+
+
+@dataclass
+class StepHooks:
+    """Optional callbacks for tests and tools: each gets the LockstepSim after the event."""
+    on_controller_tick: list = field(default_factory=list)
+    on_module_tick: list = field(default_factory=list)
+
+
+def plant_vehicle_for(scenario: Scenario, nominal: Vehicle) -> Vehicle:
+    """The vehicle the plant simulates: the scenario's file, or the controller's nominal one."""
+    return load_vehicle(scenario.plant.vehicle) if scenario.plant.vehicle else nominal
+
+
+def build_fixture(scenario: Scenario):
+    from famdq_sitl.fixtures import ScrewFixture, TorqueDock
+    kind, pos = scenario.fixture.kind, tuple(scenario.fixture.position_w_m)
+    if kind == "torque_dock":
+        return TorqueDock(position_w=pos)
+    if kind == "screw":
+        return ScrewFixture(position_w=pos)
+    return None
+
+
+def build_mocap_emulator(scenario: Scenario):
+    from famdq_sitl.mocap_emu import MocapEmulator, MocapFault
+    m = scenario.mocap
+    faults = [MocapFault("freeze", t0, t1) for t0, t1 in m.freeze]
+    if m.jump_at_s >= 0.0:
+        faults.append(MocapFault("jump", m.jump_at_s, offset_m=tuple(m.jump_m)))
+    return MocapEmulator(rate_hz=m.rate_hz, latency_s=m.latency_s, noise_pos_m=m.noise_pos_m,
+                         noise_rot_rad=m.noise_rot_rad, dropouts=[tuple(w) for w in m.dropouts],
+                         seed=scenario.seed * 1009 + 17, faults=faults)
+
+
+def link_spec(faults):
+    from famdq_sitl.linkemu import LinkSpec
+    return LinkSpec(latency_s=faults.latency_s, jitter_s=faults.jitter_s, loss=faults.loss,
+                    outages=tuple(tuple(w) for w in faults.outages))
+
+
+class LockstepSim:
+    """One scenario, assembled and ready to `run()`.
+
+    vehicle: the controller's model (default: the bundled FAM-DQ); the plant may differ (scenario).
+    flight_config: famdq_link.flight_config.FlightConfig (default: the bundled one, with the
+    scenario's controller rate); state_dir: where the module FCs persist parameters (default: a temp
+    dir removed with the sim); telemetry: anything with the CentralController telemetry hooks.
+    """
+
+    def __init__(self, scenario: Scenario, *, vehicle: Vehicle | None = None, gains=None, flight_config=None,
+                 telemetry=None, state_dir: str | Path | None = None, tlog=None):
+        from famdq_link.flight import CentralController
+        from famdq_link.flight_config import load_flight_config
+        from famdq_link.gains import load_gains
+        from famdq_link.link.module_link import ModuleLink
+        from famdq_link.mission import mission_from_dict
+        from famdq_link.mocap.memory_source import MemorySource
+        from famdq_sitl.linkemu import MemoryLink
+        from famdq_sitl.mjcf import PlantOverrides
+        from famdq_sitl.module_fc import ModuleFC
+        from famdq_sitl.plant import Plant
+        from famdq_sitl.wind import Wind
+
+        self.scenario = scenario
+        self.vehicle = vehicle or load_vehicle()
+        self.mission = mission_from_dict(scenario.mission, scenario.path if scenario.path != "<memory>" else None,
+                                         "mission")
+        gains = gains or load_gains()
+        config = flight_config or load_flight_config()
+        config = replace(config, rates=replace(config.rates, controller_hz=scenario.rates.controller_hz,
+                                               setpoint_hz=min(config.rates.setpoint_hz, scenario.rates.controller_hz)),
+                         mocap=replace(config.mocap, kind="memory"))
+        self.config = config
+        rates = scenario.rates
+        self.dt_s = 1.0 / rates.physics_hz
+        self.module_every = int(round(rates.physics_hz / rates.module_hz))
+        self.controller_every = int(round(rates.physics_hz / rates.controller_hz))
+        self.clock = SimClock()
+
+        pv = plant_vehicle_for(scenario, self.vehicle)
+        p = scenario.plant
+        overrides = PlantOverrides(mass_scale=p.mass_scale, inertia_scale=p.inertia_scale,
+                                   thrust_scale=p.thrust_scale, servo_speed_scale=p.servo_speed_scale)
+        wind = Wind(mean_w_mps=tuple(scenario.wind.velocity_w_mps), gust_std_mps=scenario.wind.gust_std_mps)
+        self.plant = Plant(pv, overrides=overrides, fixture=build_fixture(scenario), wind=wind,
+                           seed=scenario.seed, timestep_s=self.dt_s)
+
+        self._tmp = None
+        if state_dir is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="famdq-lockstep-")
+            state_dir = self._tmp.name
+        self.links, self.fcs, self.module_links = [], [], []
+        for i, faults in enumerate((scenario.links.module1, scenario.links.module2)):
+            spec = link_spec(faults)
+            central_end, fc_end = MemoryLink(self.clock, spec, spec, seed=scenario.seed * 31 + i, name=f"module{i + 1}")
+            fc = ModuleFC(i + 1, self.vehicle, fc_end, self.clock,
+                          params_path=FIRMWARE_PARAMS_DIR / f"module{i + 1}.params",
+                          state_dir=Path(state_dir) / f"module{i + 1}", seed=scenario.seed,
+                          imu_noise=scenario.imu.noise)
+            link = ModuleLink(central_end, target_system=i + 1, clock=self.clock, name=f"module{i + 1}",
+                              servo_range_rad=self.vehicle.servo.range_rad)
+            if tlog is not None:
+                tlog.attach(link.conn)
+            self.fcs.append(fc)
+            self.module_links.append(link)
+        self.mocap_emu = build_mocap_emulator(scenario)
+        self.mocap = MemorySource(self.clock)
+        self.mocap.start()
+        self.controller = CentralController(self.vehicle, gains, config, self.module_links, self.mocap, self.clock,
+                                            self.mission, telemetry=telemetry)
+        self.hooks = StepHooks()
+        self.k = 0
+        self.truth = self.plant.truth()
+
+    # ---- one physics step -------------------------------------------------------------------------
+    def step(self) -> None:
+        k, plant = self.k, self.plant
+        t = k * self.dt_s
+        self.clock.set(t)
+        if k % self.module_every == 0:
+            dt_mod = self.module_every * self.dt_s
+            for i, fc in enumerate(self.fcs):
+                fc.service()
+                R_wi, omega_i = plant.imu(i)
+                plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, dt_mod))
+            plant.set_servo_target(self.fcs[0].servo_target_rad)
+            for fn in self.hooks.on_module_tick:
+                fn(self)
+        if self.mocap_emu.due(t):
+            self.truth = plant.truth()
+            tr = self.truth
+            poses = {"frame": (tr.p_w[0], tr.R_w[0]), "module1": (tr.p_w[1], tr.R_w[1]),
+                     "module2": (tr.p_w[2], tr.R_w[2]), "end_effector": (tr.p_w[4], tr.R_w[4])}
+            frame = self.mocap_emu.sample(t, poses)
+            if frame is not None:
+                self.mocap.schedule(frame)
+        if k % self.controller_every == 0:
+            self.controller.step()
+            for fn in self.hooks.on_controller_tick:
+                fn(self)
+        for fc in self.fcs:
+            fc.set_landed(self.truth.on_ground)
+        plant.step(1)
+        self.k = k + 1
+
+    @property
+    def t_s(self) -> float:
+        return self.k * self.dt_s
+
+    def close(self) -> None:
+        for fc in self.fcs:
+            fc.close()
+        for link in self.module_links:
+            link.close()
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+
+
+def run_scenario(scenario: Scenario, *, telemetry=None, tlog=None, progress=None, vehicle=None, flight_config=None,
+                 on_tick=None):
+    """Run one scenario to its end (landed and disarmed, or duration_s). Returns (RunMetrics, LockstepSim).
+
+    progress: callable(t_s, duration_s) called about every simulated second; on_tick(sim) after every
+    controller tick (for tools that record more than the metrics).
+    """
+    from famdq_sitl.metrics import RunMetrics
+
+    sim = LockstepSim(scenario, telemetry=telemetry, tlog=tlog, vehicle=vehicle, flight_config=flight_config)
+    metrics = RunMetrics(scenario.name, scenario.seed, (scenario.window.start_s, scenario.window.end_s),
+                         window_offset_s=None if scenario.window.relative_to == "mission" else 0.0)
+
+    def record(s: LockstepSim):
+        tr = s.plant.truth()
+        s.truth = tr
+        out = s.controller.last_output
+        ref = getattr(out, "reference", None) if out is not None else None
+        if scenario.window.relative_to == "mission" and metrics.window_offset_s is None:
+            t_mission = getattr(s.controller.supervisor, "_t_mission", None)  # TODO public property
+            if t_mission is not None:
+                metrics.window_offset_s = t_mission
+        if ref is not None:
+            metrics.add_tracking(tr.t_s, tr.p_w[4], ref.p_w, tr.R_w[4], ref.R_we)
+        metrics.max_torque_nm = max(metrics.max_torque_nm, abs(tr.torque_x_nm))
+        metrics.screw_depth_m = max(metrics.screw_depth_m, tr.screw_depth_m)
+        if tr.crashed:
+            metrics.crashed = True
+        if on_tick is not None:
+            on_tick(s)
+
+    sim.hooks.on_controller_tick.append(record)
+    n_steps = int(math.ceil(scenario.duration_s / sim.dt_s))
+    next_progress = 1.0
+    wall0 = time.perf_counter()
+    try:
+        for _ in range(n_steps):
+            sim.step()
+            if sim.controller.finished or metrics.crashed:
+                break
+            if progress is not None and sim.t_s >= next_progress:
+                progress(sim.t_s, scenario.duration_s)
+                next_progress += 1.0
+    finally:
+        metrics.wall_time_s = time.perf_counter() - wall0
+        metrics.sim_time_s = sim.t_s
+        metrics.failsafes = list(sim.controller.supervisor.failsafes)
+        metrics.completed = bool(sim.controller.mission_completed) and not metrics.crashed
+        metrics.extra["final_phase"] = sim.controller.phase
+        metrics.extra["landed"] = bool(sim.plant.truth().on_ground)
+    return metrics, sim
