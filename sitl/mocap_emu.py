@@ -121,16 +121,23 @@ class MocapEmulator:
         if _in_any(t_s, self.dropouts):
             return None
         k = self.frame_number(t_s)
-        rng = np.random.default_rng([int(self.seed) & 0xFFFFFFFF, k & 0xFFFFFFFF, k >> 32])
+        noisy = self.noise_pos_m > 0 or self.noise_rot_rad > 0
+        if noisy:
+            rng = np.random.default_rng([int(self.seed) & 0xFFFFFFFF, k & 0xFFFFFFFF, k >> 32])
+            # One draw per frame, fixed order (the names' order in `truth`).
+            noise = rng.normal(0.0, 1.0, (len(truth), 6))
         bodies = {}
-        for name in truth:  # fixed draw order: the names' order in `truth`
+        for j, name in enumerate(truth):
             p_w, R_w = truth[name]
             p = np.array(p_w, dtype=float)
             R = np.array(R_w, dtype=float)
-            dp = rng.normal(0.0, 1.0, 3) * self.noise_pos_m
-            dr = rng.normal(0.0, 1.0, 3) * self.noise_rot_rad
-            p, R = self._apply_jumps(t_s, name, p, R)
-            p, R = self._apply_freeze(t_s, name, p + dp, expm_so3(dr) @ R)
+            if self.faults:
+                p, R = self._apply_jumps(t_s, name, p, R)
+            if noisy:
+                p = p + noise[j, :3] * self.noise_pos_m
+                R = expm_so3(noise[j, 3:] * self.noise_rot_rad) @ R
+            if self.faults:
+                p, R = self._apply_freeze(t_s, name, p, R)
             valid = not _in_any(t_s, self.body_dropouts.get(name, ()))
             bodies[name] = RigidBodySample(name, p, rot_to_quat(R), valid)
         return MocapFrame(t_capture_s=t_s, t_received_s=t_s + self.latency_s, frame_number=k, bodies=bodies)

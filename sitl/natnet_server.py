@@ -113,6 +113,7 @@ class NatNetServer:
         if self.body_names is None:
             self.body_names = tuple(self.get_bodies(0.0).keys()) or DEFAULT_BODY_NAMES
         self._ids = {name: i + 1 for i, name in enumerate(self.body_names)}
+        self._At = tuple(tuple(float(v) for v in row) for row in mocap_axes.axes_matrix(self.axes).T)
         self._modeldef = nn.encode_modeldef([(n, i) for n, i in self._ids.items()])
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
@@ -261,11 +262,49 @@ class NatNetServer:
             out[name] = (np.asarray(p_w, dtype=float), quat_to_rot(q_wb))
         return out
 
-    def _capture(self, t: float) -> None:
+    def _passthrough(self) -> bool:
+        e = self.emulator
+        return not (e.noise_pos_m or e.noise_rot_rad or e.dropouts or e.body_dropouts or e.faults)
+
+    def _bodies_direct(self, t: float) -> list[nn.RigidBodyData]:
+        """Noiseless, fault-free frames straight from get_bodies, in plain floats.
+
+        The same result as the emulator path (which it is tested against), at a fraction of
+        the cost: at 240 Hz the numpy path spends ~0.3 ms a frame on 3-vectors.
+        """
+        try:
+            raw = self.get_bodies(t)
+        except Exception:
+            self.stats.get_bodies_errors += 1
+            raw = {}
+        (a, b, c), (d, e, f), (g, h, i) = self._At
+        out = []
+        for name in self.body_names:
+            pose = raw.get(name)
+            try:
+                (x, y, z), (qw, qx, qy, qz) = ((float(v) for v in pose[0]), (float(v) for v in pose[1]))
+                n2 = qw * qw + qx * qx + qy * qy + qz * qz
+                ok = math.isfinite(x + y + z + n2) and n2 > 1e-12
+            except (TypeError, ValueError, IndexError):
+                ok = False
+            if not ok:
+                if pose is not None:
+                    self.stats.get_bodies_errors += 1
+                out.append(nn.RigidBodyData(self._ids[name], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), 0.0, False))
+                continue
+            n = math.sqrt(n2) * (1.0 if qw >= 0 else -1.0)
+            qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
+            out.append(nn.RigidBodyData(
+                self._ids[name],
+                (a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z),
+                (a * qx + b * qy + c * qz, d * qx + e * qy + f * qz, g * qx + h * qy + i * qz, qw),
+                0.0002, True))
+        return out
+
+    def _bodies_emulated(self, t: float) -> tuple[int, list[nn.RigidBodyData]] | None:
         frame = self.emulator.sample(t, self._truth(t))
         if frame is None:
-            return
-        hz = 10_000_000
+            return None
         bodies = []
         for name in self.body_names:
             s = frame.bodies.get(name)
@@ -274,8 +313,19 @@ class NatNetServer:
                 continue
             p_o, q_o = mocap_axes.pose_from_world(s.p_w, s.q_wb, self.axes)
             bodies.append(nn.RigidBodyData(self._ids[name], tuple(p_o), (q_o[1], q_o[2], q_o[3], q_o[0]), 0.0002, True))
+        return frame.frame_number, bodies
+
+    def _capture(self, t: float) -> None:
+        if self._passthrough():
+            number, bodies = self.emulator.frame_number(t), self._bodies_direct(t)
+        else:
+            got = self._bodies_emulated(t)
+            if got is None:
+                return
+            number, bodies = got
+        hz = 10_000_000
         t_send = t + self.emulator.latency_s
-        pkt = nn.encode_frame(frame.frame_number, bodies, timestamp_s=t, mid_exposure_ticks=int(t * hz),
+        pkt = nn.encode_frame(number, bodies, timestamp_s=t, mid_exposure_ticks=int(t * hz),
                               data_received_ticks=int(t * hz), transmit_ticks=int(t_send * hz),
                               models_changed=self.stats.frames_captured == 0)
         self.stats.frames_captured += 1

@@ -296,3 +296,27 @@ def test_natnet_python_client_reads_the_emulation():
     finally:
         c.shutdown()
         srv.stop()
+
+
+def test_direct_path_equals_the_emulator_path():
+    # Noise-free servers take a plain-float shortcut; it must send what the emulator path sends.
+    fast = NatNetServer("127.0.0.1", 0, 0, 240.0, demo_scene("circle"))
+    slow = NatNetServer("127.0.0.1", 0, 0, None, demo_scene("circle"), emulator=MocapEmulator(
+        rate_hz=240.0, latency_s=0.0, noise_pos_m=0.0, noise_rot_rad=0.0, body_dropouts={"nobody": [(9.0, 9.5)]}))
+    try:
+        fast.bind()
+        slow.bind()
+        assert fast._passthrough() and not slow._passthrough()
+        for t in (0.0, 0.37, 1.1, 2.9):
+            fast._capture(t)
+            slow._capture(t)
+            a = nn.decode_frame(fast._pending.pop()[1])
+            b = nn.decode_frame(slow._pending.pop()[1])
+            assert a["frame_number"] == b["frame_number"] == round(t * 240)
+            for x, y in zip(a["bodies"], b["bodies"]):
+                assert x.id == y.id and x.tracked and y.tracked
+                np.testing.assert_allclose(x.position, y.position, atol=1e-6)
+                np.testing.assert_allclose(x.quat_xyzw, y.quat_xyzw, atol=1e-6)
+    finally:
+        fast.stop()
+        slow.stop()

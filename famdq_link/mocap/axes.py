@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from famdq_link.frames import quat_to_rot, rot_to_quat
-
 # p_w = A p_src for each convention (a proper rotation; its transpose is the inverse).
 _A_OPTITRACK_YUP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 AXES: dict[str, np.ndarray] = {
@@ -34,44 +32,58 @@ AXES: dict[str, np.ndarray] = {
 }
 
 
-def axes_matrix(axes: str) -> np.ndarray:
-    """The rotation A (p_w = A p_src) of a named convention; ValueError naming the choices."""
+def _matrix(axes: str) -> np.ndarray:
     try:
-        return AXES[axes].copy()
+        return AXES[axes]
     except KeyError:
         raise ValueError(f"unknown mocap axes {axes!r}: choose one of {sorted(AXES)}") from None
 
 
+def axes_matrix(axes: str) -> np.ndarray:
+    """The rotation A (p_w = A p_src) of a named convention; ValueError naming the choices."""
+    return _matrix(axes).copy()
+
+
 def position_to_world(p_src, axes: str) -> np.ndarray:
     """Position (m) in the mocap's frame → F_w (m, z up)."""
-    return axes_matrix(axes) @ np.asarray(p_src, dtype=float)
+    return _matrix(axes) @ np.asarray(p_src, dtype=float)
 
 
 def position_from_world(p_w, axes: str) -> np.ndarray:
     """Position (m) in F_w → the mocap's frame (inverse of `position_to_world`)."""
-    return axes_matrix(axes).T @ np.asarray(p_w, dtype=float)
+    return _matrix(axes).T @ np.asarray(p_w, dtype=float)
 
 
 def rotation_to_world(R_src, axes: str) -> np.ndarray:
     """Body→mocap rotation (body axes in the mocap's convention) → R_wb (FLU body → F_w)."""
-    A = axes_matrix(axes)
+    A = _matrix(axes)
     return A @ np.asarray(R_src, dtype=float) @ A.T
 
 
 def rotation_from_world(R_wb, axes: str) -> np.ndarray:
     """R_wb (FLU → F_w) → the body→mocap rotation the mocap would stream."""
-    A = axes_matrix(axes)
+    A = _matrix(axes)
     return A.T @ np.asarray(R_wb, dtype=float) @ A
+
+
+def _conjugated(q, A) -> np.ndarray:
+    # A R(q) Aᵀ is the rotation by the same angle about A·axis: (w, A v), normalised, w ≥ 0.
+    q = np.asarray(q, dtype=float)
+    out = np.empty(4)
+    out[0] = q[0]
+    out[1:] = A @ q[1:]
+    out /= np.sqrt(out @ out)
+    return -out if out[0] < 0 else out
 
 
 def quat_to_world(q_src, axes: str) -> np.ndarray:
     """Body→mocap quaternion [w, x, y, z] → q_wb [w, x, y, z] (w ≥ 0)."""
-    return rot_to_quat(rotation_to_world(quat_to_rot(q_src), axes))
+    return _conjugated(q_src, _matrix(axes))
 
 
 def quat_from_world(q_wb, axes: str) -> np.ndarray:
     """q_wb [w, x, y, z] (FLU → F_w) → the body→mocap quaternion [w, x, y, z] (w ≥ 0)."""
-    return rot_to_quat(rotation_from_world(quat_to_rot(q_wb), axes))
+    return _conjugated(q_wb, _matrix(axes).T)
 
 
 def pose_to_world(p_src, q_src, axes: str) -> tuple[np.ndarray, np.ndarray]:

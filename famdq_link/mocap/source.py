@@ -66,9 +66,9 @@ def sample_is_finite(p_w, q_wb) -> bool:
     q = np.asarray(q_wb, dtype=float)
     if p.shape != (3,) or q.shape != (4,):
         return False
-    if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q))):
-        return False
-    return float(np.dot(q, q)) > 1e-12
+    qq = float(q @ q)
+    # One finite sum stands for all finite elements (inf − inf and nan propagate to nan).
+    return math.isfinite(float(p.sum()) + float(q.sum()) + qq) and qq > 1e-12
 
 
 def normalized_quat(q) -> np.ndarray:
