@@ -25,7 +25,7 @@ Failsafes (each: an Event with the reason, a counter, a defined reaction):
                 (fresh again → resume), then `blind_land`: both modules level, total thrust
                 M(g − a) until the descent speed is reached, then M g, until the predicted touchdown
                 + blind_margin_s → disarm. Mocap back during blind_land → closed-loop `land`.
-  link_loss     no heartbeat from module i for link_loss_s: `descent` — both modules commanded level
+  link_loss     nothing (heartbeat or attitude telemetry) from module i for link_loss_s: `descent` — both modules commanded level
                 (the vehicle stays upright: equal vertical thrusts make no torque about x_e), thrust
                 from a vertical-speed loop to −descent_mps on the estimate (open-loop as in
                 blind_land without mocap); the lost module relies on its own COM_OF_LOSS_T → Land.
@@ -70,7 +70,9 @@ class Event:
 @dataclass
 class ModuleInputs:
     """One module as the link sees it this tick."""
-    heartbeat_age_s: float = math.inf
+    link_age_s: float = math.inf        # since the newest message (heartbeat or attitude telemetry), s
+    heartbeat_seen: bool = False        # a HEARTBEAT has arrived (mode and armed state known)
+    heartbeat_t_s: float = -math.inf    # when the newest HEARTBEAT arrived (armed/offboard are that old)
     armed: bool = False
     offboard: bool = False
     signing: bool = False
@@ -135,7 +137,9 @@ class Supervisor:
         self._blind_why = ""                # "mocap" (may recover) | "nonfinite" | "" (descent)
         self._touch_since = None
         self._nonfinite_since = self._saturated_since = None
-        self._offboard_sent = False
+        self._redisarm: dict[int, float] = {}
+        self._t_disarm0 = math.inf
+        self.motors_safe = True             # every module disarmed, or unreachable (link lost)
         self._abort_reason = ""
 
     # ---- operator ---------------------------------------------------------------------------
@@ -176,6 +180,7 @@ class Supervisor:
     def update(self, inp: Inputs) -> Output:
         t = inp.t_s
         self._events, self._cmds = [], []
+        self.motors_safe = all(not m.armed or m.link_age_s > self.cfg.failsafe.link_loss_s for m in inp.modules)
         if self._t_start is None:
             self._t_start = self.t_phase = t
         out = self._step(t, inp)
@@ -210,6 +215,7 @@ class Supervisor:
         self._event(t, "error", "abort", reason)
         if disarm:
             self._both("disarm")
+            self._t_disarm0 = t
             self._enter(t, "disarm", "aborted: " + reason)
         else:
             self._enter(t, "aborted", reason)
@@ -254,7 +260,8 @@ class Supervisor:
         if self._requests & {"land", "hold"}:
             self._requests -= {"land", "hold"}
             return self._abort(t, "operator stop before take-off", disarm=self.phase == "arm")
-        lost = [i for i, m in enumerate(inp.modules) if m.heartbeat_age_s > self.cfg.failsafe.link_loss_s]
+        lost = [i for i, m in enumerate(inp.modules)
+                if m.link_age_s > self.cfg.failsafe.link_loss_s or not m.heartbeat_seen]
         if self.phase == "connect":
             if not lost:
                 self._enter(t, "preflight", "both modules answer")
@@ -321,8 +328,8 @@ class Supervisor:
         if self.phase == "descent":
             return
         for i, m in enumerate(inp.modules):
-            if m.heartbeat_age_s > fs.link_loss_s:
-                self._failsafe(t, "link_loss", f"no heartbeat from module{i + 1} for {m.heartbeat_age_s:.2f} s; "
+            if m.link_age_s > fs.link_loss_s:
+                self._failsafe(t, "link_loss", f"nothing heard from module{i + 1} for {m.link_age_s:.2f} s; "
                                                "coordinated level descent, module relies on COM_OF_LOSS_T → Land")
                 return self._start_descent(t, inp)
             if not (m.offboard and m.armed):
@@ -431,6 +438,7 @@ class Supervisor:
     def _to_disarm(self, t, why):
         self._event(t, "info", "landed", why)
         self._both("disarm")
+        self._t_disarm0 = t
         self._enter(t, "disarm", why)
         return Output(self.phase, control="idle")
 
@@ -508,12 +516,27 @@ class Supervisor:
 
     # ---- after landing ---------------------------------------------------------------------------
     def _disarming(self, t, inp: Inputs) -> Output:
-        if not any(m.armed for m in inp.modules):
+        # Disarmed only by heartbeats newer than the request: an older one may predate an arm in flight.
+        # A module whose link is lost cannot confirm: after the command timeout it is left to its own
+        # failsafe (COM_OF_LOSS_T → Land → auto-disarm), reported as an error.
+        lost = [i for i, m in enumerate(inp.modules) if m.link_age_s > self.cfg.failsafe.link_loss_s]
+        waited = t - self._t_disarm0 > self.cfg.preflight.command_timeout_s
+        if all((not m.armed and m.heartbeat_t_s >= self._t_disarm0) or (i in lost and waited)
+               for i, m in enumerate(inp.modules)):
+            for i in lost:
+                self._event(t, "error", "disarm", f"module{i + 1}: link lost, disarm not confirmed; "
+                                                  "it relies on its own failsafe (COM_OF_LOSS_T → Land → auto-disarm)")
             if self._abort_reason:
                 self._enter(t, "aborted", self._abort_reason)
             else:
                 self._enter(t, "done", "both disarmed")
             return Output(self.phase)
+        for i, m in enumerate(inp.modules):   # a disarm judged done on a stale heartbeat: ask again
+            r = inp.results.get(("disarm", i))
+            if m.armed and m.heartbeat_t_s >= self._t_disarm0 and getattr(r, "status", "") in ("done", "superseded") \
+                    and t - self._redisarm.get(i, -math.inf) > 0.5:
+                self._redisarm[i] = t
+                self._cmds.append(("disarm", i))
         if self._since(t) > self.cfg.preflight.command_timeout_s:
             still = [i for i, m in enumerate(inp.modules) if m.armed]
             self.counters["force_disarm"] = self.counters.get("force_disarm", 0) + 1

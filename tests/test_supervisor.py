@@ -31,7 +31,7 @@ class World:
     def __init__(self, sup, *, refuse=None, params=({}, {}), signing=(False, False)):
         self.sup = sup
         self.refuse = refuse or {}                     # (command, i) → reason
-        self.mods = [ModuleInputs(heartbeat_age_s=0.0, signing=signing[i]) for i in range(2)]
+        self.mods = [ModuleInputs(link_age_s=0.0, heartbeat_seen=True, signing=signing[i]) for i in range(2)]
         self.params = params
         self.results = {}
         self.p = np.array([0.2, -0.1, Z_GROUND])
@@ -58,6 +58,8 @@ class World:
         self.events += out.events
         if not self.phases or self.phases[-1] != out.phase:
             self.phases.append(out.phase)
+        for m in self.mods:                # each tick brings a fresh heartbeat
+            m.heartbeat_t_s = self.t
         for name, i in out.commands:
             self.commands.append((name, i))
             m = self.mods[i]
@@ -158,7 +160,7 @@ def test_preflight_signing_and_stale_mocap():
 
 def test_no_heartbeat_aborts():
     w = flown()
-    w.mods[1].heartbeat_age_s = math.inf
+    w.mods[1].link_age_s = math.inf
     assert w.run_until(lambda w: w.sup.terminal, 20)
     assert w.sup.phase == "aborted" and "no heartbeat from module2" in w.text()
 
@@ -222,7 +224,7 @@ def test_long_mocap_loss_lands_blind_and_disarms():
 
 def test_link_loss_gives_a_level_descent_to_touchdown():
     w = _fly_to_track()
-    w.mods[0].heartbeat_age_s = 1.0
+    w.mods[0].link_age_s = 1.0
     w.step()
     assert w.sup.phase == "descent" and w.sup.failsafes == ["link_loss"]
     assert w.outputs[-1].control == "level"

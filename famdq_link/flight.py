@@ -1,0 +1,339 @@
+"""CentralController: one tick of the central controller — thin glue around the pure pieces (H7b).
+
+    poll both links → latest mocap frame → estimator → supervisor → global controller + allocation
+    → setpoints (SET_ATTITUDE_TARGET + FAMDQ_MODULE_FF), servo, ODOMETRY at their rates → events,
+    telemetry.
+
+Constructed by `famdq fly` (real time, WallClock, UDP/serial links, libmotioncapture) and by the
+lock-step runner (SimClock, in-memory links, memory mocap) in exactly the same way:
+`CentralController(vehicle, gains, config, links, mocap, clock, mission, telemetry=None)`; the
+caller calls `step()` at `config.rates.controller_hz`.
+
+`step()` never raises on bad inputs: a link or mocap source that throws, a controller that throws
+or returns non-finite numbers — each is counted in `stats["counters"]`, reported as an Event
+(through the supervisor when it changes what the vehicle does) and answered safely: non-finite
+output is refused and the last safe setpoints are sent again (supervisor: blind landing if it
+persists). Nothing non-finite reaches a link.
+
+Telemetry (H8): when given, `telemetry.on_tick(controller)` is called after each tick and
+`telemetry.on_event(event)` for each new event; either may be missing; errors are counted.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from famdq_link.config import ConfigError, find_line
+from famdq_link.estimator import Estimator
+from famdq_link.frames import E3, rot_y, rot_z
+from famdq_link.state import GlobalCommand, ModuleSetpoint
+from famdq_link.supervisor import TERMINAL, Event, Inputs, ModuleInputs, Supervisor
+from famdq_link.thrust_curve import normalized_from_newtons
+
+
+def expected_params(config) -> tuple[dict, dict]:
+    """name → value of `config.preflight.params` from each module's params_file (empty without one)."""
+    out = []
+    for i, mc in enumerate(config.modules, start=1):
+        path = config.resolve(mc.params_file)
+        if path is None or not config.preflight.params:
+            out.append({})
+            continue
+        from famdq_link.params_file import read_params_file
+        entries = {e.name: e for e in read_params_file(path).for_sysid(mc.system_id)}
+        want = {}
+        for name in config.preflight.params:
+            if name not in entries:
+                raise ConfigError(config.source_file or None, "preflight.params",
+                                  f"{name} is not in module{i}'s params_file {path}",
+                                  find_line(config.source_file or None, "preflight.params"))
+            want[name] = entries[name].value
+        out.append(want)
+    return out[0], out[1]
+
+
+def _finite_command(cmd) -> bool:
+    if cmd is None or not math.isfinite(cmd.servo_angle_rad):
+        return False
+    for sp in cmd.modules:
+        if not (math.isfinite(sp.thrust_n) and math.isfinite(sp.thrust_norm) and math.isfinite(sp.tau_ff_nm)
+                and np.all(np.isfinite(sp.R_wi_d)) and np.all(np.isfinite(sp.omega_d_i))
+                and np.all(np.isfinite(sp.z_c_w))):
+            return False
+    return True
+
+
+class _Every:
+    """Send decimation at a rate, judged on the controller's clock (no bursts after a gap)."""
+
+    def __init__(self, rate_hz: float):
+        self.period = 1.0 / rate_hz
+        self.next = -math.inf
+
+    def due(self, t: float) -> bool:
+        if t + 1e-9 < self.next:
+            return False
+        self.next = self.next + self.period if t - self.next < self.period else t + self.period
+        return True
+
+
+class CentralController:
+    """See the module docstring. Public: step(), phase, finished, mission_completed, events,
+    request_land/hold/kill(), stats, last_command, last_state, last_health, last_output."""
+
+    def __init__(self, vehicle, gains, config, links, mocap, clock, mission, telemetry=None, *,
+                 controller=None, expected=None):
+        self.vehicle, self.config, self.clock, self.mission = vehicle, config, clock, mission
+        self.links, self.mocap, self.telemetry = tuple(links), mocap, telemetry
+        if controller is None:
+            from famdq_link.control import GlobalController
+            controller = GlobalController(vehicle, gains)
+        self.controller = controller
+        self.estimator = Estimator(config.estimator, config.mocap)
+        self.supervisor = Supervisor(config, vehicle, mission, expected if expected is not None else expected_params(config))
+        self.events: list[Event] = []
+        self.last_command: GlobalCommand | None = None
+        self.last_state = None
+        self.last_health = None
+        self.last_output = None
+        self._safe: GlobalCommand | None = None
+        self._results: dict = {}
+        self._reads = [None, None]
+        self._finite, self._saturated = True, False
+        self._servo_rad = 0.0
+        self._control_prev = "none"
+        self._t_ctrl = None
+        self._t_prev = None
+        self._text_seen = [-math.inf, -math.inf]
+        r = config.rates
+        self._sp, self._servo, self._odo = _Every(r.setpoint_hz), _Every(r.servo_hz), _Every(r.odometry_hz)
+        self._period = 1.0 / r.controller_hz
+        self.counters = {k: 0 for k in ("ticks", "link_errors", "mocap_errors", "controller_errors", "nonfinite_refused",
+                                        "setpoints_sent", "servo_sent", "odometry_sent", "telemetry_errors",
+                                        "overruns")}
+        self._dt = []          # tick intervals from the clock (bounded)
+
+    # ---- public ---------------------------------------------------------------------------------
+    @property
+    def phase(self) -> str:
+        return self.supervisor.phase
+
+    @property
+    def finished(self) -> bool:
+        """The run is over: a terminal phase (done, aborted, killed) and both modules disarmed (or unreachable)."""
+        return self.supervisor.phase in TERMINAL and self.supervisor.motors_safe
+
+    @property
+    def mission_completed(self) -> bool:
+        return self.supervisor.mission_completed and self.supervisor.phase == "done"
+
+    def request_land(self):
+        self.supervisor.request_land()
+
+    def request_hold(self):
+        self.supervisor.request_hold()
+
+    def request_kill(self):
+        self.supervisor.request_kill()
+
+    @property
+    def stats(self) -> dict:
+        """Loop timing measured from the clock (intervals between ticks) and the counters."""
+        d = np.array(self._dt) if self._dt else np.zeros(1)
+        return {"ticks": self.counters["ticks"], "period_s": self._period,
+                "interval_mean_s": float(d.mean()), "interval_max_s": float(d.max()),
+                "jitter_s": float(d.std()), "counters": dict(self.counters),
+                "supervisor": dict(self.supervisor.counters), "failsafes": list(self.supervisor.failsafes),
+                "estimator": dict(self.estimator.health.counters)}
+
+    # ---- the tick ---------------------------------------------------------------------------------
+    def step(self) -> None:
+        t = self.clock.now_s()
+        self._timing(t)
+        for i, link in enumerate(self.links):
+            try:
+                link.poll()
+            except Exception as exc:  # a dead transport must not stop the loop: counted, judged by heartbeat age
+                self._count_error("link_errors", t, f"module{i + 1} poll: {exc!r}")
+        try:
+            frame = self.mocap.latest()
+        except Exception as exc:
+            frame = None
+            self._count_error("mocap_errors", t, f"mocap: {exc!r}")
+        self.estimator.update(frame)
+        for i, link in enumerate(self.links):
+            att = getattr(link, "attitude", None)
+            if att is not None:
+                self.estimator.set_module_attitude(i, att.R_wi, att.t_s)
+        self.estimator.set_servo_angle(self._servo_rad)
+        state, health = self.estimator.estimate(t)
+        self.last_state, self.last_health = state, health
+        out = self.supervisor.update(self._inputs(t, state, health))
+        self.last_output = out
+        self._execute(out.commands)
+        self._drive(t, out, state)
+        if frame is not None and self._odo.due(t):
+            self._send_odometry(frame, state)
+        new_events = list(out.events) + self._statustexts()
+        self.events += new_events
+        self._telemetry(new_events)
+
+    # ---- pieces -----------------------------------------------------------------------------------
+    def _timing(self, t):
+        self.counters["ticks"] += 1
+        if self._t_prev is not None:
+            dt = t - self._t_prev
+            if len(self._dt) < 100_000:
+                self._dt.append(dt)
+            if dt > 1.5 * self._period:
+                self.counters["overruns"] += 1
+        self._t_prev = t
+
+    def _count_error(self, key, t, text):
+        self.counters[key] += 1
+        if self.counters[key] <= 3 or self.counters[key] % 1000 == 0:     # bounded log, every count kept
+            self.events.append(Event(t, "error", key, text))
+
+    def _inputs(self, t, state, health) -> Inputs:
+        mods = []
+        for i, link in enumerate(self.links):
+            read = self._reads[i]
+            try:                       # link alive: the newest heartbeat or attitude message (50 Hz vs 1 Hz)
+                age = float(link.since_heartbeat_s())
+                att = getattr(link, "attitude", None)
+                if att is not None:
+                    age = min(age, max(0.0, t - att.t_s))
+            except Exception:
+                age = math.inf
+            mods.append(ModuleInputs(link_age_s=age if not math.isnan(age) else math.inf,
+                                     heartbeat_seen=getattr(link, "heartbeat", None) is not None,
+                                     heartbeat_t_s=link.heartbeat.t_s if getattr(link, "heartbeat", None) else -math.inf,
+                                     armed=bool(link.armed), offboard=bool(link.in_offboard),
+                                     signing=bool(getattr(link, "signing", False)),
+                                     params=None if read is None else dict(read.values),
+                                     params_done=read is not None and read.done,
+                                     params_missing=() if read is None else tuple(read.missing)))
+        return Inputs(t, (mods[0], mods[1]), state=state, fresh=health.fresh, results=self._results,
+                      command_finite=self._finite, saturated=self._saturated)
+
+    def _execute(self, commands):
+        for name, i in commands:
+            link = self.links[i]
+            try:
+                if name == "read_params":
+                    self._reads[i] = link.read_params(self.config.preflight.params)
+                elif name == "offboard":
+                    self._results[(name, i)] = link.request_offboard()
+                elif name == "arm":
+                    self._results[(name, i)] = link.request_arm()
+                elif name == "disarm":
+                    self._results[(name, i)] = link.request_disarm()
+                elif name == "force_disarm":
+                    self._results[("disarm", i)] = link.request_disarm(force=True)
+                elif name == "land":
+                    self._results[(name, i)] = link.request_land()
+            except Exception as exc:
+                self._count_error("link_errors", self.clock.now_s(), f"module{i + 1} {name}: {exc!r}")
+
+    def _level_setpoints(self, state, thrust_pair) -> tuple[ModuleSetpoint, ModuleSetpoint]:
+        """Both modules level at their current yaw (z up), with the given thrusts, N."""
+        sps = []
+        for i in range(2):
+            R_wi = (state.R_w1 if i == 0 else state.R_w2) if state is not None else np.eye(3)
+            yaw = math.atan2(R_wi[1, 0], R_wi[0, 0])
+            if state is not None:
+                z_c = (state.R_wb if i == 0 else state.R_we @ rot_y(state.theta_rad[1])) @ E3
+            else:
+                z_c = E3.copy()
+            f = float(thrust_pair[i])
+            sps.append(ModuleSetpoint(R_wi_d=rot_z(yaw), thrust_n=f,
+                                      thrust_norm=normalized_from_newtons(f, self.vehicle.rotor.max_thrust_n), z_c_w=z_c))
+        return sps[0], sps[1]
+
+    def _drive(self, t, out, state):
+        control = out.control
+        if control == "track":
+            if self._control_prev != "track" and hasattr(self.controller, "reset"):
+                self.controller.reset()
+            dt = self._period if self._t_ctrl is None else min(0.1, max(1e-4, t - self._t_ctrl))
+            self._t_ctrl = t
+            cmd = None
+            try:
+                if state is not None:
+                    cmd = self.controller.update(state, out.reference, dt)
+            except Exception as exc:  # the controller refuses non-finite input with ValueError: refuse, hold
+                self._count_error("controller_errors", t, f"controller: {exc!r}")
+            self._finite = _finite_command(cmd)
+            if self._finite:
+                self._safe, self._saturated = cmd, bool(cmd.saturated)
+            else:
+                self.counters["nonfinite_refused"] += 1
+                cmd = self._safe
+            if cmd is not None:
+                self._servo_rad = float(cmd.servo_angle_rad)
+                self._send(t, cmd.modules)
+            else:
+                self._send(t, self._level_setpoints(state, (0.0, 0.0)))
+            self.last_command = cmd
+        else:
+            self._t_ctrl = None
+            self._finite, self._saturated = True, False
+            if control in ("idle", "level"):
+                pair = out.thrust_n if control == "level" else (0.0, 0.0)
+                sps = self._level_setpoints(state, pair)
+                self.last_command = GlobalCommand(t_s=t, modules=sps, servo_angle_rad=self._servo_rad)
+                self._send(t, sps)
+        self._control_prev = control
+        if control != "none" and self._servo.due(t):
+            for i, link in enumerate(self.links):
+                if i == 0:                  # the servo hangs on module-1's flight controller (its actuator output)
+                    self._guard(lambda: link.send_servo(self._servo_rad), "servo_sent", i)
+
+    def _send(self, t, setpoints):
+        if not self._sp.due(t):
+            return
+        for i, link in enumerate(self.links):
+            self._guard(lambda sp=setpoints[i], l=link: l.send_setpoint(sp), "setpoints_sent", i)
+
+    def _guard(self, fn, counter, i):
+        try:
+            if fn() is not False:
+                self.counters[counter] += 1
+        except Exception as exc:
+            self._count_error("link_errors", self.clock.now_s(), f"module{i + 1} send: {exc!r}")
+
+    def _send_odometry(self, frame, state):
+        names = (self.config.mocap.module1_body, self.config.mocap.module2_body)
+        v = state.v_w if state is not None else np.zeros(3)
+        for i, link in enumerate(self.links):
+            body = frame.bodies.get(names[i])
+            if body is None or not getattr(body, "valid", True):
+                continue
+            self._guard(lambda b=body, l=link: l.send_odometry(b.p_w, b.q_wb, v, frame.t_capture_s), "odometry_sent", i)
+
+    def _statustexts(self) -> list[Event]:
+        out = []
+        for i, link in enumerate(self.links):
+            texts = getattr(link, "events", None)
+            if not texts or texts[-1].t_s <= self._text_seen[i]:
+                continue
+            new = [s for s in texts if s.t_s > self._text_seen[i]]
+            if new:
+                self._text_seen[i] = max(s.t_s for s in new)
+                out += [Event(s.t_s, "warning" if s.severity <= 4 else "info", "statustext",
+                              f"module{i + 1}: {s.text}") for s in new[-20:]]
+        return out
+
+    def _telemetry(self, new_events):
+        if self.telemetry is None:
+            return
+        try:
+            for e in new_events:
+                if hasattr(self.telemetry, "on_event"):
+                    self.telemetry.on_event(e)
+            if hasattr(self.telemetry, "on_tick"):
+                self.telemetry.on_tick(self)
+        except Exception as exc:
+            self._count_error("telemetry_errors", self.clock.now_s(), f"telemetry: {exc!r}")

@@ -1,0 +1,272 @@
+"""CentralController glue: a whole flight through the real MAVLink path (ModuleLink ↔ emulated PX4
+ModuleFC over in-memory links with latency, on a SimClock), with a point-mass vehicle driven by the
+setpoints the FCs actually received; and the glue's fault handling with fake links."""
+
+import math
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import pytest
+
+from famdq_link.clock import SimClock
+from famdq_link.config import ConfigError
+from famdq_link.flight import CentralController, expected_params
+from famdq_link.flight_config import load_flight_config
+from famdq_link.frames import rot_to_quat
+from famdq_link.mission import mission_from_dict
+from famdq_link.state import GlobalCommand, ModuleSetpoint
+from famdq_link.thrust_curve import normalized_from_newtons
+from famdq_link.vehicle import GRAVITY_MPS2, load_vehicle
+
+VEHICLE = load_vehicle()
+M = VEHICLE.total_mass_kg
+RATE = 125.0
+Z_GROUND = 0.05
+
+
+@dataclass
+class Body:
+    name: str
+    p_w: np.ndarray
+    q_wb: np.ndarray
+    valid: bool = True
+
+
+@dataclass
+class Frame:
+    t_capture_s: float
+    t_received_s: float
+    frame_number: int
+    bodies: dict = field(default_factory=dict)
+
+
+def rot_e3_to(u):
+    """The rotation with yaw 0 taking e3 to the unit vector u (thrust direction)."""
+    z = u / np.linalg.norm(u)
+    x = np.cross([0.0, 1.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+class PDController:
+    """A stand-in global controller: PD on position → both modules pull along M(a + g e3) / 2."""
+
+    def __init__(self, fault=None):
+        self.fault = fault           # None | "nan" | "raise", switched on from outside
+        self.calls = 0
+
+    def reset(self):
+        pass
+
+    def update(self, state, ref, dt_s):
+        self.calls += 1
+        if self.fault == "raise":
+            raise ValueError("non-finite state")
+        a = 4.0 * (ref.p_w - state.p_w) + 3.0 * (ref.v_w - state.v_w) + ref.a_w
+        f_w = M * (a + [0, 0, GRAVITY_MPS2])
+        f = 0.5 * float(np.linalg.norm(f_w))
+        if self.fault == "nan":
+            f = math.nan
+        R = rot_e3_to(f_w)
+        sp = ModuleSetpoint(R_wi_d=R, thrust_n=f, thrust_norm=normalized_from_newtons(f, VEHICLE.rotor.max_thrust_n)
+                            if math.isfinite(f) else math.nan)
+        return GlobalCommand(t_s=state.t_s, modules=(sp, replace(sp)), servo_angle_rad=0.1)
+
+
+class PointMass:
+    """Vehicle truth: a point mass pushed by the two modules' thrust vectors, resting on the ground."""
+
+    def __init__(self):
+        self.p = np.array([0.0, 0.0, Z_GROUND])
+        self.v = np.zeros(3)
+        self.max_tilt = 0.0
+
+    def step(self, forces_w, dt):
+        a = sum(forces_w) / M - np.array([0, 0, GRAVITY_MPS2])
+        self.v = self.v + a * dt
+        self.p = self.p + self.v * dt
+        if self.p[2] <= Z_GROUND:
+            self.p[2] = Z_GROUND
+            self.v[:] = 0.0
+
+    def frame(self, n, t):
+        q = rot_to_quat(np.eye(3))
+        return Frame(t, t, n, {"frame": Body("frame", self.p.copy(), q), "module1": Body("module1", self.p.copy(), q),
+                               "module2": Body("module2", self.p.copy(), q)})
+
+
+class Mocap:
+    def __init__(self):
+        self.frame = None
+        self.fault = None
+
+    def latest(self):
+        if self.fault == "raise":
+            raise OSError("socket closed")
+        return None if self.fault == "freeze" else self.frame
+
+
+def _config(tmp_path=None, **failsafe):
+    cfg = load_flight_config()
+    cfg = replace(cfg, rates=replace(cfg.rates, controller_hz=RATE, setpoint_hz=RATE),
+                  takeoff=replace(cfg.takeoff, altitude_m=0.6, settle_s=0.5),
+                  failsafe=replace(cfg.failsafe, **failsafe))
+    return cfg
+
+
+HOVER = mission_from_dict({"kind": "hover", "point_m": [0.0, 0.0, 0.6], "duration_s": 2.0})
+
+
+# ---- the real MAVLink path ------------------------------------------------------------------------
+
+def _rig(tmp_path, cfg, controller, mission=HOVER, fc2_attitude=True):
+    from famdq_link.link import ModuleLink
+    from famdq_sitl.linkemu import LinkSpec, MemoryLink
+    from famdq_sitl.module_fc import ModuleFC
+    clock = SimClock()
+    links, fcs = [], []
+    root = cfg.resolve("../../firmware_params")
+    for i in (1, 2):
+        a, b = MemoryLink(clock, LinkSpec(latency_s=0.010), seed=i, name=f"m{i}")
+        links.append(ModuleLink(a, target_system=i, clock=clock, name=f"module{i}"))
+        fcs.append(ModuleFC(i, VEHICLE, b, clock, params_path=root / f"module{i}.params", state_dir=tmp_path / f"fc{i}",
+                            imu_noise=False))
+    cfg = replace(cfg, module1=replace(cfg.module1, params_file="../../firmware_params/module1.params"),
+                  module2=replace(cfg.module2, params_file="../../firmware_params/module2.params"))
+    mocap = Mocap()
+    cc = CentralController(VEHICLE, None, cfg, links, mocap, clock, mission, controller=controller)
+    return clock, links, fcs, mocap, cc, fc2_attitude
+
+
+def _fly(rig, max_s=40.0, on_tick=None):
+    clock, links, fcs, mocap, cc, fc2_attitude = rig
+    body = PointMass()
+    dt_fc = 0.004
+    n = 0
+    while clock.now_s() < max_s and not cc.finished:
+        mocap.frame = body.frame(n, clock.now_s())
+        n += 1
+        cc.step()
+        if on_tick:
+            on_tick(cc, clock.now_s())
+        for _ in range(int(round(1 / RATE / dt_fc))):      # FCs at 250 Hz, the point mass with them
+            forces = []
+            for k, fc in enumerate(fcs):
+                fc.set_landed(bool(body.p[2] <= Z_GROUND + 1e-6))
+                fc.service()
+                if k == 0 or fc2_attitude:
+                    fc.control_step(np.eye(3), np.zeros(3), dt_fc)
+                if fc.armed and fc.sp_R_wi_d is not None and fc.mode_name == "OFFBOARD":
+                    forces.append(fc.sp_thrust_n * fc.sp_R_wi_d[:, 2])
+                    body.max_tilt = max(body.max_tilt, math.degrees(math.acos(min(1.0, fc.sp_R_wi_d[2, 2]))))
+                elif fc.armed and fc.mode_name == "AUTO.LAND":
+                    forces.append(0.93 * 0.5 * VEHICLE.weight_n * np.array([0, 0, 1.0]))
+            body.step(forces or [np.zeros(3)], dt_fc)
+            clock.advance(dt_fc)
+    return body
+
+
+def test_full_flight_over_mavlink_with_the_emulated_px4_modules(tmp_path):
+    rig = _rig(tmp_path, _config(), PDController())
+    heights = []
+    body = _fly(rig, on_tick=lambda cc, t: heights.append((cc.phase, cc.last_state.p_w[2] if cc.last_state else 0)))
+    clock, links, fcs, mocap, cc, _ = rig
+    text = "\n".join(f"{e.t_s:.2f} {e.kind}: {e.text}" for e in cc.events)
+    assert cc.finished and cc.phase == "done", text
+    assert cc.mission_completed and cc.stats["failsafes"] == []
+    assert not any(fc.armed for fc in fcs)
+    track = [z for phase, z in heights if phase == "track"]
+    assert track and max(abs(z - 0.6) for z in track) < 0.03          # hovered at the mission point
+    assert body.p[2] == pytest.approx(Z_GROUND)
+    # preflight read the parameters from the real FCs and compared them with firmware_params
+    assert "preflight: passed" in text
+    s = cc.stats
+    assert s["interval_mean_s"] == pytest.approx(1 / RATE, rel=1e-6) and s["counters"]["overruns"] == 0
+    assert fcs[0].counters["rx_setpoints"] > 0.9 * RATE * 8 and fcs[1].counters["rx_setpoints"] > 0.9 * RATE * 8
+    assert s["counters"]["servo_sent"] == pytest.approx(50.0 / RATE * s["counters"]["setpoints_sent"] / 2, rel=0.05)
+    assert fcs[0].servo_target_rad == pytest.approx(0.1, abs=1e-3)       # the servo command reached module-1
+    assert s["counters"]["odometry_sent"] > 0
+
+
+def test_real_arming_refusal_disarms_the_other_module(tmp_path):
+    rig = _rig(tmp_path, _config(), PDController(), fc2_attitude=False)   # module-2 has no attitude estimate
+    _fly(rig, max_s=15.0)
+    clock, links, fcs, mocap, cc, _ = rig
+    text = "\n".join(e.text for e in cc.events)
+    assert cc.phase == "aborted" and cc.finished, text
+    assert "module2 refused" in text and "attitude estimate not ready" in text
+    assert not fcs[0].armed and not fcs[1].armed
+
+
+def test_link_outage_gives_a_level_descent_over_mavlink(tmp_path):
+    rig = _rig(tmp_path, _config(), PDController(), mission=mission_from_dict(
+        {"kind": "hover", "point_m": [0.0, 0.0, 0.6], "duration_s": 30.0}))
+    clock, links, fcs, mocap, cc, _ = rig
+    cut = {}
+
+    tilts = []
+
+    def on_tick(cc, t):
+        if cc.phase == "track" and "t" not in cut:
+            cut["t"] = t
+            links[1].poll = lambda: (_ for _ in ()).throw(OSError("radio unplugged"))   # every poll fails
+            links[1].stats.on_heartbeat(-100.0)                                         # … and no heartbeat since
+        if cc.phase == "descent" and fcs[0].sp_R_wi_d is not None:                      # what module-1 was told
+            tilts.append(math.degrees(math.acos(min(1.0, fcs[0].sp_R_wi_d[2, 2]))))
+
+    body = _fly(rig, max_s=60.0, on_tick=on_tick)
+    text = "\n".join(f"{e.t_s:.2f} {e.kind}: {e.text}" for e in cc.events)
+    assert cc.stats["failsafes"] == ["link_loss"], text
+    assert "descent" in text and body.p[2] == pytest.approx(Z_GROUND)
+    assert len(tilts) > 50 and max(tilts[5:]) < 1e-3          # level (after the 10 ms link latency)
+    assert cc.finished and "link lost, disarm not confirmed" in text
+    assert cc.stats["counters"]["link_errors"] > 10
+    assert not fcs[0].armed
+
+
+# ---- fault handling with a fake controller --------------------------------------------------------
+
+def test_nonfinite_output_never_reaches_the_wire_and_lands_blind(tmp_path):
+    ctrl = PDController()
+    rig = _rig(tmp_path, _config(), ctrl, mission=mission_from_dict(
+        {"kind": "hover", "point_m": [0.0, 0.0, 0.6], "duration_s": 30.0}))
+    clock, links, fcs, mocap, cc, _ = rig
+    seen = {}
+
+    def on_tick(cc, t):
+        if cc.phase == "track" and "t" not in seen:
+            seen["t"] = t
+            ctrl.fault = "nan"
+        for fc in fcs:
+            assert fc.counters["rx_nonfinite"] == 0
+
+    body = _fly(rig, max_s=60.0, on_tick=on_tick)
+    assert cc.stats["counters"]["nonfinite_refused"] >= 2
+    assert cc.stats["failsafes"] == ["nonfinite"] and cc.phase == "done"
+    assert body.p[2] == pytest.approx(Z_GROUND) and not any(fc.armed for fc in fcs)
+
+
+def test_mocap_source_errors_are_counted_then_failsafe(tmp_path):
+    rig = _rig(tmp_path, _config(), PDController(), mission=mission_from_dict(
+        {"kind": "hover", "point_m": [0.0, 0.0, 0.6], "duration_s": 30.0}))
+    clock, links, fcs, mocap, cc, _ = rig
+
+    def on_tick(cc, t):
+        if cc.phase == "track":
+            mocap.fault = "raise"
+
+    body = _fly(rig, max_s=60.0, on_tick=on_tick)
+    assert cc.stats["counters"]["mocap_errors"] > 10
+    assert cc.stats["failsafes"] == ["mocap_stale"] and cc.phase == "done"
+    assert body.p[2] == pytest.approx(Z_GROUND, abs=1e-6)
+
+
+def test_expected_params_from_the_firmware_files(tmp_path):
+    cfg = load_flight_config()
+    cfg = replace(cfg, module1=replace(cfg.module1, params_file="../../firmware_params/module1.params"),
+                  module2=replace(cfg.module2, params_file="../../firmware_params/module2.params"))
+    a, b = expected_params(cfg)
+    assert a["MAV_SYS_ID"] == 1 and b["MAV_SYS_ID"] == 2 and a["COM_OF_LOSS_T"] == pytest.approx(0.5)
+    bad = replace(cfg, preflight=replace(cfg.preflight, params=["NO_SUCH_PARAM"]))
+    with pytest.raises(ConfigError, match="NO_SUCH_PARAM"):
+        expected_params(bad)
