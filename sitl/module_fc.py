@@ -33,6 +33,7 @@ from collections import deque
 os.environ["MAVLINK20"] = "1"  # before any pymavlink import (FACTS.md)
 
 import numpy as np  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
 
 from famdq_link.frames import rot_ned_frd_to_enu_flu, quat_to_rot, rot_z, vec_ned_to_enu  # noqa: E402
 from famdq_link.mavlink import famdq as mavlink  # noqa: E402
@@ -73,6 +74,7 @@ class ModuleFC:
             self.link = open_connection(conn, source_system=self.sysid, source_component=self.compid,
                                         signing_key=signing_key)
         self.mav = self.link.mav
+        self._datagrams = isinstance(self.link, mavutil.mavudp)
         self.signing = signing_key is not None
         self.commander = Commander(self.params)
         self.ctrl = ModuleAttitudeController(vehicle, self.params["FDQ_ATT_KR"], self.params["FDQ_ATT_KW"])
@@ -88,7 +90,7 @@ class ModuleFC:
         self.load_permille = 0
         self._t0_s = clock.now_s()
         self._c = {k: 0 for k in ("rx_msgs", "rx_bad_crc", "rx_bad_data", "rx_unknown_cmd", "rx_nonfinite",
-                                  "rx_out_of_range", "rx_not_for_us", "rx_setpoints", "rx_ff", "imu_nonfinite",
+                                  "rx_out_of_range", "rx_not_for_us", "rx_truncated", "rx_setpoints", "rx_ff", "imu_nonfinite",
                                   "mix_saturated", "thrust_dropped_generic", "control_steps")}
         # setpoint (z-up/FLU), feed-forward, estimate, outputs
         self.sp_R_wi_d: np.ndarray | None = None
@@ -158,20 +160,44 @@ class ModuleFC:
     def service(self) -> None:
         """Read every pending message (at most MAX_RX_PER_SERVICE), handle it, send what is due."""
         now = self.clock.now_s()
-        for _ in range(MAX_RX_PER_SERVICE):
-            try:
-                msg = self.link.recv_msg()
-            except Exception:            # a malformed frame the parser could not classify: count, go on
-                self._c["rx_bad_data"] += 1
-                continue
-            if msg is None:
-                break
-            self._handle(msg, now)
+        if self._datagrams:
+            self._rx_datagrams(now)
+        else:
+            for _ in range(MAX_RX_PER_SERVICE):
+                try:
+                    msg = self.link.recv_msg()
+                except Exception:            # a malformed frame the parser could not classify: count, go on
+                    self._c["rx_bad_data"] += 1
+                    continue
+                if msg is None:
+                    break
+                self._handle(msg, now)
         for sev, text in self.commander.update(now):
             self.statustext(sev, text)
         self.param_proto.pump()
         for mid in self.streams.due(now):
             tm.send(self, mid)
+
+    def _rx_datagrams(self, now: float) -> None:
+        """UDP: every datagram holds whole frames. A frame cut off at a datagram's end can never
+        complete, so it is dropped (rx_truncated) instead of swallowing the next datagram's frames."""
+        mav = self.mav
+        for _ in range(MAX_RX_PER_SERVICE):
+            data = self.link.recv()
+            if not data:
+                return
+            try:
+                msgs = mav.parse_buffer(data) or []
+            except Exception:
+                self._c["rx_bad_data"] += 1
+                msgs = []
+            if mav.buf_len() > 0:
+                self._c["rx_truncated"] += 1
+                mav.buf, mav.buf_index = bytearray(), 0
+                mav.expected_length, mav.have_prefix_error = mavlink.HEADER_LEN_V1 + 2, False
+            for msg in msgs:
+                self.link.post_message(msg)
+                self._handle(msg, now)
 
     def _handle(self, msg, now: float) -> None:
         t = msg.get_type()

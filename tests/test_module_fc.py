@@ -18,7 +18,7 @@ from famdq_link.mavlink.connection import local_port, open_connection
 from famdq_link.module_control import Mixer
 from famdq_link.thrust_curve import command_from_thrust, thrust_from_command
 from famdq_link.vehicle import load_vehicle
-from famdq_sitl.fc_runner import FCRunner
+from famdq_sitl.fc_runner import FCRunner, LockstepRig
 from famdq_sitl.linkemu import LinkSpec, MemoryLink
 from famdq_sitl.module_fc import LAND_THRUST_FRACTION, ModuleFC
 from famdq_sitl import px4_params
@@ -27,64 +27,16 @@ VEH = load_vehicle()
 DT = 0.004
 
 
-class Rig:
-    """One FC and a ground peer over an in-memory link, time owned by the test."""
-
-    def __init__(self, tmp_path, sysid=1, imu_noise=False, params_path=None, state_dir=None):
-        self.clock = SimClock()
-        a, b = MemoryLink(self.clock, LinkSpec(latency_s=0.0), name=f"m{sysid}")
-        self.fc = ModuleFC(sysid, VEH, a, self.clock, params_path=params_path,
-                           state_dir=state_dir if state_dir is not None else tmp_path / "state", imu_noise=imu_noise)
-        self.gcs = open_connection(b, source_system=255, source_component=190)
-        self.sysid = sysid
-        self.R, self.w = np.eye(3), np.zeros(3)
-        self.inbox = []
-
-    def step(self, seconds=DT, setpoint=None, every=1):
-        n = max(1, int(round(seconds / DT)))
-        out = None
-        for k in range(n):
-            if setpoint is not None and k % every == 0:
-                setpoint()
-            self.fc.service()
-            out = self.fc.control_step(self.R, self.w, DT)
-            self.clock.advance(DT)
-            self.drain()
-        return out
-
-    def drain(self):
-        while (m := self.gcs.recv_msg()) is not None:
-            if m.get_type() != "BAD_DATA":
-                self.inbox.append(m)
-
-    def take(self, type_):
-        got = [m for m in self.inbox if m.get_type() == type_]
-        self.inbox = [m for m in self.inbox if m.get_type() != type_]
-        return got
-
-    def command(self, cmd, *p):
-        p = list(p) + [0.0] * (7 - len(p))
-        self.gcs.mav.command_long_send(self.sysid, 1, cmd, 0, *p)
-        self.step()
-        acks = [a for a in self.take("COMMAND_ACK") if a.command == cmd]
-        assert len(acks) == 1, f"expected one ACK for {cmd}, got {acks}"
-        assert acks[0].target_system == 255 and acks[0].target_component == 190
-        return acks[0].result
-
-    def setpoint(self, R_wi_d=np.eye(3), thrust=0.1, mask=0b111, rates=(0.0, 0.0, 0.0)):
-        q = quat_enu_flu_to_ned_frd(rot_to_quat(R_wi_d))
-        self.gcs.mav.set_attitude_target_send(0, self.sysid, 1, mask, [float(v) for v in q], *rates, thrust)
-
-    def texts(self):
-        return [m.text for m in self.take("STATUSTEXT")]
+def Rig(tmp_path, sysid=1, imu_noise=False, params_path=None, state_dir=None):
+    return LockstepRig(VEH, sysid, state_dir=state_dir if state_dir is not None else tmp_path / "state",
+                       params_path=params_path, imu_noise=imu_noise)
 
 
 @pytest.fixture
 def rig(tmp_path):
     r = Rig(tmp_path)
     yield r
-    r.fc.close()
-    r.gcs.close()
+    r.close()
 
 
 def test_heartbeat_identifies_a_px4_quadrotor_in_hold(rig):
