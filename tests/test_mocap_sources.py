@@ -222,3 +222,23 @@ def test_mocap_spec_parsing():
         np.testing.assert_allclose(src.latest().pose("frame").p_w, [0, 0, 1], atol=1e-6)  # y-up → z-up
     finally:
         src.close()
+
+
+def test_optitrack_resumes_after_the_server_restarts():
+    cmd, data = free_udp_port(), free_udp_port()
+    args = ["--command-port", str(cmd), "--data-port", str(data), "--rate", "200", "--duration", "30"]
+    clock = WallClock()
+    src = MotionCaptureSource("optitrack", "127.0.0.1", clock, port_command=cmd, keepalive_s=0.2)
+    try:
+        with ServerProcess(args):
+            src.start()
+            assert src.wait_first_frame(10.0)
+        time.sleep(0.5)
+        assert clock.now_s() - src.latest().t_received_s > 0.4  # stale while the server is down
+        n = src.stats.frames
+        with ServerProcess(args):  # same ports: the keep-alive makes it stream to us again
+            assert wait_for(lambda: src.stats.frames > n + 50, 10.0), src.stats_dict()
+            assert clock.now_s() - src.latest().t_received_s < 0.2
+    finally:
+        src.close()
+    assert not src.stats_dict()["thread_alive"]

@@ -20,7 +20,9 @@ How the thread ends: close() sets a stop flag, then (OptiTrack) sends a 4-byte d
 so waitForNextFrame() returns, the thread sees the flag and exits. For other backends close()
 waits at most `close_timeout_s` for the next frame to arrive; if none comes, the daemon thread
 stays parked in the C++ call (it holds no lock of ours and dies with the process) and
-`stats_dict()["thread_alive"]` says so. close() never hangs.
+`stats_dict()["thread_alive"]` says so. close() never hangs. The OptiTrack keep-alive thread
+(NAT_KEEPALIVE every keepalive_s, so that a restarted unicast server streams to us again)
+waits on the same stop flag and ends at once.
 
 Poses are converted to F_w (z up, FLU) by axes.py (`axes`: "optitrack" y-up, "vicon", "zup").
 
@@ -43,7 +45,7 @@ from famdq_link.mocap.source import (DEFAULT_BODY_NAMES, MocapFrame, RigidBodySa
 
 KINDS = ("optitrack", "vicon", "qualisys", "vrpn", "mock")
 DEFAULT_AXES = {"optitrack": "optitrack", "vicon": "vicon", "qualisys": "zup", "vrpn": "zup", "mock": "zup"}
-NAT_CONNECT, NAT_SERVERINFO = 0, 1
+NAT_CONNECT, NAT_SERVERINFO, NAT_KEEPALIVE = 0, 1, 10
 
 
 class MocapConnectError(RuntimeError):
@@ -79,13 +81,14 @@ class MotionCaptureSource:
     axes: the server's convention (default per kind). port_command: OptiTrack's command port
     (1510). interface_ip: local interface for the data socket (libmotioncapture's option).
     options: extra libmotioncapture options (e.g. mock's "rigid_bodies"). latency_s: assumed
-    transport latency (t_capture_s = t_received_s − latency_s).
+    transport latency (t_capture_s = t_received_s − latency_s). keepalive_s: NAT_KEEPALIVE
+    period for OptiTrack (0 = off), so a restarted unicast server finds this client again.
     """
 
     def __init__(self, kind: str, hostname: str, clock: Clock, *, body_names=DEFAULT_BODY_NAMES,
                  axes: str | None = None, port_command: int = 1510, interface_ip: str | None = None,
                  options: dict | None = None, latency_s: float = 0.0, probe_timeout_s: float = 0.5,
-                 close_timeout_s: float = 1.0):
+                 close_timeout_s: float = 1.0, keepalive_s: float = 1.0):
         if kind not in KINDS:
             raise ValueError(f"mocap kind {kind!r}: choose one of {KINDS}")
         if kind == "optitrack":
@@ -108,6 +111,7 @@ class MotionCaptureSource:
         self.latency_s = float(latency_s)
         self.probe_timeout_s = float(probe_timeout_s)
         self.close_timeout_s = float(close_timeout_s)
+        self.keepalive_s = float(keepalive_s)
         self.stats = SourceStats()
         self.state = "idle"              # idle → connecting → streaming → closed
         self.last_error: str | None = None
@@ -117,6 +121,7 @@ class MotionCaptureSource:
         self._stop = threading.Event()
         self._first = threading.Event()
         self._thread: threading.Thread | None = None
+        self._keepalive: threading.Thread | None = None
         self._count = 0
 
     # ---- life cycle ------------------------------------------------------------------------
@@ -126,6 +131,9 @@ class MotionCaptureSource:
         self.state = "connecting"
         self._thread = threading.Thread(target=self._run, name=f"mocap-{self.kind}", daemon=True)
         self._thread.start()
+        if self.kind == "optitrack" and self.keepalive_s > 0:
+            self._keepalive = threading.Thread(target=self._keep_alive, name="mocap-natnet-keepalive", daemon=True)
+            self._keepalive.start()
 
     def wait_first_frame(self, timeout_s: float) -> bool:
         """Block up to timeout_s for the first frame (for start-up only, never in the loop)."""
@@ -141,7 +149,27 @@ class MotionCaptureSource:
             if th.is_alive() and self.data_port is not None:
                 self._wake()
                 th.join(self.close_timeout_s)
+        if self._keepalive is not None:
+            self._keepalive.join(self.close_timeout_s)
+            self._keepalive = None
         self.state = "closed"
+
+    def _keep_alive(self) -> None:
+        """NAT_KEEPALIVE to the command port every keepalive_s once streaming.
+
+        A unicast server streams to the clients it has heard from; libmotioncapture speaks
+        only once (NAT_CONNECT), so a restarted server would never stream to it again.
+        Keep-alives (as the NatNet SDK's own clients send) let it find us again.
+        """
+        pkt = struct.pack("<HH", NAT_KEEPALIVE, 0)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            while not self._stop.wait(self.keepalive_s):
+                if self.data_port is None:
+                    continue
+                try:
+                    s.sendto(pkt, (self.hostname, self.port_command))
+                except OSError:
+                    pass
 
     def _wake(self) -> None:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
