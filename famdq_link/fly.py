@@ -45,8 +45,9 @@ MOCAP_FORMS = ("natnet:IP[:PORT], vicon:IP[:PORT], qualisys:IP[:PORT], vrpn:HOST
 _MOCAP_KINDS = {"natnet": "optitrack", "optitrack": "optitrack", "vicon": "vicon", "qualisys": "qualisys",
                 "vrpn": "vrpn", "mavlink-odometry": "mavlink-odometry", "mock": "mock"}
 DEFAULT_NATNET_PORT = 1510
-KILL_FLUSH_S = 1.0          # chosen: keep ticking this long after a kill so the disarms go out and get ACKed
-LAND_GRACE_S = 10.0         # chosen: beyond landing.landing_timeout_s after --duration before giving up
+KILL_FLUSH_S = 2.0          # chosen: after a kill, tick at most this long for the disarms to be confirmed
+                            # (3 tries 0.5 s apart, heartbeats at 1 Hz)
+LAND_GRACE_S = 10.0         # chosen: beyond failsafe.landing_timeout_s after --duration before giving up
 
 
 class FlagError(ValueError):
@@ -292,8 +293,15 @@ def run(args) -> int:
         t0 = clock.now_s()
         limit_s = args.duration
 
+        printed = [0]
+
         def step():
             controller.step()
+            events = getattr(controller, "events", ())
+            if len(events) > printed[0]:          # supervisor events to the operator as they happen
+                for ev in events[printed[0]:]:
+                    print(f"famdq fly: [{ev.t_s:8.3f} s] {ev.level}: {ev.kind}: {ev.text}", file=sys.stderr)
+                printed[0] = len(events)
 
         def should_stop() -> bool:
             nonlocal outcome
@@ -316,7 +324,7 @@ def run(args) -> int:
                 return True
             if getattr(controller, "finished", False):
                 return True
-            if state["land_t"] is not None and now - state["land_t"] > cfg.landing.landing_timeout_s + LAND_GRACE_S:
+            if state["land_t"] is not None and now - state["land_t"] > cfg.failsafe.landing_timeout_s + LAND_GRACE_S:
                 outcome = "landing did not finish in time"
                 return True
             if child is not None and child.poll() is not None:
@@ -325,11 +333,18 @@ def run(args) -> int:
             return False
 
         run_fixed_rate(step, clock, timing, should_stop)
-        if getattr(controller, "finished", False) and not operator.presses and not outcome:
+        finished = bool(getattr(controller, "finished", False))
+        down = "both disarmed" if finished else "disarm NOT confirmed by both modules"
+        if state["kill_t"] is not None:
+            outcome = f"killed by the operator: {down}"
+        elif operator.presses:
+            outcome = f"interrupted by the operator: {'landed, ' if finished else ''}{down}"
+        elif finished and not outcome:
             code = EXIT_OK if getattr(controller, "mission_completed", True) else EXIT_RUNTIME
-            outcome = "mission flown, landed, disarmed" if code == EXIT_OK else "landed by a failsafe"
-        elif getattr(controller, "finished", False):
-            outcome = outcome or "interrupted: landed and disarmed"
+            outcome = ("mission flown, landed, both disarmed" if code == EXIT_OK
+                       else f"landed without completing the mission (phase {controller.phase})")
+        elif outcome == "duration reached":
+            outcome = f"--duration reached: {'landed, ' if finished else ''}{down}"
         return code
     except ConfigError:
         raise
@@ -349,7 +364,8 @@ def run(args) -> int:
         report = timing.report()
         summary = {"outcome": outcome, "exit_code": code, "loop": report.as_dict(),
                    "links": {link.name: link_summary(link) for link in links},
-                   "phase": getattr(controller, "phase", None)}
+                   "phase": getattr(controller, "phase", None),
+                   "events": [f"{e.t_s:.3f} {e.level} {e.kind}: {e.text}" for e in getattr(controller, "events", ())][-50:]}
         if timing.ticks:
             print(f"famdq fly: {report.text()}", file=sys.stderr)
         print(f"famdq fly: {outcome or 'stopped'}", file=sys.stderr)

@@ -176,3 +176,4 @@ def test_sitl_child_that_fails_gives_exit_1(tmp_path, capsys, monkeypatch):
     assert code == 1
     assert "the SITL exited with code 3" in err
     assert summary.is_file()
+

@@ -104,14 +104,25 @@ def test_ack_then_heartbeat_confirmation():
     assert p.result.status == DONE and p.result.ok and p.result.tries == 1
 
 
-def test_accepted_but_never_confirmed_times_out():
-    p = PendingCommand(spec(confirm=lambda: False, confirm_timeout_s=2.0), 0.0)
-    p.due(0.0)
+def test_accepted_but_not_in_effect_is_resent_then_times_out():
+    p = PendingCommand(spec(confirm=lambda: False, confirm_timeout_s=1.5), 0.0)
+    assert p.due(0.0) == 0
     p.on_ack(0.1, 0)
-    p.due(2.0)
-    assert p.result.status == ACCEPTED
-    p.due(2.1)
-    assert p.result.status == TIMEOUT and "did not confirm" in p.result.reason
+    assert p.due(1.5) is None and p.result.status == ACCEPTED
+    assert p.due(1.6) == 1                            # a stale ACK? send again
+    p.on_ack(1.7, 0)
+    assert p.due(3.3) == 2
+    p.on_ack(3.4, 0)
+    assert p.due(4.8) is None
+    p.due(4.9)
+    assert p.result.status == TIMEOUT and "did not confirm" in p.result.reason and p.result.tries == 3
+
+
+def test_heartbeat_confirmation_needs_a_send_first():
+    p = PendingCommand(spec(confirm=lambda: True), 0.0)
+    assert p.due(0.0) == 0                            # sent even though the state already looks right
+    p.due(0.01)
+    assert p.result.ok
 
 
 def test_lost_acks_but_heartbeat_confirms():

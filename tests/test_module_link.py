@@ -195,6 +195,22 @@ def test_arm_accepted_then_confirmed_by_heartbeat(rig):
     assert peer.of_type("COMMAND_LONG")[-1].param2 == 21196
 
 
+def test_stale_heartbeat_never_confirms_a_command(rig):
+    """The heartbeat showing 'disarmed' from before the request must not pass for the disarm's effect."""
+    clock, link, peer, _ = rig
+    assert not link.armed
+    res = link.request_disarm(force=True)
+    assert pump(link, [peer], lambda: peer.of_type("COMMAND_LONG"))     # it was really sent
+    assert not res.done
+    for _ in range(3):
+        clock.advance(0.5)
+        pump(link, [peer], lambda: False, timeout_s=0.03)
+    assert res.status == "timeout" and len(peer.of_type("COMMAND_LONG")) == 3
+    res = link.request_disarm(force=True)
+    peer.heartbeat()                                                    # a new heartbeat: disarmed
+    assert pump(link, [peer], lambda: res.done) and res.ok and "no ACK" in res.reason
+
+
 def test_refusal_carries_result_name_and_statustext(rig):
     _, link, peer, _ = rig
 

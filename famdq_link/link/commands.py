@@ -5,8 +5,9 @@ Owner: H7a. Pure: the machine is handed the time and what arrived; it returns wh
 
 Life of one command (MAVLink command protocol, as PX4 answers it):
   PENDING   — sent; no ACK yet. Resent every `retry_s` with `confirmation` + 1, at most `max_tries` sends.
-  ACCEPTED  — ACK MAV_RESULT_ACCEPTED arrived; waiting for the heartbeat to show the effect (`confirm`),
-              at most `confirm_timeout_s`. Commands without a `confirm` test finish here as DONE.
+  ACCEPTED  — ACK MAV_RESULT_ACCEPTED arrived; waiting for a heartbeat newer than the request to show the
+              effect (`confirm`). After `confirm_timeout_s` without it the command is sent again (back to
+              PENDING) while tries remain. Commands without a `confirm` test finish here as DONE.
   DONE      — confirmed (ACK, then heartbeat). Also reached when every ACK was lost but the heartbeat shows
               the effect anyway (`reason` says so).
   REFUSED   — ACK with DENIED / TEMPORARILY_REJECTED / UNSUPPORTED / FAILED / CANCELLED; `reason` holds the
@@ -71,7 +72,7 @@ class CommandSpec:
     confirm: Callable[[], bool] | None = None   # heartbeat-based confirmation, e.g. lambda: link.armed
     max_tries: int = 3                          # chosen: brief's "3 tries, 0.5 s apart"
     retry_s: float = 0.5
-    confirm_timeout_s: float = 2.0              # chosen: two heartbeats at PX4's 1 Hz
+    confirm_timeout_s: float = 1.5              # chosen: one heartbeat period at PX4's 1 Hz plus margin
 
 
 class PendingCommand:
@@ -86,19 +87,26 @@ class PendingCommand:
     def due(self, t_s: float) -> int | None:
         """If a COMMAND_LONG must go out now, returns its `confirmation` number (0 first); else None.
 
-        Also advances timeouts, so call it every tick."""
+        Also advances timeouts, so call it every tick. The heartbeat test counts only after the first
+        send (the caller's `confirm` must itself ignore heartbeats older than the request)."""
         r = self.result
         if r.done:
             return None
-        if self.spec.confirm is not None and r.status in (PENDING, ACCEPTED) and self.spec.confirm():
+        if self.spec.confirm is not None and r.tries >= 1 and self.spec.confirm():
             self._finish(t_s, DONE, "confirmed by heartbeat" if r.status == ACCEPTED
                          else "confirmed by heartbeat (no ACK received)")
             return None
         if r.status == ACCEPTED:
-            if t_s - self._accepted_s >= self.spec.confirm_timeout_s:
+            if t_s - self._accepted_s < self.spec.confirm_timeout_s:
+                return None
+            if r.tries >= self.spec.max_tries:
                 self._finish(t_s, TIMEOUT, f"ACK ACCEPTED but the heartbeat did not confirm within "
-                                          f"{self.spec.confirm_timeout_s:g} s")
-            return None
+                                          f"{self.spec.confirm_timeout_s:g} s, {r.tries} tries")
+                return None
+            # Accepted but not in effect: the ACK may have answered an older command with the same id
+            # (MAVLink ACKs carry only the command id). Sending again is harmless: these are idempotent.
+            r.status = PENDING
+            self._next_send_s = t_s
         if t_s < self._next_send_s:
             return None
         if r.tries >= self.spec.max_tries:

@@ -150,6 +150,7 @@ class ModuleLink:
         self.mav = self.conn.mav
         self.stats = LinkStats()
         self.heartbeat: Heartbeat | None = None
+        self.heartbeats_received = 0
         self.attitude: ModuleAttitude | None = None
         self.sys_status: SysStatus | None = None
         self.events: deque[StatusText] = deque(maxlen=events_kept)
@@ -242,6 +243,7 @@ class ModuleLink:
         self.heartbeat = Heartbeat(t_s, msg.type, msg.autopilot, msg.base_mode, cm, msg.system_status,
                                    bool(msg.base_mode & m.MAV_MODE_FLAG_SAFETY_ARMED),
                                    (cm >> 16) & 0xFF, (cm >> 24) & 0xFF, px4_mode_name(cm))
+        self.heartbeats_received += 1
         self.stats.on_heartbeat(t_s)
 
     def _on_attitude_quaternion(self, msg, t_s: float) -> None:
@@ -475,8 +477,13 @@ class ModuleLink:
 
     # ---- commands ---------------------------------------------------------------------------
 
-    def _request(self, spec: CommandSpec) -> CommandResult:
+    def _request(self, spec: CommandSpec, effect=None) -> CommandResult:
+        """Start a command. `effect(heartbeat) -> bool` is its visible effect; only a heartbeat received
+        after this request counts (a stale one would show the old state, e.g. "disarmed" just after arming)."""
         t_s = self.clock.now_s()
+        if effect is not None:
+            seen = self.heartbeats_received      # counted, not timed: exact on a simulated clock too
+            spec.confirm = lambda: self.heartbeats_received > seen and effect(self.heartbeat)
         old = self._commands.get(spec.command)
         if old is not None:
             old.supersede(t_s)
@@ -497,28 +504,28 @@ class ModuleLink:
     def request_offboard(self) -> CommandResult:
         """DO_SET_MODE (param1 = CUSTOM_MODE_ENABLED, param2 = 6 OFFBOARD); done when the heartbeat shows OFFBOARD."""
         return self._request(CommandSpec("offboard", m.MAV_CMD_DO_SET_MODE,
-                                         (m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_OFFBOARD, 0, 0, 0, 0, 0),
-                                         confirm=lambda: self.in_offboard))
+                                         (m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_OFFBOARD, 0, 0, 0, 0, 0)),
+                             effect=lambda hb: hb.main_mode == PX4_MAIN_OFFBOARD)
 
     def request_land(self) -> CommandResult:
         """DO_SET_MODE to PX4's AUTO.LAND (param2 = 4 AUTO, param3 = 6 LAND); done when the heartbeat shows
-        AUTO.LAND or the module is disarmed (landed already)."""
+        AUTO.LAND, or disarmed (it landed and auto-disarmed before the heartbeat showed the mode)."""
         return self._request(CommandSpec("land", m.MAV_CMD_DO_SET_MODE,
-                                         (m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_AUTO, PX4_AUTO_LAND, 0, 0, 0, 0),
-                                         confirm=lambda: self.heartbeat is not None and (
-                                             not self.heartbeat.armed or (self.heartbeat.main_mode == PX4_MAIN_AUTO
-                                                                          and self.heartbeat.sub_mode == PX4_AUTO_LAND))))
+                                         (m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_MAIN_AUTO, PX4_AUTO_LAND, 0, 0, 0, 0)),
+                             effect=lambda hb: not hb.armed or (hb.main_mode == PX4_MAIN_AUTO
+                                                                and hb.sub_mode == PX4_AUTO_LAND))
 
     def request_arm(self, force: bool = False) -> CommandResult:
         """COMPONENT_ARM_DISARM(1, 21196 if force); done when the heartbeat shows armed."""
         return self._request(CommandSpec("arm", m.MAV_CMD_COMPONENT_ARM_DISARM,
-                                         (1, FORCE_MAGIC if force else 0, 0, 0, 0, 0, 0), confirm=lambda: self.armed))
+                                         (1, FORCE_MAGIC if force else 0, 0, 0, 0, 0, 0)),
+                             effect=lambda hb: hb.armed)
 
     def request_disarm(self, force: bool = False) -> CommandResult:
         """COMPONENT_ARM_DISARM(0, 21196 if force); done when the heartbeat shows disarmed."""
         return self._request(CommandSpec("disarm", m.MAV_CMD_COMPONENT_ARM_DISARM,
-                                         (0, FORCE_MAGIC if force else 0, 0, 0, 0, 0, 0),
-                                         confirm=lambda: self.heartbeat is not None and not self.heartbeat.armed))
+                                         (0, FORCE_MAGIC if force else 0, 0, 0, 0, 0, 0)),
+                             effect=lambda hb: not hb.armed)
 
     def read_params(self, names, *, max_tries: int = 3, retry_s: float = 0.5) -> ParamRead:
         """Start reading parameters by name (PARAM_REQUEST_READ); non-blocking, see ParamRead."""
