@@ -203,6 +203,22 @@ def _theta_exit(b: Sequence[float], c: Sequence[float], lo: float, hi: float) ->
     return start if start < end else math.inf
 
 
+def _feasible(t: Sequence[float], f_max: float | None, k_phi: float | None, th: tuple[float, float] | None) -> bool:
+    """t within |t| ≤ f_max, |t_y| ≤ |t| sin φ_lim and θ^A = atan2(t_x, t_z) ∈ [lo, hi] (the limits step 1 enforces)."""
+    x, y, z = t
+    n2 = x * x + y * y + z * z
+    if f_max is not None and n2 > f_max * f_max:
+        return False
+    if k_phi is not None and y * y > k_phi * k_phi * n2:
+        return False
+    if th is not None and (x != 0.0 or z != 0.0) and th[1] - th[0] < _TWO_PI:
+        a = math.atan2(x, z)
+        lo, hi = th
+        if not (lo <= a <= hi or lo <= a + _TWO_PI <= hi or lo <= a - _TWO_PI <= hi):
+            return False
+    return True
+
+
 def _parse_limits(thrust_limits_n, phi_limit_rad, theta_limits_rad, cframe_limit_rad, limits):
     if limits is not None:
         if not isinstance(limits, AllocationLimits):
@@ -281,8 +297,15 @@ def allocate(f_e, tau_x, tau_z, arm_length_m, current=None, *, thrust_limits_n=N
         cur = tuple((_finite(f"current[{i}][0]", current[i][0]), _finite(f"current[{i}][1]", current[i][1]))
                     for i in range(2))
         have_current = True
-    f_min, f_max, phi_lim, k_phi, th_lim, cf_lim = _parse_limits(
-        thrust_limits_n, phi_limit_rad, theta_limits_rad, cframe_limit_rad, limits)
+    if (limits is not None and thrust_limits_n is None and phi_limit_rad is None and theta_limits_rad is None
+            and cframe_limit_rad is None and isinstance(limits, AllocationLimits)):
+        parsed = limits.__dict__.get("_parsed")
+        if parsed is None:                      # validated once per limits object, then reused every tick
+            parsed = _parse_limits(None, None, None, None, limits)
+            object.__setattr__(limits, "_parsed", parsed)
+    else:
+        parsed = _parse_limits(thrust_limits_n, phi_limit_rad, theta_limits_rad, cframe_limit_rad, limits)
+    f_min, f_max, phi_lim, k_phi, th_lim, cf_lim = parsed
     eps_f = _finite("zero_thrust_n", zero_thrust_n)
 
     # Each level's contribution to (t_1, t_2), F_e, N (module docstring).
@@ -294,9 +317,12 @@ def allocate(f_e, tau_x, tau_z, arm_length_m, current=None, *, thrust_limits_n=N
         ((az, 0.0, 0.0), (-az, 0.0, 0.0)),      # tau_z
     )
     clipped: list[str] = []
+    t = [[hx + az, hy, hz - ax], [hx - az, hy, hz + ax]]
     if f_max is None and k_phi is None and th_lim is None:
         scale = (1.0, 1.0, 1.0, 1.0)
-        t = [[hx + az, hy, hz - ax], [hx - az, hy, hz + ax]]
+    elif _feasible(t[0], f_max, k_phi, th_lim[0] if th_lim else None) and \
+            _feasible(t[1], f_max, k_phi, th_lim[1] if th_lim else None):
+        scale = (1.0, 1.0, 1.0, 1.0)           # the whole demand fits: nothing to give up
     else:
         t = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
         kept = []

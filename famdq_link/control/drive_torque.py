@@ -1,0 +1,58 @@
+"""Module-1's driving torque τ_d1 about y_b (paper eq. dot_omega_y; MODEL.md "Module controller"). Owner: H1.
+
+Module-1 is rigid to the frame about y_b (its C-frame is part of the rod), so when module-1
+pitches, the frame — and, through the servo, the EE — must pitch with it. The torque module-1
+has to pass to them on top of what it needs for itself is τ_d1.
+
+Kinematics (paper): ω_1^b = ω^b + φ̇1 e1 (hinge about x_b), whose y part differentiates to
+    ω̇_y^b = ω̇_1y^b − ω_z^b φ̇1.
+Dynamics of frame + EE about y_b (servo holding, paper eq. sysdn restricted to y):
+    J_y ω̇_y^b + (ω^b × J ω^b)_y = τ_d1,    (ω × Jω)_y = ω_z ω_x (J_x − J_z)
+with J the inertia of frame + EE about O_b in F_b (vehicle file). Module-1's wanted pitch
+acceleration ω̇_1y^b,d comes from a PD on its pitch error about the rod relative to the
+allocation's target: the frame must sit at R_wb,d = R_we R_y(θ1,d), i.e. the error about y_b is
+θ1,d − θ1; so
+    ω̇_1y,d = clamp(kp (θ1,d − θ1) − kd ω_y^b, ±max_accel)
+    τ_d1   = clamp(J_y (ω̇_1y,d − ω_z^b φ̇1) + ω_z ω_x (J_x − J_z), ±max_torque)
+φ̇1 is a first-order-filtered finite difference of the measured φ1 (its own filter state here).
+"""
+
+from __future__ import annotations
+
+import math
+
+from famdq_link.control.linalg3 import clamp
+from famdq_link.gains import FramePitchGains
+
+
+def _wrap(a: float) -> float:
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+class DriveTorque:
+    """τ_d1 computation with its φ̇1 filter. J_fe: (Jx, Jy, Jz) of frame + EE about O_b, F_b, kg·m²."""
+
+    def __init__(self, gains: FramePitchGains, inertia_fe_b_kgm2):
+        self.g = gains
+        self.J = tuple(float(j) for j in inertia_fe_b_kgm2)
+        if len(self.J) != 3 or not all(math.isfinite(j) and j > 0.0 for j in self.J):
+            raise ValueError(f"inertia_fe_b_kgm2: expected 3 finite values > 0, got {inertia_fe_b_kgm2!r}")
+        self.reset()
+
+    def reset(self) -> None:
+        self.phi1_rate_rad_s = 0.0
+        self._phi1_prev: float | None = None
+
+    def update(self, theta1_d_rad: float, theta1_rad: float, phi1_rad: float, omega_b, dt_s: float) -> float:
+        """τ_d1 about y_b, N·m. theta1_d: the allocation's θ1; theta1, phi1: measured; omega_b: frame rates in F_b."""
+        g = self.g
+        if self._phi1_prev is not None:
+            raw = _wrap(phi1_rad - self._phi1_prev) / dt_s
+            self.phi1_rate_rad_s += dt_s / (g.phi_rate_filter_s + dt_s) * (raw - self.phi1_rate_rad_s)
+        self._phi1_prev = phi1_rad
+        ox, oy, oz = omega_b[0], omega_b[1], omega_b[2]
+        acc = clamp(g.kp_per_s2 * _wrap(theta1_d_rad - theta1_rad) - g.kd_per_s * oy,
+                    -g.max_accel_rad_s2, g.max_accel_rad_s2)
+        Jx, Jy, Jz = self.J
+        tau = Jy * (acc - oz * self.phi1_rate_rad_s) + oz * ox * (Jx - Jz)
+        return clamp(tau, -g.max_torque_nm, g.max_torque_nm)

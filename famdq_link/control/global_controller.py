@@ -1,0 +1,182 @@
+"""The global controller of the central computer (paper §IV-A; MODEL.md "Global controller"). Owner: H1.
+
+One tick, `GlobalController.update(state, ref, dt_s) -> GlobalCommand`:
+  1. position (control/position.py): f^w = M (a + g e3);  f^e = R_weᵀ f^w with the *current* EE attitude;
+  2. pointing (control/pointing.py): τx^e, τz^e from the rod direction error;
+  3. allocation (famdq_link.allocation.allocate, closed form, vehicle limits, branch closest to the
+     measured joint angles);
+  4. module-1's driving torque τ_d1 (control/drive_torque.py) toward the allocation's θ1;
+  5. per-module setpoints: R_wi,d = R_we R_y(θi) R_x(φi) (allocation's angles), thrust in N and
+     normalised through the thrust curve, the constrained axis z_c in F_w (module-1: z_b = R_wb e3;
+     module-2: the C-frame's z, R_wb R_y(θ2 − θ1) e3 with the measured angles), τ_d1 for module-1;
+  6. the servo angle θ1 = twist_y(R_we,dᵀ R_wb), within the servo range.
+Anti-windup across stages: when the allocation gives up force (vertical/lateral level scaled) the
+position integrator holds; when it gives up torque (τx/τz levels), the pointing integrator holds.
+
+Pure: no clock, no I/O; time enters only as dt_s (clamped to gains.timing.max_dt_s). Non-finite
+state or reference → ValueError naming the field; every output is finite. `last` holds the
+tick's intermediate values for telemetry (`TickDebug`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from famdq_link.allocation import Allocation, AllocationLimits, allocate
+from famdq_link.control.drive_torque import DriveTorque
+from famdq_link.control.linalg3 import col, mm, mtv, mv, rot_y_then_x, roty, to_rows
+from famdq_link.control.pointing import PointingController, PointingOutput, servo_command
+from famdq_link.control.position import PositionController, PositionOutput
+from famdq_link.control.reference import Reference
+from famdq_link.gains import Gains
+from famdq_link.state import GlobalCommand, ModuleSetpoint, VehicleState
+from famdq_link.thrust_curve import normalized_from_newtons
+from famdq_link.vehicle import Vehicle
+
+
+@dataclass
+class TickDebug:
+    """Intermediate values of one tick (for telemetry and tests)."""
+    position: PositionOutput
+    pointing: PointingOutput
+    f_e: tuple[float, float, float]          # force demand in F_e, N
+    allocation: Allocation
+    tau_d1_nm: float
+    servo_limited: bool
+
+
+def vehicle_inertias(vehicle: Vehicle) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """(J_vehicle, J_frame_ee): principal inertias about O_b in F_b, kg·m², at hover (φ = 0, θ2 = θ1).
+
+    J_vehicle is what the rod pointing turns about x_b and z_b: frame, EE, C-frame, and the
+    modules as point masses at ±L y_b; a module's own inertia about x is left out (it hangs on a
+    hinge about x), its inertia about z is in (module-1 is rigid to the frame about z_b, module-2
+    to the C-frame about z_c). About y_b: frame + EE + module-1 (module-2 turns freely about y).
+    J_frame_ee is frame + EE alone, what τ_d1 drives (module-1's own inertia is module-1's business).
+    """
+    m, L = vehicle.mass, vehicle.geometry.arm_length_m
+    fx, fy, fz = m.frame_inertia_kgm2
+    ex, ey, ez = m.end_effector_inertia_kgm2
+    cx, _, cz = m.cframe_inertia_kgm2
+    _, my, mz = m.module_inertia_kgm2
+    arm = (2.0 * m.module_kg + m.cframe_kg) * L * L
+    J = (fx + ex + cx + arm, fy + ey + my, fz + ez + cz + 2.0 * mz + arm)
+    return J, (fx + ex, fy + ey, fz + ez)
+
+
+def _finite_vec(name: str, v, n: int = 3) -> list:
+    """v as a list of n finite floats, else ValueError naming the field (fast path for numpy arrays)."""
+    try:
+        a = v.tolist() if hasattr(v, "tolist") else [float(x) for x in v]
+        total = 0.0
+        for x in a:
+            total += abs(x)            # nan or inf anywhere makes the sum non-finite
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected {n} numbers, got {v!r}") from None
+    if len(a) != n:
+        raise ValueError(f"{name}: expected {n} numbers, got {len(a)}")
+    if not math.isfinite(total):
+        raise ValueError(f"{name}: must be finite numbers, got {a}")
+    return a
+
+
+def _finite_mat(name: str, R) -> tuple:
+    rows = to_rows(np.asarray(R, dtype=float)) if not hasattr(R, "tolist") else tuple(R.tolist())
+    if len(rows) != 3 or any(len(r) != 3 for r in rows):
+        raise ValueError(f"{name}: expected a 3×3 rotation matrix")
+    total = abs(rows[0][0]) + abs(rows[0][1]) + abs(rows[0][2]) + abs(rows[1][0]) + abs(rows[1][1]) \
+        + abs(rows[1][2]) + abs(rows[2][0]) + abs(rows[2][1]) + abs(rows[2][2])
+    if not math.isfinite(total):
+        raise ValueError(f"{name}: must be finite, got {rows}")
+    if total < 1e-6:
+        raise ValueError(f"{name}: is zero, not a rotation")
+    return rows
+
+
+class GlobalController:
+    """Central controller of FAM-DQ: `GlobalController(vehicle, gains)`, `.reset()`, `.update(state, ref, dt_s)`."""
+
+    def __init__(self, vehicle: Vehicle, gains: Gains):
+        self.vehicle = vehicle
+        self.gains = gains
+        self.arm_length_m = vehicle.geometry.arm_length_m
+        self.limits = AllocationLimits.from_vehicle(vehicle)
+        self.inertia_b_kgm2, self.inertia_frame_ee_b_kgm2 = vehicle_inertias(vehicle)
+        self.position = PositionController(vehicle.total_mass_kg, gains.position, gains.velocity)
+        self.pointing = PointingController(gains.pointing, self.inertia_b_kgm2)
+        self.drive = DriveTorque(gains.frame_pitch, self.inertia_frame_ee_b_kgm2)
+        self.servo_range_rad = max(0.0, vehicle.servo.range_rad - gains.servo.range_margin_rad)
+        self.rotor_max_thrust_n = vehicle.rotor.max_thrust_n
+        self.last: TickDebug | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget integrators, filters and the previous tick (before a take-off, after a failsafe)."""
+        self.position.reset()
+        self.pointing.reset()
+        self.drive.reset()
+        self.last = None
+
+    def update(self, state: VehicleState, ref: Reference, dt_s: float) -> GlobalCommand:
+        """One controller tick: state estimate + reference → both modules' setpoints and the servo angle.
+
+        state: `famdq_link.state.VehicleState` (F_w z up, rates in F_b); ref: `Reference`;
+        dt_s: time since the previous tick, s (> 0; clamped to gains.timing.max_dt_s).
+        """
+        try:
+            dt = float(dt_s)
+        except (TypeError, ValueError):
+            dt = math.nan
+        if not (math.isfinite(dt) and dt > 0.0):
+            raise ValueError(f"dt_s: must be finite and > 0 s, got {dt_s!r}")
+        dt = min(dt, self.gains.timing.max_dt_s)
+        p_w = _finite_vec("state.p_w", state.p_w)
+        v_w = _finite_vec("state.v_w", state.v_w)
+        omega_b = _finite_vec("state.omega_b", state.omega_b)
+        R_wb = _finite_mat("state.R_wb", state.R_wb)
+        R_we = _finite_mat("state.R_we", state.R_we)
+        phi = _finite_vec("state.phi_rad", state.phi_rad, 2)
+        theta = _finite_vec("state.theta_rad", state.theta_rad, 2)
+        t_s = float(state.t_s) if math.isfinite(state.t_s) else 0.0
+        p_ref = _finite_vec("ref.p_w", ref.p_w)
+        v_ref = _finite_vec("ref.v_w", ref.v_w)
+        a_ref = _finite_vec("ref.a_w", ref.a_w)
+        R_we_d = _finite_mat("ref.R_we", ref.R_we)
+        omega_ff = None if getattr(ref, "omega_we", None) is None else _finite_vec("ref.omega_we", ref.omega_we)
+
+        # 1. Position → force in the world, then in the current EE frame.
+        pos = self.position.update(p_w, v_w, p_ref, v_ref, a_ref, dt)
+        f_e = mtv(R_we, pos.f_w)
+        # 2. Rod pointing → τx^e, τz^e.
+        pt = self.pointing.update(R_wb, omega_b, R_we_d, theta[0], dt, omega_ff)
+        # 3. Allocation, branch closest to the measured joint angles.
+        alloc = allocate(f_e, pt.tau_x_e, pt.tau_z_e, self.arm_length_m,
+                         ((phi[0], theta[0]), (phi[1], theta[1])), limits=self.limits)
+        s_vert, s_lat, s_tx, s_tz = alloc.scale
+        self.position.hold_integrator = s_vert < 1.0 or s_lat < 1.0
+        self.pointing.hold_integrator = s_tx < 1.0 or s_tz < 1.0
+        # 4. Module-1's driving torque toward the allocation's θ1.
+        tau_d1 = self.drive.update(alloc.theta_rad[0], theta[0], phi[0], omega_b, dt)
+        # 5. Setpoints.
+        z_b = col(R_wb, 2)
+        z_c = mv(R_wb, col(roty(theta[1] - theta[0]), 2))
+        y_b = col(R_wb, 1)
+        modules = []
+        for i in range(2):
+            R_d = mm(R_we, rot_y_then_x(alloc.theta_rad[i], alloc.phi_rad[i]))
+            f = alloc.thrust_n[i]
+            modules.append(ModuleSetpoint(
+                R_wi_d=np.array(R_d), thrust_n=f,
+                thrust_norm=normalized_from_newtons(f, self.rotor_max_thrust_n),
+                tau_ff_nm=tau_d1 if i == 0 else 0.0,
+                z_c_w=np.array(z_b if i == 0 else z_c)))
+        # 6. Servo.
+        servo, servo_limited = servo_command(R_wb, R_we_d, self.servo_range_rad)
+        self.drive_axis_w = y_b
+        self.last = TickDebug(position=pos, pointing=pt, f_e=f_e, allocation=alloc, tau_d1_nm=tau_d1,
+                              servo_limited=servo_limited)
+        return GlobalCommand(t_s=t_s, modules=(modules[0], modules[1]), servo_angle_rad=servo,
+                             saturated=alloc.saturated or pos.saturated or pt.saturated)

@@ -1,0 +1,122 @@
+"""Rod pointing, attitude extraction and the servo command (paper §IV-A; MODEL.md "Global controller"). Owner: H1.
+
+Frames: F_w world (z up), F_b central frame (rod along y_b), F_e end-effector. R_wb = R_we R_y(θ1)
+(MODEL.md: R_b^e = R_y(θ1), θ1 = the servo angle), so the frame and the EE share the rod axis
+y_b = y_e and differ only by the servo rotation about it.
+
+* Attitude extraction: a desired EE attitude R_we,d gives the desired rod direction
+  q_d = R_we,d e2 and the desired EE angle about the rod θ_d = twist_y(R_we,d) (the swing–twist
+  split R_we,d = R_swing(e2 → q_d) R_y(θ_d)).
+* Pointing: ω_d^b = k_q R_wbᵀ (q × q_d) (+ feed-forward of the desired rate ⟂ q), |ω_d| ≤ max_rate;
+  it is ⟂ y_b by construction. PID on the rate error e_ω = ω_d − ω^b in the x_b, z_b plane gives
+  an angular acceleration α; the torque is τ^b = J α + ω^b × J ω^b (x, z parts: the rotation
+  about the rod is module-1's, not this loop's), |τ^b_xz| ≤ max_torque. The allocator wants
+  F_e components: τ^e = R_b^e τ^b = R_y(θ1) τ^b (paper eq. sysdn: ω̇^b = J⁻¹(R_e^b τ^e − ω^b × Jω^b)).
+  Linearised about q = q_d: δ̈ = kw (−k_q δ − δ̇) → ω_n = √(k_q kw), ζ = ½ √(kw/k_q).
+* Servo: with R_we = R_wb R_y(θ1)ᵀ, the EE sits at its desired angle about the rod when
+  θ1 = twist_y(R_we,dᵀ R_wb): the frame's pitch about the rod minus the desired EE pitch.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from famdq_link.control.linalg3 import clamp, col, cross, mtm, mtv, twist_y
+from famdq_link.gains import PointingGains
+
+
+def extract_attitude(R_we_d) -> tuple[tuple[float, float, float], float]:
+    """(q_d, θ_d): desired rod direction in F_w (unit 3-vector) and desired EE angle about the rod, rad."""
+    return col(R_we_d, 1), twist_y(R_we_d)
+
+
+def servo_command(R_wb, R_we_d, range_rad: float) -> tuple[float, bool]:
+    """Servo angle θ1, rad, that puts the EE at its desired angle about the rod given the frame now.
+
+    R_wb: current frame attitude; R_we_d: desired EE attitude (rows or arrays). Limited to
+    ±range_rad; returns (angle, limited?).
+    """
+    s = twist_y(mtm(R_we_d, R_wb))
+    c = clamp(s, -range_rad, range_rad)
+    return c, c != s
+
+
+@dataclass
+class PointingOutput:
+    omega_d_b: tuple[float, float, float]    # desired frame rate, rad/s, F_b (y = 0)
+    tau_b: tuple[float, float, float]        # torque demand, N·m, F_b (y = 0)
+    tau_x_e: float                           # the same in F_e, x and z (what the allocator takes)
+    tau_z_e: float
+    q_w: tuple[float, float, float]          # current rod direction, F_w
+    q_d_w: tuple[float, float, float]        # desired rod direction, F_w
+    saturated: bool
+
+
+class PointingController:
+    """Rod pointing loop; `update(...)` once per tick. J: principal inertia (Jx, Jy, Jz) about O_b in F_b, kg·m²."""
+
+    def __init__(self, gains: PointingGains, inertia_b_kgm2):
+        self.g = gains
+        self.J = tuple(float(j) for j in inertia_b_kgm2)
+        if len(self.J) != 3 or not all(math.isfinite(j) and j > 0.0 for j in self.J):
+            raise ValueError(f"inertia_b_kgm2: expected 3 finite values > 0, got {inertia_b_kgm2!r}")
+        self.reset()
+
+    def reset(self) -> None:
+        self.integrator = [0.0, 0.0]            # rad/s², x_b and z_b
+        self._d_filt = [0.0, 0.0]
+        self._e_prev: tuple[float, float] | None = None
+        self.hold_integrator = False            # set by the caller when the allocation gave up torque
+
+    def update(self, R_wb, omega_b, R_we_d, theta1_rad: float, dt_s: float, omega_ff_w=None) -> PointingOutput:
+        """R_wb, R_we_d: rows of the current frame / desired EE attitude; omega_b: frame rates in F_b, rad/s;
+        theta1_rad: current servo angle; dt_s > 0; omega_ff_w: optional desired angular velocity in F_w."""
+        g = self.g
+        q = col(R_wb, 1)
+        q_d = col(R_we_d, 1)
+        wx, wy, wz = mtv(R_wb, cross(q, q_d))
+        wx, wz = g.k_q_per_s * wx, g.k_q_per_s * wz     # y part is 0 up to rounding: q ⟂ q × q_d
+        if omega_ff_w is not None:
+            along = omega_ff_w[0] * q[0] + omega_ff_w[1] * q[1] + omega_ff_w[2] * q[2]
+            fx, _, fz = mtv(R_wb, (omega_ff_w[0] - along * q[0], omega_ff_w[1] - along * q[1],
+                                   omega_ff_w[2] - along * q[2]))
+            wx, wz = wx + fx, wz + fz
+        rate = math.hypot(wx, wz)
+        saturated = False
+        if rate > g.max_rate_rad_s:
+            k = g.max_rate_rad_s / rate
+            wx, wz = wx * k, wz * k
+            saturated = True
+        ex, ez = wx - omega_b[0], wz - omega_b[2]
+
+        if g.rate_kd > 0.0 and self._e_prev is not None:
+            alpha = dt_s / (g.derivative_filter_s + dt_s)
+            self._d_filt[0] += alpha * ((ex - self._e_prev[0]) / dt_s - self._d_filt[0])
+            self._d_filt[1] += alpha * ((ez - self._e_prev[1]) / dt_s - self._d_filt[1])
+        self._e_prev = (ex, ez)
+
+        I = self.integrator
+        ax = g.rate_kp_per_s * ex + I[0] + g.rate_kd * self._d_filt[0]
+        az = g.rate_kp_per_s * ez + I[1] + g.rate_kd * self._d_filt[1]
+        Jx, Jy, Jz = self.J
+        ox, oy, oz = omega_b[0], omega_b[1], omega_b[2]
+        # τ = J α + ω × J ω, x and z components.
+        tx = Jx * ax + (oy * Jz * oz - oz * Jy * oy)
+        tz = Jz * az + (ox * Jy * oy - oy * Jx * ox)
+        tn = math.hypot(tx, tz)
+        torque_sat = tn > g.max_torque_nm
+        if torque_sat:
+            k = g.max_torque_nm / tn
+            tx, tz = tx * k, tz * k
+        saturated = saturated or torque_sat
+
+        if g.rate_ki_per_s2 > 0.0 and not self.hold_integrator and not torque_sat:
+            lim = g.integrator_limit_rad_s2
+            I[0] = clamp(I[0] + g.rate_ki_per_s2 * ex * dt_s, -lim, lim)
+            I[1] = clamp(I[1] + g.rate_ki_per_s2 * ez * dt_s, -lim, lim)
+
+        c, s = math.cos(theta1_rad), math.sin(theta1_rad)
+        # τ^e = R_y(θ1) τ^b with τ^b_y = 0.
+        return PointingOutput(omega_d_b=(wx, 0.0, wz), tau_b=(tx, 0.0, tz), tau_x_e=c * tx + s * tz,
+                              tau_z_e=-s * tx + c * tz, q_w=q, q_d_w=q_d, saturated=saturated)

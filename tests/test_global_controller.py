@@ -1,0 +1,177 @@
+"""GlobalController (famdq_link.control): hover equilibrium, setpoint mapping, τ_d1, refusal of bad input."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from famdq_link.control import GlobalController, Reference, vehicle_inertias
+from famdq_link.frames import rot_x, rot_y, rot_z
+from famdq_link.gains import load_gains
+from famdq_link.model import wrench
+from famdq_link.state import VehicleState
+from famdq_link.thrust_curve import normalized_from_newtons
+from famdq_link.vehicle import load_vehicle
+
+VEHICLE = load_vehicle()
+GAINS = load_gains()
+W = VEHICLE.weight_n
+L = VEHICLE.geometry.arm_length_m
+
+
+def _state(p=(0, 0, 1), v=(0, 0, 0), R_we=None, theta=(0.0, 0.0), phi=(0.0, 0.0), omega=(0, 0, 0)):
+    R_we = np.eye(3) if R_we is None else np.asarray(R_we, float)
+    return VehicleState(t_s=1.0, p_w=np.array(p, float), v_w=np.array(v, float), R_wb=R_we @ rot_y(theta[0]),
+                        omega_b=np.array(omega, float), R_we=R_we, phi_rad=tuple(phi), theta_rad=tuple(theta))
+
+
+def test_hover_equilibrium():
+    c = GlobalController(VEHICLE, GAINS)
+    cmd = c.update(_state(), Reference.hover((0, 0, 1)), 0.005)
+    m1, m2 = cmd.modules
+    assert m1.thrust_n + m2.thrust_n == pytest.approx(W, abs=1e-12)
+    assert m1.thrust_n == pytest.approx(W / 2, abs=1e-12) and m2.thrust_n == pytest.approx(W / 2, abs=1e-12)
+    for m in cmd.modules:
+        np.testing.assert_allclose(m.R_wi_d, np.eye(3), atol=1e-12)
+        assert m.thrust_norm == pytest.approx(normalized_from_newtons(W / 2, VEHICLE.rotor.max_thrust_n))
+        np.testing.assert_allclose(m.z_c_w, [0, 0, 1], atol=1e-15)
+    assert m1.tau_ff_nm == 0.0 and m2.tau_ff_nm == 0.0
+    assert cmd.servo_angle_rad == 0.0 and not cmd.saturated and cmd.t_s == 1.0
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-math.pi, math.pi), st.floats(-0.6, 0.6), st.floats(-0.6, 0.6), st.floats(-1.0, 1.0))
+def test_hover_with_any_ee_attitude_keeps_the_world_thrust_vertical(yaw, roll, pitch, servo):
+    # At the reference, at rest, the EE held at its desired attitude: the modules together push
+    # exactly the weight straight up in the world, whatever the EE attitude and the servo angle.
+    R_we = rot_z(yaw) @ rot_x(roll) @ rot_y(pitch)
+    c = GlobalController(VEHICLE, GAINS)
+    ref = Reference.hover((0, 0, 1), R_we)
+    cmd = c.update(_state(R_we=R_we, theta=(servo, servo)), ref, 0.005)
+    total = sum(m.thrust_n * np.asarray(m.R_wi_d)[:, 2] for m in cmd.modules)
+    np.testing.assert_allclose(total, [0, 0, W], atol=1e-9)
+    # The rod already points where it should: no torque demand, equal thrusts.
+    assert cmd.modules[0].thrust_n == pytest.approx(W / 2, abs=1e-9)
+    assert cmd.modules[1].thrust_n == pytest.approx(W / 2, abs=1e-9)
+    # The servo holds the measured angle (the frame is where the EE needs it).
+    assert cmd.servo_angle_rad == pytest.approx(servo, abs=1e-9)
+
+
+def test_setpoints_realise_the_allocated_wrench():
+    c = GlobalController(VEHICLE, GAINS)
+    R_we = rot_z(0.4) @ rot_x(0.1)
+    ref = Reference(p_w=np.array([0.1, -0.05, 1.02]), v_w=np.array([0.2, 0.0, 0.0]), a_w=np.array([0.5, 0.3, 0.0]),
+                    R_we=rot_z(0.5) @ rot_x(0.15))
+    state = _state(p=(0, 0, 1), v=(0.1, 0.05, 0.0), R_we=R_we, theta=(0.2, 0.25), phi=(0.05, 0.04),
+                   omega=(0.1, -0.2, 0.3))
+    cmd = c.update(state, ref, 0.005)
+    dbg = c.last
+    a = dbg.allocation
+    # Each module's desired attitude is R_we R_y(θi) R_x(φi) with the allocation's angles.
+    for i, m in enumerate(cmd.modules):
+        np.testing.assert_allclose(m.R_wi_d, R_we @ rot_y(a.theta_rad[i]) @ rot_x(a.phi_rad[i]), atol=1e-12)
+        assert m.thrust_n == a.thrust_n[i]
+    # Their thrusts, back in F_e, give the demanded force and torques (nothing saturated here).
+    assert not cmd.saturated
+    f_e, tau_e = wrench(a.thrust_n, a.phi_rad, a.theta_rad, L)
+    np.testing.assert_allclose(f_e, dbg.f_e, atol=1e-9)
+    np.testing.assert_allclose([tau_e[0], tau_e[2]], [dbg.pointing.tau_x_e, dbg.pointing.tau_z_e], atol=1e-9)
+    # f^e = R_weᵀ f^w.
+    np.testing.assert_allclose(R_we @ np.array(dbg.f_e), dbg.position.f_w, atol=1e-12)
+    # Constrained axes: module-1 z_b, module-2 the C-frame z = R_wb R_y(θ2 − θ1) e3.
+    R_wb = state.R_wb
+    np.testing.assert_allclose(cmd.modules[0].z_c_w, R_wb[:, 2], atol=1e-12)
+    np.testing.assert_allclose(cmd.modules[1].z_c_w, (R_wb @ rot_y(0.05))[:, 2], atol=1e-12)
+
+
+def test_drive_torque_follows_the_pitch_error_and_the_constraint_term():
+    c = GlobalController(VEHICLE, GAINS)
+    Jx, Jy, Jz = vehicle_inertias(VEHICLE)[1]
+    fp = GAINS.frame_pitch
+    # At hover with θ1 measured 0.05 rad below what the allocation wants (θ1,d = 0 at hover):
+    cmd = c.update(_state(theta=(0.05, 0.05)), Reference.hover((0, 0, 1)), 0.005)
+    theta1_d = c.last.allocation.theta_rad[0]
+    assert cmd.modules[0].tau_ff_nm == pytest.approx(Jy * fp.kp_per_s2 * (theta1_d - 0.05), rel=1e-9)
+    assert cmd.modules[0].tau_ff_nm < 0.0
+    # The −ω_z φ̇1 term: φ1 moving at 1 rad/s with ω_z = 0.5 rad/s.
+    c.reset()
+    dt = 0.005
+    for k in range(200):                      # let the φ̇1 filter settle
+        cmd = c.update(_state(phi=(0.001 * k * 200 * dt, 0.0), omega=(0, 0, 0.5)), Reference.hover((0, 0, 1)), dt)
+    assert c.drive.phi1_rate_rad_s == pytest.approx(0.2, rel=1e-3)
+    theta1_d = c.last.allocation.theta_rad[0]
+    expected = Jy * (fp.kp_per_s2 * theta1_d - 0.5 * c.drive.phi1_rate_rad_s)
+    assert cmd.modules[0].tau_ff_nm == pytest.approx(expected, rel=1e-6)
+
+
+def test_pointing_error_gives_roll_torque_of_the_right_sign():
+    # Rod tilted so module-2 (+y) is low: R_wb = R_x(−0.2) → q has −z; the controller must push
+    # module-2 up (τx > 0 in F_e) → module-2 thrust above module-1's.
+    c = GlobalController(VEHICLE, GAINS)
+    R = rot_x(-0.2)
+    cmd = c.update(_state(R_we=R), Reference.hover((0, 0, 1)), 0.005)
+    assert c.last.pointing.tau_x_e > 0.0
+    assert cmd.modules[1].thrust_n > cmd.modules[0].thrust_n
+
+
+@pytest.mark.parametrize("field, value", [
+    ("p_w", np.array([0, np.nan, 0])), ("v_w", np.array([np.inf, 0, 0])), ("omega_b", np.array([0, 0, np.nan])),
+    ("R_wb", np.full((3, 3), np.nan)), ("R_we", np.eye(3) * np.inf), ("phi_rad", (0.0, np.nan)),
+    ("theta_rad", (np.inf, 0.0)),
+])
+def test_non_finite_state_is_refused_naming_the_field(field, value):
+    c = GlobalController(VEHICLE, GAINS)
+    s = dataclasses.replace(_state(), **{field: value})
+    with pytest.raises(ValueError, match=f"state.{field}"):
+        c.update(s, Reference.hover((0, 0, 1)), 0.005)
+
+
+@pytest.mark.parametrize("field, value", [
+    ("p_w", np.array([0, 0, np.nan])), ("v_w", np.array([0, np.inf, 0])), ("a_w", np.array([np.nan, 0, 0])),
+    ("R_we", np.full((3, 3), np.nan)), ("omega_we", np.array([0, np.nan, 0])),
+])
+def test_non_finite_reference_is_refused_naming_the_field(field, value):
+    c = GlobalController(VEHICLE, GAINS)
+    ref = dataclasses.replace(Reference.hover((0, 0, 1)), **{field: value})
+    with pytest.raises(ValueError, match=f"ref.{field}"):
+        c.update(_state(), ref, 0.005)
+
+
+@pytest.mark.parametrize("dt", [0.0, -0.01, float("nan"), float("inf"), "x"])
+def test_bad_dt_is_refused(dt):
+    with pytest.raises(ValueError, match="dt_s"):
+        GlobalController(VEHICLE, GAINS).update(_state(), Reference.hover((0, 0, 1)), dt)
+
+
+vec = st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3)
+
+
+@settings(max_examples=300, deadline=None)
+@given(vec, vec, vec, vec, vec, vec, st.lists(st.floats(-10, 10), min_size=4, max_size=4), st.floats(1e-4, 10.0))
+def test_output_is_always_finite_and_within_limits(p, v, w, rv1, rv2, pref, angles, dt):
+    from famdq_link.frames import expm_so3
+    R_we = expm_so3(np.array(rv1) * 1e-3)
+    ref = Reference(p_w=np.array(pref), v_w=np.array(v), a_w=np.array(w), R_we=expm_so3(np.array(rv2) * 1e-3))
+    s = VehicleState(t_s=0.0, p_w=np.array(p), v_w=np.array(v), R_wb=R_we @ rot_y(angles[0]), omega_b=np.array(w),
+                     R_we=R_we, phi_rad=(angles[1], angles[2]), theta_rad=(angles[0], angles[3]))
+    c = GlobalController(VEHICLE, GAINS)
+    for _ in range(3):
+        cmd = c.update(s, ref, dt)
+        for m in cmd.modules:
+            assert np.all(np.isfinite(m.R_wi_d)) and np.all(np.isfinite(m.z_c_w))
+            assert VEHICLE.module_min_thrust_n - 1e-9 <= m.thrust_n <= VEHICLE.module_max_thrust_n + 1e-9
+            assert 0.0 <= m.thrust_norm <= 1.0 and math.isfinite(m.tau_ff_nm)
+            assert abs(m.tau_ff_nm) <= GAINS.frame_pitch.max_torque_nm
+        assert abs(cmd.servo_angle_rad) <= VEHICLE.servo.range_rad
+
+
+def test_reset_clears_the_integrators():
+    c = GlobalController(VEHICLE, GAINS)
+    for _ in range(50):
+        c.update(_state(p=(0, 0, 0.9)), Reference.hover((0, 0, 1)), 0.005)
+    assert c.position.integrator_mps2[2] > 0.0
+    c.reset()
+    assert c.position.integrator_mps2 == [0.0, 0.0, 0.0] and c.pointing.integrator == [0.0, 0.0] and c.last is None
