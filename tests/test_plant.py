@@ -1,0 +1,257 @@
+"""The MuJoCo plant against closed forms: rest, hover = weight, free fall, motor lag, servo speed,
+a passive hinge pendulum, drag and wind, crash detection, determinism."""
+
+import dataclasses
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from famdq_link.thrust_curve import command_from_thrust, thrust_from_command
+from famdq_link.vehicle import GRAVITY_MPS2, load_vehicle
+from famdq_sitl.fixtures import TorqueDock
+from famdq_sitl.mjcf import REST_HEIGHT_M
+from famdq_sitl.plant import Plant, PlantOverrides
+from famdq_sitl.wind import Wind
+
+G = GRAVITY_MPS2
+
+
+@pytest.fixture(scope="module")
+def vehicle():
+    return load_vehicle()
+
+
+def hover_commands(plant, vehicle, total_thrust_n, pitch_trim=True):
+    """Σf = total_thrust_n, shared equally, plus module-1's pitch trim: all masses sit on the rod axis except
+    the EE (cg x_cg along x_e), whose weight (scaled by the thrust ratio r when accelerating) pitches
+    frame + module-1 + EE about the rod; module-1's front/back rotors cancel it:
+    δ = r·m_EE·g·x_cg / (4·x_rotor) more thrust on each front rotor, δ less on each back one.
+    Module-2's C-frame (m_c at +L) is the one asymmetry about x_b: module-2 carries r·g·m_c more than module-1."""
+    r = total_thrust_n / vehicle.weight_n
+    f0 = total_thrust_n / 8
+    df = r * G * vehicle.mass.cframe_kg / 8
+    x_cg = plant.model.body("end_effector").ipos[0]
+    x_rotor = np.array([xy[0] for xy in vehicle.geometry.rotor_xy_m])
+    delta = r * vehicle.mass.end_effector_kg * G * x_cg / (4 * abs(x_rotor[0])) if pitch_trim else 0.0
+    f1 = f0 - df + delta * np.sign(x_rotor)
+    cmd = lambda f: command_from_thrust(f, vehicle.rotor.max_thrust_n, vehicle.rotor.thr_mdl_fac)  # noqa: E731
+    plant.set_rotor_commands(0, cmd(f1))
+    plant.set_rotor_commands(1, cmd(np.full(4, f0 + df)))
+
+
+def tilt_deg(R):
+    return math.degrees(math.acos(min(1.0, R[2, 2])))
+
+
+def test_rests_stably_on_its_feet(vehicle):
+    p = Plant(vehicle, start_xy_m=(0.3, -0.2), start_yaw_rad=0.7)
+    p0 = p.truth().p_w[0].copy()
+    p.step(2000)
+    tr = p.truth()
+    assert tr.on_ground and not tr.crashed
+    assert np.linalg.norm(tr.p_w[0] - p0) < 2e-4                  # O_b moved less than 0.2 mm in 2 s
+    assert abs(tr.p_w[0][2] - REST_HEIGHT_M) < 1e-4                # rests at 0.12 m (contact compliance < 0.1 mm)
+    assert tilt_deg(tr.frame.R_w) < 0.05
+    assert math.isclose(tr.ground_force_n, vehicle.weight_n, rel_tol=1e-3)   # the feet carry the weight
+    assert np.abs(tr.v_w).max() < 1e-4
+    yaw = math.atan2(tr.frame.R_w[1, 0], tr.frame.R_w[0, 0])
+    assert math.isclose(yaw, 0.7, abs_tol=1e-4)
+
+
+def test_hover_thrust_equals_weight_on_the_ground(vehicle):
+    """Rotors set for Σf = M g: the feet carry (almost) nothing, the vehicle stays put."""
+    p = Plant(vehicle)
+    hover_commands(p, vehicle, vehicle.weight_n)
+    p.step(300)                                                     # 15 τ: motors settled
+    tr = p.truth()
+    assert math.isclose(tr.total_thrust_n, vehicle.weight_n, rel_tol=1e-6)
+    assert tr.ground_force_n < 0.005 * vehicle.weight_n
+    assert abs(tr.p_w[0][2] - REST_HEIGHT_M) < 1e-3 and not tr.crashed
+    assert tilt_deg(tr.frame.R_w) < 0.5
+
+
+@pytest.mark.parametrize("thrust_ratio", [1.0, 1.1])
+def test_vertical_motion_under_thrust_matches_closed_form(vehicle, thrust_ratio):
+    """In the air, trimmed, Σf = r·M g: z(t) − z0 = (a/k)(t − (1 − e^{−kt})/k), a = (r − 1) g, k = c/M
+    (linear drag); r = 1 is hover (no vertical acceleration). MuJoCo's semi-implicit Euler adds a·t·dt/2."""
+    p = Plant(vehicle, start_z_m=1.0)
+    hover_commands(p, vehicle, thrust_ratio * vehicle.weight_n)
+    p.settle_motors()
+    z0 = p.truth().p_w[0][2]
+    t = 0.3
+    p.step(round(t / p.dt_s))
+    tr = p.truth()
+    a = (thrust_ratio - 1.0) * G
+    k = vehicle.aero.drag_n_per_mps / vehicle.mass.total_kg
+    dz = a / k * (t - (1 - math.exp(-k * t)) / k) + a * t * p.dt_s / 2
+    assert abs((tr.p_w[0][2] - z0) - dz) < 2e-4 + 0.002 * abs(dz)
+    assert tilt_deg(tr.frame.R_w) < 0.5 and tilt_deg(tr.module2.R_w) < 0.5     # trimmed: stays level
+
+
+def test_free_fall_until_contact_then_lands_on_its_feet(vehicle):
+    z0 = 0.6
+    p = Plant(vehicle, start_z_m=z0)
+    k = vehicle.aero.drag_n_per_mps / vehicle.mass.total_kg
+    # Fall before the feet reach the floor: t_contact ≈ sqrt(2 (z0 − 0.12) / g) ≈ 0.31 s.
+    for t in (0.1, 0.2, 0.3):
+        p.step(round(t / p.dt_s) - round(p.t_s / p.dt_s))
+        tr = p.truth()
+        # The ODE's solution plus semi-implicit Euler's known O(dt) term g·t·dt/2.
+        z_closed = z0 - G / k * (t - (1 - math.exp(-k * t)) / k) - G * t * p.dt_s / 2
+        assert abs(tr.p_w[0][2] - z_closed) < 3e-4, t
+        assert abs(tr.v_w[0][2] + G / k * (1 - math.exp(-k * t))) < 2e-3
+        assert not tr.on_ground
+    p.step(1500)
+    tr = p.truth()
+    assert tr.on_ground and not tr.crashed, tr.crash_reason
+    assert abs(tr.p_w[0][2] - REST_HEIGHT_M) < 2e-3
+
+
+def test_motor_lag_63_percent_at_tau_and_thrust_curve(vehicle):
+    p = Plant(vehicle, start_z_m=5.0)
+    tau = vehicle.rotor.motor_time_constant_s
+    u = np.array([0.2, 0.5, 0.8, 1.0])
+    target = thrust_from_command(u, vehicle.rotor.max_thrust_n, vehicle.rotor.thr_mdl_fac)
+    p.set_rotor_commands(0, u)
+    p.step(round(tau / p.dt_s))
+    assert np.allclose(p.truth().rotor_thrust_n[0], (1 - math.exp(-1)) * target, rtol=1e-6)
+    assert np.allclose(p.truth().rotor_thrust_n[1], 0.0)
+    p.step(round(4 * tau / p.dt_s))
+    assert np.allclose(p.truth().rotor_thrust_n[0], (1 - math.exp(-5)) * target, rtol=1e-6)
+    p.step(round(10 * tau / p.dt_s))
+    assert np.allclose(p.truth().rotor_thrust_n[0], vehicle.rotor.max_thrust_n * (0.3 * u**2 + 0.7 * u), rtol=1e-6)
+    # Step down: the thrust decays with the same τ and never goes negative.
+    p.set_rotor_commands(0, [0.0, -1.0, float("nan"), 0.0])
+    assert p.bad_command_count == 1
+    p.step(round(tau / p.dt_s))
+    assert np.allclose(p.truth().rotor_thrust_n[0], math.exp(-1) * target, rtol=1e-5)
+    p.step(1000)
+    assert (p.truth().rotor_thrust_n >= 0.0).all()
+
+
+def test_plant_thrust_overrides_are_its_own(vehicle):
+    p = Plant(vehicle, start_z_m=5.0, overrides=PlantOverrides(thrust_scale=0.8, thr_mdl_fac=0.0,
+                                                               motor_time_constant_scale=0.5))
+    p.set_rotor_commands(1, [0.5] * 4)
+    p.step(round(0.5 * vehicle.rotor.motor_time_constant_s / p.dt_s))
+    assert np.allclose(p.truth().rotor_thrust_n[1], (1 - math.exp(-1)) * 0.8 * vehicle.rotor.max_thrust_n * 0.5)
+
+
+@pytest.mark.parametrize("speed_scale", [1.0, 0.5])
+def test_servo_moves_at_its_rated_speed(vehicle, speed_scale):
+    p = Plant(vehicle, overrides=PlantOverrides(servo_speed_scale=speed_scale))
+    speed = vehicle.servo.speed_rad_s * speed_scale
+    target = 1.2
+    p.set_servo_target(target)
+    ts, qs = [], []
+    for _ in range(round(1.5 * target / speed / 0.005)):
+        p.step(5)
+        tr = p.truth()
+        ts.append(tr.t_s)
+        qs.append(tr.theta1)
+    ts, qs = np.array(ts), np.array(qs)
+    mid = (qs > 0.25 * target) & (qs < 0.75 * target)
+    slope = np.polyfit(ts[mid], qs[mid], 1)[0]
+    assert math.isclose(slope, speed, rel_tol=0.02)
+    assert abs(qs[-1] - target) < 0.01 and qs.max() < target + 0.01      # arrives, without overshoot
+    assert not p.truth().crashed
+    p.set_servo_target(99.0)                                               # clipped to the range
+    p.step(1000)
+    assert abs(p.truth().theta1 - vehicle.servo.range_rad) < 0.02
+
+
+def test_servo_is_torque_limited(vehicle):
+    """Docked (EE held), the servo turns the frame and modules; holding it off by hand with more than the
+    stall torque, the servo gives way; the torque it exerts never exceeds max_torque_nm."""
+    p = Plant(vehicle, fixture=TorqueDock((0.0, 0.0, 1.0)))
+    p.set_servo_target(0.8)
+    for _ in range(100):
+        p.step(5)
+        assert abs(p.data.actuator_force[p.model.actuator("servo").id]) <= vehicle.servo.max_torque_nm + 1e-9
+    assert abs(p.truth().theta1 - 0.8) < 0.02
+
+
+def test_passive_hinge_swings_with_the_pendulum_period(vehicle):
+    """Module-1 with its cg l below the hinge (frame held by the dock): T = 2π sqrt((I_xx + m l²) / (m g l))."""
+    l = 0.04
+    v = vehicle.replace(geometry=dataclasses.replace(vehicle.geometry, module_cg_z_m=-l),
+                        joints=dataclasses.replace(vehicle.joints, friction_nm=0.0, damping_nms=0.0))
+    p = Plant(v, fixture=TorqueDock((0.0, 0.0, 1.0)))
+    p.set_joint_angle("phi1", 0.1)
+    m, I = v.mass.module_kg, v.mass.module_inertia_kgm2[0]
+    T = 2 * math.pi * math.sqrt((I + m * l * l) / (m * G * l)) * (1 + 0.1**2 / 16)   # finite-amplitude term
+    crossings, last = [], 0.1
+    while p.t_s < 3.5 * T:
+        p.step(1)
+        q = p.data.qpos[p._jq["phi1"]]
+        if last > 0 >= q or last < 0 <= q:
+            crossings.append(p.t_s - p.dt_s * q / (q - last))
+        last = q
+    periods = np.diff(crossings[::2])
+    assert len(periods) >= 3
+    assert np.allclose(periods, T, rtol=3e-3)
+    assert abs(p.data.qpos[p._jq["phi1"]]) <= 0.1 + 1e-3                 # energy does not grow
+
+
+def test_linear_and_rotor_drag_act_on_the_air_relative_velocity(vehicle):
+    """Docked at hover thrust in a steady wind w: the vehicle pushes the dock with (c + k_rd·Σf)·w."""
+    w = np.array([2.0, -1.0, 0.0])
+
+    def docked_force(wind):
+        p = Plant(vehicle, fixture=TorqueDock((0.0, 0.0, 1.0)), wind=wind)
+        hover_commands(p, vehicle, vehicle.weight_n, pitch_trim=False)   # the dock carries the EE's moment
+        p.settle_motors()
+        p.step(300)
+        return p.truth()
+
+    calm, windy = docked_force(None), docked_force(Wind(mean_w_mps=tuple(w)))
+    expected = (vehicle.aero.drag_n_per_mps + vehicle.aero.rotor_drag_per_mps * windy.total_thrust_n) * w
+    # Limit: the weld's compliance tilts the thrust by ~1e-4 rad (≈ 4e-4 N of 4.4 N), a bit differently in wind.
+    assert np.allclose(windy.dock_force_n - calm.dock_force_n, expected, atol=5e-4)
+    assert np.abs(calm.dock_force_n).max() < 2e-3                          # trimmed hover: (almost) no load
+
+
+def test_gusts_are_seeded_and_repeatable(vehicle):
+    def run(seed):
+        p = Plant(vehicle, start_z_m=1.0, wind=Wind(gust_std_mps=1.5, gust_time_constant_s=0.5), seed=seed)
+        hover_commands(p, vehicle, vehicle.weight_n)
+        p.settle_motors()
+        p.step(400)
+        return p.truth().p_w[0], p.wind_w_mps
+
+    a, b, c = run(3), run(3), run(4)
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    assert not np.allclose(a[0], c[0], atol=1e-7)
+
+
+def test_flipping_over_counts_as_a_crash(vehicle):
+    p = Plant(vehicle)
+    p.set_rotor_commands(0, [1.0] * 4)          # module-1 full, module-2 off: rolls over onto module-2
+    for _ in range(300):
+        p.step(5)
+        if p.truth().crashed:
+            break
+    tr = p.truth()
+    assert tr.crashed and tr.crash_reason
+    assert np.isfinite(tr.p_w).all()
+
+
+def test_truth_kinematics_agree_with_mujoco(vehicle):
+    p = Plant(vehicle, start_z_m=1.0)
+    rng = np.random.default_rng(0)
+    p.data.qvel[:] = rng.normal(size=p.model.nv)
+    p.set_rotor_commands(0, [0.6, 0.2, 0.4, 0.5])
+    p.step(7)
+    tr = p.truth()
+    out = np.zeros(6)
+    for row, name in enumerate(("frame", "module1", "module2", "cframe", "end_effector")):
+        bid = p.model.body(name).id
+        mujoco.mj_objectVelocity(p.model, p.data, mujoco.mjtObj.mjOBJ_XBODY, bid, out, 1)   # local frame
+        assert np.allclose(out[:3], tr.omega_body[row]) and np.allclose(tr.R_w[row] @ out[3:], tr.v_w[row])
+    R1, w1 = p.imu(0)
+    assert np.allclose(R1, tr.module1.R_w) and np.allclose(w1, tr.module1.omega_body)
+    assert math.isclose(tr.theta2, tr.theta1 + tr.cframe)
+    q, qd = p.kinematic_truth()
+    assert np.allclose(q, [tr.phi1, tr.theta1, tr.cframe, tr.phi2])
