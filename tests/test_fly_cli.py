@@ -177,3 +177,125 @@ def test_sitl_child_that_fails_gives_exit_1(tmp_path, capsys, monkeypatch):
     assert "the SITL exited with code 3" in err
     assert summary.is_file()
 
+
+
+# ---- the real-time process against two emulated PX4 modules and the emulated NatNet server ---------
+
+def _free_udp_port():
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+@pytest.fixture
+def make_rig(tmp_path):
+    """Two ModuleFCs (FCRunner thread, vehicle standing still) and a NatNet server with the vehicle on the
+    ground; `famdq fly` runs as its own process against them (UDP, or a pseudo-terminal radio for module-1;
+    optionally signed)."""
+    import subprocess
+    import time
+    from famdq_link.clock import WallClock
+    from famdq_link.vehicle import load_vehicle
+    from famdq_sitl.fc_runner import FCRunner
+    from famdq_sitl.module_fc import ModuleFC
+    from famdq_sitl.natnet_server import NatNetServer
+    from famdq_sitl.ptylink import PtyPair
+    cleanup = []
+
+    def make(signing=False, pty_module1=False):
+        vehicle = load_vehicle()
+        L = vehicle.geometry.arm_length_m
+        level = [1.0, 0.0, 0.0, 0.0]
+        bodies = {"frame": ([0.0, 0.0, 0.0], level), "module1": ([0.0, -L, 0.0], level),
+                  "module2": ([0.0, L, 0.0], level), "end_effector": ([0.0, 0.0, 0.0], level)}
+        server = NatNetServer("127.0.0.1", 0, _free_udp_port(), rate_hz=120.0, get_bodies=lambda t: bodies,
+                              body_names=list(bodies)).start()
+        cleanup.append(server.stop)
+        key, key_args = None, []
+        if signing:
+            key = bytes(range(100, 132))
+            (tmp_path / "key.hex").write_text(key.hex())
+            key_args = ["--signing-key", str(tmp_path / "key.hex")]
+        ports = (_free_udp_port(), _free_udp_port())
+        fc_conns = [f"udpout:127.0.0.1:{p}" for p in ports]
+        fly_conns = [f"udpin:127.0.0.1:{p}" for p in ports]
+        if pty_module1:
+            pty = PtyPair()
+            cleanup.append(pty.close)
+            fc_conns[0], fly_conns[0] = pty.device_a, pty.device_b
+        clock = WallClock()
+        fcs = [ModuleFC(i, vehicle, conn, clock, state_dir=tmp_path / f"fc{i}", imu_noise=False, signing_key=key)
+               for i, conn in zip((1, 2), fc_conns)]
+        runner = FCRunner(fcs).start()
+        cleanup.insert(0, runner.stop)
+        cmd = [sys.executable, "-m", "famdq_link.cli", "fly", "--module1", fly_conns[0], "--module2", fly_conns[1],
+               "--mocap", f"natnet:127.0.0.1:{server.command_port}", "--summary-json", str(tmp_path / "summary.json"),
+               *key_args]
+
+        def start(*extra):
+            proc = subprocess.Popen(cmd + list(extra), stderr=subprocess.PIPE, text=True)
+
+            def stop():
+                if proc.poll() is None:
+                    proc.kill()
+                proc.communicate(timeout=10)
+            cleanup.insert(0, stop)
+            return proc
+
+        def wait_armed(proc, timeout_s=30.0):
+            deadline = time.monotonic() + timeout_s
+            while time.monotonic() < deadline and proc.poll() is None:
+                if all(runner.call(lambda fc=fc: fc.armed) for fc in fcs):
+                    return True
+                time.sleep(0.02)
+            return False
+        return {"start": start, "wait_armed": wait_armed, "fcs": fcs, "summary": tmp_path / "summary.json"}
+
+    yield make
+    for fn in cleanup:
+        fn()
+
+
+def _finish(proc, timeout_s=45.0):
+    _, err = proc.communicate(timeout=timeout_s)
+    return proc.returncode, err
+
+
+@pytest.mark.parametrize("signing, pty_module1", [(False, False), (True, True)], ids=["udp", "signed+pty"])
+def test_fly_process_arms_both_and_lands_at_duration(make_rig, signing, pty_module1):
+    import json
+    rig = make_rig(signing=signing, pty_module1=pty_module1)
+    proc = rig["start"]("--duration", "3")
+    assert rig["wait_armed"](proc), "both modules armed by famdq fly"
+    code, err = _finish(proc)
+    assert code == 1 and "--duration reached: landed, both disarmed" in err, err   # mission not completed: 1
+    assert "phase: disarm → done" in err
+    assert not any(fc.armed for fc in rig["fcs"])
+    s = json.loads(rig["summary"].read_text())
+    assert s["loop"]["ticks"] > 300 and 100.0 < s["loop"]["rate_hz"] < 210.0
+    for name in ("module1", "module2"):
+        link = s["links"][name]
+        assert link["received"] > 100 and link["lost"] == 0 and link["rtt_mean_s"] < 0.5
+        assert link["counters"].get("foreign", 0) == 0 and link["counters"].get("handler_error", 0) == 0
+        assert link["counters"].get("unsigned_dropped", 0) == 0 and link["counters"].get("bad_signature", 0) == 0
+    for fc in rig["fcs"]:
+        assert fc.counters["rx_setpoints"] > 100 and fc.counters["rx_ff"] > 100
+        assert fc.counters["rx_unsigned_dropped"] == 0 and fc.counters["rx_nonfinite"] == 0
+
+
+def test_fly_process_ctrl_c_lands_and_second_ctrl_c_kills(make_rig):
+    import signal
+    import time
+    rig = make_rig()
+    proc = rig["start"]()
+    assert rig["wait_armed"](proc)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    code, err = _finish(proc)
+    assert code == 1
+    assert "landing (Ctrl-C again to kill)" in err and "kill: disarming both modules" in err, err
+    assert "killed by the operator: both disarmed" in err
+    assert not any(fc.armed for fc in rig["fcs"]), err
