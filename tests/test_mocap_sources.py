@@ -242,3 +242,35 @@ def test_optitrack_resumes_after_the_server_restarts():
     finally:
         src.close()
     assert not src.stats_dict()["thread_alive"]
+
+
+@pytest.mark.parametrize("kind,error", [("vicon", "TCP connect"), ("qualisys", "connect to")])
+def test_other_backends_without_a_server_neither_freeze_nor_hang(kind, error):
+    # Vicon's connect() would hold the GIL for good without a server; the TCP probe prevents it.
+    port = free_udp_port()
+    src = MotionCaptureSource(kind, f"127.0.0.1:{port}" if kind == "vicon" else "127.0.0.1", WallClock(),
+                              probe_timeout_s=0.2, retry_s=0.1)
+    src.start()
+    ticks = 0
+    t_end = time.monotonic() + 0.5
+    while time.monotonic() < t_end:
+        ticks += 1
+        time.sleep(0.001)
+    assert ticks > 100 and src.latest() is None
+    assert error in (src.last_error or ""), src.last_error
+    t0 = time.monotonic()
+    src.close()
+    assert time.monotonic() - t0 < 1.0 and not src.stats_dict()["thread_alive"]
+
+
+def test_vrpn_without_a_server_publishes_no_frames():
+    port = free_udp_port()
+    src = MotionCaptureSource("vrpn", f"127.0.0.1:{port}", WallClock())
+    src.start()
+    try:
+        time.sleep(0.5)
+        assert src.state == "streaming" and src.latest() is None and src.stats.frames == 0
+        assert src.stats.invalid > 0  # polls came back without any configured body
+    finally:
+        src.close()
+    assert not src.stats_dict()["thread_alive"]

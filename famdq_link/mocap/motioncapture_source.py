@@ -6,8 +6,12 @@ libmotioncapture (`import motioncapture`, 1.1) facts this design rests on (measu
     therefore first ask the server ourselves (NAT_CONNECT from a Python socket, bounded by
     `probe_timeout_s`, retried until close()) and call connect() only once it has answered.
     (Corollary: a NatNet server in the same Python process would deadlock connect(); the SITL
-    runs its server in its own process, as a lab runs Motive.) Other backends have no such
-    probe: connect() is called directly on the reader thread.
+    runs its server in its own process, as a lab runs Motive.) Vicon's connect() freezes the
+    same way (measured: > 20 s without a server), so a TCP connect to its port (801) comes
+    first. Qualisys raises at once without a server, VRPN returns at once; connect errors are
+    recorded in `last_error` and retried every `retry_s` until close().
+  * VRPN's waitForNextFrame() polls: without a server it returns frames with no bodies.
+    A frame with none of the configured bodies is not published (staleness stays visible).
   * `waitForNextFrame()` releases the GIL, has no timeout and blocks forever without data;
     it returns after the newest datagram. `rigidBodies` is then a dict name → RigidBody with
     `.position` (numpy (3,), m) and `.rotation` (`.w .x .y .z`); untracked bodies are absent.
@@ -46,6 +50,7 @@ from famdq_link.mocap.source import (DEFAULT_BODY_NAMES, MocapFrame, RigidBodySa
 KINDS = ("optitrack", "vicon", "qualisys", "vrpn", "mock")
 DEFAULT_AXES = {"optitrack": "optitrack", "vicon": "vicon", "qualisys": "zup", "vrpn": "zup", "mock": "zup"}
 NAT_CONNECT, NAT_SERVERINFO, NAT_KEEPALIVE = 0, 1, 10
+VICON_PORT = 801  # Vicon DataStream SDK's TCP port
 
 
 class MocapConnectError(RuntimeError):
@@ -88,7 +93,7 @@ class MotionCaptureSource:
     def __init__(self, kind: str, hostname: str, clock: Clock, *, body_names=DEFAULT_BODY_NAMES,
                  axes: str | None = None, port_command: int = 1510, interface_ip: str | None = None,
                  options: dict | None = None, latency_s: float = 0.0, probe_timeout_s: float = 0.5,
-                 close_timeout_s: float = 1.0, keepalive_s: float = 1.0):
+                 close_timeout_s: float = 1.0, keepalive_s: float = 1.0, retry_s: float = 1.0):
         if kind not in KINDS:
             raise ValueError(f"mocap kind {kind!r}: choose one of {KINDS}")
         if kind == "optitrack":
@@ -112,6 +117,7 @@ class MotionCaptureSource:
         self.probe_timeout_s = float(probe_timeout_s)
         self.close_timeout_s = float(close_timeout_s)
         self.keepalive_s = float(keepalive_s)
+        self.retry_s = float(retry_s)
         self.stats = SourceStats()
         self.state = "idle"              # idle → connecting → streaming → closed
         self.last_error: str | None = None
@@ -191,49 +197,59 @@ class MotionCaptureSource:
         return d
 
     # ---- the reader thread -------------------------------------------------------------------
+    def _probe(self) -> None:
+        """Raise MocapConnectError unless the server answers (backends whose connect() would
+        freeze the process without a server: optitrack (NatNet UDP), vicon (TCP 801))."""
+        if self.kind == "optitrack":
+            self.data_port = probe_natnet(self.hostname, self.port_command, self.probe_timeout_s)
+        elif self.kind == "vicon":
+            host, _, port = self.hostname.rpartition(":") if ":" in self.hostname else (self.hostname, "", "")
+            port_n = int(port) if port.isdigit() else VICON_PORT
+            try:
+                socket.create_connection((host or self.hostname, port_n), self.probe_timeout_s).close()
+            except OSError as exc:
+                raise MocapConnectError(f"Vicon DataStream {host or self.hostname}:{port_n} refused or did not "
+                                        f"answer a TCP connect within {self.probe_timeout_s} s ({exc})") from None
+
     def _connect(self):
+        """Probe, then connect; retried every retry_s until close(). None when closed first."""
         import motioncapture  # imported here: the library is only needed when this source is used
 
         opts = {"hostname": self.hostname, **{k: str(v) for k, v in self.options.items()}}
         if self.kind == "optitrack":
-            while not self._stop.is_set():
-                try:
-                    self.data_port = probe_natnet(self.hostname, self.port_command, self.probe_timeout_s)
-                    break
-                except MocapConnectError as exc:
-                    self.last_error = str(exc)
-            if self._stop.is_set():
-                return None
             opts["port_command"] = str(self.port_command)
             if self.interface_ip:
                 opts["interface_ip"] = self.interface_ip
-        return motioncapture.connect(self.kind, opts)
+        while not self._stop.is_set():
+            try:
+                self._probe()
+                return motioncapture.connect(self.kind, opts)
+            except MocapConnectError as exc:
+                self.last_error = str(exc)
+                wait_s = 0.0 if self.kind == "optitrack" else self.retry_s  # the probe itself waited
+            except Exception as exc:  # the library's own errors (e.g. Qualisys refused)
+                self.last_error = f"{self.kind} connect to {self.hostname} failed: {exc}"
+                wait_s = self.retry_s
+            if self._stop.wait(wait_s):
+                break
+        return None
 
     def _run(self) -> None:
-        try:
-            mc = self._connect()
-        except Exception as exc:  # a library error must not escape the thread: record it
-            self.last_error = f"{self.kind} connect to {self.hostname} failed: {exc}"
-            self.state = "failed"
-            return
+        mc = self._connect()
         if mc is None:
             return
         self.state = "streaming"
         while not self._stop.is_set():
             try:
                 mc.waitForNextFrame()
-            except Exception as exc:
+                if self._stop.is_set():
+                    break
+                t = self.clock.now_s()
+                rbs = mc.rigidBodies
+            except Exception as exc:  # a library error must not escape the thread: record, go on
                 self.last_error = f"{self.kind} read failed: {exc}"
                 self.stats.on_reject()
-                continue
-            if self._stop.is_set():
-                break
-            t = self.clock.now_s()
-            try:
-                rbs = mc.rigidBodies
-            except Exception as exc:
-                self.last_error = f"{self.kind} rigidBodies failed: {exc}"
-                self.stats.on_reject()
+                self._stop.wait(0.01)  # no busy loop on a persistent error
                 continue
             self._publish(t, rbs)
 
@@ -255,6 +271,11 @@ class MotionCaptureSource:
                 continue
             p_w, q_wb = mocap_axes.pose_to_world(p_src, normalized_quat(q_src), self.axes)
             bodies[name] = RigidBodySample(name, p_w, q_wb, True)
+        if len(bodies) == 0:
+            # Nothing we track (e.g. VRPN polling with no server, every body lost): no new
+            # frame, so that the consumer sees the staleness in t_received_s.
+            self.stats.on_invalid(n_invalid)
+            return
         self._count += 1
         frame = MocapFrame(t_capture_s=t - self.latency_s, t_received_s=t, frame_number=self._count, bodies=bodies)
         with self._lock:

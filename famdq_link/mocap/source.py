@@ -110,6 +110,10 @@ class SourceStats:
                 span = self._times[-1] - self._times[0]
                 self.last_rate_hz = (len(self._times) - 1) / span if span > 0 else 0.0
 
+    def on_invalid(self, n: int) -> None:
+        with self._lock:
+            self.invalid += n
+
     def on_reject(self, n: int = 1) -> None:
         with self._lock:
             self.rejected += n
