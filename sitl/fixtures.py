@@ -251,6 +251,7 @@ class ScrewFixture(_WeldMount):
         i_axis = sum(float(axis @ (d.ximat[b].reshape(3, 3) * m.body_inertia[b]) @ d.ximat[b].reshape(3, 3).T @ axis)
                      for b in bid) + float(m.body_mass[bid] @ lever**2)
         mass = float(m.body_mass[bid].sum()) + self.screw_kg
+        self.axis_inertia_kgm2 = i_axis      # the vehicle's inertia about the screw axis (at bind time)
         c = self.pitch_m / (2 * math.pi)
         m.dof_invweight0[self._turn_dof] = 1.0 / i_axis
         m.dof_invweight0[int(m.jnt_dofadr[m.joint("screw_slide").id])] = 1.0 / mass
