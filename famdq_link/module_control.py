@@ -23,6 +23,7 @@ amount that fits), then yaw (scaled down, given up first). Rotor commands throug
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -60,6 +61,15 @@ class Mixer:
         A = effectiveness_matrix(g.rotor_xy_m, g.rotor_spin, r.drag_torque_per_thrust_m)
         return Mixer(A, np.linalg.inv(A), r.min_thrust_n, r.max_thrust_n)
 
+    @property
+    def columns(self) -> tuple:
+        """A⁻¹ by column as float tuples (collective, roll, pitch, yaw) for the scalar hot path."""
+        cols = self.__dict__.get("_columns")
+        if cols is None:
+            cols = tuple(tuple(float(v) for v in self.A_inv[:, k]) for k in range(4))
+            object.__setattr__(self, "_columns", cols)
+        return cols
+
 
 @dataclass(frozen=True)
 class MixResult:
@@ -75,54 +85,68 @@ def mix(thrust_n: float, torque_i, mixer: Mixer) -> MixResult:
     Priorities (PX4 airmode off): roll/pitch, then thrust, yaw last. When nothing saturates,
     A @ result == [thrust_n, *torque_i] exactly (the round trip).
     """
-    lo, hi = mixer.min_thrust_n, mixer.max_thrust_n
-    span = hi - lo
     tx, ty, tz = (float(v) for v in torque_i)
-    f = float(thrust_n)
-    if not np.isfinite([f, tx, ty, tz]).all():
+    out, saturated, k, rp_scale = mix_scalar(float(thrust_n), tx, ty, tz, mixer)
+    return MixResult(np.array(out), saturated, k, rp_scale)
+
+
+def mix_scalar(f: float, tx: float, ty: float, tz: float, mixer: Mixer):
+    """`mix` on Python floats (the FC's 250 Hz path): → (4 rotor thrusts list, saturated, yaw_scale, rp_scale)."""
+    lo, hi = mixer.min_thrust_n, mixer.max_thrust_n
+    if not math.isfinite(f + tx + ty + tz):
         # Never NaN out: a non-finite demand means idle on every rotor.
-        return MixResult(np.full(4, lo), True, 0.0, 0.0)
-    Ai = mixer.A_inv
-    rp = Ai[:, 1] * tx + Ai[:, 2] * ty          # zero-sum part from roll/pitch
-    yaw = Ai[:, 3] * tz
-    coll = Ai[:, 0] * f                         # = f/4 on each rotor for a symmetric module
+        return [lo] * 4, True, 0.0, 0.0
+    (a0, a1, a2, a3), (b0, b1, b2, b3), (p0, p1, p2, p3), (y0, y1, y2, y3) = mixer.columns
+    # roll/pitch part (zero-sum), yaw part, collective: unrolled over the four rotors (250 Hz path)
+    r0, r1, r2, r3 = b0 * tx + p0 * ty, b1 * tx + p1 * ty, b2 * tx + p2 * ty, b3 * tx + p3 * ty
     saturated = False
     rp_scale = 1.0
-    spread = float(rp.max() - rp.min())
-    if spread > span:
-        rp_scale = span / spread
-        rp = rp * rp_scale
+    spread = max(r0, r1, r2, r3) - min(r0, r1, r2, r3)
+    if spread > hi - lo:
+        rp_scale = (hi - lo) / spread
+        r0, r1, r2, r3 = r0 * rp_scale, r1 * rp_scale, r2 * rp_scale, r3 * rp_scale
         saturated = True
-    base = coll + rp
+    base = [a0 * f + r0, a1 * f + r1, a2 * f + r2, a3 * f + r3]
+    d = (a0, a1, a2, a3)
     # Shift the collective (the least amount) so that thrust + roll/pitch fits: base + s·d, d = pure collective.
-    d = Ai[:, 0]
-    s_lo = float(np.max((lo - base) / d))
-    s_hi = float(np.min((hi - base) / d))
+    s_lo = max((lo - base[0]) / a0, (lo - base[1]) / a1, (lo - base[2]) / a2, (lo - base[3]) / a3)
+    s_hi = min((hi - base[0]) / a0, (hi - base[1]) / a1, (hi - base[2]) / a2, (hi - base[3]) / a3)
     shift = 0.0
     if s_lo > 0.0:
         shift = min(s_lo, s_hi) if s_hi >= s_lo else 0.5 * (s_lo + s_hi)
     elif s_hi < 0.0:
         shift = s_hi
     if shift != 0.0:
-        base = base + shift * d
+        base = [base[j] + shift * d[j] for j in range(4)]
         saturated = True
     # Yaw: the largest k in [0, 1] with lo ≤ base + k·yaw ≤ hi.
+    yaw = (y0 * tz, y1 * tz, y2 * tz, y3 * tz)
     k = 1.0
     for b, y in zip(base, yaw):
         if y > 1e-15:
             k = min(k, (hi - b) / y)
         elif y < -1e-15:
             k = min(k, (lo - b) / y)
-    k = max(0.0, k)
     if k < 1.0:
+        k = max(0.0, k)
         saturated = True
-    out = np.clip(base + k * yaw, lo, hi)
-    return MixResult(out, saturated, k, rp_scale)
+    out = [min(hi, max(lo, base[j] + k * yaw[j])) for j in range(4)]
+    return out, saturated, k, rp_scale
 
 
 def rotor_commands(rotor_thrust_n, max_thrust_n: float, thr_mdl_fac: float) -> np.ndarray:
     """Rotor thrusts (N) → motor commands u ∈ [0, 1] through PX4's thrust model (famdq_link.thrust_curve)."""
     return np.asarray(command_from_thrust(rotor_thrust_n, max_thrust_n, thr_mdl_fac), dtype=float)
+
+
+def rotor_commands_scalar(rotor_thrust_n, max_thrust_n: float, thr_mdl_fac: float) -> list:
+    """`rotor_commands` on Python floats: u = 2r / (b + √(b² + 4·fac·r)), r = f/f_max clipped, b = 1 − fac."""
+    b = 1.0 - thr_mdl_fac
+    out = []
+    for f in rotor_thrust_n:
+        r = min(1.0, max(0.0, f / max_thrust_n))
+        out.append(r if thr_mdl_fac < 1e-9 else 2.0 * r / (b + math.sqrt(b * b + 4.0 * thr_mdl_fac * r)))
+    return out
 
 
 def attitude_errors(R_wi, omega_i, R_wi_d, omega_d_i):
@@ -142,6 +166,7 @@ class ModuleAttitudeController:
 
     def __init__(self, vehicle, k_R: float, k_omega: float):
         self.J = np.diag(np.asarray(vehicle.mass.module_inertia_kgm2, dtype=float))
+        self._J = tuple(float(v) for v in vehicle.mass.module_inertia_kgm2)
         self.set_gains(k_R, k_omega)
 
     def set_gains(self, k_R: float, k_omega: float) -> None:
@@ -158,16 +183,40 @@ class ModuleAttitudeController:
         (unit; None = no projection, a free rigid body); tau_ff_i: feed-forward torque in F_i added after
         the projection (module-1's τ_d1 about y_b mapped to F_i; None = 0).
         """
-        omega = np.asarray(omega_i, dtype=float)
-        e_R, e_w = attitude_errors(R_wi, omega, R_wi_d, np.zeros(3) if omega_d_i is None else omega_d_i)
-        tau = -self.k_R * e_R - self.k_omega * e_w + np.cross(omega, self.J @ omega)
-        if z_c_i is not None:
-            z = np.asarray(z_c_i, dtype=float)
-            z = z / np.linalg.norm(z)
-            tau = tau - z * float(z @ tau)
-        if tau_ff_i is not None:
-            tau = tau + np.asarray(tau_ff_i, dtype=float)
-        return tau
+        return np.array(self.torque(
+            np.asarray(R_wi, dtype=float).tolist(), [float(v) for v in omega_i],
+            np.asarray(R_wi_d, dtype=float).tolist(), None if omega_d_i is None else [float(v) for v in omega_d_i],
+            None if z_c_i is None else [float(v) for v in z_c_i],
+            None if tau_ff_i is None else [float(v) for v in tau_ff_i]))
+
+    def torque(self, R, w, Rd, wd=None, zc=None, ff=None) -> tuple:
+        """`update` on nested lists / float sequences (the FC's 250 Hz path); returns (τx, τy, τz)."""
+        # M = R_dᵀ R
+        M = [[Rd[0][i] * R[0][j] + Rd[1][i] * R[1][j] + Rd[2][i] * R[2][j] for j in range(3)] for i in range(3)]
+        eR0 = 0.5 * (M[2][1] - M[1][2])
+        eR1 = 0.5 * (M[0][2] - M[2][0])
+        eR2 = 0.5 * (M[1][0] - M[0][1])
+        w0, w1, w2 = w
+        if wd is None:
+            ew0, ew1, ew2 = w0, w1, w2
+        else:                                   # e_ω = ω − Mᵀ ω_d (Mᵀ = RᵀR_d)
+            ew0 = w0 - (M[0][0] * wd[0] + M[1][0] * wd[1] + M[2][0] * wd[2])
+            ew1 = w1 - (M[0][1] * wd[0] + M[1][1] * wd[1] + M[2][1] * wd[2])
+            ew2 = w2 - (M[0][2] * wd[0] + M[1][2] * wd[1] + M[2][2] * wd[2])
+        J0, J1, J2 = self._J
+        h0, h1, h2 = J0 * w0, J1 * w1, J2 * w2       # ω × Jω
+        kR, kw = self.k_R, self.k_omega
+        t0 = -kR * eR0 - kw * ew0 + (w1 * h2 - w2 * h1)
+        t1 = -kR * eR1 - kw * ew1 + (w2 * h0 - w0 * h2)
+        t2 = -kR * eR2 - kw * ew2 + (w0 * h1 - w1 * h0)
+        if zc is not None:
+            z0, z1, z2 = zc
+            n2 = z0 * z0 + z1 * z1 + z2 * z2
+            d = (z0 * t0 + z1 * t1 + z2 * t2) / n2
+            t0, t1, t2 = t0 - z0 * d, t1 - z1 * d, t2 - z2 * d
+        if ff is not None:
+            t0, t1, t2 = t0 + ff[0], t1 + ff[1], t2 + ff[2]
+        return t0, t1, t2
 
 
 def project_out(v, axis) -> np.ndarray:
@@ -177,5 +226,6 @@ def project_out(v, axis) -> np.ndarray:
     return np.asarray(v, dtype=float) - a * float(a @ v)
 
 
-__all__ = ["effectiveness_matrix", "Mixer", "MixResult", "mix", "rotor_commands", "attitude_errors",
+__all__ = ["effectiveness_matrix", "Mixer", "MixResult", "mix", "mix_scalar", "rotor_commands", "rotor_commands_scalar",
+           "attitude_errors",
            "ModuleAttitudeController", "project_out", "hat"]

@@ -32,6 +32,10 @@ class ImuSpec:
     error_time_constant_s: float = 2.0                     # Gauss–Markov correlation time
 
 
+ERROR_UPDATE_S = 0.05       # the slow errors (bias walk, attitude error) are advanced at 20 Hz: τ = 2 s ≫ 0.05 s
+NOISE_BLOCK = 1024          # white gyro noise drawn in blocks (one generator call per 1024 samples)
+
+
 class ImuModel:
     """Truth (R_wi, ω_i) → the estimate the FC's attitude loop sees. noise=False passes truth through."""
 
@@ -43,6 +47,22 @@ class ImuModel:
         self.bias_rad_s = self._rng.normal(0.0, s.gyro_bias_rad_s, 3) if self.noise else np.zeros(3)
         self._sigma_att = np.array([s.tilt_error_rad, s.tilt_error_rad, s.heading_error_rad])
         self.att_error_rad = self._rng.normal(0.0, 1.0, 3) * self._sigma_att if self.noise else np.zeros(3)
+        self._since_update_s = 0.0
+        self._noise = np.zeros((0, 3))
+        self._k = 0
+        self._rotate()
+
+    def _rotate(self) -> None:
+        e = self.att_error_rad
+        self._E_w = expm_so3([0.0, 0.0, e[2]])          # heading error about the world vertical
+        self._E_b = expm_so3([e[0], e[1], 0.0])         # tilt error about the body axes
+
+    def _advance_slow(self, dt: float) -> None:
+        s = self.spec
+        self.bias_rad_s = self.bias_rad_s + self._rng.normal(0.0, s.gyro_bias_walk_rad_s_sqrt_s * math.sqrt(dt), 3)
+        a = math.exp(-dt / s.error_time_constant_s)
+        self.att_error_rad = a * self.att_error_rad + math.sqrt(1.0 - a * a) * self._sigma_att * self._rng.normal(size=3)
+        self._rotate()
 
     def sample(self, R_wi, omega_i, dt_s: float):
         """One estimate. R_wi: true attitude (z-up world ← FLU module); omega_i: true rates (rad/s, F_i);
@@ -51,13 +71,13 @@ class ImuModel:
         w = np.asarray(omega_i, dtype=float)
         if not self.noise:
             return R, w
-        s = self.spec
-        dt = max(0.0, float(dt_s))
-        if dt > 0.0:
-            self.bias_rad_s = self.bias_rad_s + self._rng.normal(0.0, s.gyro_bias_walk_rad_s_sqrt_s * math.sqrt(dt), 3)
-            a = math.exp(-dt / s.error_time_constant_s)
-            self.att_error_rad = a * self.att_error_rad + math.sqrt(1.0 - a * a) * self._sigma_att * self._rng.normal(size=3)
-        w_est = w + self.bias_rad_s + self._rng.normal(0.0, s.gyro_noise_rad_s, 3)
-        # heading error about the world vertical, tilt error about the body axes
-        R_est = expm_so3([0.0, 0.0, self.att_error_rad[2]]) @ R @ expm_so3([self.att_error_rad[0], self.att_error_rad[1], 0.0])
-        return R_est, w_est
+        self._since_update_s += max(0.0, float(dt_s))
+        if self._since_update_s >= ERROR_UPDATE_S:
+            self._advance_slow(self._since_update_s)
+            self._since_update_s = 0.0
+        if self._k >= len(self._noise):
+            self._noise = self._rng.normal(0.0, self.spec.gyro_noise_rad_s, (NOISE_BLOCK, 3))
+            self._k = 0
+        n = self._noise[self._k]
+        self._k += 1
+        return self._E_w @ R @ self._E_b, w + self.bias_rad_s + n

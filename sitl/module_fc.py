@@ -39,7 +39,7 @@ from famdq_link.frames import rot_ned_frd_to_enu_flu, quat_to_rot, rot_z, vec_ne
 from famdq_link.mavlink import famdq as mavlink  # noqa: E402
 from famdq_link.mavlink.connection import open_connection  # noqa: E402
 from famdq_link.mavlink.signing import setup_signing, signing_stats  # noqa: E402
-from famdq_link.module_control import Mixer, ModuleAttitudeController, mix, rotor_commands  # noqa: E402
+from famdq_link.module_control import Mixer, ModuleAttitudeController, mix_scalar, rotor_commands_scalar  # noqa: E402
 from famdq_link.thrust_curve import newtons_from_normalized  # noqa: E402
 from famdq_sitl import fc_telemetry as tm  # noqa: E402
 from famdq_sitl.fc_commands import handle_command  # noqa: E402
@@ -103,8 +103,14 @@ class ModuleFC:
         self.R_wi_est = np.eye(3)
         self.omega_i_est = np.zeros(3)
         self.u4 = np.zeros(4)
-        self.torque_i = np.zeros(3)
+        self._torque = (0.0, 0.0, 0.0)
         self._generic_warned = False
+        self._sp_R_list = None
+        self._sp_omega_list = [0.0, 0.0, 0.0]
+        self._ff_z_c_list = [0.0, 0.0, 1.0]
+        self._ff_tau_list = [0.0, 0.0, 0.0]
+        self._rotor_max_n = float(vehicle.rotor.max_thrust_n)
+        self._cache_params()
         for w in self.params.load_warnings:
             self.statustext(4, w)
 
@@ -135,6 +141,11 @@ class ModuleFC:
         out.update(self.commander.counters)
         out.update(self.param_proto.counters)
         return out
+
+    @property
+    def torque_i(self) -> np.ndarray:
+        """The attitude controller's last body torque demand, N·m, F_i (before the mixer)."""
+        return np.array(self._torque)
 
     def set_landed(self, landed: bool) -> None:
         """The land detector's verdict (from the simulator's contacts): drives EXTENDED_SYS_STATE and auto-disarm."""
@@ -243,8 +254,10 @@ class ModuleFC:
         self._c["rx_setpoints"] += 1
         self.commander.note_setpoint(now)
         self.sp_R_wi_d = rot_ned_frd_to_enu_flu(quat_to_rot(q)) if use_att else None
+        self._sp_R_list = self.sp_R_wi_d.tolist() if use_att else None
         # FRD body rates → FLU (B = diag(1, −1, −1)); ignored axes track zero rate
         self.sp_omega_d_i = np.where(rate_used, rates, 0.0) * np.array([1.0, -1.0, -1.0])
+        self._sp_omega_list = self.sp_omega_d_i.tolist()
         if use_thrust:
             if int(self.params["MAV_TYPE"]) == 0:
                 self._c["thrust_dropped_generic"] += 1
@@ -269,10 +282,17 @@ class ModuleFC:
         self.ff_t_s = now
         self.ff_z_c_w = vec_ned_to_enu(z_c / nz)
         self.ff_tau_w = vec_ned_to_enu(axis / na) * float(msg.tau_ff_nm) if na > 0 else np.zeros(3)
+        self._ff_z_c_list, self._ff_tau_list = self.ff_z_c_w.tolist(), self.ff_tau_w.tolist()
+
+    def _cache_params(self) -> None:
+        """Parameters the 250 Hz loop reads, as floats (refreshed on every PARAM_SET)."""
+        self._ff_timeout_s = float(self.params["FDQ_FF_TMO"])
+        self._thr_mdl_fac = float(self.params["THR_MDL_FAC"])
 
     def _on_param_change(self, name: str, value) -> None:
         if name in ("FDQ_ATT_KR", "FDQ_ATT_KW"):
             self.ctrl.set_gains(self.params["FDQ_ATT_KR"], self.params["FDQ_ATT_KW"])
+        self._cache_params()
 
     # ---- servo ---------------------------------------------------------------------------------
     def set_servo_normalized(self, value: float) -> None:
@@ -294,41 +314,46 @@ class ModuleFC:
         """True module attitude R_wi (z-up world ← FLU) and rates omega_i (rad/s, F_i), time step dt_s (s)
         → motor commands u4 ∈ [0, 1] (PX4 thrust model, THR_MDL_FAC). Zeros when disarmed."""
         now = self.clock.now_s()
-        self._c["control_steps"] += 1
+        c = self._c
+        c["control_steps"] += 1
         R_wi = np.asarray(R_wi, dtype=float)
         omega_i = np.asarray(omega_i, dtype=float)
-        if not (np.isfinite(R_wi).all() and np.isfinite(omega_i).all()):
-            self._c["imu_nonfinite"] += 1   # keep the last output; the estimate goes stale → arming refused
+        if not math.isfinite(float(R_wi.sum()) + float(omega_i.sum())):   # NaN/Inf anywhere poisons the sum
+            c["imu_nonfinite"] += 1         # keep the last output; the estimate goes stale → arming refused
             return self.u4.copy()
         R, w = self.imu.sample(R_wi, omega_i, dt_s)
         self.R_wi_est, self.omega_i_est = R, w
-        self.commander.note_attitude(now)
-        c = self.commander
-        if not c.armed:
-            self.u4 = np.zeros(4)
-            self.torque_i = np.zeros(3)
+        cm = self.commander
+        cm.last_attitude_s = now
+        if not cm.armed:
+            self.u4 = u = np.zeros(4)
+            self._torque = (0.0, 0.0, 0.0)
             self.battery.step(0.0, dt_s)
-            return self.u4.copy()
-        hover_share_n = 0.5 * self.vehicle.weight_n
-        omega_d = np.zeros(3)
-        if c.main == Main.OFFBOARD:
-            R_d = self.sp_R_wi_d if self.sp_R_wi_d is not None else R
-            omega_d = self.sp_omega_d_i
+            return u
+        Rl, wl = R.tolist(), w.tolist()
+        omega_d = None
+        if cm.main == Main.OFFBOARD:
+            Rd = self._sp_R_list if self._sp_R_list is not None else Rl
+            omega_d = self._sp_omega_list
             thrust_n = self.sp_thrust_n
         else:
-            R_d = rot_z(math.atan2(R[1, 0], R[0, 0]))           # level, keep heading
-            if c.main == Main.AUTO and c.sub == AutoSub.LAND:
+            hover_share_n = 0.5 * self.vehicle.weight_n
+            Rd = rot_z(math.atan2(Rl[1][0], Rl[0][0])).tolist()      # level, keep heading
+            if cm.main == Main.AUTO and cm.sub == AutoSub.LAND:
                 thrust_n = LAND_THRUST_FRACTION * hover_share_n
-            else:                                               # Hold: idle on the ground, hover share aloft
-                thrust_n = hover_share_n if c.landed is False else 0.0
-        if self.ff_t_s is not None and now - self.ff_t_s <= float(self.params["FDQ_FF_TMO"]):
-            z_c_i, tau_ff_i = R.T @ self.ff_z_c_w, R.T @ self.ff_tau_w
+            else:                                                    # Hold: idle on the ground, hover share aloft
+                thrust_n = hover_share_n if cm.landed is False else 0.0
+        if self.ff_t_s is not None and now - self.ff_t_s <= self._ff_timeout_s:
+            zc, tw = self._ff_z_c_list, self._ff_tau_list             # world → F_i: Rᵀ v
+            z_c_i = [Rl[0][k] * zc[0] + Rl[1][k] * zc[1] + Rl[2][k] * zc[2] for k in range(3)]
+            tau_ff_i = [Rl[0][k] * tw[0] + Rl[1][k] * tw[1] + Rl[2][k] * tw[2] for k in range(3)]
         else:
-            z_c_i, tau_ff_i = E3, None                          # stale: project out own body z
-        self.torque_i = self.ctrl.update(R, w, R_d, omega_d, z_c_i, tau_ff_i)
-        res = mix(thrust_n, self.torque_i, self.mixer)
-        if res.saturated and thrust_n > 0.0:     # idle on the ground always clips: not news
-            self._c["mix_saturated"] += 1
-        self.u4 = rotor_commands(res.rotor_thrust_n, self.vehicle.rotor.max_thrust_n, float(self.params["THR_MDL_FAC"]))
-        self.battery.step(float(res.rotor_thrust_n.sum()), dt_s)
-        return self.u4.copy()
+            z_c_i, tau_ff_i = (0.0, 0.0, 1.0), None                   # stale: project out own body z
+        tau = self.ctrl.torque(Rl, wl, Rd, omega_d, z_c_i, tau_ff_i)
+        thrusts, saturated, _, _ = mix_scalar(thrust_n, tau[0], tau[1], tau[2], self.mixer)
+        if saturated and thrust_n > 0.0:     # idle on the ground always clips: not news
+            c["mix_saturated"] += 1
+        self._torque = tau
+        self.u4 = u = np.array(rotor_commands_scalar(thrusts, self._rotor_max_n, self._thr_mdl_fac))
+        self.battery.step(thrusts[0] + thrusts[1] + thrusts[2] + thrusts[3], dt_s)
+        return u
