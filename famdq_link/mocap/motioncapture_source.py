@@ -36,6 +36,7 @@ Owner: H5 (mocap).
 from __future__ import annotations
 
 import ipaddress
+import math
 import socket
 import struct
 import threading
@@ -44,8 +45,7 @@ import numpy as np
 
 from famdq_link.clock import Clock
 from famdq_link.mocap import axes as mocap_axes
-from famdq_link.mocap.source import (DEFAULT_BODY_NAMES, MocapFrame, RigidBodySample, SourceStats,
-                                     normalized_quat, sample_is_finite)
+from famdq_link.mocap.source import DEFAULT_BODY_NAMES, MocapFrame, RigidBodySample, SourceStats
 
 KINDS = ("optitrack", "vicon", "qualisys", "vrpn", "mock")
 DEFAULT_AXES = {"optitrack": "optitrack", "vicon": "vicon", "qualisys": "zup", "vrpn": "zup", "mock": "zup"}
@@ -105,7 +105,7 @@ class MotionCaptureSource:
             if not (isinstance(port_command, int) and 0 < port_command <= 65535):
                 raise ValueError(f"mocap port_command {port_command!r} must be in 1..65535")
         self.axes = axes if axes is not None else DEFAULT_AXES[kind]
-        mocap_axes.axes_matrix(self.axes)
+        self._A = tuple(tuple(float(v) for v in row) for row in mocap_axes.axes_matrix(self.axes))
         self.kind = kind
         self.hostname = hostname
         self.clock = clock
@@ -254,6 +254,8 @@ class MotionCaptureSource:
             self._publish(t, rbs)
 
     def _publish(self, t: float, rbs) -> None:
+        # Plain floats: numpy on 3-vectors costs ~4× more per frame at mocap rates.
+        (a, b, c), (d, e, f), (g, h, k) = self._A
         bodies = {}
         n_invalid = 0
         for name in self.body_names:
@@ -262,14 +264,19 @@ class MotionCaptureSource:
                 n_invalid += 1
                 continue
             r = rb.rotation
-            p_src = np.asarray(rb.position, dtype=float)
-            q_src = np.array([r.w, r.x, r.y, r.z], dtype=float)
-            if not sample_is_finite(p_src, q_src):
+            x, y, z = (float(v) for v in rb.position)
+            qw, qx, qy, qz = float(r.w), float(r.x), float(r.y), float(r.z)
+            n2 = qw * qw + qx * qx + qy * qy + qz * qz
+            if not (math.isfinite(x + y + z + n2) and n2 > 1e-12):
                 n_invalid += 1
                 self.stats.on_reject()
                 bodies[name] = RigidBodySample(name, np.full(3, np.nan), np.array([1.0, 0, 0, 0]), False)
                 continue
-            p_w, q_wb = mocap_axes.pose_to_world(p_src, normalized_quat(q_src), self.axes)
+            n = math.sqrt(n2) * (1.0 if qw >= 0 else -1.0)
+            qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
+            # axes.py: p_w = A p, q_wb = (w, A v) (conjugation by the axes rotation).
+            p_w = np.array((a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + k * z))
+            q_wb = np.array((qw, a * qx + b * qy + c * qz, d * qx + e * qy + f * qz, g * qx + h * qy + k * qz))
             bodies[name] = RigidBodySample(name, p_w, q_wb, True)
         if len(bodies) == 0:
             # Nothing we track (e.g. VRPN polling with no server, every body lost): no new
