@@ -347,3 +347,18 @@ def test_progress_bar_draws_on_a_terminal(monkeypatch):
     text = buf.getvalue()
     assert "\rwrite 1 [###############...............] 15/30 MC_ROLL_P" in text
     assert "30/30" in text and text.endswith("\n")
+
+
+def test_lossy_link_still_completes_with_every_value_confirmed(rig, tmp_path, capsys):
+    from famdq_sitl.linkemu import LinkSpec, UdpLinkProxy
+    f = _copy(px4_params.firmware_params_path(1), tmp_path / "module1.params")
+    spec = LinkSpec(latency_s=0.003, jitter_s=0.002, loss=0.2)    # 20 % of datagrams lost each way
+    with UdpLinkProxy(("127.0.0.1", 0), ("127.0.0.1", int(rig.conns[0].rsplit(":", 1)[1])), spec, seed=3) as proxy:
+        conn = f"udpout:127.0.0.1:{proxy.listen_address[1]}"
+        assert famdq(["params", "upload", "--retries", "8", "--echo-timeout", "0.1", "--connect", conn,
+                      "--file", str(f)]) == 0
+        counters = proxy.counters()
+    assert counters["up"]["dropped_loss"] > 0 and counters["down"]["dropped_loss"] > 0, counters
+    want = px4_params.module_values(1)
+    assert all(rig.value(0, e.name) == want[e.name] for e in read_params_file(f).entries)
+    assert "0 failed" in capsys.readouterr().out

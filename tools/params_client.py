@@ -102,6 +102,7 @@ class ParamClient:
         self.window = max(1, window)
         self.vehicle: VehicleInfo | None = None
         self.other_systems: set[int] = set()
+        self.rtt_s: float | None = None        # measured: list request → first PARAM_VALUE
         self._last_hb_sent = -1e9
 
     # ---- discovery -----------------------------------------------------------------------
@@ -163,11 +164,24 @@ class ParamClient:
             return None
         return RemoteParam(_param_id(msg.param_id), value, type_name, int(msg.param_index))
 
+    # ---- timing from the measured round trip -------------------------------------------------
+    def _note_rtt(self, rtt_s: float) -> None:
+        if rtt_s >= 0:
+            self.rtt_s = rtt_s if self.rtt_s is None else min(self.rtt_s, rtt_s)
+
+    def _quiet(self, ceiling_s: float) -> float:
+        """How long a silent stream means "the rest was lost": a few round trips, ≤ ceiling_s."""
+        return ceiling_s if self.rtt_s is None else min(ceiling_s, max(0.05, 3 * self.rtt_s + 0.03))
+
+    def _echo_timeout(self) -> float:
+        """Re-send a PARAM_SET after this long without its echo: a few round trips, ≤ timeout_s."""
+        return self.timeout_s if self.rtt_s is None else min(self.timeout_s, max(0.08, 4 * self.rtt_s + 0.05))
+
     # ---- fetch ---------------------------------------------------------------------------
-    def fetch_all(self, *, timeout_s: float = 30.0, quiet_s: float = 0.3, rounds: int = 5,
+    def fetch_all(self, *, timeout_s: float = 30.0, quiet_s: float = 0.2, rounds: int = 5,
                   progress: Progress | None = None) -> dict[str, RemoteParam]:
         """Every parameter of the vehicle, in index order. Raises LinkLost when the list
-        cannot be completed (no answer, or indices still missing after `rounds` re-requests)."""
+        cannot be completed: no answer, or `rounds` re-requests in a row that brought nothing new."""
         if self.vehicle is None:
             self.wait_vehicle()
         ts, tc = self.target_system, self.target_component
@@ -175,8 +189,9 @@ class ParamClient:
         deadline = start + timeout_s
         by_index: dict[int, RemoteParam] = {}
         count: int | None = None
-        list_requests, rerequests = 0, 0
+        list_requests, stalls, got_at_last_request = 0, 0, -1
         last_rx = start
+        asked_at = start
         self.mav.mav.param_request_list_send(ts, tc)
         list_requests += 1
         while self.clock.now_s() < deadline:
@@ -186,6 +201,8 @@ class ParamClient:
                 p = self._decode(msg)
                 if p is None:
                     continue
+                if count is None:              # the first answer: measures the round trip
+                    self._note_rtt(now - asked_at)
                 count = int(msg.param_count)
                 if 0 <= p.index < count and p.index not in by_index:
                     by_index[p.index] = p
@@ -195,22 +212,24 @@ class ParamClient:
                 if count is not None and len(by_index) >= count:
                     break
                 continue
-            if now - last_rx < quiet_s:
+            if now - last_rx < self._quiet(quiet_s):
                 continue
             if count is None:                  # nothing yet: ask for the list again
                 if list_requests > self.retries:
                     raise LinkLost(f"system {ts} sent no parameters ({list_requests} PARAM_REQUEST_LIST unanswered)")
                 self.mav.mav.param_request_list_send(ts, tc)
                 list_requests += 1
-                last_rx = now + 0.7            # give a slow link a full second before the next one
+                asked_at = now
+                last_rx = now + 0.3            # ≥ half a second between list requests
                 continue
             missing = [i for i in range(count) if i not in by_index]
-            if rerequests >= rounds:
+            stalls = stalls + 1 if len(by_index) == got_at_last_request else 0
+            if stalls >= rounds:               # `rounds` re-requests in a row brought nothing new
                 raise LinkLost(f"{len(missing)} of {count} parameters of system {ts} never arrived "
                                f"(indices {missing[:10]}{'…' if len(missing) > 10 else ''})")
-            for i in missing[:64]:
+            for i in missing[:64]:             # a bounded burst, so a slow radio is not flooded
                 self.mav.mav.param_request_read_send(ts, tc, b"", i)
-            rerequests += 1
+            got_at_last_request = len(by_index)
             last_rx = now
         else:
             got = len(by_index)
@@ -230,6 +249,7 @@ class ParamClient:
         outstanding: dict[str, list] = {}      # name → [value, type, wire, sent_at, tries, last_seen]
         total = len(items)
         last_rx = self.clock.now_s()
+        echo_s = self._echo_timeout()
 
         def send(name, slot):
             self.mav.mav.param_set_send(ts, tc, name.encode("ascii"), slot[2], PARAM_TYPE_CODES[slot[1]])
@@ -260,15 +280,16 @@ class ParamClient:
                         if slot[4] > self.retries:
                             result.failed[p.name] = f"vehicle kept {p.value!r} ({slot[4]} attempts)"
                             del outstanding[p.name]
-                        elif now - slot[3] > self.timeout_s / 4:
+                        elif now - slot[3] > echo_s / 4:
                             send(p.name, slot)
-                continue
-            if now - last_rx > self.link_timeout_s:
+            elif now - last_rx > self.link_timeout_s:
                 result.link_lost = True
                 break
-            for name, slot in list(outstanding.items()):
-                if now - slot[3] > self.timeout_s:
-                    if slot[4] > self.retries:
+            for name, slot in list(outstanding.items()):   # checked on every pass, even while echoes flow
+                if now - slot[3] > echo_s:
+                    if slot[4] > self.retries and last_rx >= slot[3]:
+                        # others answered since it was sent: this one is refused or lost for good;
+                        # while the vehicle is silent altogether it stays (the link-loss clock runs)
                         seen = f", last echo {slot[5]!r}" if slot[5] is not None else ""
                         result.failed[name] = f"no matching echo after {slot[4]} attempts{seen}"
                         del outstanding[name]

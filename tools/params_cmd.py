@@ -47,6 +47,8 @@ def register(subparsers) -> None:
                    help="INT parameter encoding (auto: ArduPilot C-cast, otherwise byte-wise as PX4)")
     p.add_argument("--timeout", type=float, default=5.0, metavar="S", help="seconds to wait for a vehicle (default 5)")
     p.add_argument("--retries", type=int, default=3, help="re-sends per parameter (default 3)")
+    p.add_argument("--echo-timeout", type=float, default=0.5, metavar="S",
+                   help="wait for one PARAM_VALUE echo before re-sending a PARAM_SET (default 0.5)")
     p.add_argument("--link-timeout", type=float, default=3.0, metavar="S",
                    help="silence from the vehicle that means the link is lost (default 3)")
     p.add_argument("--verbose", "-v", action="store_true", help="also list values that already match")
@@ -102,10 +104,10 @@ def _open(job: _Job, args, key, expected):
     try:
         job.mav = open_connection(job.conn, source_system=GCS_SYSID, source_component=GCS_COMPID, signing_key=key)
     except ValueError as exc:
-        raise ConfigError(None, "--connect", str(exc)) from None
+        raise ConfigError("command line", "--connect", str(exc)) from None
     byte_wise = {"auto": None, "bytewise": True, "ccast": False}[args.encoding]
     job.client = ParamClient(job.mav, target_system=expected, byte_wise=byte_wise, retries=args.retries,
-                             link_timeout_s=args.link_timeout)
+                             timeout_s=args.echo_timeout, link_timeout_s=args.link_timeout)
 
 
 def run(args) -> int:
@@ -116,25 +118,22 @@ def run(args) -> int:
     out = sys.stdout
     if args.action == "diff" and not args.connect:
         if len(args.file) != 2:
-            raise ConfigError(None, "--file", "diff without --connect compares two files: give --file A --file B")
+            raise ConfigError("command line", "--file", "diff without --connect compares two files: give --file A --file B")
         a, b = (read_params_file(f) for f in args.file)
         print("\n".join(format_file_diff(diff_files(a, b), args.file[0], args.file[1])), file=out)
         return EXIT_OK
     if not args.connect:
-        raise ConfigError(None, "--connect", "give --connect CONN (one per module)")
+        raise ConfigError("command line", "--connect", "give --connect CONN (one per module)")
     if len(args.file) != len(args.connect):
-        raise ConfigError(None, "--file", f"{len(args.connect)} --connect but {len(args.file)} --file: give one file per connection")
+        raise ConfigError("command line", "--file", f"{len(args.connect)} --connect but {len(args.file)} --file: give one file per connection")
     if args.backup and len(args.backup) != len(args.connect):
-        raise ConfigError(None, "--backup", "give one --backup per --connect, or none")
+        raise ConfigError("command line", "--backup", "give one --backup per --connect, or none")
     if args.system and len(args.system) != len(args.connect):
-        raise ConfigError(None, "--system", "give one --system per --connect, or none")
+        raise ConfigError("command line", "--system", "give one --system per --connect, or none")
     key = None
     if args.signing_key:
         from famdq_link.mavlink import load_signing_key
-        try:
-            key = load_signing_key(args.signing_key)
-        except ValueError as exc:
-            raise ConfigError(args.signing_key, "--signing-key", str(exc)) from None
+        key = load_signing_key(args.signing_key)         # ConfigError naming the file → exit 2
     jobs = [_Job(c, Path(f)) for c, f in zip(args.connect, args.file)]
     show_bar = sys.stderr.isatty() and not args.no_progress
     try:
