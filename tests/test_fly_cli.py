@@ -251,7 +251,8 @@ def make_rig(tmp_path):
                     return True
                 time.sleep(0.02)
             return False
-        return {"start": start, "wait_armed": wait_armed, "fcs": fcs, "summary": tmp_path / "summary.json"}
+        return {"start": start, "wait_armed": wait_armed, "fcs": fcs, "summary": tmp_path / "summary.json",
+                "fly_ports": [p for p, c in zip(ports, fly_conns) if c.startswith("udpin")]}
 
     yield make
     for fn in cleanup:
@@ -263,23 +264,68 @@ def _finish(proc, timeout_s=45.0):
     return proc.returncode, err
 
 
-@pytest.mark.parametrize("signing, pty_module1", [(False, False), (True, True)], ids=["udp", "signed+pty"])
+def _inject_bad_input(ports, stop):
+    """Garbage on the wire at fly's module ports: random bytes, truncated and corrupted frames, valid frames
+    from an unknown system id, NaN-filled attitude claiming to be the module (MAVLink 2, unsigned)."""
+    import numpy as np
+    from famdq_link.mavlink import dialect
+    rng = np.random.default_rng(7)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    class Sink:
+        def write(self, b):
+            return len(b)
+    foreign = dialect.MAVLink(Sink(), srcSystem=7, srcComponent=1)
+    spoof = [dialect.MAVLink(Sink(), srcSystem=i, srcComponent=1) for i in (1, 2)]
+    try:
+        while not stop.is_set():
+            for k, port in enumerate(ports):
+                good = spoof[k].attitude_quaternion_encode(1, 1, 0, 0, 0, 0, 0, 0).pack(spoof[k])
+                bad_crc = bytearray(good)
+                bad_crc[-1] ^= 0x55
+                frames = [rng.integers(0, 256, 64, dtype=np.uint8).tobytes(), good[:9], bytes(bad_crc),
+                          foreign.heartbeat_encode(2, 12, 0x81, 6 << 16, 4).pack(foreign),
+                          spoof[k].attitude_quaternion_encode(2, float("nan"), 0, 0, 0, 0, 0, 0).pack(spoof[k])]
+                for f in frames:
+                    sock.sendto(f, ("127.0.0.1", port))
+            stop.wait(0.05)
+    finally:
+        sock.close()
+
+
+@pytest.mark.parametrize("signing, pty_module1", [(False, False), (True, True)],
+                         ids=["udp+bad-input", "signed+pty"])
 def test_fly_process_arms_both_and_lands_at_duration(make_rig, signing, pty_module1):
     import json
+    import threading
     rig = make_rig(signing=signing, pty_module1=pty_module1)
     proc = rig["start"]("--duration", "3")
-    assert rig["wait_armed"](proc), "both modules armed by famdq fly"
-    code, err = _finish(proc)
+    stop = threading.Event()
+    injector = None
+    if not signing:
+        injector = threading.Thread(target=_inject_bad_input, args=(rig["fly_ports"], stop), daemon=True)
+        injector.start()
+    try:
+        assert rig["wait_armed"](proc), "both modules armed by famdq fly"
+        code, err = _finish(proc)
+    finally:
+        stop.set()
+        if injector is not None:
+            injector.join(5)
     assert code == 1 and "--duration reached: landed, both disarmed" in err, err   # mission not completed: 1
-    assert "phase: disarm → done" in err
+    assert "phase: disarm → done" in err, err
     assert not any(fc.armed for fc in rig["fcs"])
     s = json.loads(rig["summary"].read_text())
     assert s["loop"]["ticks"] > 300 and 100.0 < s["loop"]["rate_hz"] < 210.0
     for name in ("module1", "module2"):
         link = s["links"][name]
-        assert link["received"] > 100 and link["lost"] == 0 and link["rtt_mean_s"] < 0.5
-        assert link["counters"].get("foreign", 0) == 0 and link["counters"].get("handler_error", 0) == 0
-        assert link["counters"].get("unsigned_dropped", 0) == 0 and link["counters"].get("bad_signature", 0) == 0
+        c = link["counters"]
+        assert link["received"] > 100 and link["rtt_mean_s"] < 0.5 and c.get("handler_error", 0) == 0
+        if injector is None:
+            assert link["lost"] == 0 and c.get("foreign", 0) == 0 and c.get("bad_frame", 0) == 0
+            assert c.get("unsigned_dropped", 0) == 0 and c.get("bad_signature", 0) == 0
+        else:                                  # the garbage was seen, counted, and never acted on
+            assert c["bad_frame"] > 10 and c["foreign"] > 10 and c["nonfinite"] > 10, c
     for fc in rig["fcs"]:
         assert fc.counters["rx_setpoints"] > 100 and fc.counters["rx_ff"] > 100
         assert fc.counters["rx_unsigned_dropped"] == 0 and fc.counters["rx_nonfinite"] == 0

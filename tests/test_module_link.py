@@ -332,17 +332,18 @@ def test_garbage_bytes_counted_link_keeps_working(rig):
     try:
         for _ in range(20):
             s.sendto(rng.integers(0, 256, 60, dtype=np.uint8).tobytes(), ("127.0.0.1", port))
-        # a truncated valid frame, then a frame with a corrupted CRC
+        # a frame with a corrupted CRC, then a truncated one directly before the peer's next real frame:
+        # the truncated frame must not swallow it (UDP: frames never span datagrams)
         frame = peer.m.mav.attitude_quaternion_encode(1, 1, 0, 0, 0, 0, 0, 0).pack(peer.m.mav)
-        s.sendto(frame[:10], ("127.0.0.1", port))
         bad = bytearray(frame)
         bad[-1] ^= 0xFF
         s.sendto(bytes(bad), ("127.0.0.1", port))
+        s.sendto(frame[:10], ("127.0.0.1", port))
     finally:
         s.close()
     peer.m.mav.attitude_quaternion_send(555, 1, 0, 0, 0, 0, 0, 0)
     assert pump(link, [peer], lambda: link.attitude is not None and link.attitude.time_boot_ms == 555)
-    assert link.counters["bad_frame"] > 0
+    assert link.counters["bad_frame"] > 0 and link.counters["truncated"] >= 1
     assert link.counters.get("handler_error", 0) == 0
 
 

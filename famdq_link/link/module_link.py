@@ -34,7 +34,7 @@ os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil (FACTS.md)
 from pymavlink import mavutil  # noqa: E402
 
 from famdq_link import frames  # noqa: E402
-from famdq_link.mavlink import open_connection, signing_stats  # noqa: E402
+from famdq_link.mavlink import dialect, open_connection, signing_stats  # noqa: E402
 from famdq_link.link.commands import CommandResult, CommandSpec, PendingCommand  # noqa: E402
 from famdq_link.link.link_stats import LinkStats  # noqa: E402
 from famdq_link.link.params import ParamRead  # noqa: E402
@@ -148,6 +148,7 @@ class ModuleLink:
         self.conn = open_link_connection(conn, source_system=self.source_system,
                                          source_component=self.source_component, signing_key=signing_key)
         self.mav = self.conn.mav
+        self._datagrams = isinstance(self.conn, mavutil.mavudp)
         self.stats = LinkStats()
         self.heartbeat: Heartbeat | None = None
         self.heartbeats_received = 0
@@ -200,7 +201,20 @@ class ModuleLink:
 
     def poll(self) -> int:
         """Read every pending message (bounded), then send what is due. Returns the messages handled."""
+        messages = self._read_datagrams() if self._datagrams else self._read_stream()
         handled = 0
+        for msg in messages:
+            handled += 1
+            try:
+                self._handle(msg, self.clock.now_s())
+            except Exception as exc:  # a bug in a handler: counted and visible, never fatal in flight
+                self.stats.count("handler_error")
+                self.last_error = f"{msg.get_type()}: {exc!r}"
+        self._service(self.clock.now_s())
+        return handled
+
+    def _read_stream(self) -> list:
+        out = []
         for _ in range(self.max_messages_per_poll):
             try:
                 msg = self.conn.recv_msg()
@@ -210,14 +224,37 @@ class ModuleLink:
                 break
             if msg is None:
                 break
-            handled += 1
+            out.append(msg)
+        return out
+
+    def _read_datagrams(self) -> list:
+        """UDP: each datagram holds whole frames. A frame cut off at a datagram's end can never complete;
+        left in the parser it would swallow the start of the next datagram (the FC's real frames), so it is
+        dropped and counted (`truncated`)."""
+        out = []
+        mav = self.mav
+        for _ in range(self.max_messages_per_poll):
             try:
-                self._handle(msg, self.clock.now_s())
-            except Exception as exc:  # a bug in a handler: counted and visible, never fatal in flight
-                self.stats.count("handler_error")
-                self.last_error = f"{msg.get_type()}: {exc!r}"
-        self._service(self.clock.now_s())
-        return handled
+                data = self.conn.recv()
+            except Exception as exc:
+                self.stats.count("recv_error")
+                self.last_error = f"recv: {exc!r}"
+                break
+            if not data:
+                break
+            try:
+                msgs = mav.parse_buffer(data) or []
+            except Exception:         # a frame the parser could not classify
+                self.stats.count("bad_frame")
+                msgs = []
+            if mav.buf_len() > 0:
+                self.stats.count("truncated")
+                mav.buf, mav.buf_index = bytearray(), 0
+                mav.expected_length, mav.have_prefix_error = dialect.HEADER_LEN_V1 + 2, False  # as a new parser
+            for msg in msgs:
+                self.conn.post_message(msg)
+                out.append(msg)
+        return out
 
     def _handle(self, msg, t_s: float) -> None:
         mtype = msg.get_type()
