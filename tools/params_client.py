@@ -113,8 +113,8 @@ class ParamClient:
         now = self.clock.now_s()
         if now - self._last_hb_sent >= 0.5:
             self.mav.mav.heartbeat_send(MAV_TYPE_GCS, MAV_AUTOPILOT_INVALID, 0, 0, 0)
-            self.mav.mav.command_long_send(self.target_system or 0, self.target_component or 0,
-                                           MAV_CMD_REQUEST_MESSAGE, 0, 0, 0, 0, 0, 0, 0, 0)
+            # broadcast: a vehicle of another system answers too, so a wrong link is named quickly
+            self.mav.mav.command_long_send(0, 0, MAV_CMD_REQUEST_MESSAGE, 0, 0, 0, 0, 0, 0, 0, 0)
             self._last_hb_sent = now
 
     def wait_vehicle(self, timeout_s: float = 5.0) -> VehicleInfo:
