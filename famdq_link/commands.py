@@ -12,3 +12,6 @@ REGISTRY.append(_register_params)
 
 from famdq_link.fly import register as _register_fly  # noqa: E402  (H7a)
 REGISTRY.append(_register_fly)
+
+from famdq_sitl.run_cmd import register as _register_run  # noqa: E402  (lead: famdq run)
+REGISTRY.append(_register_run)

@@ -82,7 +82,7 @@ class LockstepSim:
     """
 
     def __init__(self, scenario: Scenario, *, vehicle: Vehicle | None = None, gains=None, flight_config=None,
-                 telemetry=None, state_dir: str | Path | None = None, tlog=None):
+                 telemetry=None, state_dir: str | Path | None = None, out_dir: str | Path | None = None):
         from famdq_link.flight import CentralController
         from famdq_link.flight_config import load_flight_config
         from famdq_link.gains import load_gains
@@ -110,6 +110,17 @@ class LockstepSim:
         self.module_every = int(round(rates.physics_hz / rates.module_hz))
         self.controller_every = int(round(rates.physics_hz / rates.controller_hz))
         self.clock = SimClock()
+        self.tlog = None
+        if out_dir is not None:   # the recording and the MAVLink log of the central controller's links
+            from famdq_link.telemetry.live import ControllerTelemetry
+            from famdq_link.telemetry.rerun_sink import RerunSink
+            from famdq_link.telemetry.tlog import TlogWriter
+            out = Path(out_dir)
+            self.tlog = TlogWriter(out / "flight.tlog", self.clock)
+            sink = RerunSink(str(out / "flight.rrd"), vehicle=self.vehicle, timeline="sim_time",
+                             recording_id=f"{scenario.name}-seed{scenario.seed}")
+            telemetry = ControllerTelemetry(sink, tlog=self.tlog, arm_length_m=self.vehicle.geometry.arm_length_m)
+        self.telemetry = telemetry
 
         pv = plant_vehicle_for(scenario, self.vehicle)
         p = scenario.plant
@@ -133,8 +144,8 @@ class LockstepSim:
                           imu_noise=scenario.imu.noise)
             link = ModuleLink(central_end, target_system=i + 1, clock=self.clock, name=f"module{i + 1}",
                               servo_range_rad=self.vehicle.servo.range_rad)
-            if tlog is not None:
-                tlog.attach(link.conn)
+            if self.tlog is not None:
+                self.tlog.attach(link.conn)
             self.fcs.append(fc)
             self.module_links.append(link)
         self.mocap_emu = build_mocap_emulator(scenario)
@@ -181,7 +192,12 @@ class LockstepSim:
     def t_s(self) -> float:
         return self.k * self.dt_s
 
-    def close(self) -> None:
+    def close(self) -> dict:
+        """Stop everything; returns the telemetry's stats (empty without telemetry)."""
+        stats = {}
+        if self.telemetry is not None and hasattr(self.telemetry, "close"):
+            stats = self.telemetry.close()
+            self.telemetry = None
         for fc in self.fcs:
             fc.close()
         for link in self.module_links:
@@ -189,10 +205,11 @@ class LockstepSim:
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None
+        return stats
 
 
-def run_scenario(scenario: Scenario, *, telemetry=None, tlog=None, progress=None, vehicle=None, flight_config=None,
-                 on_tick=None):
+def run_scenario(scenario: Scenario, *, out_dir=None, telemetry=None, progress=None, vehicle=None, flight_config=None,
+                 gains=None, on_tick=None, close: bool = True):
     """Run one scenario to its end (landed and disarmed, or duration_s). Returns (RunMetrics, LockstepSim).
 
     progress: callable(t_s, duration_s) called about every simulated second; on_tick(sim) after every
@@ -200,7 +217,8 @@ def run_scenario(scenario: Scenario, *, telemetry=None, tlog=None, progress=None
     """
     from famdq_sitl.metrics import RunMetrics
 
-    sim = LockstepSim(scenario, telemetry=telemetry, tlog=tlog, vehicle=vehicle, flight_config=flight_config)
+    sim = LockstepSim(scenario, telemetry=telemetry, out_dir=out_dir, vehicle=vehicle, flight_config=flight_config,
+                      gains=gains)
     metrics = RunMetrics(scenario.name, scenario.seed, (scenario.window.start_s, scenario.window.end_s),
                          window_offset_s=None if scenario.window.relative_to == "mission" else 0.0)
 
@@ -241,4 +259,8 @@ def run_scenario(scenario: Scenario, *, telemetry=None, tlog=None, progress=None
         metrics.completed = bool(sim.controller.mission_completed) and not metrics.crashed
         metrics.extra["final_phase"] = sim.controller.phase
         metrics.extra["landed"] = bool(sim.plant.truth().on_ground)
+        metrics.extra["counters"] = {"controller": dict(sim.controller.counters),
+                                     "module1": sim.fcs[0].counters(), "module2": sim.fcs[1].counters()}
+        if close:
+            metrics.extra["telemetry"] = sim.close()
     return metrics, sim
