@@ -282,20 +282,40 @@ def allocate(f_e, tau_x, tau_z, arm_length_m, current=None, *, thrust_limits_n=N
         raise ValueError(f"f_e: expected a 3-vector in N, got {f_e!r}") from None
     if n != 3:
         raise ValueError(f"f_e: expected a 3-vector in N, got {n} items")
-    fx, fy, fz = (_finite(f"f_e[{i}]", f_e[i]) for i in range(3))
-    tx_d = _finite("tau_x", tau_x)
-    tz_d = _finite("tau_z", tau_z)
-    L = _finite("arm_length_m", arm_length_m)
+    try:                                      # fast path: one finiteness test for all scalars
+        fx, fy, fz, tx_d, tz_d, L = (float(f_e[0]), float(f_e[1]), float(f_e[2]), float(tau_x), float(tau_z),
+                                     float(arm_length_m))
+        total = abs(fx) + abs(fy) + abs(fz) + abs(tx_d) + abs(tz_d) + abs(L)
+    except (TypeError, ValueError):
+        total = math.nan
+    if not math.isfinite(total):              # slow path: name the culprit
+        fx, fy, fz = (_finite(f"f_e[{i}]", f_e[i]) for i in range(3))
+        tx_d = _finite("tau_x", tau_x)
+        tz_d = _finite("tau_z", tau_z)
+        L = _finite("arm_length_m", arm_length_m)
+        raise ValueError("f_e, tau_x, tau_z, arm_length_m: too large to be a wrench demand")
     if L <= 0.0:
         raise ValueError(f"arm_length_m: must be > 0 m, got {L}")
     if current is None:
         cur = ((0.0, 0.0), (0.0, 0.0))
         have_current = False
     else:
-        if len(current) != 2 or any(len(c) != 2 for c in current):
-            raise ValueError("current: expected ((phi1, theta1), (phi2, theta2)) in rad")
-        cur = tuple((_finite(f"current[{i}][0]", current[i][0]), _finite(f"current[{i}][1]", current[i][1]))
-                    for i in range(2))
+        try:
+            (p1, q1), (p2, q2) = current
+            cur = ((float(p1), float(q1)), (float(p2), float(q2)))
+            ok = math.isfinite(abs(cur[0][0]) + abs(cur[0][1]) + abs(cur[1][0]) + abs(cur[1][1]))
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            try:
+                if len(current) != 2 or any(len(c) != 2 for c in current):
+                    raise TypeError
+            except TypeError:
+                raise ValueError("current: expected ((phi1, theta1), (phi2, theta2)) in rad") from None
+            for i in range(2):
+                _finite(f"current[{i}][0]", current[i][0])
+                _finite(f"current[{i}][1]", current[i][1])
+            raise ValueError("current: joint angles too large")
         have_current = True
     if (limits is not None and thrust_limits_n is None and phi_limit_rad is None and theta_limits_rad is None
             and cframe_limit_rad is None and isinstance(limits, AllocationLimits)):

@@ -13,5 +13,8 @@ REGISTRY.append(_register_params)
 from famdq_link.fly import register as _register_fly  # noqa: E402  (H7a)
 REGISTRY.append(_register_fly)
 
+from famdq_tools.bench import register as _register_bench  # noqa: E402  (H1: famdq bench)
+REGISTRY.append(_register_bench)
+
 from famdq_sitl.run_cmd import register as _register_run  # noqa: E402  (lead: famdq run)
 REGISTRY.append(_register_run)

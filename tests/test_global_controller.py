@@ -119,7 +119,7 @@ def test_pointing_error_gives_roll_torque_of_the_right_sign():
 
 @pytest.mark.parametrize("field, value", [
     ("p_w", np.array([0, np.nan, 0])), ("v_w", np.array([np.inf, 0, 0])), ("omega_b", np.array([0, 0, np.nan])),
-    ("R_wb", np.full((3, 3), np.nan)), ("R_we", np.eye(3) * np.inf), ("phi_rad", (0.0, np.nan)),
+    ("R_wb", np.full((3, 3), np.nan)), ("R_we", np.full((3, 3), np.inf)), ("phi_rad", (0.0, np.nan)),
     ("theta_rad", (np.inf, 0.0)),
 ])
 def test_non_finite_state_is_refused_naming_the_field(field, value):

@@ -27,7 +27,7 @@ import numpy as np
 
 from famdq_link.allocation import Allocation, AllocationLimits, allocate
 from famdq_link.control.drive_torque import DriveTorque
-from famdq_link.control.linalg3 import col, mm, mtv, mv, rot_y_then_x, roty, to_rows
+from famdq_link.control.linalg3 import col, mm, mtv, mv, rot_y_then_x, roty
 from famdq_link.control.pointing import PointingController, PointingOutput, servo_command
 from famdq_link.control.position import PositionController, PositionOutput
 from famdq_link.control.reference import Reference
@@ -84,16 +84,21 @@ def _finite_vec(name: str, v, n: int = 3) -> list:
 
 
 def _finite_mat(name: str, R) -> tuple:
-    rows = to_rows(np.asarray(R, dtype=float)) if not hasattr(R, "tolist") else tuple(R.tolist())
-    if len(rows) != 3 or any(len(r) != 3 for r in rows):
-        raise ValueError(f"{name}: expected a 3×3 rotation matrix")
-    total = abs(rows[0][0]) + abs(rows[0][1]) + abs(rows[0][2]) + abs(rows[1][0]) + abs(rows[1][1]) \
-        + abs(rows[1][2]) + abs(rows[2][0]) + abs(rows[2][1]) + abs(rows[2][2])
+    """R as a tuple of 3 row lists of finite floats, else ValueError naming the field."""
+    try:
+        rows = R.tolist() if hasattr(R, "tolist") else [[float(x) for x in r] for r in R]
+        r0, r1, r2 = rows
+        if len(r0) != 3 or len(r1) != 3 or len(r2) != 3:
+            raise ValueError
+        total = (abs(r0[0]) + abs(r0[1]) + abs(r0[2]) + abs(r1[0]) + abs(r1[1]) + abs(r1[2])
+                 + abs(r2[0]) + abs(r2[1]) + abs(r2[2]))
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a 3×3 rotation matrix, got {R!r}") from None
     if not math.isfinite(total):
         raise ValueError(f"{name}: must be finite, got {rows}")
     if total < 1e-6:
         raise ValueError(f"{name}: is zero, not a rotation")
-    return rows
+    return (r0, r1, r2)
 
 
 class GlobalController:
