@@ -6,6 +6,9 @@ implementation no one here wrote) with N INT32/REAL32 parameters; the client is 
 read-back. Reports wall seconds of each phase, measured on the machine it runs on.
 
     python -m famdq_tools.params_bench [N]
+
+Registered in `famdq bench` as "params_upload" (famdq_tools.bench registry; this module is
+imported by famdq_tools.params_cmd, so the entry exists whenever the CLI is built).
 """
 
 from __future__ import annotations
@@ -17,6 +20,8 @@ import sys
 import tempfile
 import threading
 import time
+
+from famdq_tools.bench import benchmark
 
 
 def _free_port() -> int:
@@ -94,6 +99,15 @@ def bench_params_upload(n: int = 300, window: int = 16) -> dict:
             else:
                 os.environ["HOME"] = old_home
             home.cleanup()
+
+
+@benchmark("params_upload")
+def bench_figures() -> dict:
+    """`famdq bench` entry: 300 parameters, discovery excluded from the upload figure."""
+    r = bench_params_upload(300)
+    return {"upload_300_s": (r["fetch_and_write_s"], "s"), "write_300_s": (r["write_s"], "s"),
+            "fetch_300_s": (r["fetch_s"], "s"), "discover_s": (r["discover_s"], "s"),
+            "confirmed": (float(r["confirmed"]), "params"), "messages_sent": (float(r["messages_sent"]), "msgs")}
 
 
 if __name__ == "__main__":

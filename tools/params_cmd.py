@@ -23,6 +23,7 @@ from pathlib import Path
 
 from famdq_link.config import ConfigError
 from famdq_link.params_file import ParamEntry, read_params_file, write_qgc_params
+from famdq_tools import params_bench  # noqa: F401  (registers "params_upload" in famdq bench)
 
 EXIT_OK, EXIT_RUNTIME, EXIT_BAD_INPUT = 0, 1, 2
 
