@@ -339,11 +339,18 @@ def test_garbage_bytes_counted_link_keeps_working(rig):
         bad[-1] ^= 0xFF
         s.sendto(bytes(bad), ("127.0.0.1", port))
         s.sendto(frame[:10], ("127.0.0.1", port))
+        peer.m.mav.attitude_quaternion_send(555, 1, 0, 0, 0, 0, 0, 0)
+        assert pump(link, [peer], lambda: link.attitude is not None and link.attitude.time_boot_ms == 555)
+        assert link.counters["bad_frame"] > 0 and link.counters["truncated"] >= 1
+        # the garbage sender did not become a destination of what we send
+        n_hb = len(peer.of_type("HEARTBEAT"))
+        link.clock.advance(1.0)
+        assert pump(link, [peer], lambda: len(peer.of_type("HEARTBEAT")) > n_hb)
+        s.settimeout(0.2)
+        with pytest.raises(socket.timeout):
+            s.recv(4096)
     finally:
         s.close()
-    peer.m.mav.attitude_quaternion_send(555, 1, 0, 0, 0, 0, 0, 0)
-    assert pump(link, [peer], lambda: link.attitude is not None and link.attitude.time_boot_ms == 555)
-    assert link.counters["bad_frame"] > 0 and link.counters["truncated"] >= 1
     assert link.counters.get("handler_error", 0) == 0
 
 

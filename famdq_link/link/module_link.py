@@ -230,12 +230,22 @@ class ModuleLink:
     def _read_datagrams(self) -> list:
         """UDP: each datagram holds whole frames. A frame cut off at a datagram's end can never complete;
         left in the parser it would swallow the start of the next datagram (the FC's real frames), so it is
-        dropped and counted (`truncated`)."""
+        dropped and counted (`truncated`).
+
+        For a listening socket (udpin) we read the socket ourselves so that replies go only to addresses
+        that sent a valid frame from the target system: pymavlink would otherwise add every sender — a
+        source of garbage included — to the addresses it sends our setpoints to."""
         out = []
         mav = self.mav
+        server = bool(getattr(self.conn, "udp_server", False))
         for _ in range(self.max_messages_per_poll):
             try:
-                data = self.conn.recv()
+                if server:
+                    data, addr = self.conn.port.recvfrom(65535)
+                else:
+                    data, addr = self.conn.recv(), None
+            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                break
             except Exception as exc:
                 self.stats.count("recv_error")
                 self.last_error = f"recv: {exc!r}"
@@ -251,9 +261,14 @@ class ModuleLink:
                 self.stats.count("truncated")
                 mav.buf, mav.buf_index = bytearray(), 0
                 mav.expected_length, mav.have_prefix_error = dialect.HEADER_LEN_V1 + 2, False  # as a new parser
+            from_target = False
             for msg in msgs:
                 self.conn.post_message(msg)
                 out.append(msg)
+                from_target |= msg.get_type() != "BAD_DATA" and msg.get_srcSystem() == self.target_system
+            if server and from_target and addr not in self.conn.clients:
+                self.conn.clients.add(addr)
+                self.conn.clients_last_alive[addr] = math.inf   # never expire: we pick our peers
         return out
 
     def _handle(self, msg, t_s: float) -> None:
