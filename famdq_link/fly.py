@@ -274,6 +274,7 @@ def run(args) -> int:
         return EXIT_RUNTIME
 
     child, mocap, controller, operator = None, None, None, Operator()
+    cpu = {}                     # CPU time of this process over the flight loop (issue 4: ≤ 25 % of a core at 200 Hz)
     timing = LoopTiming(cfg.rates.controller_hz)
     outcome, code = "", EXIT_RUNTIME
     try:
@@ -291,6 +292,7 @@ def run(args) -> int:
         operator.install()
         state = {"land_sent": False, "kill_t": None, "land_t": None}
         t0 = clock.now_s()
+        cpu["t0_s"], cpu["cpu0_s"] = t0, time.process_time()
         limit_s = args.duration
 
         printed = [0]
@@ -362,12 +364,17 @@ def run(args) -> int:
     finally:
         operator.restore()
         report = timing.report()
-        summary = {"outcome": outcome, "exit_code": code, "loop": report.as_dict(),
+        cpu_fraction = math.nan
+        if cpu:
+            wall_s = clock.now_s() - cpu["t0_s"]
+            cpu_fraction = (time.process_time() - cpu["cpu0_s"]) / wall_s if wall_s > 0 else math.nan
+        summary = {"outcome": outcome, "exit_code": code, "loop": report.as_dict(), "cpu_fraction": cpu_fraction,
                    "links": {link.name: link_summary(link) for link in links},
                    "phase": getattr(controller, "phase", None),
                    "events": [f"{e.t_s:.3f} {e.level} {e.kind}: {e.text}" for e in getattr(controller, "events", ())][-50:]}
         if timing.ticks:
-            print(f"famdq fly: {report.text()}", file=sys.stderr)
+            print(f"famdq fly: {report.text()}; CPU {100 * cpu_fraction:.0f} % of a core "
+                  f"(threads included)", file=sys.stderr)
         print(f"famdq fly: {outcome or 'stopped'}", file=sys.stderr)
         if args.summary_json:
             Path(args.summary_json).write_text(json.dumps(summary, indent=2, default=str), encoding="utf-8")
