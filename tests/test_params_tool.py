@@ -165,7 +165,8 @@ def test_refused_values_are_reported_as_failed(rig, tmp_path, capsys):
     rc = famdq(["params", "upload", "--encoding", "ccast", "--retries", "1", "--connect", rig.conns[0], "--file", str(f)])
     out = capsys.readouterr().out
     assert rc == 1
-    assert "COM_RC_IN_MODE" in out and "FAILED" in out and "1 changed" in out
+    assert "COM_RC_IN_MODE" in out and "FAILED: vehicle kept" in out and "1 changed" in out
+    assert "it said:" in out                                             # the FC's STATUSTEXT reason
     assert rig.value(0, "COM_RC_IN_MODE") == 3 and rig.value(0, "MC_ROLL_P") == 6.5
 
 

@@ -103,6 +103,7 @@ class ParamClient:
         self.vehicle: VehicleInfo | None = None
         self.other_systems: set[int] = set()
         self.rtt_s: float | None = None        # measured: list request → first PARAM_VALUE
+        self.statustexts: deque[str] = deque(maxlen=50)
         self._last_hb_sent = -1e9
 
     # ---- discovery -----------------------------------------------------------------------
@@ -141,18 +142,28 @@ class ParamClient:
 
     # ---- receiving -----------------------------------------------------------------------
     def _recv_param(self, timeout_s: float):
-        """Next PARAM_VALUE from the target, or None after timeout_s."""
+        """Next PARAM_VALUE from the target, or None after timeout_s. The target's STATUSTEXTs
+        on the way are kept in `statustexts` (PX4 says there why it refused a value)."""
         deadline = self.clock.now_s() + timeout_s
         while True:
             left = deadline - self.clock.now_s()
-            msg = self.mav.recv_match(type="PARAM_VALUE", blocking=left > 0, timeout=max(left, 0.0))
+            msg = self.mav.recv_match(type=["PARAM_VALUE", "STATUSTEXT"], blocking=left > 0, timeout=max(left, 0.0))
             if msg is None:
                 return None
             if msg.get_srcSystem() == self.target_system and (
                     self.target_component is None or msg.get_srcComponent() == self.target_component):
-                return msg
+                if msg.get_type() == "PARAM_VALUE":
+                    return msg
+                self.statustexts.append(_param_id(msg.text))
             if self.clock.now_s() >= deadline:
                 return None
+
+    def said_about(self, name: str) -> str | None:
+        """The vehicle's latest STATUSTEXT that names parameter `name`, if any."""
+        for text in reversed(self.statustexts):
+            if name in text:
+                return text
+        return None
 
     def _decode(self, msg) -> RemoteParam | None:
         type_name = PARAM_TYPE_NAMES.get(int(msg.param_type))
@@ -278,7 +289,9 @@ class ParamClient:
                     else:
                         slot[5] = p.value          # an echo with another value: refused (or stale)
                         if slot[4] > self.retries:
-                            result.failed[p.name] = f"vehicle kept {p.value!r} ({slot[4]} attempts)"
+                            said = self.said_about(p.name)
+                            result.failed[p.name] = (f"vehicle kept {p.value!r} ({slot[4]} attempts)"
+                                                     + (f"; it said: {said}" if said else ""))
                             del outstanding[p.name]
                         elif now - slot[3] > echo_s / 4:
                             send(p.name, slot)
