@@ -11,6 +11,8 @@ MODEL.md writes the same law with both errors negated (e_R' = −e_R, e_ω' = �
 the two forms are identical. τ_d is module-1's driving torque τ_d1 about y_b (paper §IV-B), computed by the
 central controller and added *after* the projection: it is the torque that turns the frame with the module.
 Without a fresh constrained axis the FC projects out its own body z (like PX4 with MC_YAW_WEIGHT = 0).
+An optional integral term τ_I = −k_I ∫P e_R dt (clamped, inside the projection) removes the steady error
+of a constant disturbance torque; k_I = 0 gives the paper's law exactly.
 
 Motor allocation (paper: u_i = [f_i, τ_iᵀ]ᵀ = T ϖ_i): we allocate rotor thrusts f_j = k_f ϖ_j, so
 u = A f with A = T / k_f built from the rotor geometry by one static function (PX4 style):
@@ -164,16 +166,23 @@ class ModuleAttitudeController:
     k_R (N·m/rad), k_omega (N·m·s/rad): the FDQ_ATT_KR / FDQ_ATT_KW parameters.
     """
 
-    def __init__(self, vehicle, k_R: float, k_omega: float):
+    def __init__(self, vehicle, k_R: float, k_omega: float, k_I: float = 0.0, integral_limit_nm: float = 0.04):
         self.J = np.diag(np.asarray(vehicle.mass.module_inertia_kgm2, dtype=float))
         self._J = tuple(float(v) for v in vehicle.mass.module_inertia_kgm2)
-        self.set_gains(k_R, k_omega)
+        self.set_gains(k_R, k_omega, k_I)
+        self.integral_limit_nm = float(integral_limit_nm)
+        self.reset_integral()
 
-    def set_gains(self, k_R: float, k_omega: float) -> None:
-        if not (np.isfinite(k_R) and np.isfinite(k_omega) and k_R >= 0 and k_omega >= 0):
-            raise ValueError(f"attitude gains must be finite and >= 0, got k_R={k_R}, k_omega={k_omega}")
-        self.k_R = float(k_R)
-        self.k_omega = float(k_omega)
+    def set_gains(self, k_R: float, k_omega: float, k_I: float | None = None) -> None:
+        """k_R (N·m/rad), k_omega (N·m·s/rad), k_I (N·m/(rad·s); None keeps the current one), all finite ≥ 0."""
+        k_I = getattr(self, "k_I", 0.0) if k_I is None else k_I
+        if not all(np.isfinite(k) and k >= 0 for k in (k_R, k_omega, k_I)):
+            raise ValueError(f"attitude gains must be finite and >= 0, got k_R={k_R}, k_omega={k_omega}, k_I={k_I}")
+        self.k_R, self.k_omega, self.k_I = float(k_R), float(k_omega), float(k_I)
+
+    def reset_integral(self) -> None:
+        """Zero the integral torque (on disarm, on the ground: PX4 resets its rate integrators when landed)."""
+        self.tau_I = [0.0, 0.0, 0.0]
 
     def update(self, R_wi, omega_i, R_wi_d, omega_d_i=None, z_c_i=None, tau_ff_i=None) -> np.ndarray:
         """Body torque τ_i (N·m, F_i).
@@ -189,8 +198,13 @@ class ModuleAttitudeController:
             None if z_c_i is None else [float(v) for v in z_c_i],
             None if tau_ff_i is None else [float(v) for v in tau_ff_i]))
 
-    def torque(self, R, w, Rd, wd=None, zc=None, ff=None) -> tuple:
-        """`update` on nested lists / float sequences (the FC's 250 Hz path); returns (τx, τy, τz)."""
+    def torque(self, R, w, Rd, wd=None, zc=None, ff=None, dt_s: float = 0.0) -> tuple:
+        """`update` on nested lists / float sequences (the FC's 250 Hz path); returns (τx, τy, τz).
+
+        dt_s > 0 also integrates the attitude error (τ_I −= k_I·P·e_R·dt, each axis clamped to
+        ±integral_limit_nm): it removes the steady error a constant disturbance torque leaves behind
+        (module-1 holds the end-effector's gravity moment about y_b), as PX4's rate-loop integrators do.
+        """
         # M = R_dᵀ R
         M = [[Rd[0][i] * R[0][j] + Rd[1][i] * R[1][j] + Rd[2][i] * R[2][j] for j in range(3)] for i in range(3)]
         eR0 = 0.5 * (M[2][1] - M[1][2])
@@ -203,12 +217,23 @@ class ModuleAttitudeController:
             ew0 = w0 - (M[0][0] * wd[0] + M[1][0] * wd[1] + M[2][0] * wd[2])
             ew1 = w1 - (M[0][1] * wd[0] + M[1][1] * wd[1] + M[2][1] * wd[2])
             ew2 = w2 - (M[0][2] * wd[0] + M[1][2] * wd[1] + M[2][2] * wd[2])
+        if dt_s > 0.0 and self.k_I > 0.0:
+            i0, i1, i2 = eR0, eR1, eR2
+            if zc is not None:                  # do not wind up about the constrained axis
+                z0, z1, z2 = zc
+                d = (z0 * i0 + z1 * i1 + z2 * i2) / (z0 * z0 + z1 * z1 + z2 * z2)
+                i0, i1, i2 = i0 - z0 * d, i1 - z1 * d, i2 - z2 * d
+            lim, g = self.integral_limit_nm, self.k_I * dt_s
+            tI = self.tau_I
+            self.tau_I = [min(lim, max(-lim, tI[0] - g * i0)), min(lim, max(-lim, tI[1] - g * i1)),
+                          min(lim, max(-lim, tI[2] - g * i2))]
         J0, J1, J2 = self._J
         h0, h1, h2 = J0 * w0, J1 * w1, J2 * w2       # ω × Jω
         kR, kw = self.k_R, self.k_omega
-        t0 = -kR * eR0 - kw * ew0 + (w1 * h2 - w2 * h1)
-        t1 = -kR * eR1 - kw * ew1 + (w2 * h0 - w0 * h2)
-        t2 = -kR * eR2 - kw * ew2 + (w0 * h1 - w1 * h0)
+        tI = self.tau_I
+        t0 = -kR * eR0 - kw * ew0 + (w1 * h2 - w2 * h1) + tI[0]
+        t1 = -kR * eR1 - kw * ew1 + (w2 * h0 - w0 * h2) + tI[1]
+        t2 = -kR * eR2 - kw * ew2 + (w0 * h1 - w1 * h0) + tI[2]
         if zc is not None:
             z0, z1, z2 = zc
             n2 = z0 * z0 + z1 * z1 + z2 * z2

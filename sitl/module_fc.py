@@ -51,6 +51,8 @@ MAX_RX_PER_SERVICE = 256        # bound the work of one service() call
 LAND_THRUST_FRACTION = 0.93     # of the module's hover share: ≈ −0.7 m/s² descent, a gentle PX4-like land
 MAX_TAU_FF_NM = 5.0             # |τ_d1| beyond this is out of range (≈ 5× the vehicle's attainable torque)
 MAX_RATE_RAD_S = 40.0           # body-rate setpoints beyond this are out of range
+ATT_KI_PER_S = 2.0              # k_I = 2/s · k_R: integral time 0.5 s (chosen; no PX4 parameter carries it)
+ATT_I_LIMIT_NM = 0.04           # integral torque clamp per axis, ≈ half a module's roll/pitch authority
 IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE, IGNORE_THRUST, IGNORE_ATTITUDE = 1, 2, 4, 64, 128
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -77,7 +79,8 @@ class ModuleFC:
         self._datagrams = isinstance(self.link, mavutil.mavudp)
         self.signing = signing_key is not None
         self.commander = Commander(self.params)
-        self.ctrl = ModuleAttitudeController(vehicle, self.params["FDQ_ATT_KR"], self.params["FDQ_ATT_KW"])
+        self.ctrl = ModuleAttitudeController(vehicle, self.params["FDQ_ATT_KR"], self.params["FDQ_ATT_KW"],
+                                             ATT_KI_PER_S * self.params["FDQ_ATT_KR"], ATT_I_LIMIT_NM)
         self.mixer = Mixer.from_vehicle(vehicle)
         self.imu = ImuModel(seed=int(seed) * 7919 + self.sysid, noise=imu_noise)
         self.streams = tm.StreamScheduler()
@@ -291,7 +294,7 @@ class ModuleFC:
 
     def _on_param_change(self, name: str, value) -> None:
         if name in ("FDQ_ATT_KR", "FDQ_ATT_KW"):
-            self.ctrl.set_gains(self.params["FDQ_ATT_KR"], self.params["FDQ_ATT_KW"])
+            self.ctrl.set_gains(self.params["FDQ_ATT_KR"], self.params["FDQ_ATT_KW"], ATT_KI_PER_S * self.params["FDQ_ATT_KR"])
         self._cache_params()
 
     # ---- servo ---------------------------------------------------------------------------------
@@ -326,6 +329,7 @@ class ModuleFC:
         cm = self.commander
         cm.last_attitude_s = now
         if not cm.armed:
+            self.ctrl.reset_integral()
             self.u4 = u = np.zeros(4)
             self._torque = (0.0, 0.0, 0.0)
             self.battery.step(0.0, dt_s)
@@ -349,7 +353,11 @@ class ModuleFC:
             tau_ff_i = [Rl[0][k] * tw[0] + Rl[1][k] * tw[1] + Rl[2][k] * tw[2] for k in range(3)]
         else:
             z_c_i, tau_ff_i = (0.0, 0.0, 1.0), None                   # stale: project out own body z
-        tau = self.ctrl.torque(Rl, wl, Rd, omega_d, z_c_i, tau_ff_i)
+        # integrate only when the module can act on its attitude (not on the ground, not at idle)
+        airborne = cm.landed is not True and thrust_n >= 0.3 * 0.5 * self.vehicle.weight_n
+        if not airborne:
+            self.ctrl.reset_integral()
+        tau = self.ctrl.torque(Rl, wl, Rd, omega_d, z_c_i, tau_ff_i, dt_s if airborne else 0.0)
         thrusts, saturated, _, _ = mix_scalar(thrust_n, tau[0], tau[1], tau[2], self.mixer)
         if saturated and thrust_n > 0.0:     # idle on the ground always clips: not news
             c["mix_saturated"] += 1

@@ -181,3 +181,38 @@ def test_rotor_commands_invert_the_thrust_model():
     hover = VEH.weight_n / 8
     u = rotor_commands(np.full(4, hover), VEH.rotor.max_thrust_n, VEH.rotor.thr_mdl_fac)
     assert 0.0 < u[0] < 1.0
+
+
+def test_integral_removes_steady_error_of_a_constant_disturbance():
+    d = np.array([0.0, 0.02, 0.0])                 # e.g. the end-effector's gravity moment, N·m
+    Jinv = np.linalg.inv(J)
+
+    def run(ctrl, duration_s=4.0, dt_s=0.002):
+        R, w = np.eye(3), np.zeros(3)
+        for _ in range(int(duration_s / dt_s)):
+            tau = np.array(ctrl.torque(R.tolist(), w.tolist(), np.eye(3).tolist(), None, None, None, dt_s))
+            w = w + dt_s * (Jinv @ (tau + d - np.cross(w, J @ w)))
+            R = R @ expm_so3(w * dt_s)
+        return R
+    p_only = ModuleAttitudeController(VEH, 0.3, 0.012)
+    R = run(p_only)
+    # closed form of the proportional law's equilibrium: k_R sin θ = |d|
+    assert math.isclose(rotation_angle(R, np.eye(3)), math.asin(0.02 / 0.3), rel_tol=1e-3)
+    with_i = ModuleAttitudeController(VEH, 0.3, 0.012, k_I=0.6)
+    R = run(with_i)
+    assert math.degrees(rotation_angle(R, np.eye(3))) < 0.05
+    assert np.allclose(with_i.tau_I, -d, atol=1e-4)       # the integral carries the disturbance
+    clamped = ModuleAttitudeController(VEH, 0.3, 0.012, k_I=0.6, integral_limit_nm=0.005)
+    run(clamped, duration_s=1.0)
+    assert max(abs(v) for v in clamped.tau_I) <= 0.005 + 1e-15
+    clamped.reset_integral()
+    assert clamped.tau_I == [0.0, 0.0, 0.0]
+
+
+def test_integral_does_not_wind_up_about_the_constrained_axis():
+    ctrl = ModuleAttitudeController(VEH, 0.3, 0.012, k_I=1.0)
+    z = [0.0, 0.0, 1.0]
+    R = rot_z(0.5).tolist()                       # a pure error about the constrained axis
+    for _ in range(500):
+        tau = ctrl.torque(R, [0.0, 0.0, 0.0], np.eye(3).tolist(), None, z, None, 0.004)
+    assert ctrl.tau_I == [0.0, 0.0, 0.0] and abs(tau[2]) < 1e-15
