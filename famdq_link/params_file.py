@@ -172,9 +172,12 @@ def values_equal(a: int | float, b: int | float, type_name: str | None) -> bool:
     """Whether two values are the same parameter value (REAL32 compared as float32)."""
     if type_name in INT_TYPE_RANGES:
         return int(a) == int(b)
+    fa, fb = float(a), float(b)
+    if math.isnan(fa) or math.isnan(fb):
+        return math.isnan(fa) and math.isnan(fb)     # a vehicle's NaN default is not a "change"
     if type_name == "REAL64":
-        return float(a) == float(b)
-    return to_float32(float(a)) == to_float32(float(b))
+        return fa == fb
+    return to_float32(fa) == to_float32(fb)
 
 
 def _as_int(value: int | float, type_name: str) -> int:

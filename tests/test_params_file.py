@@ -159,3 +159,4 @@ def test_values_equal_uses_float32():
     assert not values_equal(0.1, 0.1000001, "REAL32")
     assert values_equal(3, 3.0, "INT32")
     assert not math.isnan(to_float32(1e-50))
+    assert values_equal(float("nan"), float("nan"), "REAL32") and not values_equal(float("nan"), 0.0, "REAL32")

@@ -154,8 +154,11 @@ def run(args) -> int:
                 info = job.client.wait_vehicle(args.timeout)
             except LinkLost as exc:
                 if job.client.other_systems and job.sysid is not None:
-                    raise ConfigError(job.file, "sysid", f"the file is for system {job.sysid}, but {job.conn} has "
-                                      f"system(s) {sorted(job.client.other_systems)}") from None
+                    first = job.pf.entries[0] if job.pf and job.pf.entries else None
+                    raise ConfigError(job.file, first.name if first else "sysid",
+                                      f"the file is for system {job.sysid}, but {job.conn} has system(s) "
+                                      f"{sorted(job.client.other_systems)} (wrong file for this module?)",
+                                      first.line if first else None) from None
                 raise
             job.sysid = info.sysid
             job.remote = job.client.fetch_all(progress=_progress_bar(f"fetch {info.sysid}", show_bar))
@@ -176,7 +179,7 @@ def run(args) -> int:
         if bad or args.action == "diff" or args.dry_run:
             verb = "differ" if args.action == "diff" else "would change"
             for job in jobs:
-                print("\n".join(format_plan(job.plan, verb=verb, verbose=args.verbose)), file=out)
+                print("\n".join(format_plan(job.plan, verb=verb, verbose=args.verbose, with_errors=False)), file=out)
             if bad:
                 n = sum(len(j.plan.errors) for j in bad)
                 print(f"famdq params: {n} problem(s) in the file(s); nothing was written", file=sys.stderr)

@@ -112,7 +112,8 @@ def _check_entry(path, e: ParamEntry, remote, sysid, declared):
         try:
             new = validate_value(e.name, new)
         except ValueError as exc:
-            return fail(str(exc))
+            reason = str(exc)
+            return fail(reason[len(e.name) + 2:] if reason.startswith(e.name + ": ") else reason)
     return new
 
 
@@ -148,16 +149,17 @@ def diff_files(a: ParamsFile, b: ParamsFile) -> FileDiff:
     return out
 
 
-def format_plan(plan: UploadPlan, *, verb: str = "would change", verbose: bool = False) -> list[str]:
-    """Human-readable lines of a plan (dry-run / diff output)."""
+def format_plan(plan: UploadPlan, *, verb: str = "would change", verbose: bool = False,
+                with_errors: bool = True) -> list[str]:
+    """Human-readable lines of a plan (dry-run / diff output); errors last unless with_errors=False."""
     lines = [f"system {plan.sysid}: {len(plan.changes)} {verb}, {len(plan.unchanged)} already match, "
              f"{len(plan.vehicle_only)} on the vehicle not in the file (left alone)"]
     for c in plan.changes:
         lines.append(f"  ~ {c.name:<16} {format_value(c.old, c.type):>14} -> {format_value(c.new, c.type)}")
     if verbose:
         lines += [f"  = {n}" for n in plan.unchanged]
-    for err in plan.errors:
-        lines.append(f"  ! {err}")
+    if with_errors:
+        lines += [f"  ! {err}" for err in plan.errors]
     return lines
 
 
