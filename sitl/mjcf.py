@@ -22,11 +22,14 @@ Actuators, in this order (index = 4·module + rotor):
     a slew rate in rad/s, limited to ±range_rad), torque = kp·(setpoint − q) − kv·q̇, clipped to ±max_torque_nm.
 Contacts: only vehicle ↔ floor/fixtures (contype 2 / conaffinity 1 on the vehicle, 1 / 2 on the world);
 the vehicle never collides with itself. Feet are small spheres under each module's corners, each inside a
-touch-sensor site (sensordata[0:8], normal contact force on that foot, N).
+touch-sensor site (sensordata[0:8], normal contact force on that foot, N). sensordata[8:23] holds each body's
+origin velocity in the world and [23:38] its body rates in its own frame (gyros at the origin sites, BODY_NAMES
+order), for cheap truth.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -34,6 +37,7 @@ from famdq_link.vehicle import GRAVITY_MPS2, Vehicle
 
 BODY_NAMES = ("frame", "module1", "module2", "cframe", "end_effector")
 JOINT_NAMES = ("phi1", "servo", "cframe", "phi2")
+ORIGIN_SITES = ("frame_origin", "module1_imu", "module2_imu", "cframe_origin", "end_effector_origin")  # at body origins
 
 # ---- shapes not in the vehicle file (chosen; they only matter for contacts and pictures) ------------------
 FOOT_Z_M = -0.115          # chosen: feet 115 mm below each module's hinge axis, so that O_b rests 0.12 m up
@@ -68,6 +72,12 @@ class PlantOverrides:
     motor_time_constant_scale: float = 1.0
     drag_scale: float = 1.0
     thr_mdl_fac: float | None = None
+    ee_cg_x_m: float | None = None
+
+    # ee_cg_x_m: the EE's centre of mass along x_e from O_b, m. Default (None): half the tool length
+    # (tool_tip_x_m / 2; the vehicle file models the EE as "a 0.1 m tool along x_e"). Its weight then pitches
+    # frame + module-1 + EE about the rod by m_EE·g·x_cg ≈ 0.02 N·m, which module-1 must hold; 0.0 puts the
+    # EE's mass on the rod axis, as the controller's rigid-body model assumes.
 
     def __post_init__(self):
         for name in ("mass_scale", "inertia_scale", "thrust_scale", "servo_speed_scale",
@@ -77,6 +87,8 @@ class PlantOverrides:
                 raise ValueError(f"PlantOverrides.{name}: must be a number in [0.05, 20], got {v!r}")
         if self.thr_mdl_fac is not None and not 0.0 <= self.thr_mdl_fac <= 1.0:
             raise ValueError(f"PlantOverrides.thr_mdl_fac: must be in [0, 1], got {self.thr_mdl_fac!r}")
+        if self.ee_cg_x_m is not None and not (math.isfinite(self.ee_cg_x_m) and abs(self.ee_cg_x_m) <= 0.5):
+            raise ValueError(f"PlantOverrides.ee_cg_x_m: must be within ±0.5 m, got {self.ee_cg_x_m!r}")
 
     def rotor_max_thrust_n(self, vehicle: Vehicle) -> float:
         return vehicle.rotor.max_thrust_n * self.thrust_scale
@@ -190,6 +202,7 @@ def build_mjcf(vehicle: Vehicle, overrides: PlantOverrides | None = None, fixtur
       <body name="cframe" pos="{f(0, L, 0)}">
         <joint name="cframe" type="hinge" axis="0 1 0" range="{f(-j.cframe_limit_rad, j.cframe_limit_rad)}" {hinge}/>
         {_inertial((0, 0, 0), m.cframe_kg, m.cframe_inertia_kgm2, ov)}
+        <site name="cframe_origin"/>
         <body name="module2">
           <joint name="phi2" type="hinge" axis="1 0 0" range="{f(-j.phi_limit_rad, j.phi_limit_rad)}" {hinge}/>
           {_module_xml(2, vehicle, ov)}
@@ -197,9 +210,10 @@ def build_mjcf(vehicle: Vehicle, overrides: PlantOverrides | None = None, fixtur
       </body>
       <body name="end_effector">
         <joint name="servo" type="hinge" axis="0 -1 0" limited="true" range="{f(-s.range_rad, s.range_rad)}"/>
-        {_inertial((tip / 2, 0, 0), m.end_effector_kg, m.end_effector_inertia_kgm2, ov)}
+        {_inertial((tip / 2 if ov.ee_cg_x_m is None else ov.ee_cg_x_m, 0, 0), m.end_effector_kg, m.end_effector_inertia_kgm2, ov)}
         <geom name="tool" class="hull" type="capsule" size="{f(TOOL_RADIUS_M)}" fromto="{f(0.012, 0, 0, tip - TOOL_RADIUS_M, 0, 0)}"/>
         <site name="tool_tip" pos="{f(tip, 0, 0)}" size="0.003"/>
+        <site name="end_effector_origin"/>
       </body>
     </body>
   </worldbody>
@@ -212,6 +226,8 @@ def build_mjcf(vehicle: Vehicle, overrides: PlantOverrides | None = None, fixtur
   </actuator>
   <sensor>
     {chr(10).join(f'<touch name="module{i}_foot{k}" site="module{i}_foot{k}"/>' for i in (1, 2) for k in (1, 2, 3, 4))}
+    {chr(10).join(f'<framelinvel name="{b}_v_w" objtype="xbody" objname="{b}"/>' for b in BODY_NAMES)}
+    {chr(10).join(f'<gyro name="{b}_omega_b" site="{site}"/>' for b, site in zip(BODY_NAMES, ORIGIN_SITES))}
     {parts.sensor}
   </sensor>
 </mujoco>

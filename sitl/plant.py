@@ -23,6 +23,7 @@ What is simulated beyond the rigid bodies and joints (friction, damping, limits 
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -30,13 +31,19 @@ import mujoco
 import numpy as np
 
 from famdq_link.frames import rot_to_quat, rot_z
-from famdq_link.thrust_curve import thrust_from_command
 from famdq_link.vehicle import Vehicle
 from famdq_sitl.mjcf import BODY_NAMES, REST_HEIGHT_M, PlantOverrides, build_mjcf
 from famdq_sitl.wind import Wind, WindField
 
 __all__ = ["Plant", "PlantOverrides", "PlantTruth", "BodyTruth", "StartPose", "CRASH_TILT_RAD", "HOLD_STEPS"]
 
+_log = logging.getLogger("famdq_sitl.plant")
+if mujoco.get_mju_user_warning() is None:
+    # MuJoCo otherwise appends its warnings to MUJOCO_LOG.TXT in the working directory.
+    mujoco.set_mju_user_warning(lambda msg: _log.warning("MuJoCo: %s", msg))
+_DIVERGED = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL,
+                              mujoco.mjtWarning.mjWARN_BADQPOS)]
+START_PENETRATION_M = 2.1e-6          # feet start pressed in by their static compression: on the ground at t = 0
 HOLD_STEPS = 5                       # physics steps per chunk between drag/servo/fixture updates
 CRASH_TILT_RAD = math.radians(80.0)  # frame tilt beyond which the run counts as crashed
 _COS_CRASH_TILT = math.cos(CRASH_TILT_RAD)
@@ -133,14 +140,15 @@ class Plant:
         self._jq = {j: int(m.jnt_qposadr[name(mujoco.mjtObj.mjOBJ_JOINT, j)])
                     for j in ("phi1", "servo", "cframe", "phi2")}
         self._jqs = np.array([self._jq[j] for j in ("phi1", "servo", "cframe", "phi2")])
+        self._jdofs = np.array([m.jnt_dofadr[name(mujoco.mjtObj.mjOBJ_JOINT, j)] for j in ("phi1", "servo", "cframe", "phi2")])
         self._servo_act = int(m.actuator_actadr[name(mujoco.mjtObj.mjOBJ_ACTUATOR, "servo")])
         self._servo_ctrl = name(mujoco.mjtObj.mjOBJ_ACTUATOR, "servo")
         assert list(m.actuator_actadr[:8]) == list(range(8)), "rotor activations must be act[0:8]"
+        assert m.sensor("frame_v_w").adr[0] == 8 and m.sensor("end_effector_omega_b").adr[0] == 35, \
+            "vehicle sensors must come first (feet, then velocities)"
 
         # Aerodynamic coefficients (plant's own, scaled by the overrides).
         aero = vehicle.aero
-        masses = m.body_mass[self._bid]
-        self._lin_drag = (aero.drag_n_per_mps * self.overrides.drag_scale) * masses / masses.sum()
         self._rotor_drag = aero.rotor_drag_per_mps * self.overrides.drag_scale
         self._f_max = self.overrides.rotor_max_thrust_n(vehicle)
         self._fac = self.overrides.rotor_fac(vehicle)
@@ -157,6 +165,13 @@ class Plant:
                 gname = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
                 cls[g] = 1 if "_foot" in gname else 2
         self._geom_class = cls
+        self._hull_geoms = frozenset(int(g) for g in np.nonzero(cls == 2)[0])
+        # Vehicle bodies are contiguous in tree order (frame, module1, cframe, module2, end_effector).
+        self._tree0 = self._frame_id
+        tree_masses = m.body_mass[self._tree0:self._tree0 + 5]
+        assert set(range(self._tree0, self._tree0 + 5)) == set(int(b) for b in self._bid)
+        self._lin_drag_tree = -(aero.drag_n_per_mps * self.overrides.drag_scale) * tree_masses / tree_masses.sum()
+        self._module_rows = ((int(self._bid[_M1]), 0), (int(self._bid[_M2]), 4))
         self._geom_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}" for g in range(m.ngeom)]
         self._force6 = np.zeros(6)
         self._vel6 = np.zeros(6)
@@ -169,7 +184,7 @@ class Plant:
 
         start = fixture.start_pose(vehicle) if fixture is not None and hasattr(fixture, "start_pose") else None
         if start is None:
-            z = REST_HEIGHT_M if start_z_m is None else float(start_z_m)
+            z = REST_HEIGHT_M - START_PENETRATION_M if start_z_m is None else float(start_z_m)
             start = StartPose((float(start_xy_m[0]), float(start_xy_m[1]), z), rot_z(float(start_yaw_rad)), 0.0)
         rq = int(m.jnt_qposadr[name(mujoco.mjtObj.mjOBJ_JOINT, "root")])   # fixtures' joints may come first
         d.qpos[rq:rq + 3] = start.p_w
@@ -190,15 +205,20 @@ class Plant:
         by τ. A non-finite command stops that rotor (target 0) and counts in `bad_command_count`."""
         if module_index not in (0, 1):
             raise IndexError(f"module_index must be 0 or 1, got {module_index!r}")
-        u = np.asarray(u4, dtype=float).reshape(4)
-        bad = ~np.isfinite(u)
-        if bad.any():
-            self.bad_command_count += int(bad.sum())
-            u = np.where(bad, 0.0, u)
-        u = np.clip(u, 0.0, 1.0)
+        if len(u4) != 4:
+            raise ValueError(f"expected 4 rotor commands, got {len(u4)}")
+        # Plain floats: 4 numbers through numpy cost more than the arithmetic (called at 2 × 250 Hz).
         s = 4 * module_index
-        self._u[s:s + 4] = u
-        self.data.ctrl[s:s + 4] = thrust_from_command(u, self._f_max, self._fac)
+        f_max, fac = self._f_max, self._fac
+        ctrl, us = self.data.ctrl, self._u
+        for j in range(4):
+            u = float(u4[j])
+            if not math.isfinite(u):
+                self.bad_command_count += 1
+                u = 0.0
+            u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
+            us[s + j] = u
+            ctrl[s + j] = f_max * (fac * u * u + (1.0 - fac) * u)     # thrust_curve.thrust_from_command
 
     def set_servo_target(self, angle_rad: float) -> None:
         """Servo target θ1, rad (clipped to ±range). The setpoint slews toward it at the servo's speed.
@@ -257,6 +277,10 @@ class Plant:
         self._refresh_kinematics()
         if not self.crashed:
             self._check_crash()
+            if any(self.data.warning[w].number for w in _DIVERGED):
+                # MuJoCo has already reset the state to its defaults; the run cannot continue meaningfully.
+                self.crashed = True
+                self.crash_reason = f"physics diverged at t≈{self.data.time:.3f} s (MuJoCo reset the state)"
         self._wind.advance(self._since_update * self.dt_s)
         self._apply_aero()
         if self.fixture is not None:
@@ -285,29 +309,35 @@ class Plant:
 
         Linear drag −c·(v_cm − air) of the whole vehicle, shared by mass (each body gets m_b/M of it, so it acts
         at the vehicle's CoM); rotor induced drag −k_rd·f_i·(I − z_i z_iᵀ)(v_i − air) on module i at its rotor
-        plane centre (the module origin), f_i the sum of its four actual thrusts."""
+        plane centre (the module origin), f_i the sum of its four actual thrusts. Written with plain floats:
+        this runs at 200 Hz and numpy's per-call overhead exceeds the arithmetic."""
         m, d = self.model, self.data
-        air = self._wind.velocity_w()
+        ax, ay, az = self._wind.velocity_w().tolist()
         mujoco.mj_subtreeVel(m, d)
-        rel = d.subtree_linvel[self._frame_id] - air
-        d.xfrc_applied[self._bid, :3] = -self._lin_drag[:, None] * rel
-        d.xfrc_applied[self._bid, 3:] = 0.0
+        vx, vy, vz = d.subtree_linvel[self._frame_id].tolist()
+        xfrc = d.xfrc_applied[self._tree0:self._tree0 + 5]        # the vehicle's rows (a view)
+        xfrc[:, :3] = np.multiply.outer(self._lin_drag_tree, (vx - ax, vy - ay, vz - az))
+        xfrc[:, 3:] = 0.0
         if self._rotor_drag <= 0.0:
             return
+        act = d.act
         v6 = self._vel6
-        for row, s in ((_M1, 0), (_M2, 4)):
-            b = int(self._bid[row])
-            f_i = d.act[s] + d.act[s + 1] + d.act[s + 2] + d.act[s + 3]
+        for b, s in self._module_rows:
+            f_i = act[s] + act[s + 1] + act[s + 2] + act[s + 3]
             if f_i <= 0.0:
                 continue
             mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_XBODY, b, v6, 0)
-            z = d.xmat[b, 2::3]                      # thrust axis z_i in the world (third column of R_wi)
-            r = v6[3:] - air
-            fr = -self._rotor_drag * f_i * (r - z * (z @ r))
-            d.xfrc_applied[b, :3] += fr
-            arm = d.xpos[b] - d.xipos[b]
-            d.xfrc_applied[b, 3:] = (arm[1] * fr[2] - arm[2] * fr[1], arm[2] * fr[0] - arm[0] * fr[2],
-                                     arm[0] * fr[1] - arm[1] * fr[0])
+            _, _, zx, _, _, zy, _, _, zz = d.xmat[b].tolist()       # z_i = third column of R_wi
+            rx, ry, rz = v6[3] - ax, v6[4] - ay, v6[5] - az
+            dot = zx * rx + zy * ry + zz * rz
+            c = -self._rotor_drag * f_i
+            fx, fy, fz = c * (rx - zx * dot), c * (ry - zy * dot), c * (rz - zz * dot)
+            px, py, pz = (d.xpos[b] - d.xipos[b]).tolist()           # CoM → rotor plane centre
+            row = d.xfrc_applied[b]
+            row[0] += fx
+            row[1] += fy
+            row[2] += fz
+            row[3:] = (py * fz - pz * fy, pz * fx - px * fz, px * fy - py * fx)
 
     def _check_crash(self) -> None:
         d = self.data
@@ -315,15 +345,15 @@ class Plant:
             self.crashed, self.crash_reason = True, f"tilt > {math.degrees(CRASH_TILT_RAD):.0f}° at t={d.time:.3f} s"
             return
         n = d.ncon
-        if n:
-            g = d.contact.geom[:n]
-            cls = self._geom_class[g]
-            hit = ((g[:, 0] == self._floor) & (cls[:, 1] == 2)) | ((g[:, 1] == self._floor) & (cls[:, 0] == 2))
-            if hit.any():
-                i = int(np.argmax(hit))
-                part = g[i, 1] if g[i, 0] == self._floor else g[i, 0]
+        if not n:
+            return
+        floor, hull = self._floor, self._hull_geoms
+        for g1, g2 in d.contact.geom[:n].tolist():
+            part = g2 if g1 == floor else (g1 if g2 == floor else -1)
+            if part in hull:
                 self.crashed = True
                 self.crash_reason = f"{self._geom_names[part]} touched the floor at t={d.time:.3f} s"
+                return
 
     def _ground(self) -> tuple[bool, float]:
         """Feet touch sensors (sensordata[0:8], N): whether a foot carries load and the total normal force."""
@@ -337,12 +367,12 @@ class Plant:
         self._refresh_kinematics()
         d = self.data
         bid = self._bid
-        p = d.xpos[bid].copy()
-        R = d.xmat[bid].reshape(5, 3, 3).copy()
-        cv = d.cvel[bid]
-        v = cv[:, 3:] + _cross(cv[:, :3], p - d.subtree_com[self._frame_id])
-        omega_b = np.einsum("bji,bj->bi", R, cv[:, :3])
-        phi1, th1, cf, phi2 = (float(x) for x in d.qpos[self._jqs])
+        p = d.xpos[bid]
+        R = d.xmat[bid].reshape(5, 3, 3)
+        mujoco.mj_sensorVel(self.model, d)        # framelinvel / frameangvel sensors at the current state
+        vel = d.sensordata[8:38].reshape(2, 5, 3)  # (p and R above are copies: fancy indexing)
+        v, omega_b = vel[0].copy(), vel[1].copy()
+        phi1, th1, cf, phi2 = d.qpos[self._jqs].tolist()
         on_ground, f_ground = self._ground()
         tr = PlantTruth(
             t_s=float(d.time), p_w=p, R_w=R, v_w=v, omega_body=omega_b,
@@ -367,8 +397,7 @@ class Plant:
     def kinematic_truth(self) -> tuple[np.ndarray, np.ndarray]:
         """Joint angles and rates [φ1, θ1 (servo), cframe, φ2] (rad, rad/s)."""
         d = self.data
-        dof = self.model.jnt_dofadr[[self.model.joint(j).id for j in ("phi1", "servo", "cframe", "phi2")]]
-        return d.qpos[self._jqs].copy(), d.qvel[dof].copy()
+        return d.qpos[self._jqs].copy(), d.qvel[self._jdofs].copy()
 
     @property
     def rotor_commands(self) -> np.ndarray:

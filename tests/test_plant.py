@@ -47,6 +47,7 @@ def tilt_deg(R):
 
 def test_rests_stably_on_its_feet(vehicle):
     p = Plant(vehicle, start_xy_m=(0.3, -0.2), start_yaw_rad=0.7)
+    assert p.truth().on_ground and math.isclose(p.truth().ground_force_n, vehicle.weight_n, rel_tol=0.1)
     p0 = p.truth().p_w[0].copy()
     p.step(2000)
     tr = p.truth()
@@ -255,3 +256,27 @@ def test_truth_kinematics_agree_with_mujoco(vehicle):
     assert math.isclose(tr.theta2, tr.theta1 + tr.cframe)
     q, qd = p.kinematic_truth()
     assert np.allclose(q, [tr.phi1, tr.theta1, tr.cframe, tr.phi2])
+
+
+def test_diverged_physics_is_a_crash_not_a_log_file(vehicle, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    p = Plant(vehicle, start_z_m=1.0)
+    p.data.qvel[0] = 1e12                      # beyond MuJoCo's sanity bound: it resets the state
+    p.step(20)
+    tr = p.truth()
+    assert tr.crashed and "diverged" in tr.crash_reason
+    assert np.isfinite(tr.p_w).all() and np.isfinite(tr.v_w).all()
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+
+
+def test_ee_cg_override_moves_only_the_ee_mass(vehicle):
+    nominal, on_axis = Plant(vehicle), Plant(vehicle, overrides=PlantOverrides(ee_cg_x_m=0.0))
+    assert math.isclose(nominal.model.body("end_effector").ipos[0], vehicle.geometry.tool_tip_x_m / 2)
+    assert np.allclose(on_axis.model.body("end_effector").ipos, 0.0)
+    assert math.isclose(on_axis.model.body("end_effector").mass[0], vehicle.mass.end_effector_kg)
+    # With the EE's mass on the rod axis, equal module thrusts (C-frame trim only) hover level.
+    p = Plant(vehicle, overrides=PlantOverrides(ee_cg_x_m=0.0), start_z_m=1.0)
+    hover_commands(p, vehicle, vehicle.weight_n)
+    p.settle_motors()
+    p.step(500)
+    assert tilt_deg(p.truth().frame.R_w) < 0.5 and abs(p.truth().p_w[0][2] - 1.0) < 1e-3
