@@ -55,7 +55,7 @@ def _e(name: str, default: int, description: str, values: dict[int, str], **kw) 
     return ParamDef(name, INT32, default, min(values), max(values), "", description, values=values, **kw)
 
 
-_FUNCS = {0: "Disabled", 1: "Constant Min", 2: "Constant Max", **{100 + i: f"Motor {i}" for i in range(1, 13)},
+OUTPUT_FUNCTIONS = {0: "Disabled", 1: "Constant Min", 2: "Constant Max", **{100 + i: f"Motor {i}" for i in range(1, 13)},
           **{200 + i: f"Servo {i}" for i in range(1, 9)}, **{300 + i: f"Offboard Actuator Set {i}" for i in range(1, 7)}}
 _OBL_ACTIONS = {0: "Position mode", 1: "Altitude mode", 2: "Stabilized", 3: "Return mode", 4: "Land mode",
                 5: "Hold mode", 6: "Terminate", 7: "Disarm"}
@@ -68,8 +68,10 @@ _DEFS: list[ParamDef] = [
     ParamDef("MAV_COMP_ID", INT32, 1, 1, 250, "", "MAVLink component id of the autopilot", reboot_required=True),
     ParamDef("MAV_TYPE", INT32, 0, 0, 23, "", "MAVLink airframe type (MAV_TYPE); 2 = quadrotor. PX4 ignores the "
              "thrust of attitude setpoints when the type is generic (0)",
-             values={0: "Generic", 1: "Fixed wing", 2: "Quadrotor", 3: "Coaxial", 4: "Helicopter", 13: "Hexarotor",
-                     14: "Octorotor", 15: "Tricopter"}),
+             values={0: "Generic", 1: "Fixed wing", 2: "Quadrotor", 3: "Coaxial", 4: "Helicopter", 7: "Airship",
+                     8: "Free balloon", 10: "Ground rover", 11: "Surface vessel", 12: "Submarine", 13: "Hexarotor",
+                     14: "Octorotor", 15: "Tricopter", 19: "VTOL tailsitter duo", 20: "VTOL tailsitter quad",
+                     21: "VTOL tiltrotor", 22: "VTOL standard", 23: "VTOL tailsitter"}),
     ParamDef("SYS_AUTOSTART", INT32, 0, 0, 9999999, "", "Airframe configuration (4001 = generic quadcopter X)",
              reboot_required=True),
     ParamDef("MAV_PROTO_VER", INT32, 2, 1, 2, "", "MAVLink protocol version", values={1: "v1 → v2", 2: "Version 2"}),
@@ -126,10 +128,12 @@ _DEFS: list[ParamDef] = [
                f"Moment coefficient of rotor {i}: torque = KM·thrust; > 0 for CCW rotation")
       for i in range(4)],
     # ---- outputs: motors on MAIN, the end-effector servo on AUX -------------------------
-    *[_e(f"PWM_MAIN_FUNC{i}", 0, f"Output function of MAIN {i}", _FUNCS)
+    # output functions: PX4 has more codes than the emulation knows (landing gear 400, gimbal 420, ...),
+    # so only the range is declared; OUTPUT_FUNCTIONS names the ones FAM-DQ uses
+    *[ParamDef(f"PWM_MAIN_FUNC{i}", INT32, 0, 0, 2099, "", f"Output function of MAIN {i} (101–112 = motor 1–12)")
       for i in range(1, 5)],
-    _e("PWM_AUX_FUNC1", 0, "Output function of AUX 1 (EE servo: Offboard Actuator Set 1)",
-             _FUNCS),
+    ParamDef("PWM_AUX_FUNC1", INT32, 0, 0, 2099, "",
+             "Output function of AUX 1 (EE servo: 301 = Offboard Actuator Set 1)"),
     ParamDef("PWM_AUX_MIN1", INT32, 1000, 800, 1400, "us", "AUX 1 PWM at actuator −1"),
     ParamDef("PWM_AUX_MAX1", INT32, 2000, 1600, 2200, "us", "AUX 1 PWM at actuator +1"),
     ParamDef("PWM_AUX_DIS1", INT32, 1500, 0, 2200, "us", "AUX 1 PWM when disarmed (servo centre)"),

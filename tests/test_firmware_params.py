@@ -52,9 +52,13 @@ def test_what_fam_dq_needs(sysid):
     assert v["FDQ_ATT_KR"] == to_float32(0.06) and v["FDQ_ATT_KW"] == to_float32(0.006)
 
 
-def test_only_module_1_drives_the_end_effector_servo():
-    assert module_values(1)["PWM_AUX_FUNC1"] == 301
-    assert module_values(2)["PWM_AUX_FUNC1"] == 0
+def test_outputs_motors_on_main_and_only_module_1_drives_the_end_effector_servo():
+    names = px4_params.OUTPUT_FUNCTIONS
+    for sysid in (1, 2):
+        v = module_values(sysid)
+        assert [names[v[f"PWM_MAIN_FUNC{i}"]] for i in range(1, 5)] == ["Motor 1", "Motor 2", "Motor 3", "Motor 4"]
+    assert names[module_values(1)["PWM_AUX_FUNC1"]] == "Offboard Actuator Set 1"
+    assert names[module_values(2)["PWM_AUX_FUNC1"]] == "Disabled"
 
 
 @pytest.mark.parametrize("sysid", [1, 2])
