@@ -347,6 +347,7 @@ def demo_scene(name: str):
     """A callable(t) → {name: (p_w, q_wb)} for tests and manual runs.
 
     "static": four bodies at fixed, distinct poses (one pitched 90°, one rolled and yawed).
+    "clock": "static" plus a body "clock" at p_w = (t, 0, 0) (server time in its position).
     "circle": the frame on a 1 m circle at 1 m height, period 4 s, yawing along.
     """
     if name == "static":
@@ -357,6 +358,12 @@ def demo_scene(name: str):
             "end_effector": (np.array([0.62, -0.25, 0.98]), rot_to_quat(rot_y(-0.6))),
         }
         return lambda t: poses
+    if name == "clock":
+        # The static bodies plus "clock" at x = t: a client that cannot see frame numbers
+        # (libmotioncapture's Python binding) can still tell which capture it got.
+        static = demo_scene("static")
+        unit = rot_to_quat(np.eye(3))
+        return lambda t: {**static(t), "clock": (np.array([t, 0.0, 0.0]), unit)}
     if name == "circle":
         def circle(t):
             a = 2 * math.pi * t / 4.0
@@ -365,7 +372,7 @@ def demo_scene(name: str):
             return {"frame": (p, q), "module1": (p + [0, 0, 0.05], q), "module2": (p - [0, 0, 0.05], q),
                     "end_effector": (p, q)}
         return circle
-    raise ValueError(f"unknown demo scene {name!r}: choose 'static' or 'circle'")
+    raise ValueError(f"unknown demo scene {name!r}: choose 'static', 'clock' or 'circle'")
 
 
 def _window(text: str) -> tuple[float, float]:
@@ -446,7 +453,7 @@ def main(argv=None) -> int:
     ap.add_argument("--noise-rot", type=float, default=0.0, help="rad (1 σ)")
     ap.add_argument("--dropout", type=_window, action="append", default=[], help="T0:T1 s after start; repeatable")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--scene", default="static", choices=("static", "circle"))
+    ap.add_argument("--scene", default="static", choices=("static", "clock", "circle"))
     ap.add_argument("--send-to", default="data_port", choices=SEND_MODES)
     ap.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     a = ap.parse_args(argv)

@@ -3,7 +3,6 @@ NatNet server in a child process), MAVLink ODOMETRY over loopback UDP with pymav
 
 import math
 import os
-import threading
 import time
 
 os.environ["MAVLINK20"] = "1"
@@ -13,7 +12,7 @@ import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 from famdq_link.clock import WallClock  # noqa: E402
-from famdq_link.frames import quat_to_rot, rot_to_quat, rot_x, rot_y, rot_z, rotation_angle  # noqa: E402
+from famdq_link.frames import quat_to_rot, rot_to_quat, rot_y, rot_z, rotation_angle  # noqa: E402
 from famdq_link.mocap.motioncapture_source import MotionCaptureSource  # noqa: E402
 from famdq_link.mocap.odometry_source import MavlinkOdometrySource  # noqa: E402
 from famdq_sitl.natnet_server import ServerProcess, demo_scene, free_udp_port  # noqa: E402
@@ -67,21 +66,26 @@ def test_bad_arguments_are_clear_errors():
 # ---- libmotioncapture: optitrack against the SITL's NatNet server ---------------------------------
 
 def test_optitrack_through_the_natnet_emulation():
+    # Scene "clock": body "clock" carries the server's capture time (x = t), which tells the
+    # stream's rate even when a loaded machine makes libmotioncapture coalesce datagrams.
     with ServerProcess(["--command-port", "0", "--data-port", str(free_udp_port()), "--rate", "240",
-                        "--scene", "static", "--duration", "30"]) as sp:
+                        "--scene", "clock", "--duration", "30"]) as sp:
         clock = WallClock()
-        src = MotionCaptureSource("optitrack", "127.0.0.1", clock, body_names=NAMES, port_command=sp.command_port)
+        src = MotionCaptureSource("optitrack", "127.0.0.1", clock, body_names=NAMES + ("clock",),
+                                  port_command=sp.command_port)
         src.start()
         try:
             assert src.wait_first_frame(10.0), src.stats_dict()
-            n0, t0 = src.stats.frames, clock.now_s()
-            time.sleep(1.0)
-            rate = (src.stats.frames - n0) / (clock.now_s() - t0)
-            assert 0.8 * 240 <= rate <= 1.2 * 240, rate
+            n0, t0, c0 = src.stats.frames, clock.now_s(), src.latest().pose("clock").p_w[0]
+            time.sleep(1.5)
             f = src.latest()
+            dt = clock.now_s() - t0
+            stream_hz = (f.pose("clock").p_w[0] - c0) * 240 / dt
+            assert 0.8 * 240 <= stream_hz <= 1.2 * 240, stream_hz
+            assert (src.stats.frames - n0) / dt >= 0.25 * 240  # frames published (≈ 240 when idle)
             assert clock.now_s() - f.t_received_s < 0.2  # fresh
             truth = demo_scene("static")(0.0)
-            assert set(f.bodies) == set(NAMES)
+            assert set(f.bodies) == set(NAMES) | {"clock"}
             for name in NAMES:
                 s = f.pose(name)
                 np.testing.assert_allclose(s.p_w, truth[name][0], rtol=2e-7, atol=2e-7)

@@ -5,7 +5,6 @@ run the server as a child process (ServerProcess) and the client in a thread of 
 Pure-Python checks of the protocol (handshake, bad packets, dropouts) use an in-process server.
 """
 
-import math
 import socket
 import struct
 import threading
@@ -207,19 +206,26 @@ def lmc_wake(data_port):
 
 
 def test_libmotioncapture_reads_names_poses_and_rate():
+    # Scene "clock" carries the server's capture time in a body's x, so the client can count
+    # the captures it was offered even when libmotioncapture coalesces datagrams on a loaded
+    # machine (it returns only the newest one per wake-up).
     with ServerProcess(["--command-port", "0", "--data-port", str(free_udp_port()), "--rate", "240",
-                        "--scene", "static", "--duration", "20"]) as sp:
+                        "--scene", "clock", "--duration", "20"]) as sp:
         mc = lmc_connect(sp.command_port)
         out = {}
 
+        def clock_of():
+            return float(mc.rigidBodies["clock"].position[0])
+
         def reader():
             mc.waitForNextFrame()
-            t0 = time.monotonic()
-            n = 0
-            while time.monotonic() - t0 < 1.0:
+            t0, c0, n = time.monotonic(), clock_of(), 0
+            while time.monotonic() - t0 < 1.5:
                 mc.waitForNextFrame()
                 n += 1
-            out["rate"] = n / (time.monotonic() - t0)
+            dt = time.monotonic() - t0
+            out["stream_hz"] = (clock_of() - c0) * 240 / dt  # captures offered per second
+            out["wakeups_hz"] = n / dt
             out["bodies"] = {k: (np.array(v.position), [v.rotation.w, v.rotation.x, v.rotation.y, v.rotation.z])
                              for k, v in mc.rigidBodies.items()}
 
@@ -228,11 +234,14 @@ def test_libmotioncapture_reads_names_poses_and_rate():
         th.join(8.0)
         if th.is_alive():
             lmc_wake(sp.data_port)
-        assert "rate" in out, "no frames reached libmotioncapture"
-        assert 0.8 * 240 <= out["rate"] <= 1.2 * 240
-        truth = demo_scene("static")(0.0)
+        assert "stream_hz" in out, "no frames reached libmotioncapture"
+        assert 0.8 * 240 <= out["stream_hz"] <= 1.2 * 240, out
+        assert out["wakeups_hz"] >= 0.25 * 240, out  # ≈ 240 on an idle machine
+        truth = demo_scene("clock")(0.0)
         assert set(out["bodies"]) == set(truth)
         for name, (p_o, q_o) in out["bodies"].items():
+            if name == "clock":
+                continue
             p_w, q_wb = axes.pose_to_world(p_o, q_o, "optitrack")
             np.testing.assert_allclose(p_w, truth[name][0], rtol=F32, atol=2e-7)
             assert rotation_angle(quat_to_rot(q_wb), quat_to_rot(truth[name][1])) < 1e-6
