@@ -2,6 +2,7 @@
 
     famdq fly [--config FILE] [--sitl] [--module1 CONN] [--module2 CONN] [--mocap SPEC]
               [--signing-key FILE] [--mission FILE] [--rate HZ] [--duration S] [--summary-json FILE]
+              [--rerun TARGET] [--tlog FILE] [--telemetry-hz HZ]
 
 Builds both `ModuleLink`s, the mocap source and the `CentralController` (famdq_link.flight), then runs
 `controller.step()` at the controller rate on a `WallClock`, measuring loop rate, lateness (jitter) and
@@ -15,6 +16,8 @@ Flags override the flight config (`--config`, default famdq_link/data/flight.tom
   --rate HZ                  controller rate (rates.controller_hz; stream rates are capped to it)
   --mission FILE             mission TOML (famdq_link.mission); default: hover 5 s at the take-off altitude
   --duration S               wall-time limit: at S a landing is requested, as with Ctrl-C
+  --rerun TARGET, --tlog FILE  telemetry (famdq_link.telemetry): Rerun recording/viewer and the MAVLink log;
+                             the loop report and overruns go in as "loop" events
 --sitl starts `famdq sitl serve` beside it as a child process (its module-i sends to our udpin ports, its
 NatNet server on our mocap port), waits for both modules' heartbeats, and stops it at exit.
 
@@ -259,6 +262,14 @@ def run(args) -> int:
             from famdq_link.mavlink import load_signing_key
             key = load_signing_key(cfg.resolve(cfg.signing.key_file))
         child_cmd = sitl_command(cfg, args) if args.sitl else None
+        if args.rerun is not None:
+            from famdq_link.telemetry import parse_target
+            try:
+                parse_target(args.rerun)
+            except ValueError as exc:
+                raise FlagError("--rerun", str(exc)) from None
+        if args.telemetry_hz is not None and not (math.isfinite(args.telemetry_hz) and args.telemetry_hz > 0):
+            raise FlagError("--telemetry-hz", f"{args.telemetry_hz:g} must be a positive rate in Hz")
     except FlagError as exc:
         print(f"famdq fly: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -273,7 +284,7 @@ def run(args) -> int:
         print(f"famdq fly: error: {exc}", file=sys.stderr)
         return EXIT_RUNTIME
 
-    child, mocap, controller, operator = None, None, None, Operator()
+    child, mocap, controller, operator, telemetry = None, None, None, Operator(), None
     cpu = {}                     # CPU time of this process over the flight loop (issue 4: ≤ 25 % of a core at 200 Hz)
     timing = LoopTiming(cfg.rates.controller_hz)
     outcome, code = "", EXIT_RUNTIME
@@ -288,7 +299,9 @@ def run(args) -> int:
         mocap.start()
         from famdq_link.flight import CentralController
         from famdq_link.gains import load_gains
-        controller = CentralController(vehicle, load_gains(args.gains), cfg, links, mocap, clock, mission)
+        telemetry = build_telemetry(args, cfg, vehicle, clock, links)
+        controller = CentralController(vehicle, load_gains(args.gains), cfg, links, mocap, clock, mission,
+                                       telemetry=telemetry)
         operator.install()
         state = {"land_sent": False, "kill_t": None, "land_t": None}
         t0 = clock.now_s()
@@ -296,9 +309,16 @@ def run(args) -> int:
         limit_s = args.duration
 
         printed = [0]
+        skipped = {"n": 0, "t": -math.inf}
 
         def step():
             controller.step()
+            if timing.skipped > skipped["n"] and clock.now_s() - skipped["t"] >= 1.0:
+                # Overruns into telemetry, at most one event a second.
+                _telemetry_event(telemetry, clock.now_s(), "warning", "loop",
+                                 f"{timing.skipped - skipped['n']} controller slots skipped "
+                                 f"({timing.overruns} overruns so far)")
+                skipped["n"], skipped["t"] = timing.skipped, clock.now_s()
             events = getattr(controller, "events", ())
             if len(events) > printed[0]:          # supervisor events to the operator as they happen
                 for ev in events[printed[0]:]:
@@ -376,6 +396,13 @@ def run(args) -> int:
             print(f"famdq fly: {report.text()}; CPU {100 * cpu_fraction:.0f} % of a core "
                   f"(threads included)", file=sys.stderr)
         print(f"famdq fly: {outcome or 'stopped'}", file=sys.stderr)
+        if telemetry is not None:
+            _telemetry_event(telemetry, clock.now_s(), "info", "loop",
+                             f"{report.text()}; CPU {100 * cpu_fraction:.0f} % of a core")
+            try:
+                summary["telemetry"] = telemetry.close()
+            except Exception as exc:  # a sink that fails at close: report, still exit cleanly
+                summary["telemetry"] = {"error": repr(exc)}
         if args.summary_json:
             Path(args.summary_json).write_text(json.dumps(summary, indent=2, default=str), encoding="utf-8")
         if mocap is not None:
@@ -383,6 +410,33 @@ def run(args) -> int:
         for link in links:
             link.close()
         stop_child(child)
+
+
+def build_telemetry(args, cfg, vehicle, clock, links):
+    """ControllerTelemetry (H8) to the --rerun target and/or the --tlog file; None when neither is asked for.
+
+    Frames are decimated to --telemetry-hz (default 50 Hz: a Rerun frame costs ≈ 1 ms, FACTS.md, so every
+    tick at 200 Hz would take a sixth of a core); events (supervisor, loop overruns) all go through."""
+    if args.rerun is None and args.tlog is None:
+        return None
+    from famdq_link.telemetry import ControllerTelemetry, TlogWriter, open_sink
+    start_unix_s = time.time() - clock.now_s()      # the log's time origin: this flight's start, wall time
+    sink = open_sink(args.rerun or "none", recording_id=f"famdq-fly-{int(start_unix_s)}", timeline="flight_time",
+                     vehicle=vehicle)
+    tlog = None
+    if args.tlog is not None:
+        tlog = TlogWriter(args.tlog, clock, epoch_unix_s=start_unix_s)
+        for link in links:
+            tlog.attach(link.conn)
+    every_n = max(1, round(cfg.rates.controller_hz / (args.telemetry_hz or 50.0)))
+    return ControllerTelemetry(sink, tlog=tlog, every_n=every_n, arm_length_m=vehicle.geometry.arm_length_m)
+
+
+def _telemetry_event(telemetry, t_s: float, level: str, kind: str, text: str) -> None:
+    if telemetry is None:
+        return
+    from famdq_link.supervisor import Event
+    telemetry.on_event(Event(t_s, level, kind, text))
 
 
 def register(subparsers) -> None:
@@ -404,4 +458,8 @@ def register(subparsers) -> None:
     p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
                    help="--sitl: wait this long for both modules' heartbeats (default 30)")
     p.add_argument("--summary-json", metavar="FILE", help="write loop and link statistics here at exit")
+    p.add_argument("--rerun", metavar="TARGET", help="telemetry: FILE.rrd, spawn, connect [URL], serve[:HOST[:PORT[:WEB]]], "
+                                                      "none (default: no Rerun telemetry)")
+    p.add_argument("--tlog", metavar="FILE", help="MAVLink log of both links (QGroundControl .tlog)")
+    p.add_argument("--telemetry-hz", type=float, metavar="HZ", help="Rerun frame rate (default 50; events always)")
     p.set_defaults(handler=run)

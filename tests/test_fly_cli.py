@@ -26,6 +26,8 @@ def fly(argv, capsys):
     (["--rate", "5"], "--rate: 5 Hz is outside 20..1000 Hz"),
     (["--rate", "fast"], "--rate"),
     (["--duration", "-1"], "--duration"),
+    (["--rerun", "serve:127.0.0.1:notaport"], "--rerun: bad telemetry target"),
+    (["--telemetry-hz", "0"], "--telemetry-hz"),
     (["--mocap", "kinect:1.2.3.4"], "--mocap: 'kinect:1.2.3.4' is not a mocap source"),
     (["--mocap", "natnet:localhost"], "must be an IP address literal"),
     (["--mocap", "natnet:127.0.0.1:99999"], "must be 1..65535"),
@@ -235,7 +237,9 @@ def make_rig(tmp_path):
                *key_args]
 
         def start(*extra):
-            proc = subprocess.Popen(cmd + list(extra), stderr=subprocess.PIPE, text=True)
+            import os
+            env = dict(os.environ, HOME=str(tmp_path / "home"))      # rerun may write under HOME
+            proc = subprocess.Popen(cmd + list(extra), stderr=subprocess.PIPE, text=True, env=env)
 
             def stop():
                 if proc.poll() is None:
@@ -252,6 +256,7 @@ def make_rig(tmp_path):
                 time.sleep(0.02)
             return False
         return {"start": start, "wait_armed": wait_armed, "fcs": fcs, "summary": tmp_path / "summary.json",
+                "dir": tmp_path,
                 "fly_ports": [p for p, c in zip(ports, fly_conns) if c.startswith("udpin")]}
 
     yield make
@@ -332,10 +337,13 @@ def test_fly_process_arms_both_and_lands_at_duration(make_rig, signing, pty_modu
 
 
 def test_fly_process_ctrl_c_lands_and_second_ctrl_c_kills(make_rig):
+    """Also writes telemetry: the Rerun recording and the .tlog of both links."""
+    import json
     import signal
     import time
     rig = make_rig()
-    proc = rig["start"]()
+    rrd, tlog = rig["dir"] / "out" / "flight.rrd", rig["dir"] / "out" / "flight.tlog"
+    proc = rig["start"]("--rerun", str(rrd), "--tlog", str(tlog))
     assert rig["wait_armed"](proc)
     proc.send_signal(signal.SIGINT)
     time.sleep(0.05)
@@ -345,3 +353,20 @@ def test_fly_process_ctrl_c_lands_and_second_ctrl_c_kills(make_rig):
     assert "landing (Ctrl-C again to kill)" in err and "kill: disarming both modules" in err, err
     assert "killed by the operator: both disarmed" in err
     assert not any(fc.armed for fc in rig["fcs"]), err
+    tel = json.loads(rig["summary"].read_text())["telemetry"]
+    assert tel["errors"] == 0 and tel["sink"]["frames_logged"] > 10 and tel["sink"]["events_logged"] > 5
+    assert rrd.stat().st_size > 1000
+    os_env_mavlink20()
+    from pymavlink import mavutil
+    log = mavutil.mavlink_connection(str(tlog))
+    seen = set()
+    while (msg := log.recv_match()) is not None:
+        seen.add((msg.get_type(), msg.get_srcSystem()))
+    log.close()
+    assert {("SET_ATTITUDE_TARGET", 245), ("COMMAND_LONG", 245), ("HEARTBEAT", 1), ("HEARTBEAT", 2),
+            ("ATTITUDE_QUATERNION", 2)} <= seen
+
+
+def os_env_mavlink20():
+    import os
+    os.environ["MAVLINK20"] = "1"
