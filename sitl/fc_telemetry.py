@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from famdq_link.frames import euler_zyx, rot_enu_flu_to_ned_frd, rot_to_quat, vec_flu_to_frd
+from famdq_link.frames import rot_enu_flu_to_ned_frd, vec_flu_to_frd
 from famdq_link.mavlink import famdq as mavlink
 from famdq_link.vehicle import GRAVITY_MPS2
 
@@ -145,18 +145,45 @@ def _battery_status(fc, mav, t_ms):
                             int(b.remaining_pct))
 
 
+def ned_frd_lists(R_wi, omega_i):
+    """z-up/FLU attitude and rates → R_ned_frd (nested lists) and FRD rates: frames' T R B written out
+    (rows 0↔1 swapped, row 2 negated; columns 1, 2 negated), cheap enough for 50 Hz streams."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = R_wi.tolist()
+    w0, w1, w2 = omega_i.tolist()
+    return [[a10, -a11, -a12], [a00, -a01, -a02], [-a20, a21, a22]], (w0, -w1, -w2)
+
+
+def quat_from_rot_lists(m) -> tuple:
+    """Rotation (nested lists) → unit quaternion (w, x, y, z), w ≥ 0 (Shepperd, as frames.rot_to_quat)."""
+    tr = m[0][0] + m[1][1] + m[2][2]
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0) * 2.0
+        q = (0.25 * s, (m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s)
+    elif m[0][0] > m[1][1] and m[0][0] > m[2][2]:
+        s = math.sqrt(1.0 + m[0][0] - m[1][1] - m[2][2]) * 2.0
+        q = ((m[2][1] - m[1][2]) / s, 0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s)
+    elif m[1][1] > m[2][2]:
+        s = math.sqrt(1.0 + m[1][1] - m[0][0] - m[2][2]) * 2.0
+        q = ((m[0][2] - m[2][0]) / s, (m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s)
+    else:
+        s = math.sqrt(1.0 + m[2][2] - m[0][0] - m[1][1]) * 2.0
+        q = ((m[1][0] - m[0][1]) / s, (m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    sign = -1.0 if q[0] < 0 else 1.0
+    return tuple(sign * v / n for v in q)
+
+
 def _attitude(fc, mav, t_ms):
-    R = rot_enu_flu_to_ned_frd(fc.R_wi_est)
-    roll, pitch, yaw = euler_zyx(R)
-    w = vec_flu_to_frd(fc.omega_i_est)
-    mav.attitude_send(t_ms, roll, pitch, yaw, float(w[0]), float(w[1]), float(w[2]))
+    R, w = ned_frd_lists(fc.R_wi_est, fc.omega_i_est)
+    pitch = math.asin(max(-1.0, min(1.0, -R[2][0])))              # frames.euler_zyx, on lists
+    roll, yaw = math.atan2(R[2][1], R[2][2]), math.atan2(R[1][0], R[0][0])
+    mav.attitude_send(t_ms, roll, pitch, yaw, w[0], w[1], w[2])
 
 
 def _attitude_quaternion(fc, mav, t_ms):
-    q = rot_to_quat(rot_enu_flu_to_ned_frd(fc.R_wi_est))
-    w = vec_flu_to_frd(fc.omega_i_est)
-    mav.attitude_quaternion_send(t_ms, float(q[0]), float(q[1]), float(q[2]), float(q[3]),
-                                 float(w[0]), float(w[1]), float(w[2]))
+    R, w = ned_frd_lists(fc.R_wi_est, fc.omega_i_est)
+    q = quat_from_rot_lists(R)
+    mav.attitude_quaternion_send(t_ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2])
 
 
 def _highres_imu(fc, mav, t_ms):

@@ -35,7 +35,7 @@ os.environ["MAVLINK20"] = "1"  # before any pymavlink import (FACTS.md)
 import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from famdq_link.frames import rot_ned_frd_to_enu_flu, quat_to_rot, rot_z, vec_ned_to_enu  # noqa: E402
+from famdq_link.frames import rot_z, vec_ned_to_enu  # noqa: E402
 from famdq_link.mavlink import famdq as mavlink  # noqa: E402
 from famdq_link.mavlink.connection import open_connection  # noqa: E402
 from famdq_link.mavlink.signing import setup_signing, signing_stats  # noqa: E402
@@ -55,6 +55,15 @@ ATT_KI_PER_S = 2.0              # k_I = 2/s · k_R: integral time 0.5 s (chosen;
 ATT_I_LIMIT_NM = 0.04           # integral torque clamp per axis, ≈ half a module's roll/pitch authority
 IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE, IGNORE_THRUST, IGNORE_ATTITUDE = 1, 2, 4, 64, 128
 E3 = np.array([0.0, 0.0, 1.0])
+
+
+def _enu_flu_from_ned_frd_quat(w: float, x: float, y: float, z: float) -> list:
+    """Unit quaternion NED←FRD → R_enu_flu as nested lists: R_ned from q, then frames' T R B
+    (rows 0↔1 swapped, row 2 negated; columns 1, 2 negated), written out for the hot path."""
+    r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+    r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+    r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+    return [[r10, -r11, -r12], [r00, -r01, -r02], [-r20, r21, r22]]
 
 
 class ModuleFC:
@@ -96,8 +105,6 @@ class ModuleFC:
                                   "rx_out_of_range", "rx_not_for_us", "rx_truncated", "rx_setpoints", "rx_ff", "imu_nonfinite",
                                   "mix_saturated", "thrust_dropped_generic", "control_steps")}
         # setpoint (z-up/FLU), feed-forward, estimate, outputs
-        self.sp_R_wi_d: np.ndarray | None = None
-        self.sp_omega_d_i = np.zeros(3)
         self.sp_thrust_n = 0.0
         self.sp_thrust_norm = 0.0
         self.ff_t_s: float | None = None
@@ -144,6 +151,16 @@ class ModuleFC:
         out.update(self.commander.counters)
         out.update(self.param_proto.counters)
         return out
+
+    @property
+    def sp_R_wi_d(self):
+        """The offboard attitude setpoint (z-up world ← FLU module), or None (attitude ignored / none yet)."""
+        return None if self._sp_R_list is None else np.array(self._sp_R_list)
+
+    @property
+    def sp_omega_d_i(self) -> np.ndarray:
+        """The offboard body-rate setpoint, rad/s, F_i (FLU)."""
+        return np.array(self._sp_omega_list)
 
     @property
     def torque_i(self) -> np.ndarray:
@@ -242,25 +259,24 @@ class ModuleFC:
     def _on_setpoint(self, msg, now: float) -> None:
         mask = int(msg.type_mask)
         use_att, use_thrust = not mask & IGNORE_ATTITUDE, not mask & IGNORE_THRUST
-        rates = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate], dtype=float)
-        rate_used = np.array([not mask & IGNORE_ROLL_RATE, not mask & IGNORE_PITCH_RATE, not mask & IGNORE_YAW_RATE])
-        q = np.array(msg.q, dtype=float)
-        fields = list(rates[rate_used]) + (list(q) if use_att else []) + ([msg.thrust] if use_thrust else [])
-        if not all(math.isfinite(v) for v in fields):
+        rates = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)
+        used = (not mask & IGNORE_ROLL_RATE, not mask & IGNORE_PITCH_RATE, not mask & IGNORE_YAW_RATE)
+        rates = [r if u else 0.0 for r, u in zip(rates, used)]        # ignored axes track zero rate
+        qw, qx, qy, qz = msg.q
+        check = sum(rates) + (qw + qx + qy + qz if use_att else 0.0) + (msg.thrust if use_thrust else 0.0)
+        if not math.isfinite(check):                                   # NaN/Inf in any used field
             self._c["rx_nonfinite"] += 1
             return
-        qn = float(np.linalg.norm(q))
+        qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         if (use_att and abs(qn - 1.0) > 0.1) or (use_thrust and not 0.0 <= msg.thrust <= 1.0) \
-                or np.any(np.abs(rates[rate_used]) > MAX_RATE_RAD_S):
+                or max(abs(r) for r in rates) > MAX_RATE_RAD_S:
             self._c["rx_out_of_range"] += 1
             return
         self._c["rx_setpoints"] += 1
         self.commander.note_setpoint(now)
-        self.sp_R_wi_d = rot_ned_frd_to_enu_flu(quat_to_rot(q)) if use_att else None
-        self._sp_R_list = self.sp_R_wi_d.tolist() if use_att else None
-        # FRD body rates → FLU (B = diag(1, −1, −1)); ignored axes track zero rate
-        self.sp_omega_d_i = np.where(rate_used, rates, 0.0) * np.array([1.0, -1.0, -1.0])
-        self._sp_omega_list = self.sp_omega_d_i.tolist()
+        self._sp_R_list = _enu_flu_from_ned_frd_quat(qw / qn, qx / qn, qy / qn, qz / qn) if use_att else None
+        # FRD body rates → FLU (B = diag(1, −1, −1))
+        self._sp_omega_list = [float(rates[0]), -float(rates[1]), -float(rates[2])]
         if use_thrust:
             if int(self.params["MAV_TYPE"]) == 0:
                 self._c["thrust_dropped_generic"] += 1

@@ -360,3 +360,28 @@ def test_realtime_over_pseudo_terminal_pair(tmp_path):
             return open_connection(radio.device_b, source_system=255, source_component=190), radio.device_a
         fc = _talk_over(None, make, tmp_path)
     assert fc.counters["rx_bad_crc"] == 0
+
+
+def test_hot_path_quaternion_conversion_equals_frames():
+    from famdq_link.frames import rot_ned_frd_to_enu_flu
+    from famdq_sitl.module_fc import _enu_flu_from_ned_frd_quat
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        assert np.allclose(_enu_flu_from_ned_frd_quat(*q), rot_ned_frd_to_enu_flu(quat_to_rot(q)), atol=1e-12)
+
+
+def test_telemetry_conversions_equal_frames():
+    from famdq_link.frames import euler_zyx, rot_enu_flu_to_ned_frd
+    from famdq_sitl.fc_telemetry import ned_frd_lists, quat_from_rot_lists
+    rng = np.random.default_rng(12)
+    for k in range(300):
+        R = quat_to_rot(rng.normal(size=4)) if k else rot_z(np.pi)     # include a w = 0 case
+        w = rng.normal(size=3)
+        R_ned, w_frd = ned_frd_lists(R, w)
+        assert np.allclose(R_ned, rot_enu_flu_to_ned_frd(R), atol=1e-12)
+        assert np.allclose(w_frd, [w[0], -w[1], -w[2]])
+        q = np.array(quat_from_rot_lists(R_ned))
+        assert np.allclose(quat_to_rot(q), R_ned, atol=1e-12) and q[0] >= 0
+        assert np.allclose(rot_to_quat(np.array(R_ned)), q, atol=1e-9) or abs(q[0]) < 1e-9
