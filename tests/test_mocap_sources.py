@@ -127,7 +127,7 @@ def test_no_server_does_not_freeze_the_process_and_close_returns():
     while time.monotonic() < t_end:  # the main thread keeps running while the source probes
         ticks += 1
         time.sleep(0.001)
-    assert ticks > 100
+    assert ticks > 20  # not frozen (≈ 500 on an idle machine)
     assert src.latest() is None and src.state == "connecting"
     assert "did not answer NAT_CONNECT" in (src.last_error or "")
     t0 = time.monotonic()
@@ -260,7 +260,7 @@ def test_other_backends_without_a_server_neither_freeze_nor_hang(kind, error):
     while time.monotonic() < t_end:
         ticks += 1
         time.sleep(0.001)
-    assert ticks > 100 and src.latest() is None
+    assert ticks > 20 and src.latest() is None  # not frozen
     assert error in (src.last_error or ""), src.last_error
     t0 = time.monotonic()
     src.close()

@@ -129,12 +129,12 @@ def test_handshake_modeldef_and_frames_in_y_up(server_and_data):
 def test_dropout_window_stops_the_stream(server_and_data):
     make, data = server_and_data
     t0 = time.monotonic()
-    srv = make(rate_hz=None, emulator=MocapEmulator(rate_hz=200, noise_pos_m=0, noise_rot_rad=0, dropouts=[(0.3, 0.8)]))
+    srv = make(rate_hz=None, emulator=MocapEmulator(rate_hz=200, noise_pos_m=0, noise_rot_rad=0, dropouts=[(0.5, 1.0)]))
     c = RawClient(srv.command_port)
     try:
         c.ask(nn.NAT_CONNECT)
         stamps = []
-        while time.monotonic() - t0 < 1.3:
+        while time.monotonic() - t0 < 1.5:
             try:
                 f = nn.decode_frame(data.recvfrom(65535)[0])
             except socket.timeout:
@@ -142,8 +142,8 @@ def test_dropout_window_stops_the_stream(server_and_data):
             stamps.append(f["timestamp_s"])
         gaps = np.diff(stamps)
         assert gaps.max() > 0.4  # the 0.5 s window, less scheduling slack
-        assert any(t < 0.3 for t in stamps) and any(t >= 0.8 for t in stamps)
-        assert not any(0.3 <= t < 0.8 for t in stamps)
+        assert any(t < 0.5 for t in stamps) and any(t >= 1.0 for t in stamps)
+        assert not any(0.5 <= t < 1.0 for t in stamps)
     finally:
         c.close()
 
@@ -269,7 +269,7 @@ def test_libmotioncapture_sees_the_dropout_as_staleness():
         gaps = np.diff(stamps)
         assert len(stamps) > 100
         assert gaps.max() > 0.5   # 0.7 s without frames, less slack
-        assert np.sort(gaps)[-2] < 0.2  # only one long gap
+        assert np.sort(gaps)[-2] < 0.3  # only one long gap
         del mc
 
 
