@@ -5,10 +5,16 @@ attitude telemetry (z-up/FLU, with its receive time) and the commanded servo ang
 `famdq_link.state.VehicleState` at the time asked for, and an `EstimatorHealth` for the supervisor.
 
 * Position/velocity of O_b (the `frame` body's origin): a constant-velocity Kalman filter per
-  axis (the three axes share one 2×2 covariance: same noise, same sample times), white-acceleration
-  process noise q = accel_noise², measurement noise r = position_noise².
-* Attitude/body rates of the frame: an α-β filter on SO(3): predict R⁻ = R exp([ω]× dt),
-  innovation e = log(R⁻ᵀ R_meas) (body frame), R = R⁻ exp(α e), ω += β e / dt.
+  axis (the three axes share one 2×2 covariance: same noise, same sample times), continuous
+  white-acceleration process noise of density `accel_noise_density` (Q = q²[[dt³/3, dt²/2], [dt²/2, dt]]),
+  measurement noise r = position_noise².
+* Attitude/body rates of the frame: the same constant-rate Kalman filter on SO(3) (error state in
+  the body frame, per axis): predict R⁻ = R exp([ω]× dt), innovation e = log(R⁻ᵀ R_meas),
+  R = R⁻ exp([K₀ e]×), ω += K₁ e, noise density `angular_accel_noise_density`, r = attitude_noise².
+  The frame swings fast about the rod, so the rate estimate must not lag: measured in the lock-step
+  SITL, fixed α-β gains α = 0.5, β = 0.15 destabilised the pointing loop while α = 0.9, β = 0.8
+  flew; the default density 10 rad/s²/√Hz gives steady-state α ≈ 0.90, β ≈ 0.85 at 240 Hz (and the
+  least rate error on a 2.5 Hz, 20° swing with 1 mrad noise among 2–50, measured).
 * Latency-aware: the filters live at the last capture instant t_c; the output is predicted to
   `now_s`: p + v h, R exp([ω]× h), with h = now − t_c capped at `max_predict_s`.
 * EE attitude (MODEL.md R_b^e = R_y(θ1)): `body` — the EE rigid body's attitude relative to the
@@ -73,6 +79,7 @@ class Estimator:
         self.health = EstimatorHealth()
         self._x = np.zeros((2, 3))               # rows: position, velocity (per axis columns)
         self._P = np.diag([1.0, 10.0])
+        self._Pa = np.diag([1.0, 10.0])           # attitude error / body-rate covariance (shared by the axes)
         self._R = np.eye(3)
         self._w = np.zeros(3)
         self._t_c = -math.inf                     # capture time of the filter state
@@ -127,6 +134,7 @@ class Estimator:
     def _reinit(self, t_c, z_p, z_R):
         self._x[0], self._x[1] = z_p, 0.0
         self._P = np.diag([self.cfg.position_noise_m ** 2, 1.0])
+        self._Pa = np.diag([self.cfg.attitude_noise_rad ** 2, 4.0])
         self._R, self._w, self._t_c = z_R, np.zeros(3), t_c
         self.health.initialized = True
         self.health.jumping = False
@@ -136,9 +144,9 @@ class Estimator:
         dt = t_c - self._t_c
         F = np.array([[1.0, dt], [0.0, 1.0]])
         x = F @ self._x
-        q = self.cfg.accel_noise_mps2 ** 2
-        Q = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
-        P = F @ self._P @ F.T + Q
+        Qn = np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
+        P = F @ self._P @ F.T + self.cfg.accel_noise_density ** 2 * Qn
+        Pa = F @ self._Pa @ F.T + self.cfg.angular_accel_noise_density ** 2 * Qn
         R_pred = self._R @ expm_so3(self._w * dt)
         innov_p = z_p - x[0]
         innov_R = logm_so3(R_pred.T @ z_R)
@@ -150,8 +158,11 @@ class Estimator:
         K = P[:, 0] / S
         self._x = x + np.outer(K, innov_p)
         self._P = P - np.outer(K, P[0, :])
-        self._R = R_pred @ expm_so3(self.cfg.attitude_gain * innov_R)
-        self._w = self._w + self.cfg.rate_gain * innov_R / dt
+        Sa = Pa[0, 0] + self.cfg.attitude_noise_rad ** 2
+        Ka = Pa[:, 0] / Sa
+        self._Pa = Pa - np.outer(Ka, Pa[0, :])
+        self._R = R_pred @ expm_so3(Ka[0] * innov_R)
+        self._w = self._w + Ka[1] * innov_R
         self._t_c = t_c
         return True
 

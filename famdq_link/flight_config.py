@@ -69,9 +69,9 @@ class RatesConfig:
 @dataclass(frozen=True)
 class EstimatorConfig:
     position_noise_m: float = param("m", default=0.0005, gt=0.0)       # mocap position noise (1σ)
-    accel_noise_mps2: float = param("m/s²", default=2.0, gt=0.0)       # process noise of the constant-velocity model
-    attitude_gain: float = param("", default=0.5, gt=0.0, max=1.0)     # SO(3) α: share of the innovation taken
-    rate_gain: float = param("", default=0.15, gt=0.0, max=1.0)        # SO(3) β: share of innovation/dt into ω
+    accel_noise_density: float = param("m/s²/√Hz", default=2.0, gt=0.0)   # white-acceleration noise density (CV model)
+    attitude_noise_rad: float = param("rad", default=0.001, gt=0.0)    # mocap attitude noise (1σ)
+    angular_accel_noise_density: float = param("rad/s²/√Hz", default=10.0, gt=0.0)  # the same for the attitude filter
     stale_s: float = param("s", default=0.05, gt=0.0, max=5.0)         # no accepted frame for longer → stale
     max_predict_s: float = param("s", default=0.5, gt=0.0, max=5.0)    # prediction horizon cap
     jump_m: float = param("m", default=0.15, gt=0.0)                   # innovation beyond → jump (sample rejected)

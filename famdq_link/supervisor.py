@@ -153,6 +153,11 @@ class Supervisor:
         self._requests.add("kill")
 
     @property
+    def mission_start_s(self) -> float | None:
+        """Clock time tracking started (mission time 0), None before."""
+        return self._t_mission
+
+    @property
     def terminal(self) -> bool:
         return self.phase in TERMINAL
 

@@ -176,3 +176,21 @@ def test_ee_from_servo_and_modules_from_mocap():
     # telemetry that went stale is not used
     est.set_module_attitude(0, np.eye(3), 0.0)
     assert est.estimate(0.5)[1].module_sources[0] == "mocap"
+
+
+def test_body_rate_follows_a_fast_swing_about_the_rod():
+    """The frame swings ±20° at 2.5 Hz about y (peak 5.5 rad/s): the rate estimate, against the truth at
+    the capture instant, stays within 8 % rms with 1 mrad mocap noise (≈ 10 % of the rms rate)."""
+    rng = np.random.default_rng(0)
+    est = make()
+    A, f = math.radians(20.0), 2.5
+    errs, rates = [], []
+    for n in range(720):
+        t = n / 240
+        R = rot_y(A * math.sin(2 * math.pi * f * t)) @ expm_so3(rng.normal(0, 0.001, 3))
+        est.update(frame(n, t, [0, 0, 1], R, latency=0.004))
+        w = A * 2 * math.pi * f * math.cos(2 * math.pi * f * t)
+        if n > 120:
+            errs.append(est.estimate(t)[0].omega_b[1] - w)      # asked at the capture instant
+            rates.append(w)
+    assert np.sqrt(np.mean(np.square(errs))) < 0.08 * np.sqrt(np.mean(np.square(rates)))
