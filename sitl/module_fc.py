@@ -359,8 +359,8 @@ class ModuleFC:
         else:
             hover_share_n = 0.5 * self.vehicle.weight_n
             Rd = rot_z(math.atan2(Rl[1][0], Rl[0][0])).tolist()      # level, keep heading
-            if cm.main == Main.AUTO and cm.sub == AutoSub.LAND:
-                thrust_n = LAND_THRUST_FRACTION * hover_share_n
+            if cm.main == Main.AUTO and cm.sub == AutoSub.LAND:      # touched down: idle (PX4 land detector)
+                thrust_n = 0.0 if cm.landed is True else LAND_THRUST_FRACTION * hover_share_n
             else:                                                    # Hold: idle on the ground, hover share aloft
                 thrust_n = hover_share_n if cm.landed is False else 0.0
         if self.ff_t_s is not None and now - self.ff_t_s <= self._ff_timeout_s:

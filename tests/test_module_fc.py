@@ -171,6 +171,8 @@ def test_offboard_needs_a_stream_then_fails_safe_to_land(rig):
     rig.fc.set_landed(True)
     rig.step(0.9)
     assert rig.fc.armed
+    u = rig.step()                                                    # on the ground: idle, not 93 % of hover
+    assert np.allclose(thrust_from_command(u, VEH.rotor.max_thrust_n, rig.fc.params["THR_MDL_FAC"]), VEH.rotor.min_thrust_n)
     rig.step(0.2)
     assert not rig.fc.armed and np.all(rig.step() == 0.0)
     assert rig.fc.counters["failsafe_offboard_loss"] == 1 and rig.fc.counters["auto_disarm"] == 1
