@@ -71,12 +71,6 @@ def sample_is_finite(p_w, q_wb) -> bool:
     return math.isfinite(float(p.sum()) + float(q.sum()) + qq) and qq > 1e-12
 
 
-def normalized_quat(q) -> np.ndarray:
-    q = np.asarray(q, dtype=float)
-    q = q / math.sqrt(float(np.dot(q, q)))
-    return -q if q[0] < 0 else q
-
-
 class SourceStats:
     """Counters a source keeps (thread-safe reads of plain numbers).
 
