@@ -28,7 +28,7 @@ def test_default_file_loads_with_the_documented_design():
     assert g.position_damping == pytest.approx(1 / math.sqrt(2))
     assert g.position_natural_frequency_rad_s == pytest.approx(3.5355, abs=1e-4)
     assert g.pointing_damping == pytest.approx(1.0)
-    assert g.pointing_natural_frequency_rad_s == pytest.approx(8.0)
+    assert g.pointing_natural_frequency_rad_s == pytest.approx(4.0)
 
 
 def test_out_of_range_names_file_line_and_key(tmp_path):
@@ -58,7 +58,7 @@ def test_missing_key_names_it(tmp_path):
 
 
 def test_wrong_type_and_cross_field_check(tmp_path):
-    p = _write(tmp_path, TEXT.replace("k_q_per_s = 4.0", 'k_q_per_s = "fast"'))
+    p = _write(tmp_path, TEXT.replace("k_q_per_s = 2.0", 'k_q_per_s = "fast"'))
     with pytest.raises(ConfigError, match="pointing.k_q_per_s.*expected a number"):
         load_gains(p)
     p = _write(tmp_path, TEXT.replace("max_dt_s = 0.05", "max_dt_s = 0.001"))

@@ -104,7 +104,7 @@ def test_pointing_converges_from_a_grid_of_initial_directions():
                 # Rod tilted away from q_d by tilt about an axis ⟂ y, frame spun about its own rod by spin.
                 axis = rot_y(math.radians(az_deg)) @ [1.0, 0.0, 0.0]
                 R0 = expm_so3(axis * math.radians(tilt_deg)) @ rot_y(math.radians(spin_deg))
-                errs = _fly_rod(R0, q_d, seconds=4.0)
+                errs = _fly_rod(R0, q_d, seconds=7.0)
                 assert errs[-1] < math.radians(0.5), (tilt_deg, az_deg, spin_deg, math.degrees(errs[-1]))
 
 
@@ -114,7 +114,7 @@ def test_pointing_converges_to_an_arbitrary_desired_direction_with_initial_rates
         q_d = rng.normal(size=3)
         q_d /= np.linalg.norm(q_d)
         R0 = expm_so3(rng.uniform(-2, 2, 3))
-        errs = _fly_rod(R0, q_d, seconds=5.0, omega0=rng.uniform(-2, 2, 3))
+        errs = _fly_rod(R0, q_d, seconds=8.0, omega0=rng.uniform(-2, 2, 3))
         assert errs[-1] < math.radians(0.5)
 
 
@@ -130,12 +130,12 @@ def test_small_error_follows_the_linear_design():
     ctrl = PointingController(g, J)
     R, w = rot_z(delta0), np.zeros(3)                 # rod tilted 5° about z
     errs = []
-    for _ in range(1500):
+    for _ in range(3000):
         out = ctrl.update(R.tolist(), w, np.eye(3).tolist(), 0.0, dt)
         w = w + dt * (np.array(out.tau_b) - np.cross(w, J * w)) / J
         R = R @ expm_so3(w * dt)
         errs.append(_angle(R[:, 1], [0, 1, 0]))
-    t = np.arange(1, 1501) * dt
+    t = np.arange(1, 3001) * dt
     expected = delta0 * (1 + wn * t) * np.exp(-wn * t)
     assert np.max(np.abs(np.array(errs) - expected)) < 0.02 * delta0
 
