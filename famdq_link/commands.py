@@ -18,3 +18,6 @@ REGISTRY.append(_register_bench)
 
 from famdq_sitl.run_cmd import register as _register_run  # noqa: E402  (lead: famdq run)
 REGISTRY.append(_register_run)
+
+from famdq_sitl.serve import register as _register_sitl  # noqa: E402  (lead: famdq sitl serve)
+REGISTRY.append(_register_sitl)

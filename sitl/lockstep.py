@@ -66,6 +66,25 @@ def build_mocap_emulator(scenario: Scenario):
                          seed=scenario.seed * 1009 + 17, faults=faults)
 
 
+def build_plant(scenario: Scenario, nominal: Vehicle):
+    """The MuJoCo plant of a scenario: its vehicle, the plant-only overrides, fixture, wind, seed."""
+    from famdq_sitl.mjcf import PlantOverrides
+    from famdq_sitl.plant import Plant
+    from famdq_sitl.wind import Wind
+    p = scenario.plant
+    overrides = PlantOverrides(mass_scale=p.mass_scale, inertia_scale=p.inertia_scale,
+                               thrust_scale=p.thrust_scale, servo_speed_scale=p.servo_speed_scale)
+    wind = Wind(mean_w_mps=tuple(scenario.wind.velocity_w_mps), gust_std_mps=scenario.wind.gust_std_mps)
+    return Plant(plant_vehicle_for(scenario, nominal), overrides=overrides, fixture=build_fixture(scenario), wind=wind,
+                 seed=scenario.seed, timestep_s=1.0 / scenario.rates.physics_hz)
+
+
+def truth_poses(tr) -> dict:
+    """The mocap rigid bodies from a PlantTruth: name → (p_w, R_w)."""
+    return {"frame": (tr.p_w[0], tr.R_w[0]), "module1": (tr.p_w[1], tr.R_w[1]),
+            "module2": (tr.p_w[2], tr.R_w[2]), "end_effector": (tr.p_w[4], tr.R_w[4])}
+
+
 def link_spec(faults):
     from famdq_sitl.linkemu import LinkSpec
     return LinkSpec(latency_s=faults.latency_s, jitter_s=faults.jitter_s, loss=faults.loss,
@@ -90,10 +109,7 @@ class LockstepSim:
         from famdq_link.mission import mission_from_dict
         from famdq_link.mocap.memory_source import MemorySource
         from famdq_sitl.linkemu import MemoryLink
-        from famdq_sitl.mjcf import PlantOverrides
         from famdq_sitl.module_fc import ModuleFC
-        from famdq_sitl.plant import Plant
-        from famdq_sitl.wind import Wind
 
         self.scenario = scenario
         self.vehicle = vehicle or load_vehicle()
@@ -122,13 +138,7 @@ class LockstepSim:
             telemetry = ControllerTelemetry(sink, tlog=self.tlog, arm_length_m=self.vehicle.geometry.arm_length_m)
         self.telemetry = telemetry
 
-        pv = plant_vehicle_for(scenario, self.vehicle)
-        p = scenario.plant
-        overrides = PlantOverrides(mass_scale=p.mass_scale, inertia_scale=p.inertia_scale,
-                                   thrust_scale=p.thrust_scale, servo_speed_scale=p.servo_speed_scale)
-        wind = Wind(mean_w_mps=tuple(scenario.wind.velocity_w_mps), gust_std_mps=scenario.wind.gust_std_mps)
-        self.plant = Plant(pv, overrides=overrides, fixture=build_fixture(scenario), wind=wind,
-                           seed=scenario.seed, timestep_s=self.dt_s)
+        self.plant = build_plant(scenario, self.vehicle)
 
         self._tmp = None
         if state_dir is None:
@@ -173,10 +183,7 @@ class LockstepSim:
                 fn(self)
         if self.mocap_emu.due(t):
             self.truth = plant.truth()
-            tr = self.truth
-            poses = {"frame": (tr.p_w[0], tr.R_w[0]), "module1": (tr.p_w[1], tr.R_w[1]),
-                     "module2": (tr.p_w[2], tr.R_w[2]), "end_effector": (tr.p_w[4], tr.R_w[4])}
-            frame = self.mocap_emu.sample(t, poses)
+            frame = self.mocap_emu.sample(t, truth_poses(self.truth))
             if frame is not None:
                 self.mocap.schedule(frame)
         if k % self.controller_every == 0:
@@ -260,7 +267,7 @@ def run_scenario(scenario: Scenario, *, out_dir=None, telemetry=None, progress=N
         metrics.extra["final_phase"] = sim.controller.phase
         metrics.extra["landed"] = bool(sim.plant.truth().on_ground)
         metrics.extra["counters"] = {"controller": dict(sim.controller.counters),
-                                     "module1": sim.fcs[0].counters(), "module2": sim.fcs[1].counters()}
+                                     "module1": dict(sim.fcs[0].counters), "module2": dict(sim.fcs[1].counters)}
         if close:
             metrics.extra["telemetry"] = sim.close()
     return metrics, sim

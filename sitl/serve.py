@@ -1,0 +1,208 @@
+"""`famdq sitl serve`: the SITL in real time behind real endpoints (CONTRACT.md).
+
+The same plant and module FC emulations as the lock-step runner, but on the wall clock and behind
+the interfaces real hardware has: each module FC speaks MAVLink 2 on a pymavlink connection
+(default, like PX4 SITL: module-i sends to UDP 127.0.0.1:(14540+i)), and an emulated OptiTrack
+NatNet server streams the rigid bodies `frame`, `module1`, `module2`, `end_effector` (command port
+1510 on 127.0.0.1). A central controller (`famdq fly`) cannot tell it from the vehicle.
+
+--config takes a scenario file (sitl/scenario.py): its plant overrides, mocap rate/noise/latency/
+dropouts, wind, fixture and seed apply; its mission and window are ignored (the flier decides).
+Its link faults apply when a module's connection is `udpout:HOST:PORT`: a loopback relay
+(famdq_sitl.linkemu.UdpLinkProxy) adds the latency, jitter, loss and outages in both directions.
+
+The loop: every module tick (250 Hz) service both FCs, run their attitude loops on the plant's
+module attitudes, step the plant to the wall clock. Overruns are counted; the status line and the
+exit report give loop timing and CPU.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+from famdq_link.clock import WallClock
+from famdq_link.config import ConfigError
+from famdq_link.vehicle import load_vehicle
+
+DEFAULT_CONNECTIONS = ("udpout:127.0.0.1:14541", "udpout:127.0.0.1:14542")
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser("sitl", help="the bundled SITL (real time)")
+    sub = p.add_subparsers(dest="sitl_command", metavar="SUBCOMMAND")
+    s = sub.add_parser("serve", help="the SITL in real time behind real MAVLink and NatNet endpoints",
+                       description=__doc__.split("\n\n")[1])
+    s.add_argument("--config", metavar="FILE", help="scenario file: plant overrides, mocap, wind, fixture, seed, link faults")
+    s.add_argument("--module1", metavar="CONN", default=DEFAULT_CONNECTIONS[0],
+                   help=f"where module-1 sends (pymavlink connection string; default {DEFAULT_CONNECTIONS[0]})")
+    s.add_argument("--module2", metavar="CONN", default=DEFAULT_CONNECTIONS[1],
+                   help=f"where module-2 sends (default {DEFAULT_CONNECTIONS[1]})")
+    s.add_argument("--mocap-port", metavar="PORT", type=int, default=1510, help="NatNet command port (default 1510; 0 = free)")
+    s.add_argument("--mocap-data-port", metavar="PORT", type=int, default=None,
+                   help="NatNet data port (default: command port + 1; 0 = free)")
+    s.add_argument("--bind", metavar="IP", default="127.0.0.1", help="address the NatNet server binds (default 127.0.0.1)")
+    s.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing secret (64 hex digits)")
+    s.add_argument("--state-dir", metavar="DIR", help="where the module FCs persist changed parameters "
+                   "(default: a temporary folder, forgotten at exit)")
+    s.add_argument("--duration", metavar="S", type=float, help="stop after S seconds (default: until Ctrl-C)")
+    s.add_argument("--quiet", action="store_true", help="no periodic status line")
+    s.set_defaults(handler=serve)
+    p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
+
+
+def serve(args) -> int:
+    from famdq_link.mavlink import load_signing_key, parse_connection
+    from famdq_sitl.scenario import load_scenario, scenario_from_dict
+
+    scenario = load_scenario(args.config) if args.config else scenario_from_dict(
+        {"name": "serve", "duration_s": 3600.0, "window": {"start_s": 0.0, "end_s": 1.0}})
+    for flag, conn in (("--module1", args.module1), ("--module2", args.module2)):
+        try:
+            parse_connection(conn)
+        except ValueError as exc:
+            raise ConfigError(None, flag, str(exc)) from None
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise ConfigError(None, "--duration", f"must be a positive number of seconds, got {args.duration}")
+    key = load_signing_key(args.signing_key) if args.signing_key else None
+    sitl = RealtimeSitl(scenario, (args.module1, args.module2), mocap_port=args.mocap_port,
+                        mocap_data_port=args.mocap_data_port, bind_ip=args.bind, signing_key=key,
+                        state_dir=args.state_dir)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *a: stop.set())
+    signal.signal(signal.SIGINT, lambda *a: stop.set())
+    try:
+        sitl.start()
+    except OSError as exc:
+        print(f"famdq sitl serve: cannot open an endpoint: {exc}", file=sys.stderr)
+        sitl.close()
+        return 1
+    print(f"famdq sitl serve: module1 → {args.module1}, module2 → {args.module2}, NatNet {args.bind}:"
+          f"{sitl.natnet.command_port} (data {sitl.natnet.data_port}); Ctrl-C stops", flush=True)
+    try:
+        sitl.run(stop, duration_s=args.duration, status=None if args.quiet else sys.stdout)
+    finally:
+        report = sitl.close()
+    print("famdq sitl serve: " + ", ".join(f"{k}={v}" for k, v in report.items()), flush=True)
+    return 0
+
+
+class RealtimeSitl:
+    """Plant + two module FCs + NatNet server on the wall clock. `start()`, `run(stop)`, `close()`."""
+
+    def __init__(self, scenario, connections, *, mocap_port=1510, mocap_data_port=None, bind_ip="127.0.0.1",
+                 signing_key=None, state_dir=None, vehicle=None):
+        from famdq_sitl.lockstep import FIRMWARE_PARAMS_DIR, build_mocap_emulator, build_plant, link_spec, truth_poses
+        from famdq_sitl.module_fc import ModuleFC
+        from famdq_sitl.natnet_server import NatNetServer
+        from famdq_link.frames import rot_to_quat
+
+        self.scenario = scenario
+        self.vehicle = vehicle or load_vehicle()
+        self.clock = WallClock()
+        self.plant = build_plant(scenario, self.vehicle)
+        self.dt_s = self.plant.dt_s
+        self.module_dt_s = 1.0 / scenario.rates.module_hz
+        self._tmp = None
+        if state_dir is None:
+            self._tmp = tempfile.TemporaryDirectory(prefix="famdq-sitl-")
+            state_dir = self._tmp.name
+        self.proxies = []
+        self.fcs = []
+        for i, (conn, faults) in enumerate(zip(connections, (scenario.links.module1, scenario.links.module2))):
+            conn = self._with_link_emulation(conn, link_spec(faults), scenario.seed * 31 + i)
+            self.fcs.append(ModuleFC(i + 1, self.vehicle, conn, self.clock,
+                                     params_path=FIRMWARE_PARAMS_DIR / f"module{i + 1}.params",
+                                     state_dir=Path(state_dir) / f"module{i + 1}", signing_key=signing_key,
+                                     seed=scenario.seed, imu_noise=scenario.imu.noise))
+        self._poses = {name: (p.copy(), rot_to_quat(R)) for name, (p, R) in truth_poses(self.plant.truth()).items()}
+        self._rot_to_quat, self._truth_poses = rot_to_quat, truth_poses
+        emu = build_mocap_emulator(scenario)
+        data_port = mocap_data_port if mocap_data_port is not None else (mocap_port + 1 if mocap_port else 0)
+        self.natnet = NatNetServer(bind_ip, mocap_port, data_port, None, lambda t: self._poses, emulator=emu,
+                                   clock=self.clock)
+        self.ticks = self.overruns = 0
+        self.max_lateness_s = 0.0
+        self._cpu0 = time.process_time()
+        self._wall0 = time.monotonic()
+
+    def _with_link_emulation(self, conn: str, spec, seed: int) -> str:
+        """udpout:HOST:PORT with link faults → a loopback relay in between; anything else unchanged."""
+        from famdq_link.mavlink import parse_connection
+        from famdq_sitl.linkemu import UdpLinkProxy
+        if spec.latency_s == 0 and spec.jitter_s == 0 and spec.loss == 0 and not spec.outages:
+            return conn
+        kind, host, port = parse_connection(conn)
+        if kind != "udpout":
+            print(f"famdq sitl serve: link faults need a udpout connection; {conn} runs without them", file=sys.stderr)
+            return conn
+        proxy = UdpLinkProxy(("127.0.0.1", 0), (host, port), spec, spec, seed=seed)
+        proxy.start() if hasattr(proxy, "start") else None
+        self.proxies.append(proxy)
+        h, p = proxy.listen_address
+        return f"udpout:{h}:{p}"
+
+    def start(self) -> None:
+        self.natnet.start()
+
+    def run(self, stop: threading.Event, duration_s: float | None = None, status=None) -> None:
+        """Step in real time until `stop` is set or duration_s passes."""
+        plant, fcs, clock = self.plant, self.fcs, self.clock
+        steps_per_tick = max(1, int(round(self.module_dt_s / self.dt_s)))
+        t_next = clock.now_s()
+        t_end = t_next + duration_s if duration_s is not None else math.inf
+        next_status = t_next + 5.0
+        while not stop.is_set() and t_next < t_end:
+            now = clock.now_s()
+            lateness = now - t_next
+            if lateness > self.module_dt_s:
+                self.overruns += 1
+                if lateness > 0.5:            # fell far behind (a stall): skip ahead, do not replay
+                    t_next = now
+            self.max_lateness_s = max(self.max_lateness_s, lateness)
+            for i, fc in enumerate(fcs):
+                fc.service()
+                R_wi, omega_i = plant.imu(i)
+                plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, self.module_dt_s))
+            plant.set_servo_target(fcs[0].servo_target_rad)
+            plant.step(steps_per_tick)
+            tr = plant.truth()
+            for fc in fcs:
+                fc.set_landed(tr.on_ground)
+            q = self._rot_to_quat
+            self._poses = {name: (p.copy(), q(R)) for name, (p, R) in self._truth_poses(tr).items()}
+            self.ticks += 1
+            if status is not None and now >= next_status:
+                next_status += 5.0
+                print(f"  t={now:7.1f} s  z={tr.p_w[0][2]:.2f} m  armed={[fc.armed for fc in fcs]}  "
+                      f"modes={[fc.mode_name for fc in fcs]}  overruns={self.overruns}", file=status, flush=True)
+            t_next += self.module_dt_s
+            clock.sleep_until(t_next)
+
+    def close(self) -> dict:
+        wall = max(1e-9, time.monotonic() - self._wall0)
+        report = {"ticks": self.ticks, "overruns": self.overruns,
+                  "max_lateness_ms": round(self.max_lateness_s * 1000, 2),
+                  "cpu_percent_of_core": round(100.0 * (time.process_time() - self._cpu0) / wall, 1),
+                  "natnet_frames": getattr(self.natnet.stats, "frames_sent", 0)}
+        try:
+            self.natnet.stop()
+        except Exception:
+            pass
+        for fc in self.fcs:
+            fc.close()
+        for proxy in self.proxies:
+            try:
+                proxy.close()
+            except Exception:
+                pass
+        if self._tmp is not None:
+            self._tmp.cleanup()
+            self._tmp = None
+        return report
