@@ -363,3 +363,21 @@ def test_lossy_link_still_completes_with_every_value_confirmed(rig, tmp_path, ca
     want = px4_params.module_values(1)
     assert all(rig.value(0, e.name) == want[e.name] for e in read_params_file(f).entries)
     assert "0 failed" in capsys.readouterr().out
+
+
+def test_upload_over_a_serial_radio_stand_in(tmp_path, capsys):
+    """Two joined pseudo-terminals stand in for the module's radio (a serial device path)."""
+    ptylink = pytest.importorskip("famdq_sitl.ptylink")
+    from famdq_sitl.fc_runner import FCRunner
+    from famdq_sitl.module_fc import ModuleFC
+    boot = tmp_path / "defaults.params"
+    boot.write_text("# PX4 defaults only\n")
+    with ptylink.PtyPair() as radio:
+        fc = ModuleFC(2, VEH, radio.device_a, WallClock(), params_path=boot)
+        with FCRunner([fc]) as runner:
+            f = _copy(px4_params.firmware_params_path(2), tmp_path / "module2.params")
+            assert famdq(["params", "upload", "--connect", f"{radio.device_b},921600", "--file", str(f)]) == 0
+            want = px4_params.module_values(2)
+            assert all(runner.call(lambda n=e.name: fc.params[n]) == want[e.name] for e in read_params_file(f).entries)
+            assert not runner.errors
+    assert "0 failed" in capsys.readouterr().out
