@@ -99,6 +99,7 @@ class ModuleFC:
         self.servo_target_rad = 0.0
         self.events: deque[tuple[float, int, str]] = deque(maxlen=200)    # (t_s, severity, text) sent
         self.tx_count = 0
+        self._text_id = 0
         self.load_permille = 0
         self._t0_s = clock.now_s()
         self._c = {k: 0 for k in ("rx_msgs", "rx_bad_crc", "rx_bad_data", "rx_unknown_cmd", "rx_nonfinite",
@@ -179,7 +180,10 @@ class ModuleFC:
         self.events.append((self.clock.now_s(), severity, text))
         data = text.encode("utf-8", errors="replace")
         chunks = [data[i:i + 50] for i in range(0, len(data), 50)] or [b""]
-        msg_id = 0 if len(chunks) == 1 else (len(self.events) % 65535) + 1
+        msg_id = 0
+        if len(chunks) > 1:                      # a multi-chunk text: a fresh id (1..65535) for its chunks
+            self._text_id = self._text_id % 65535 + 1
+            msg_id = self._text_id
         for seq, chunk in enumerate(chunks):
             self.mav.statustext_send(severity, chunk, msg_id, seq)
             self.tx_count += 1
@@ -242,6 +246,10 @@ class ModuleFC:
         target = getattr(msg, "target_system", None)
         if target is not None and target not in (0, self.sysid):
             self._c["rx_not_for_us"] += 1
+            return
+        target_comp = getattr(msg, "target_component", None)
+        if target_comp is not None and target_comp not in (0, self.compid):
+            self._c["rx_not_for_us"] += 1          # for a camera, gimbal … on this system: not the autopilot's
             return
         if t == "SET_ATTITUDE_TARGET":
             self._on_setpoint(msg, now)

@@ -204,3 +204,14 @@ def test_random_datagrams_over_real_udp(tmp_path):
     finally:
         junk.close()
         gcs.close()
+
+
+def test_long_statustext_is_chunked_and_other_components_ignored(rig):
+    rig.fc.statustext(4, "x" * 120)
+    rig.step()
+    chunks = [m for m in rig.take("STATUSTEXT") if m.text.startswith("x")]
+    assert [len(c.text) for c in chunks] == [50, 50, 20]
+    assert len({c.id for c in chunks}) == 1 and chunks[0].id != 0 and [c.chunk_seq for c in chunks] == [0, 1, 2]
+    rig.gcs.mav.command_long_send(1, 100, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 21196, 0, 0, 0, 0, 0)   # a camera
+    rig.step()
+    assert rig.take("COMMAND_ACK") == [] and not rig.fc.armed and rig.fc.counters["rx_not_for_us"] == 1
