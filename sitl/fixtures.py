@@ -24,7 +24,9 @@ from famdq_link.frames import rot_y, rot_z, rot_to_quat
 from famdq_link.vehicle import Vehicle
 from famdq_sitl.mjcf import MjcfParts, f
 
-__all__ = ["TorqueDock", "ScrewFixture", "quantise"]
+__all__ = ["TorqueDock", "ScrewFixture", "quantise", "SEAT_ZONE_M"]
+
+SEAT_ZONE_M = 5e-5        # the last 0.05 mm of travel counts as seated (the law updates every ≤ 5 ms)
 
 # The thread s = pitch/(2π)·ψ is a tendon equality (slide − c·hinge = 0), its friction the hinge's frictionloss.
 # MuJoCo regularises each constraint row with an approximate inverse inertia computed at compile time from the
@@ -61,6 +63,19 @@ class _WeldMount:
         self._mount = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, self.mount_site)
         plant.data.eq_active[self._eq] = bool(self.engaged_at_start)
         self.engage_count = 0
+        # The weld's rows are regularised with the EE's compile-time inverse weights (a 40 g EE on a servo:
+        # rotationally very light), which left the mount springy against the whole vehicle hanging on it
+        # (a 0.5 s yaw wobble, a bounce when a screw seats). They really move the vehicle: use its mass and
+        # mean inertia about the tip. Conditioning only; the dynamics are unchanged.
+        d = plant.data
+        bid = plant._bid
+        r = d.xipos[bid] - d.site_xpos[self._tip]
+        J = np.zeros((3, 3))
+        for b, rb in zip(bid, r):
+            Rb = d.ximat[b].reshape(3, 3)
+            J += Rb @ np.diag(m.body_inertia[b]) @ Rb.T + m.body_mass[b] * (rb @ rb * np.eye(3) - np.outer(rb, rb))
+        ee = m.body("end_effector").id
+        m.body_invweight0[ee] = (1.0 / float(m.body_mass[bid].sum()), 3.0 / float(np.trace(J)))
 
     def engaged(self, plant) -> bool:
         return bool(plant.data.eq_active[self._eq])
@@ -88,7 +103,8 @@ class TorqueDock(_WeldMount):
     horizontal at heading `yaw_rad`, a torque sensor about x_e with `resolution_nm` (0.001 N·m, paper).
 
     Readings (PlantTruth): torque_x_nm, the torque the vehicle applies about x_e (τx^e of MODEL.md's wrench map:
-    L·(f2 − f1) for module thrusts along z_e), quantised; dock_force_n, the force on the mount (world, N).
+    L·(f2 − f1) for module thrusts along z_e), quantised; dock_force_n, the force on the mount (world, N);
+    dock_torque_nm, the full torque on the mount in the mount's frame (x = tool axis), unquantised.
     With `engaged_at_start` the vehicle starts hanging on the dock, frame level, servo at 0.
     """
     position_w: tuple[float, float, float] = (0.0, 0.0, 1.0)
@@ -142,6 +158,7 @@ class TorqueDock(_WeldMount):
         tr.docked = self.engaged(plant)
         force_w, torque_m = self._wrench_on_mount(plant, self._f_adr, self._t_adr)
         tr.dock_force_n = force_w
+        tr.dock_torque_nm = torque_m
         tr.torque_x_nm = quantise(float(torque_m[0]), self.resolution_nm)
 
 
@@ -159,8 +176,11 @@ class ScrewFixture(_WeldMount):
       * pushed (axial force ≥ engage_force_n): T_f = running_torque_nm + depth_torque_nm_per_m·s
         + thread_friction_m·F_axial — prevailing torque rising with the engaged thread length plus the
         load-dependent thread friction (μ r_m / cos 30° with μ = 0.15, r_m = 3.6 mm for M8 → 0.62 mm);
-      * not pushed: the thread does not catch: T_f = hold_torque_nm (above anything the vehicle can apply).
-    So it advances only while pushed and turned with more than T_f; at full depth the head seats (slide limit).
+      * not pushed: the thread does not catch: T_f = hold_torque_nm (above anything the vehicle can apply);
+      * seated (depth within SEAT_ZONE_M of length_m): T_f = hold_torque_nm — the head is on the work and the
+        clamp load makes the torque climb far beyond the vehicle's (a dissipative stop; the slide's limit alone,
+        fed the vehicle's spin through the thread, made it bounce back out).
+    So it advances only while pushed and turned with more than T_f, and stops when the head seats.
     Readings: screw_depth_m, screw_axial_force_n (bit pushing into the work, N), screw_torque_nm (bit torque
     about the axis, tightening positive).
     """
@@ -204,14 +224,14 @@ class ScrewFixture(_WeldMount):
         x, y, z = self.position_w
         r_head, r_shank = 0.0065, 0.004
         i_ax = 0.5 * self.screw_kg * r_head**2
-        i_tr = self.screw_kg * (3 * r_shank**2 + self.length_m**2) / 12
+        i_tr = max(self.screw_kg * (3 * r_shank**2 + self.length_m**2) / 12, 0.5 * i_ax)   # ≥ ½ I_axis: physical
         L, h = self.length_m, self.head_height_m
         wb = f"""
     <body name="workpiece" pos="{f(x, y, z - 0.02)}">
       <geom name="workpiece" class="world" type="box" size="0.08 0.08 0.02"/>
     </body>
     <body name="screw" pos="{f(*self._head_top_w())}" quat="{f(*q)}">
-      <joint name="screw_slide" type="slide" axis="1 0 0" range="0 {f(self.length_m)}" limited="true"/>
+      <joint name="screw_slide" type="slide" axis="1 0 0" range="0 {f(self.length_m)}" limited="true" solreflimit="0.002 1"/>
       <joint name="screw_turn" type="hinge" axis="1 0 0" frictionloss="{f(self.hold_torque_nm)}"/>
       <inertial pos="{f(h + L / 3, 0, 0)}" mass="{f(self.screw_kg)}" diaginertia="{f(i_ax, i_tr, i_tr)}"/>
       <geom name="screw_head" class="visual" type="cylinder" size="{f(r_head, h / 2)}" pos="{f(h / 2, 0, 0)}" quat="0.7071068 0 0.7071068 0"/>
@@ -242,6 +262,7 @@ class ScrewFixture(_WeldMount):
         self._slide_q = int(m.jnt_qposadr[m.joint("screw_slide").id])
         self._turn_dof = int(m.jnt_dofadr[m.joint("screw_turn").id])
         self.friction_torque_nm = self.hold_torque_nm
+        self.seated = False
         # Constraint conditioning (see the note at the top): the rows move the whole vehicle.
         d = plant.data
         bid = plant._bid
@@ -270,8 +291,11 @@ class ScrewFixture(_WeldMount):
     def pre_chunk(self, plant, n_steps: int) -> None:
         self._try_capture(plant)
         axial, _ = self._bit_wrench(plant)
-        if axial >= self.engage_force_n:
-            depth = float(plant.data.qpos[self._slide_q])
+        depth = float(plant.data.qpos[self._slide_q])
+        self.seated = depth >= self.length_m - SEAT_ZONE_M
+        if self.seated:
+            t_f = self.hold_torque_nm          # head on the work: the clamp load makes the torque climb steeply
+        elif axial >= self.engage_force_n:
             t_f = self.running_torque_nm + self.depth_torque_nm_per_m * depth + self.thread_friction_m * axial
         else:
             t_f = self.hold_torque_nm
@@ -285,3 +309,4 @@ class ScrewFixture(_WeldMount):
         tr.screw_depth_m = float(plant.data.qpos[self._slide_q])
         tr.screw_axial_force_n = axial
         tr.screw_torque_nm = torque
+        tr.screw_seated = self.seated

@@ -24,7 +24,7 @@ Contacts: only vehicle ↔ floor/fixtures (contype 2 / conaffinity 1 on the vehi
 the vehicle never collides with itself. Feet are small spheres under each module's corners, each inside a
 touch-sensor site (sensordata[0:8], normal contact force on that foot, N). sensordata[8:23] holds each body's
 origin velocity in the world and [23:38] its body rates in its own frame (gyros at the origin sites, BODY_NAMES
-order), for cheap truth.
+order), for cheap truth; [38:44] the modules' accelerometers (specific force in F_i, m/s²).
 """
 
 from __future__ import annotations
@@ -228,6 +228,8 @@ def build_mjcf(vehicle: Vehicle, overrides: PlantOverrides | None = None, fixtur
     {chr(10).join(f'<touch name="module{i}_foot{k}" site="module{i}_foot{k}"/>' for i in (1, 2) for k in (1, 2, 3, 4))}
     {chr(10).join(f'<framelinvel name="{b}_v_w" objtype="xbody" objname="{b}"/>' for b in BODY_NAMES)}
     {chr(10).join(f'<gyro name="{b}_omega_b" site="{site}"/>' for b, site in zip(BODY_NAMES, ORIGIN_SITES))}
+    <accelerometer name="module1_accel" site="module1_imu"/>
+    <accelerometer name="module2_accel" site="module2_imu"/>
     {parts.sensor}
   </sensor>
 </mujoco>

@@ -98,9 +98,11 @@ class PlantTruth:
     docked: bool = False       # the tool is held by the fixture
     torque_x_nm: float = 0.0   # dock: torque the vehicle applies about x_e, quantised to the sensor's resolution
     dock_force_n: np.ndarray | None = None  # dock: force the vehicle applies to the mount, N, world
+    dock_torque_nm: np.ndarray | None = None  # dock: torque on the mount in its frame (x = tool axis), N·m
     screw_depth_m: float = 0.0
     screw_axial_force_n: float = 0.0  # push of the bit along the screw axis (into the work), N
     screw_torque_nm: float = 0.0      # torque of the bit about the screw axis (tightening positive), N·m
+    screw_seated: bool = False        # the head is on the work (full depth)
 
     def _body(self, i: int) -> BodyTruth:
         return BodyTruth(self.p_w[i], self.R_w[i], self.v_w[i], self.omega_body[i])
@@ -144,7 +146,7 @@ class Plant:
         self._servo_act = int(m.actuator_actadr[name(mujoco.mjtObj.mjOBJ_ACTUATOR, "servo")])
         self._servo_ctrl = name(mujoco.mjtObj.mjOBJ_ACTUATOR, "servo")
         assert list(m.actuator_actadr[:8]) == list(range(8)), "rotor activations must be act[0:8]"
-        assert m.sensor("frame_v_w").adr[0] == 8 and m.sensor("end_effector_omega_b").adr[0] == 35, \
+        assert m.sensor("frame_v_w").adr[0] == 8 and m.sensor("module2_accel").adr[0] == 41, \
             "vehicle sensors must come first (feet, then velocities)"
 
         # Aerodynamic coefficients (plant's own, scaled by the overrides).
@@ -393,6 +395,14 @@ class Plant:
         b = self._bid[_M1 if module_index == 0 else _M2]
         R = self.data.xmat[b].reshape(3, 3).copy()
         return R, R.T @ self.data.cvel[b, :3]
+
+    def specific_force(self, module_index: int) -> np.ndarray:
+        """Accelerometer of module i (0 or 1): specific force (acceleration minus gravity) in F_i, m/s², at rest
+        [0, 0, +g]. From the last physics step's dynamics (≤ 1 step old)."""
+        if module_index not in (0, 1):
+            raise IndexError(f"module_index must be 0 or 1, got {module_index!r}")
+        a = 38 + 3 * module_index
+        return self.data.sensordata[a:a + 3].copy()
 
     def kinematic_truth(self) -> tuple[np.ndarray, np.ndarray]:
         """Joint angles and rates [φ1, θ1 (servo), cframe, φ2] (rad, rad/s)."""

@@ -7,7 +7,7 @@ import pytest
 
 from famdq_link.thrust_curve import command_from_thrust
 from famdq_link.vehicle import GRAVITY_MPS2, load_vehicle
-from famdq_sitl.fixtures import ScrewFixture, TorqueDock, quantise
+from famdq_sitl.fixtures import SEAT_ZONE_M, ScrewFixture, TorqueDock, quantise
 from famdq_sitl.mjcf import REST_HEIGHT_M
 from famdq_sitl.plant import Plant
 
@@ -146,3 +146,38 @@ def test_dock_refuses_bad_settings_by_name():
         TorqueDock(position_w=(1.0, 2.0))
     with pytest.raises(ValueError, match="resolution_nm"):
         TorqueDock(resolution_nm=0.0)
+
+
+def test_dock_sees_the_rotor_reaction_torques(vehicle):
+    """Rotors with spin +1 (CCW from above) at f+, spin −1 at f−, on both modules, level: the vehicle twists the
+    mount about z by −k_m/k_f·2·2·(f+ − f−) (reaction of a CCW rotor is clockwise)."""
+    k = vehicle.rotor.drag_torque_per_thrust_m
+    spin = np.array(vehicle.geometry.rotor_spin)
+
+    def reading(f_plus, f_minus):
+        p = Plant(vehicle, fixture=TorqueDock((0.0, 0.0, 1.0)))
+        for i in (0, 1):
+            set_rotor_thrusts(p, vehicle, i, np.where(spin > 0, f_plus, f_minus))
+        p.settle_motors()
+        p.step(800)                 # the weld's yaw compliance against the vehicle's yaw inertia settles in ≈ 0.5 s
+        return p.truth().dock_torque_nm
+
+    base, twisted = reading(0.5, 0.5), reading(0.8, 0.2)
+    assert abs((twisted[2] - base[2]) - (-k * 4 * (0.8 - 0.2))) < 5e-5
+    assert abs(twisted[0] - base[0]) < 1e-3                                    # no roll from it
+
+
+def test_screw_seats_at_full_depth(vehicle):
+    """A coarse test thread (50 mm/turn, 1 mm long) so it bottoms out in a second: the head seats, depth stops."""
+    fx = ScrewFixture((0.4, 0.0, 0.2), pitch_m=0.05, length_m=0.001, running_torque_nm=0.004,
+                      depth_torque_nm_per_m=0.0)
+    p = Plant(vehicle, fixture=fx)
+    yaw_torque_commands(p, vehicle, 0.7, 0.0)
+    p.step(1500)
+    depth_1 = p.truth().screw_depth_m
+    p.step(500)
+    tr = p.truth()
+    assert fx.length_m - SEAT_ZONE_M - 2e-5 <= depth_1 <= fx.length_m + 1e-5
+    assert abs(tr.screw_depth_m - depth_1) < 1e-5 and tr.screw_seated               # it stays seated
+    assert abs(p.data.qvel[p.model.jnt_dofadr[p.model.joint("screw_turn").id]]) < 1e-3
+    assert tr.screw_torque_nm > 0.01 and not tr.crashed                              # the bit still drives it

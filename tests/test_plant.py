@@ -12,7 +12,7 @@ from famdq_link.thrust_curve import command_from_thrust, thrust_from_command
 from famdq_link.vehicle import GRAVITY_MPS2, load_vehicle
 from famdq_sitl.fixtures import TorqueDock
 from famdq_sitl.mjcf import REST_HEIGHT_M
-from famdq_sitl.plant import Plant, PlantOverrides
+from famdq_sitl.plant import HOLD_STEPS, Plant, PlantOverrides
 from famdq_sitl.wind import Wind
 
 G = GRAVITY_MPS2
@@ -280,3 +280,19 @@ def test_ee_cg_override_moves_only_the_ee_mass(vehicle):
     p.settle_motors()
     p.step(500)
     assert tilt_deg(p.truth().frame.R_w) < 0.5 and abs(p.truth().p_w[0][2] - 1.0) < 1e-3
+
+
+def test_module_accelerometers_read_specific_force(vehicle):
+    resting = Plant(vehicle)
+    resting.step(200)
+    for i in (0, 1):
+        assert np.allclose(resting.specific_force(i), [0.0, 0.0, G], atol=1e-3)
+    falling = Plant(vehicle, start_z_m=2.0)
+    falling.step(50)
+    v_z = falling.truth().v_w[0][2]
+    # Only drag decelerates a free fall; it is held over ≤ HOLD_STEPS steps, so it lags v by up to 5 ms.
+    c_per_kg = vehicle.aero.drag_n_per_mps / vehicle.mass.total_kg
+    lo, hi = c_per_kg * (abs(v_z) - G * HOLD_STEPS * falling.dt_s), c_per_kg * abs(v_z)
+    for i in (0, 1):
+        f = falling.specific_force(i)
+        assert np.allclose(f[:2], 0.0, atol=1e-6) and lo - 1e-4 <= f[2] <= hi + 1e-4
