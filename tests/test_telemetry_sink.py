@@ -35,6 +35,7 @@ def synthetic_frame(k: int):
     f.thrust_w[:] = [[0.0, 0.0, 1.1], [0.0, 0.0, 1.2]]
     f.joint_rad[:] = [0.01, 0.02, 0.03, 0.04]
     f.servo_rad = 0.02
+    f.tau_ff_nm = 0.05
     f.latency_s[:] = [0.005, 0.006]
     f.loss[:] = [0.0, 0.01]
     return f
@@ -60,7 +61,8 @@ def column(path, entity, component):
         if str(ch.entity_path) == entity and not ch.is_static:
             rb = ch.to_record_batch()
             if component in rb.schema.names:
-                t = rb.column(rb.schema.names.index(next(n for n in rb.schema.names if n.endswith("_time")))).to_pylist()
+                tcol = rb.column(rb.schema.names.index(next(n for n in rb.schema.names if n.endswith("_time"))))
+                t = tcol.to_numpy(zero_copy_only=False).astype("int64").tolist()     # ns
                 vals = rb.column(rb.schema.names.index(component)).to_pylist()
                 out += list(zip(t, vals))
     out.sort(key=lambda tv: tv[0])
@@ -117,7 +119,9 @@ def test_values_round_trip_units_and_quaternion_order(recording):
 def test_blueprint_is_in_the_recording(recording):
     from rerun.chunk import RrdReader
     path, _ = recording
-    assert RrdReader(str(path)).blueprints, "no default blueprint saved beside the recording"
+    reader = RrdReader(str(path))
+    assert [e.application_id for e in reader.blueprints()] == ["famdq"], "no default blueprint in the file"
+    assert [e.recording_id for e in reader.recordings()] == ["test-200"]
 
 
 def test_unknown_values_are_left_out_not_drawn_at_the_origin(tmp_path):

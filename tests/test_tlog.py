@@ -23,8 +23,8 @@ from famdq_link.telemetry.tlog import LOCKSTEP_EPOCH_UNIX_S, TlogWriter, read_tl
 
 
 def record_exchange(tmp_path, sim_s=1.5, name="flight.tlog"):
-    """Both modules for sim_s seconds: heartbeats, attitude telemetry, 50 Hz setpoints, servo, a STATUSTEXT,
-    an arm attempt. Returns (tlog path, writer stats, the two links' stats snapshots)."""
+    """Both modules for sim_s seconds: heartbeats, attitude telemetry, 50 Hz setpoints + feed-forward, servo,
+    ODOMETRY, a STATUSTEXT, an arm attempt. Returns (tlog path, writer stats, the two links' stats snapshots)."""
     from famdq_link.vehicle import load_vehicle
     from famdq_sitl.module_fc import ModuleFC
     clock = SimClock(0.0)
@@ -39,7 +39,8 @@ def record_exchange(tmp_path, sim_s=1.5, name="flight.tlog"):
             links.append(link)
             fcs.append(ModuleFC(sysid, vehicle, f"udpout:127.0.0.1:{local_port(link.conn)}", clock,
                                 state_dir=tmp_path / f"fc{sysid}", imu_noise=False))
-        R = [frames.rot_x(0.1), frames.rot_x(-0.2)]
+        R = [frames.rot_x(0.1), frames.rot_x(-0.2)]            # frame level: φ1 = 0.1; with θ1 = 0.3, φ2 = −0.2
+        P = [np.array([0.0, -0.275, 1.0]), np.array([0.0, 0.275, 1.0])]   # module-i hinges at ∓L y_b, 1 m up
         deadline = time.monotonic() + 20.0
         k = 0
         while clock.now_s() < sim_s and time.monotonic() < deadline:
@@ -51,6 +52,8 @@ def record_exchange(tmp_path, sim_s=1.5, name="flight.tlog"):
                                                           tau_ff_nm=0.01 if i == 0 else 0.0))
                     if i == 0:
                         links[0].send_servo(0.3)
+                    # the module's mocap pose, as the central controller forwards it (after the targeted ones)
+                    links[i].send_odometry(P[i], frames.rot_to_quat(R[i]), np.zeros(3), clock.now_s())
                 links[i].poll()
             if k == 100:
                 fcs[1].statustext(4, "module two says hello")

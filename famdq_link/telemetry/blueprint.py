@@ -1,7 +1,7 @@
 """The default Rerun blueprint of a FAM-DQ recording (CONTRACT.md "What a Rerun recording holds") (H8).
 
 Layout: the 3D view of `/world` on the left (about 45 % of the width); on the right a grid of time-series
-plots — position error, EE attitude error, module thrusts, joint angles, servo angle, link latency and
+plots — position error, EE attitude error, module thrusts, joint angles, servo angle, feed-forward torque, link latency and
 loss — and the supervisor event log below them. Entity paths come from `famdq_link.telemetry.entities`.
 """
 
@@ -20,6 +20,7 @@ def default_blueprint():
         rrb.TimeSeriesView(origin=E.THRUST, name="module thrust (N)"),
         rrb.TimeSeriesView(origin=E.JOINT_ANGLES, name="joint angles (deg)"),
         rrb.TimeSeriesView(origin=E.SERVO_ANGLE, name="servo angle (deg)"),
+        rrb.TimeSeriesView(origin=E.FF_TORQUE, name="feed-forward torque τ_d1 (N·m)"),
         rrb.TimeSeriesView(origin=E.LINK, name="link latency (ms) and loss"),
         grid_columns=2,
     )

@@ -11,6 +11,7 @@ CONTRACT.md "What a Rerun recording holds", made concrete:
   /plots/thrust_n                Scalars ×2  module-1, module-2 commanded thrust, N
   /plots/joint_angles_deg        Scalars ×4  φ1, θ1, φ2, θ2, deg
   /plots/servo_angle_deg         Scalars ×1  commanded servo angle, deg
+  /plots/ff_torque_nm           Scalars ×1  module-1's driving-torque feed-forward τ_d1, N·m
   /plots/link/latency_ms         Scalars ×2  per-module latency (TIMESYNC RTT / 2), ms
   /plots/link/loss               Scalars ×2  per-module loss fraction from sequence gaps
   /events                        TextLog     supervisor events "[kind] text" (INFO / WARN / ERROR)
@@ -30,6 +31,7 @@ ATTITUDE_ERROR = "/plots/attitude_error_deg"
 THRUST = "/plots/thrust_n"
 JOINT_ANGLES = "/plots/joint_angles_deg"
 SERVO_ANGLE = "/plots/servo_angle_deg"
+FF_TORQUE = "/plots/ff_torque_nm"
 LINK = "/plots/link"
 LATENCY = "/plots/link/latency_ms"
 LOSS = "/plots/link/loss"
@@ -42,6 +44,7 @@ SERIES_NAMES = {
     THRUST: ["module1", "module2"],
     JOINT_ANGLES: ["phi1", "theta1", "phi2", "theta2"],
     SERVO_ANGLE: ["servo"],
+    FF_TORQUE: ["tau_d1"],
     LATENCY: ["module1", "module2"],
     LOSS: ["module1", "module2"],
 }

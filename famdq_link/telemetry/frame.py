@@ -11,6 +11,7 @@ Frames and conventions (MODEL.md, docs/INTERFACES.md):
   * EE attitude error = rotation vector of R_refᵀ R_we, in F_e, degrees (small angles: roll/pitch/yaw);
   * joint angles φ1, θ1, φ2, θ2, rad (θ1 = servo angle, the frame's pitch relative to the EE);
   * module thrust f_i, N, and its world vector t_i^w = f_i R_wi,d e3 (paper eq. fm: t_i = f_i R_i^e e3);
+  * τ_d1 = module-1's driving-torque feed-forward about y_b (FAMDQ_MODULE_FF), N·m;
   * link latency = TIMESYNC round trip / 2, s (NaN before the first reply); loss = lost / (received + lost).
 
 `frame_from_controller(controller)` fills one from a `famdq_link.flight.CentralController` after its tick.
@@ -48,6 +49,7 @@ class TelemetryFrame:
     latency_s: np.ndarray                   # (2,) per-module link latency (RTT/2), s
     loss: np.ndarray                        # (2,) per-module link loss fraction, [0, 1]
     phase: str = ""                         # supervisor phase
+    tau_ff_nm: float = math.nan             # module-1's driving-torque feed-forward τ_d1 about y_b, N·m
 
 
 def empty_frame(t_s: float, phase: str = "") -> TelemetryFrame:
@@ -115,6 +117,7 @@ def frame_from_controller(ctrl, *, arm_length_m: float | None = None) -> Telemet
             f.thrust_n[i] = sp.thrust_n
             f.thrust_w[i] = np.asarray(sp.R_wi_d, dtype=float)[:, 2] * sp.thrust_n
         f.servo_rad = float(cmd.servo_angle_rad)
+        f.tau_ff_nm = float(cmd.modules[0].tau_ff_nm)
     for i, link in enumerate(getattr(ctrl, "links", ())[:2]):
         f.latency_s[i], f.loss[i] = link_health(link)
     return f

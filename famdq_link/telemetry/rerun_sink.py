@@ -243,6 +243,7 @@ class RerunSink:
             E.THRUST: np.stack([f.thrust_n for f in frames]),
             E.JOINT_ANGLES: np.degrees(np.stack([f.joint_rad for f in frames])),
             E.SERVO_ANGLE: np.degrees(np.fromiter((f.servo_rad for f in frames), float, len(frames)))[:, None],
+            E.FF_TORQUE: np.fromiter((f.tau_ff_nm for f in frames), float, len(frames))[:, None],
             E.LATENCY: 1e3 * np.stack([f.latency_s for f in frames]),
             E.LOSS: np.stack([f.loss for f in frames]),
         }
