@@ -19,5 +19,8 @@ REGISTRY.append(_register_bench)
 from famdq_sitl.run_cmd import register as _register_run  # noqa: E402  (lead: famdq run)
 REGISTRY.append(_register_run)
 
+from famdq_link.telemetry.replay import register as _register_replay  # noqa: E402  (H8: famdq replay)
+REGISTRY.append(_register_replay)
+
 from famdq_sitl.serve import register as _register_sitl  # noqa: E402  (lead: famdq sitl serve)
 REGISTRY.append(_register_sitl)
