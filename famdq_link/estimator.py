@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from famdq_link.flight_config import EstimatorConfig, MocapConfig
-from famdq_link.frames import expm_so3, logm_so3, quat_to_rot, rot_y
+from famdq_link.frames import logm_so3, rot_y
 from famdq_link.state import VehicleState
 
 
@@ -61,13 +61,55 @@ def joint_angles(R_we: np.ndarray, R_wi: np.ndarray) -> tuple[float, float]:
     return math.atan2(-M[1, 2], M[1, 1]), math.atan2(-M[2, 0], M[0, 0])
 
 
+# ---- small-rotation math with plain floats (numpy's per-call overhead dominates on 3×3; measured
+# ≈ 120 µs per update with frames.expm_so3/logm_so3/quat_to_rot, ≈ 30 µs with these) -----------------
+
+def _quat_to_rot(q) -> np.ndarray:
+    w, x, y, z = (float(c) for c in q)
+    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w * n, x * n, y * n, z * n
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def _expm(wx: float, wy: float, wz: float) -> np.ndarray:
+    """Rodrigues, as frames.expm_so3."""
+    a2 = wx * wx + wy * wy + wz * wz
+    if a2 < 1e-24:
+        return np.array([[1.0, -wz, wy], [wz, 1.0, -wx], [-wy, wx, 1.0]])
+    a = math.sqrt(a2)
+    s, c = math.sin(a) / a, (1.0 - math.cos(a)) / a2
+    return np.array([[1 - c * (wy * wy + wz * wz), c * wx * wy - s * wz, c * wx * wz + s * wy],
+                     [c * wx * wy + s * wz, 1 - c * (wx * wx + wz * wz), c * wy * wz - s * wx],
+                     [c * wx * wz - s * wy, c * wy * wz + s * wx, 1 - c * (wx * wx + wy * wy)]])
+
+
+def _logm(M) -> tuple[float, float, float]:
+    """Rotation vector of M (small-angle fast path; frames.logm_so3 near π)."""
+    vx, vy, vz = 0.5 * (M[2, 1] - M[1, 2]), 0.5 * (M[0, 2] - M[2, 0]), 0.5 * (M[1, 0] - M[0, 1])
+    c = 0.5 * (M[0, 0] + M[1, 1] + M[2, 2] - 1.0)
+    if c > 1.0 - 1e-12:
+        return vx, vy, vz
+    if c < -0.999:
+        r = logm_so3(np.asarray(M))
+        return float(r[0]), float(r[1]), float(r[2])
+    angle = math.acos(max(-1.0, c))
+    k = angle / math.sin(angle)
+    return vx * k, vy * k, vz * k
+
+
 def _finite_pose(sample) -> bool:
+    """A usable sample: valid flag, 3 finite coordinates, a finite non-zero quaternion."""
     if sample is None or not getattr(sample, "valid", True):
         return False
-    p = np.asarray(sample.p_w, dtype=float)
-    q = np.asarray(sample.q_wb, dtype=float)
-    return p.shape == (3,) and q.shape == (4,) and bool(np.all(np.isfinite(p)) and np.all(np.isfinite(q))) \
-        and float(q @ q) > 1e-12
+    try:
+        px, py, pz = (float(c) for c in sample.p_w)
+        qw, qx, qy, qz = (float(c) for c in sample.q_wb)
+    except (TypeError, ValueError):
+        return False
+    isf = math.isfinite
+    return isf(px + py + pz) and isf(qw + qx + qy + qz) and qw * qw + qx * qx + qy * qy + qz * qz > 1e-12
 
 
 class Estimator:
@@ -78,8 +120,8 @@ class Estimator:
         self.names = mocap
         self.health = EstimatorHealth()
         self._x = np.zeros((2, 3))               # rows: position, velocity (per axis columns)
-        self._P = np.diag([1.0, 10.0])
-        self._Pa = np.diag([1.0, 10.0])           # attitude error / body-rate covariance (shared by the axes)
+        self._P = (1.0, 0.0, 10.0)               # position/velocity covariance (p00, p01, p11), shared by the axes
+        self._Pa = (1.0, 0.0, 10.0)              # attitude-error/body-rate covariance, the same way
         self._R = np.eye(3)
         self._w = np.zeros(3)
         self._t_c = -math.inf                     # capture time of the filter state
@@ -121,7 +163,7 @@ class Estimator:
             c["invalid"] += 1
             return False
         z_p = np.asarray(body.p_w, dtype=float)
-        z_R = quat_to_rot(body.q_wb)
+        z_R = _quat_to_rot(body.q_wb)
         if not self.health.initialized:
             self._reinit(t_c, z_p, z_R)
         elif not self._filter(t_c, z_p, z_R):
@@ -133,36 +175,45 @@ class Estimator:
     # ---- filters ------------------------------------------------------------------------
     def _reinit(self, t_c, z_p, z_R):
         self._x[0], self._x[1] = z_p, 0.0
-        self._P = np.diag([self.cfg.position_noise_m ** 2, 1.0])
-        self._Pa = np.diag([self.cfg.attitude_noise_rad ** 2, 4.0])
+        self._P = (self.cfg.position_noise_m ** 2, 0.0, 1.0)
+        self._Pa = (self.cfg.attitude_noise_rad ** 2, 0.0, 4.0)
         self._R, self._w, self._t_c = z_R, np.zeros(3), t_c
         self.health.initialized = True
         self.health.jumping = False
         self._jump_run, self._jump_last = 0, None
 
     def _filter(self, t_c, z_p, z_R) -> bool:
+        """One Kalman step of both filters (2×2 covariances as scalars: p00, p01, p11)."""
         dt = t_c - self._t_c
-        F = np.array([[1.0, dt], [0.0, 1.0]])
-        x = F @ self._x
-        Qn = np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
-        P = F @ self._P @ F.T + self.cfg.accel_noise_density ** 2 * Qn
-        Pa = F @ self._Pa @ F.T + self.cfg.angular_accel_noise_density ** 2 * Qn
-        R_pred = self._R @ expm_so3(self._w * dt)
-        innov_p = z_p - x[0]
-        innov_R = logm_so3(R_pred.T @ z_R)
-        if np.linalg.norm(innov_p) > self.cfg.jump_m or np.linalg.norm(innov_R) > self.cfg.jump_rad:
+        dt2, dt3 = dt * dt, dt * dt * dt
+        x_p = self._x[0] + self._x[1] * dt
+        w = self._w
+        R_pred = self._R @ _expm(w[0] * dt, w[1] * dt, w[2] * dt)
+        innov_p = z_p - x_p
+        ex, ey, ez = _logm(R_pred.T @ z_R)
+        if (innov_p @ innov_p) > self.cfg.jump_m ** 2 or ex * ex + ey * ey + ez * ez > self.cfg.jump_rad ** 2:
             return self._jumped(t_c, z_p, z_R)
         self._jump_run, self._jump_last = 0, None
         self.health.jumping = False
-        S = P[0, 0] + self.cfg.position_noise_m ** 2
-        K = P[:, 0] / S
-        self._x = x + np.outer(K, innov_p)
-        self._P = P - np.outer(K, P[0, :])
-        Sa = Pa[0, 0] + self.cfg.attitude_noise_rad ** 2
-        Ka = Pa[:, 0] / Sa
-        self._Pa = Pa - np.outer(Ka, Pa[0, :])
-        self._R = R_pred @ expm_so3(Ka[0] * innov_R)
-        self._w = self._w + Ka[1] * innov_R
+        # position/velocity
+        p00, p01, p11 = self._P
+        q = self.cfg.accel_noise_density ** 2
+        a00 = p00 + 2 * dt * p01 + dt2 * p11 + q * dt3 / 3.0
+        a01 = p01 + dt * p11 + q * dt2 / 2.0
+        a11 = p11 + q * dt
+        k0, k1 = a00 / (a00 + self.cfg.position_noise_m ** 2), a01 / (a00 + self.cfg.position_noise_m ** 2)
+        self._P = (a00 - k0 * a00, a01 - k0 * a01, a11 - k1 * a01)
+        self._x = np.array([x_p + k0 * innov_p, self._x[1] + k1 * innov_p])
+        # attitude/body rates (error state in the body frame)
+        p00, p01, p11 = self._Pa
+        q = self.cfg.angular_accel_noise_density ** 2
+        a00 = p00 + 2 * dt * p01 + dt2 * p11 + q * dt3 / 3.0
+        a01 = p01 + dt * p11 + q * dt2 / 2.0
+        a11 = p11 + q * dt
+        k0, k1 = a00 / (a00 + self.cfg.attitude_noise_rad ** 2), a01 / (a00 + self.cfg.attitude_noise_rad ** 2)
+        self._Pa = (a00 - k0 * a00, a01 - k0 * a01, a11 - k1 * a01)
+        self._R = R_pred @ _expm(k0 * ex, k0 * ey, k0 * ez)
+        self._w = np.array([w[0] + k1 * ex, w[1] + k1 * ey, w[2] + k1 * ez])
         self._t_c = t_c
         return True
 
@@ -182,11 +233,18 @@ class Estimator:
         return False
 
     def _relatives(self, frame, R_wb_meas):
-        ee = frame.bodies.get(self.names.end_effector_body)
-        self._R_be = R_wb_meas.T @ quat_to_rot(ee.q_wb) if _finite_pose(ee) else None
+        """EE and module attitudes relative to the frame, only those that will be used."""
+        if self.names.ee_attitude == "body":
+            ee = frame.bodies.get(self.names.end_effector_body)
+            self._R_be = R_wb_meas.T @ _quat_to_rot(ee.q_wb) if _finite_pose(ee) else None
+        t_rx = float(getattr(frame, "t_received_s", frame.t_capture_s))
         for i, name in enumerate((self.names.module1_body, self.names.module2_body)):
+            tel = self._telemetry[i]
+            if self.names.module_attitude == "telemetry" and tel is not None \
+                    and t_rx - tel[1] <= 0.5 * self.cfg.telemetry_stale_s:
+                continue                          # fresh telemetry will be used: skip the work
             m = frame.bodies.get(name)
-            self._R_bi[i] = R_wb_meas.T @ quat_to_rot(m.q_wb) if _finite_pose(m) else None
+            self._R_bi[i] = R_wb_meas.T @ _quat_to_rot(m.q_wb) if _finite_pose(m) else None
 
     # ---- output -------------------------------------------------------------------------
     def estimate(self, now_s: float) -> tuple[VehicleState | None, EstimatorHealth]:
@@ -199,7 +257,8 @@ class Estimator:
         h.fresh = h.age_s <= self.cfg.stale_s
         dt = min(h.age_s, self.cfg.max_predict_s)
         p_w = self._x[0] + self._x[1] * dt
-        R_wb = self._R @ expm_so3(self._w * dt)
+        w = self._w
+        R_wb = self._R @ _expm(w[0] * dt, w[1] * dt, w[2] * dt)
         if self.names.ee_attitude == "body" and self._R_be is not None:
             R_we, h.ee_source = R_wb @ self._R_be, "body"
         else:
