@@ -138,16 +138,16 @@ def run(args) -> int:
     jobs = [_Job(c, Path(f)) for c, f in zip(args.connect, args.file)]
     show_bar = sys.stderr.isatty() and not args.no_progress
     try:
-        # 1. read and check the files first (exit 2 before touching any link)
+        # 1. read and check every file first (exit 2 before any link is opened), then open the links
         for i, job in enumerate(jobs):
-            expected = args.system[i] if args.system else None
+            job.sysid = args.system[i] if args.system else None
             if args.action in ("upload", "diff"):
                 job.pf = read_params_file(job.file)
                 ids = job.pf.sysids
-                if expected is None and len(ids) == 1:   # mixed sysids: lines of the others are refused later
-                    expected = next(iter(ids))
-            job.sysid = expected
-            _open(job, args, key, expected)
+                if job.sysid is None and len(ids) == 1:   # mixed sysids: lines of the others are refused later
+                    job.sysid = next(iter(ids))
+        for job in jobs:
+            _open(job, args, key, job.sysid)
         # 2. every vehicle, every parameter, every check — before anything is written
         for job in jobs:
             try:
