@@ -5,8 +5,8 @@ at the capture instant t it returns the frame the flight side receives at t + la
 
   * rate: captures at t_k = k / rate_hz (`due`/`capture_times` say which instants);
   * noise: position N(0, noise_pos_m²) per axis; orientation R ← expm(δ) R, δ ~ N(0, noise_rot_rad²)
-    per axis (a world-frame perturbation). The noise of frame k is drawn from a generator seeded
-    by (seed, k), so a frame does not depend on which other frames were asked for;
+    per axis (a world-frame perturbation). The noise of frame k is a pure function of
+    (seed, k): a frame does not depend on which other frames were asked for;
   * dropouts: windows [t0, t1) with no frame at all; body_dropouts: per-body windows where the
     body is reported untracked (valid=False, as Motive does);
   * faults (for failsafe tests): "freeze" — the body's (or every body's) pose stops updating at
@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from famdq_link.frames import expm_so3, rot_to_quat
 from famdq_link.mocap.source import MocapFrame, RigidBodySample
 
 
@@ -86,7 +85,9 @@ class MocapEmulator:
         self.dropouts = _check_windows(self.dropouts, "mocap dropouts")
         self.body_dropouts = {b: _check_windows(w, f"mocap body_dropouts.{b}") for b, w in self.body_dropouts.items()}
         self.faults = tuple(self.faults)
-        self._held: dict[tuple[int, str], tuple[np.ndarray, np.ndarray]] = {}
+        self._held: dict[tuple[int, str], tuple] = {}
+        self._block_key: tuple[int, int] | None = None
+        self._block: np.ndarray | None = None
         self._next_k = 0
 
     # ---- cadence -----------------------------------------------------------------------
@@ -112,47 +113,112 @@ class MocapEmulator:
         return False
 
     # ---- the frame -----------------------------------------------------------------------
+    def _noise(self, k: int, n_bodies: int) -> np.ndarray:
+        """Standard normal draws (n_bodies, 6) of frame k: a pure function of (seed, k, n_bodies).
+
+        Drawn in blocks of 256 frames from a generator seeded by (seed, block), so that a frame
+        does not depend on which frames were asked for, and one generator serves 256 frames.
+        """
+        block, idx = k >> 8, k & 0xFF
+        key = (block, n_bodies)
+        if self._block_key != key:
+            b = block & 0xFFFFFFFFFFFFFFFF
+            rng = np.random.default_rng([int(self.seed) & 0xFFFFFFFF, b & 0xFFFFFFFF, b >> 32])
+            self._block = rng.normal(0.0, 1.0, (256, n_bodies, 6))
+            self._block_key = key
+        return self._block[idx]
+
     def sample(self, t_s: float, truth: dict) -> MocapFrame | None:
         """The frame captured at t_s, delivered at t_s + latency_s; None in a dropout window.
 
-        truth: name → (p_w (3,), R_w (3×3) body→world, z-up/FLU) at t_s.
-        Returns a MocapFrame with t_capture_s = t_s, t_received_s = t_s + latency_s.
+        truth: name → (p_w (3,), R_w (3×3) or q_wb [w, x, y, z]) body→world, z-up/FLU, at t_s.
+        Returns a MocapFrame with t_capture_s = t_s, t_received_s = t_s + latency_s;
+        samples hold p_w (3,) and a unit q_wb with w ≥ 0. Plain floats inside: at 240 Hz this
+        runs in every lock-step tick, where numpy on 3-vectors would cost ~4× more.
         """
         if _in_any(t_s, self.dropouts):
             return None
         k = self.frame_number(t_s)
         noisy = self.noise_pos_m > 0 or self.noise_rot_rad > 0
-        if noisy:
-            rng = np.random.default_rng([int(self.seed) & 0xFFFFFFFF, k & 0xFFFFFFFF, k >> 32])
-            # One draw per frame, fixed order (the names' order in `truth`).
-            noise = rng.normal(0.0, 1.0, (len(truth), 6))
+        noise = self._noise(k, len(truth)).tolist() if noisy else None
+        sp, sr = self.noise_pos_m, self.noise_rot_rad
         bodies = {}
         for j, name in enumerate(truth):
-            p_w, R_w = truth[name]
-            p = np.array(p_w, dtype=float)
-            R = np.array(R_w, dtype=float)
+            p_w, rot = truth[name]
+            x, y, z = (float(v) for v in p_w)
+            q = _as_quat(rot)
             if self.faults:
-                p, R = self._apply_jumps(t_s, name, p, R)
+                x, y, z, q = self._apply_jumps(t_s, name, x, y, z, q)
             if noisy:
-                p = p + noise[j, :3] * self.noise_pos_m
-                R = expm_so3(noise[j, 3:] * self.noise_rot_rad) @ R
+                n = noise[j]
+                x, y, z = x + n[0] * sp, y + n[1] * sp, z + n[2] * sp
+                q = _qmul(_quat_of_rotvec(n[3] * sr, n[4] * sr, n[5] * sr), q)  # world-frame δ
             if self.faults:
-                p, R = self._apply_freeze(t_s, name, p, R)
-            valid = not _in_any(t_s, self.body_dropouts.get(name, ()))
-            bodies[name] = RigidBodySample(name, p, rot_to_quat(R), valid)
+                x, y, z, q = self._apply_freeze(t_s, name, x, y, z, q)
+            valid = not (self.body_dropouts and _in_any(t_s, self.body_dropouts.get(name, ())))
+            bodies[name] = RigidBodySample(name, np.array((x, y, z)), _unit_w_pos(q), valid)
         return MocapFrame(t_capture_s=t_s, t_received_s=t_s + self.latency_s, frame_number=k, bodies=bodies)
 
-    def _apply_jumps(self, t_s, name, p, R):
+    def _apply_jumps(self, t_s, name, x, y, z, q):
         for f in self.faults:
             if f.kind == "jump" and f.active(t_s, name):
-                p = p + np.asarray(f.offset_m, dtype=float)
-                R = expm_so3(np.asarray(f.offset_rot_rad, dtype=float)) @ R
-        return p, R
+                dx, dy, dz = f.offset_m
+                x, y, z = x + dx, y + dy, z + dz
+                q = _qmul(_quat_of_rotvec(*f.offset_rot_rad), q)
+        return x, y, z, q
 
-    def _apply_freeze(self, t_s, name, p, R):
+    def _apply_freeze(self, t_s, name, x, y, z, q):
         # A frozen mocap repeats its last output bit for bit (noise included).
         for i, f in enumerate(self.faults):
             if f.kind == "freeze" and f.active(t_s, name):
-                p0, R0 = self._held.setdefault((i, name), (p.copy(), R.copy()))
-                return p0.copy(), R0.copy()
-        return p, R
+                return self._held.setdefault((i, name), (x, y, z, q))
+        return x, y, z, q
+
+
+# ---- plain-float quaternion helpers ([w, x, y, z]) ---------------------------------------------
+
+def _as_quat(rot) -> tuple[float, float, float, float]:
+    a = np.asarray(rot, dtype=float)
+    if a.shape == (4,):
+        return tuple(a.tolist())
+    if a.shape == (3, 3):
+        (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = a.tolist()
+        tr = m00 + m11 + m22
+        if tr > 0.0:  # Shepperd's method, the branch of the largest pivot (as frames.rot_to_quat)
+            s = math.sqrt(tr + 1.0) * 2.0
+            return (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+        if m00 > m11 and m00 > m22:
+            s = math.sqrt(1.0 + m00 - m11 - m22) * 2.0
+            return ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+        if m11 > m22:
+            s = math.sqrt(1.0 + m11 - m00 - m22) * 2.0
+            return ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
+        s = math.sqrt(1.0 + m22 - m00 - m11) * 2.0
+        return ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+    raise ValueError(f"truth orientation must be a 3×3 rotation or a quaternion [w, x, y, z], not shape {a.shape}")
+
+
+def _quat_of_rotvec(rx: float, ry: float, rz: float) -> tuple[float, float, float, float]:
+    """exp of a rotation vector (rad) as a quaternion; exact for any angle."""
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if angle < 1e-12:
+        return (1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz)
+    s = math.sin(0.5 * angle) / angle
+    return (math.cos(0.5 * angle), rx * s, ry * s, rz * s)
+
+
+def _qmul(a, b) -> tuple[float, float, float, float]:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw)
+
+
+def _unit_w_pos(q) -> np.ndarray:
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if w < 0:
+        n = -n
+    return np.array((w / n, x / n, y / n, z / n))

@@ -144,3 +144,23 @@ def test_memory_source_counts_gaps_and_ignores_stale_frames():
     assert src.stats.frames == 8 and src.stats.dropped == 3
     src.push(emu.sample(0.02, truth_at(0.02)))  # older than the latest: ignored
     assert src.latest().frame_number == 10 and src.stats.rejected == 1
+
+
+def test_truth_as_rotation_or_quaternion_gives_the_same_frame():
+    from famdq_link.frames import rot_to_quat, rot_x
+
+    emu = MocapEmulator(seed=5)
+    rng = np.random.default_rng(2)
+    for k in range(50):
+        # Cover every branch of the matrix → quaternion conversion, 180° turns included.
+        R = rot_z(rng.uniform(-4, 4)) @ rot_y(rng.uniform(-4, 4)) @ rot_x(rng.uniform(-4, 4))
+        if k < 3:
+            R = [rot_x(math.pi), rot_y(math.pi), rot_z(math.pi)][k]
+        p = rng.normal(size=3)
+        a = emu.sample(k / 240, {"b": (p, R)}).bodies["b"]
+        b = emu.sample(k / 240, {"b": (p, rot_to_quat(R))}).bodies["b"]
+        np.testing.assert_allclose(a.p_w, b.p_w, atol=1e-15)
+        assert rotation_angle(quat_to_rot(a.q_wb), quat_to_rot(b.q_wb)) < 1e-9
+        assert a.q_wb[0] >= 0 and abs(np.linalg.norm(a.q_wb) - 1) < 1e-12
+    with pytest.raises(ValueError, match="3×3 rotation or a quaternion"):
+        emu.sample(0.0, {"b": (p, np.eye(2))})
