@@ -131,3 +131,11 @@ def test_module_values_refuses_bad_files(tmp_path):
         with pytest.raises(ConfigError, match=words) as info:
             module_values(1, p)
         assert info.value.line == 2
+
+
+@pytest.mark.parametrize("sysid", [1, 2])
+def test_the_sitl_module_boots_from_these_files(sysid):
+    from famdq_sitl.fc_params import ParamStore
+    store = ParamStore(sysid)                       # no path: firmware_params/module<sysid>.params
+    assert store.values == module_values(sysid)
+    assert list(store.values) == list(PARAMS)       # protocol index = table order
