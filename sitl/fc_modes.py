@@ -13,7 +13,9 @@ PX4 behaviour copied (FACTS.md "PX4 behaviour worth copying"):
   * in Land, once landed for COM_DISARM_LAND s: auto-disarm; armed and landed without take-off for
     COM_DISARM_PRFLT s: auto-disarm (both only when the land detector knows, see `landed`);
   * arming checks refuse with a reason (force = param2 21196 skips them); disarm in the air is refused
-    unless forced.
+    unless forced. A refused arm/disarm is TEMPORARILY_REJECTED, as PX4's commander answers
+    (TRANSITION_DENIED); a refused mode switch is DENIED (PX4 says TEMPORARILY_REJECTED there too;
+    the project's links and tests key on DENIED for "offboard without a stream").
 """
 
 from __future__ import annotations
@@ -129,7 +131,7 @@ class Commander:
                 return ACCEPTED, ""
             if self.landed is False and not force:
                 self.counters["arm_denied"] += 1
-                return DENIED, "Disarming denied: not landed"
+                return TEMPORARILY_REJECTED, "Disarming denied: not landed"
             self.disarm()
             return ACCEPTED, ""
         if self.armed:
@@ -138,7 +140,7 @@ class Commander:
             reason = self._arm_check(now_s, thrust_sp_norm)
             if reason:
                 self.counters["arm_denied"] += 1
-                return DENIED, "Arming denied: " + reason
+                return TEMPORARILY_REJECTED, "Arming denied: " + reason
         self.armed = True
         self._armed_since_s = now_s
         self.failsafe = None

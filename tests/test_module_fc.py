@@ -191,23 +191,23 @@ def test_offboard_loss_disarm_action(rig):
 
 def test_arming_checks_refuse_with_reasons(tmp_path):
     rig = Rig(tmp_path)
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_DENIED   # no attitude yet
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED   # no attitude yet
     assert any("attitude" in t for t in rig.texts())
     rig.step(0.1)
     assert rig.command(mavlink.MAV_CMD_NAV_LAND) == mavlink.MAV_RESULT_ACCEPTED
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_DENIED   # Land is not armable
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED   # Land is not armable
     assert any("armable" in t for t in rig.texts())
     rig.step(0.3, setpoint=lambda: rig.setpoint(thrust=0.7), every=5)
     rig.setpoint(thrust=0.7)
     assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
     rig.setpoint(thrust=0.7)
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_DENIED   # thrust not low
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED   # thrust not low
     assert any("thrust" in t for t in rig.texts())
     rig.setpoint(thrust=0.7)
     assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196) == mavlink.MAV_RESULT_ACCEPTED  # forced
     rig.fc.set_landed(False)
     rig.setpoint(thrust=0.7)
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_DENIED   # in the air
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED   # in the air
     rig.setpoint(thrust=0.7)
     assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == mavlink.MAV_RESULT_ACCEPTED
     assert not rig.fc.armed
