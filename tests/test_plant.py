@@ -296,3 +296,53 @@ def test_module_accelerometers_read_specific_force(vehicle):
     for i in (0, 1):
         f = falling.specific_force(i)
         assert np.allclose(f[:2], 0.0, atol=1e-6) and lo - 1e-4 <= f[2] <= hi + 1e-4
+
+
+def _frictionless(vehicle):
+    return vehicle.replace(joints=dataclasses.replace(vehicle.joints, friction_nm=0.0, damping_nms=0.0))
+
+
+def _module_torque_commands(plant, vehicle, module_index, tau_x, tau_y, hover_n):
+    """Rotor thrusts giving module `module_index` body torque (tau_x, tau_y) about its x, y (N·m) at collective
+    hover_n, from the rotor geometry (τx = Σ y_k f_k, τy = −Σ x_k f_k)."""
+    xy = np.array(vehicle.geometry.rotor_xy_m)
+    A = np.vstack([np.ones(4), xy[:, 1], -xy[:, 0], np.array(vehicle.geometry.rotor_spin, float)])
+    f = np.linalg.solve(A, [hover_n, tau_x, tau_y, 0.0])
+    plant.set_rotor_commands(module_index, command_from_thrust(f, vehicle.rotor.max_thrust_n, vehicle.rotor.thr_mdl_fac))
+
+
+def test_module1_pitch_torque_turns_the_frame_with_it(vehicle):
+    """MODEL.md: module-1's C-frame is rigid to the rod, so its torque about y_b turns frame + module-1 + EE
+    together (module-2 stays behind on its C-frame hinge): θ(t) = ½ τ / (I1y + Iby + Iey) t²."""
+    v = _frictionless(vehicle)
+    p = Plant(v, start_z_m=3.0, overrides=PlantOverrides(ee_cg_x_m=0.0))
+    tau = 0.01
+    trim = G * v.mass.cframe_kg / 2              # module-2 also lifts its C-frame (no roll of the whole vehicle)
+    _module_torque_commands(p, v, 0, 0.0, tau, v.weight_n / 2 - trim)
+    _module_torque_commands(p, v, 1, 0.0, 0.0, v.weight_n / 2 + trim)
+    p.settle_motors()
+    t = 0.1
+    p.step(round(t / p.dt_s))
+    tr = p.truth()
+    I = v.mass.module_inertia_kgm2[1] + v.mass.frame_inertia_kgm2[1] + v.mass.end_effector_inertia_kgm2[1]
+    pitch = math.atan2(tr.frame.R_w[0, 2], tr.frame.R_w[2, 2])          # rotation of the frame about y
+    assert math.isclose(pitch, 0.5 * tau / I * t * t, rel_tol=0.01)
+    assert math.isclose(tr.theta1, 0.0, abs_tol=1e-3)                  # the servo holds the EE to the frame
+    assert math.isclose(tr.cframe, -pitch, rel_tol=0.02)               # module-2 does not follow
+    assert tilt_deg(tr.module2.R_w) < 0.2
+
+
+def test_module_roll_torque_swings_it_on_its_passive_hinge(vehicle):
+    """A module's torque about its hinge axis x turns only the module: φ(t) = ½ τ / I_x t² (cg on the axis)."""
+    v = _frictionless(vehicle)
+    p = Plant(v, start_z_m=3.0, overrides=PlantOverrides(ee_cg_x_m=0.0))
+    tau = 0.002
+    trim = G * v.mass.cframe_kg / 2
+    _module_torque_commands(p, v, 1, tau, 0.0, v.weight_n / 2 + trim)
+    _module_torque_commands(p, v, 0, 0.0, 0.0, v.weight_n / 2 - trim)
+    p.settle_motors()
+    t = 0.1
+    p.step(round(t / p.dt_s))
+    tr = p.truth()
+    assert math.isclose(tr.phi2, 0.5 * tau / v.mass.module_inertia_kgm2[0] * t * t, rel_tol=0.02)
+    assert abs(tr.phi1) < 1e-3 and tilt_deg(tr.frame.R_w) < 0.02
