@@ -38,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from famdq_link.clock import Clock, WallClock
-from famdq_link.frames import quat_to_rot, rot_to_quat, rot_x, rot_y, rot_z
+from famdq_link.frames import rot_to_quat, rot_x, rot_y, rot_z
 from famdq_link.mocap import axes as mocap_axes
 from famdq_link.mocap.source import DEFAULT_BODY_NAMES, sample_is_finite
 from famdq_sitl import natnet_packets as nn
@@ -244,7 +244,7 @@ class NatNetServer:
 
     # ---- frames --------------------------------------------------------------------------
     def _truth(self, t: float) -> dict:
-        """name → (p_w, R_w) of the configured bodies; bodies that cannot be used are left out."""
+        """name → (p_w, q_wb) of the configured bodies; bodies that cannot be used are left out."""
         try:
             raw = self.get_bodies(t)
         except Exception:  # the truth callable is someone else's code: never let it kill us
@@ -259,7 +259,7 @@ class NatNetServer:
             if not sample_is_finite(p_w, q_wb):
                 self.stats.get_bodies_errors += 1
                 continue
-            out[name] = (np.asarray(p_w, dtype=float), quat_to_rot(q_wb))
+            out[name] = (p_w, q_wb)  # the emulator takes quaternions as they are
         return out
 
     def _passthrough(self) -> bool:
