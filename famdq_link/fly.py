@@ -16,6 +16,7 @@ Flags override the flight config (`--config`, default famdq_link/data/flight.tom
   --rate HZ                  controller rate (rates.controller_hz; stream rates are capped to it)
   --mission FILE             mission TOML (famdq_link.mission); default: hover 5 s at the take-off altitude
   --duration S               wall-time limit: at S a landing is requested, as with Ctrl-C
+  --sync-mocap               tick on each new mocap frame instead of a fixed grid (lower latency)
   --rerun TARGET, --tlog FILE  telemetry (famdq_link.telemetry): Rerun recording/viewer and the MAVLink log;
                              the loop report and overruns go in as "loop" events
 --sitl starts `famdq sitl serve` beside it as a child process (its module-i sends to our udpin ports, its
@@ -30,162 +31,25 @@ link failure, duration exceeded without landing).
 from __future__ import annotations
 
 import argparse
-import ipaddress
 import json
 import math
 import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, replace
 from pathlib import Path
 
 from famdq_link.config import ConfigError
+from famdq_link.link.fly_setup import (MOCAP_FORMS, FlagError, MocapLatency, MocapSpec,  # noqa: F401
+                                       _telemetry_event, apply_flags, build_links, build_mocap, build_telemetry,
+                                       default_mission, link_summary, parse_mocap_spec, sitl_command, stop_child,
+                                       wait_heartbeats)
 
 EXIT_OK, EXIT_RUNTIME, EXIT_BAD_INPUT = 0, 1, 2
-MOCAP_FORMS = ("natnet:IP[:PORT], vicon:IP[:PORT], qualisys:IP[:PORT], vrpn:HOST[:PORT], "
-               "mavlink-odometry:CONN")
-_MOCAP_KINDS = {"natnet": "optitrack", "optitrack": "optitrack", "vicon": "vicon", "qualisys": "qualisys",
-                "vrpn": "vrpn", "mavlink-odometry": "mavlink-odometry", "mock": "mock"}
-DEFAULT_NATNET_PORT = 1510
 KILL_FLUSH_S = 2.0          # chosen: after a kill, tick at most this long for the disarms to be confirmed
                             # (3 tries 0.5 s apart, heartbeats at 1 Hz)
 LAND_GRACE_S = 10.0         # chosen: beyond failsafe.landing_timeout_s after --duration before giving up
 
-
-class FlagError(ValueError):
-    """A bad command-line flag: names the flag and the reason (exit 2)."""
-
-    def __init__(self, flag: str, reason: str):
-        self.flag, self.reason = flag, reason
-        super().__init__(f"{flag}: {reason}")
-
-
-@dataclass(frozen=True)
-class MocapSpec:
-    kind: str        # a FlightConfig mocap.kind
-    address: str     # IP literal, host or connection string
-    port: int        # command port (0 = the backend's default / not applicable)
-
-
-def parse_mocap_spec(text: str) -> MocapSpec:
-    """`natnet:127.0.0.1:1510` → MocapSpec('optitrack', '127.0.0.1', 1510). Raises FlagError('--mocap', …)."""
-    scheme, sep, rest = text.partition(":")
-    kind = _MOCAP_KINDS.get(scheme.strip().lower())
-    if not sep or kind is None or not rest:
-        raise FlagError("--mocap", f"{text!r} is not a mocap source; accepted: {MOCAP_FORMS}")
-    if kind == "mavlink-odometry":
-        return MocapSpec(kind, rest, 0)
-    host, _, port_text = rest.partition(":")
-    port = DEFAULT_NATNET_PORT if kind == "optitrack" else 0
-    if port_text:
-        if not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
-            raise FlagError("--mocap", f"{text!r}: port {port_text!r} must be 1..65535")
-        port = int(port_text)
-    if not host:
-        raise FlagError("--mocap", f"{text!r}: missing host; accepted: {MOCAP_FORMS}")
-    if kind in ("optitrack", "vicon", "qualisys"):
-        try:
-            ipaddress.ip_address(host)   # libmotioncapture's OptiTrack backend needs an IP literal (FACTS.md)
-        except ValueError:
-            raise FlagError("--mocap", f"{text!r}: {host!r} must be an IP address literal") from None
-    return MocapSpec(kind, host, port)
-
-
-def apply_flags(cfg, args):
-    """The flight config with the command-line overrides applied (FlagError on a bad flag)."""
-    from famdq_link.mavlink import parse_connection
-    m1, m2 = cfg.module1, cfg.module2
-    for flag, value in (("--module1", args.module1), ("--module2", args.module2)):
-        if value is not None:
-            try:
-                parse_connection(value)
-            except ValueError as exc:
-                raise FlagError(flag, str(exc)) from None
-    if args.module1 is not None:
-        m1 = replace(m1, connection=args.module1)
-    if args.module2 is not None:
-        m2 = replace(m2, connection=args.module2)
-    if m1.connection == m2.connection:
-        raise FlagError("--module2", f"must differ from module-1's connection {m1.connection!r} (one per module)")
-    mocap = cfg.mocap
-    if args.mocap is not None:
-        spec = parse_mocap_spec(args.mocap)
-        mocap = replace(mocap, kind=spec.kind, address=spec.address, port=spec.port or mocap.port)
-    signing = cfg.signing
-    if args.signing_key is not None:
-        if not Path(args.signing_key).is_file():
-            raise FlagError("--signing-key", f"no such file: {args.signing_key}")
-        signing = replace(signing, key_file=str(Path(args.signing_key).resolve()))
-    rates = cfg.rates
-    if args.rate is not None:
-        if not (math.isfinite(args.rate) and 20.0 <= args.rate <= 1000.0):
-            raise FlagError("--rate", f"{args.rate:g} Hz is outside 20..1000 Hz")
-        rates = replace(rates, controller_hz=args.rate, setpoint_hz=min(rates.setpoint_hz, args.rate),
-                        servo_hz=min(rates.servo_hz, args.rate), odometry_hz=min(rates.odometry_hz, args.rate))
-    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        raise FlagError("--duration", f"{args.duration:g} s must be a positive number of seconds")
-    return replace(cfg, module1=m1, module2=m2, mocap=mocap, signing=signing, rates=rates)
-
-
-def sitl_command(cfg, args) -> list[str]:
-    """The `famdq sitl serve` command line that feeds this process (udpin ports ↔ udpout, NatNet port)."""
-    from famdq_link.mavlink import parse_connection
-    out = [sys.executable, "-m", "famdq_link.cli", "sitl", "serve"]
-    for i, mc in enumerate(cfg.modules, start=1):
-        kind, host, port = parse_connection(mc.connection)
-        if kind not in ("udpin", "udp") or port == 0:
-            raise FlagError("--sitl", f"module{i} connection {mc.connection!r} must be udpin:HOST:PORT "
-                                      f"(the SITL sends there)")
-        out += [f"--module{i}", f"udpout:{host}:{port}"]
-    if cfg.mocap.kind != "optitrack":
-        raise FlagError("--sitl", f"the SITL serves an OptiTrack NatNet stream; --mocap must be natnet:IP[:PORT], "
-                                  f"not {cfg.mocap.kind}")
-    out += ["--mocap-port", str(cfg.mocap.port)]
-    key = cfg.resolve(cfg.signing.key_file)
-    if key is not None:
-        out += ["--signing-key", str(key)]
-    if args.sitl_config:
-        out += ["--config", args.sitl_config]
-    return out
-
-
-def build_mocap(cfg, clock):
-    """The mocap source named by cfg.mocap (famdq_link.mocap, H5), not yet started.
-
-    mavlink-odometry: the bridge at `mocap.address` sends one ODOMETRY stream per rigid body, from
-    component ids 1, 2, 3, 4 = frame, module-1, module-2, end-effector (chosen convention, documented here)."""
-    mc = cfg.mocap
-    names = (mc.frame_body, mc.module1_body, mc.module2_body, mc.end_effector_body)
-    if mc.kind == "mavlink-odometry":
-        from famdq_link.link import COMPANION_COMPONENT_ID, COMPANION_SYSTEM_ID
-        from famdq_link.mavlink import open_connection
-        from famdq_link.mocap.odometry_source import MavlinkOdometrySource
-        conn = open_connection(mc.address, source_system=COMPANION_SYSTEM_ID, source_component=COMPANION_COMPONENT_ID)
-        return MavlinkOdometrySource(conn, clock, body_map={i + 1: name for i, name in enumerate(names)})
-    from famdq_link.mocap.motioncapture_source import MotionCaptureSource
-    return MotionCaptureSource(mc.kind, mc.address, clock, body_names=names, axes=mc.axes, port_command=mc.port)
-
-
-def build_links(cfg, clock, vehicle, signing_key):
-    from famdq_link.link import ModuleLink
-    links = []
-    try:
-        for i, mc in enumerate(cfg.modules, start=1):
-            links.append(ModuleLink(mc.connection, target_system=mc.system_id, target_component=mc.component_id,
-                                    clock=clock, signing_key=signing_key, name=f"module{i}",
-                                    servo_range_rad=vehicle.servo.range_rad))
-    except Exception:
-        for link in links:
-            link.close()
-        raise
-    return tuple(links)
-
-
-def default_mission(cfg):
-    from famdq_link.mission import mission_from_dict
-    return mission_from_dict({"kind": "hover", "point_m": [0.0, 0.0, cfg.takeoff.altitude_m], "duration_s": 5.0},
-                             None, "mission")
 
 
 class Operator:
@@ -208,48 +72,11 @@ class Operator:
         self.presses += 1
 
 
-def link_summary(link) -> dict:
-    snap = link.stats.snapshot(link.clock.now_s())
-    return {"received": snap.received, "lost": snap.lost, "loss_fraction": snap.loss_fraction,
-            "rtt_mean_s": snap.rtt_mean_s, "since_heartbeat_s": snap.since_heartbeat_s,
-            "rates_hz": snap.rates_hz, "counters": link.counters, "mode": link.mode_name, "armed": link.armed}
-
-
-def stop_child(proc, timeout_s: float = 5.0) -> int | None:
-    """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
-    if proc is None:
-        return None
-    for action, wait_s in ((proc.send_signal, timeout_s), (lambda _s: proc.terminate(), 3.0), (lambda _s: proc.kill(), 3.0)):
-        if proc.poll() is not None:
-            break
-        action(signal.SIGINT)
-        try:
-            proc.wait(wait_s)
-        except subprocess.TimeoutExpired:
-            continue
-    return proc.poll()
-
-
-def wait_heartbeats(links, child, timeout_s: float) -> str:
-    """Poll both links until each has a heartbeat; '' on success, else the reason."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        for link in links:
-            link.poll()
-        if all(link.heartbeat is not None for link in links):
-            return ""
-        if child is not None and child.poll() is not None:
-            return f"the SITL exited with code {child.returncode} before both modules answered"
-        time.sleep(0.01)
-    missing = [link.name for link in links if link.heartbeat is None]
-    return f"no heartbeat from {', '.join(missing)} within {timeout_s:g} s"
-
-
 def run(args) -> int:
     """The `famdq fly` handler; returns the exit code."""
     from famdq_link.clock import WallClock
     from famdq_link.flight_config import load_flight_config
-    from famdq_link.link.loop_timing import LoopTiming, run_fixed_rate
+    from famdq_link.link.loop_timing import LoopTiming, run_data_synced, run_fixed_rate
     from famdq_link.vehicle import load_vehicle
 
     try:
@@ -287,6 +114,7 @@ def run(args) -> int:
     child, mocap, controller, operator, telemetry = None, None, None, Operator(), None
     cpu = {}                     # CPU time of this process over the flight loop (issue 4: ≤ 25 % of a core at 200 Hz)
     timing = LoopTiming(cfg.rates.controller_hz)
+    latency = MocapLatency()
     outcome, code = "", EXIT_RUNTIME
     try:
         if child_cmd is not None:
@@ -311,8 +139,19 @@ def run(args) -> int:
         printed = [0]
         skipped = {"n": 0, "t": -math.inf}
 
+        used = {"frame_number": None}
+
+        def is_new() -> bool:
+            f = mocap.latest()
+            return f is not None and f.frame_number != used["frame_number"]
+
         def step():
+            frame = mocap.latest()
+            used["frame_number"] = frame.frame_number if frame is not None else None
+            sent = controller.counters.get("setpoints_sent", 0) if hasattr(controller, "counters") else 0
             controller.step()
+            if hasattr(controller, "counters") and controller.counters.get("setpoints_sent", 0) > sent:
+                latency.on_send(frame, clock.now_s())
             if timing.skipped > skipped["n"] and clock.now_s() - skipped["t"] >= 1.0:
                 # Overruns into telemetry, at most one event a second.
                 _telemetry_event(telemetry, clock.now_s(), "warning", "loop",
@@ -354,7 +193,10 @@ def run(args) -> int:
                 return True
             return False
 
-        run_fixed_rate(step, clock, timing, should_stop)
+        if args.sync_mocap:
+            run_data_synced(step, clock, timing, should_stop, is_new)
+        else:
+            run_fixed_rate(step, clock, timing, should_stop)
         finished = bool(getattr(controller, "finished", False))
         down = "both disarmed" if finished else "disarm NOT confirmed by both modules"
         if state["kill_t"] is not None:
@@ -388,13 +230,19 @@ def run(args) -> int:
         if cpu:
             wall_s = clock.now_s() - cpu["t0_s"]
             cpu_fraction = (time.process_time() - cpu["cpu0_s"]) / wall_s if wall_s > 0 else math.nan
+        mocap_latency = latency.report()
         summary = {"outcome": outcome, "exit_code": code, "loop": report.as_dict(), "cpu_fraction": cpu_fraction,
+                   "mocap_to_setpoint": mocap_latency,
                    "links": {link.name: link_summary(link) for link in links},
                    "phase": getattr(controller, "phase", None),
                    "events": [f"{e.t_s:.3f} {e.level} {e.kind}: {e.text}" for e in getattr(controller, "events", ())][-50:]}
         if timing.ticks:
             print(f"famdq fly: {report.text()}; CPU {100 * cpu_fraction:.0f} % of a core "
                   f"(threads included)", file=sys.stderr)
+        if mocap_latency.get("samples"):
+            print(f"famdq fly: mocap frame received → setpoints written: median "
+                  f"{mocap_latency['median_s'] * 1e6:.0f} µs, p99 {mocap_latency['p99_s'] * 1e6:.0f} µs "
+                  f"({mocap_latency['samples']} frames)", file=sys.stderr)
         print(f"famdq fly: {outcome or 'stopped'}", file=sys.stderr)
         if telemetry is not None:
             _telemetry_event(telemetry, clock.now_s(), "info", "loop",
@@ -410,33 +258,6 @@ def run(args) -> int:
         for link in links:
             link.close()
         stop_child(child)
-
-
-def build_telemetry(args, cfg, vehicle, clock, links):
-    """ControllerTelemetry (H8) to the --rerun target and/or the --tlog file; None when neither is asked for.
-
-    Frames are decimated to --telemetry-hz (default 50 Hz: a Rerun frame costs ≈ 1 ms, FACTS.md, so every
-    tick at 200 Hz would take a sixth of a core); events (supervisor, loop overruns) all go through."""
-    if args.rerun is None and args.tlog is None:
-        return None
-    from famdq_link.telemetry import ControllerTelemetry, TlogWriter, open_sink
-    start_unix_s = time.time() - clock.now_s()      # the log's time origin: this flight's start, wall time
-    sink = open_sink(args.rerun or "none", recording_id=f"famdq-fly-{int(start_unix_s)}", timeline="flight_time",
-                     vehicle=vehicle)
-    tlog = None
-    if args.tlog is not None:
-        tlog = TlogWriter(args.tlog, clock, epoch_unix_s=start_unix_s)
-        for link in links:
-            tlog.attach(link.conn)
-    every_n = max(1, round(cfg.rates.controller_hz / (args.telemetry_hz or 50.0)))
-    return ControllerTelemetry(sink, tlog=tlog, every_n=every_n, arm_length_m=vehicle.geometry.arm_length_m)
-
-
-def _telemetry_event(telemetry, t_s: float, level: str, kind: str, text: str) -> None:
-    if telemetry is None:
-        return
-    from famdq_link.supervisor import Event
-    telemetry.on_event(Event(t_s, level, kind, text))
 
 
 def register(subparsers) -> None:
@@ -455,6 +276,10 @@ def register(subparsers) -> None:
     p.add_argument("--mission", metavar="FILE", help="mission TOML (default: hover 5 s at take-off altitude)")
     p.add_argument("--rate", type=float, metavar="HZ", help="controller rate, Hz (20..1000)")
     p.add_argument("--duration", type=float, metavar="S", help="land after S seconds of wall time")
+    p.add_argument("--sync-mocap", action="store_true",
+                   help="tick on each new mocap frame (fallback tick after 1.5 periods without one) instead of "
+                        "a fixed grid: the frame's age at the setpoints drops from up to a period to one tick's "
+                        "work. Give --rate at or above the mocap rate (e.g. --rate 250 for 240 Hz)")
     p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
                    help="--sitl: wait this long for both modules' heartbeats (default 30)")
     p.add_argument("--summary-json", metavar="FILE", help="write loop and link statistics here at exit")

@@ -337,13 +337,13 @@ def test_fly_process_arms_both_and_lands_at_duration(make_rig, signing, pty_modu
 
 
 def test_fly_process_ctrl_c_lands_and_second_ctrl_c_kills(make_rig):
-    """Also writes telemetry: the Rerun recording and the .tlog of both links."""
+    """Also: telemetry (the Rerun recording and the .tlog of both links) and the mocap-synced loop."""
     import json
     import signal
     import time
     rig = make_rig()
     rrd, tlog = rig["dir"] / "out" / "flight.rrd", rig["dir"] / "out" / "flight.tlog"
-    proc = rig["start"]("--rerun", str(rrd), "--tlog", str(tlog))
+    proc = rig["start"]("--rerun", str(rrd), "--tlog", str(tlog), "--sync-mocap", "--rate", "250")
     assert rig["wait_armed"](proc)
     proc.send_signal(signal.SIGINT)
     time.sleep(0.05)
@@ -353,7 +353,9 @@ def test_fly_process_ctrl_c_lands_and_second_ctrl_c_kills(make_rig):
     assert "landing (Ctrl-C again to kill)" in err and "kill: disarming both modules" in err, err
     assert "killed by the operator: both disarmed" in err
     assert not any(fc.armed for fc in rig["fcs"]), err
-    tel = json.loads(rig["summary"].read_text())["telemetry"]
+    summary = json.loads(rig["summary"].read_text())
+    assert summary["mocap_to_setpoint"]["samples"] > 20 and summary["mocap_to_setpoint"]["median_s"] < 0.1
+    tel = summary["telemetry"]
     assert tel["errors"] == 0 and tel["sink"]["frames_logged"] > 10 and tel["sink"]["events_logged"] > 5
     assert rrd.stat().st_size > 1000
     os_env_mavlink20()
@@ -370,3 +372,30 @@ def test_fly_process_ctrl_c_lands_and_second_ctrl_c_kills(make_rig):
 def os_env_mavlink20():
     import os
     os.environ["MAVLINK20"] = "1"
+
+
+def test_data_synced_loop_ticks_on_new_frames_and_falls_back_without():
+    from famdq_link.link.loop_timing import run_data_synced
+    clock = SteppedClock()
+    timing = LoopTiming(250.0)                    # 4 ms period: fallback after 6 ms, never faster than 2 ms
+    frame_times = [0.0041 * k for k in range(1, 25)]   # 244 Hz frames until ~0.098 s, then the mocap stops
+    state = {"used": 0}
+
+    def is_new():
+        return sum(1 for t in frame_times if t <= clock.now_s()) > state["used"]
+    starts = []
+
+    def step():
+        starts.append(clock.now_s())
+        state["used"] = sum(1 for t in frame_times if t <= clock.now_s())
+        clock.advance(0.0003)
+    run_data_synced(step, clock, timing, lambda: clock.now_s() > 0.15, is_new, poll_s=0.0001)
+    synced = [t for t in starts if t <= frame_times[-1] + 1e-9][1:]
+    # each tick starts within one poll interval of its frame
+    for t in synced:
+        nearest = max(f for f in frame_times if f <= t + 1e-12)
+        assert 0.0 <= t - nearest <= 0.0001 + 1e-9
+    assert len(synced) >= 22
+    gaps = [b - a for a, b in zip(starts, starts[1:]) if a > frame_times[-1] + 0.001]
+    assert gaps and all(g == pytest.approx(0.006, abs=1e-9) for g in gaps)   # fallback at 1.5 periods
+    assert timing.report().lateness_max_s <= 1e-9

@@ -2,7 +2,8 @@
 
 Owner: H7a (kept in famdq_link/link/ beside the links it paces). `LoopTiming` is pure (fed the scheduled, start and end time of each tick, seconds on one
 clock); `run_fixed_rate` is the thin loop that sleeps on a clock with `sleep_until` (famdq_link.clock.WallClock
-in flight, a simulated one in tests) and calls a step function on schedule.
+in flight, a simulated one in tests) and calls a step function on schedule; `run_data_synced` ticks when
+new input arrives (a mocap frame), with a fallback tick when it does not.
 
 Definitions (what the report's numbers mean):
   lateness  = t_start − t_scheduled of a tick (≥ 0 when the OS wakes us late); jitter is its distribution.
@@ -114,3 +115,35 @@ def run_fixed_rate(step: Callable[[], None], clock, timing: LoopTiming, should_s
             missed = int((t_end - t_next) // period) + 1
             timing.on_skipped(missed)
             t_next += missed * period
+
+
+def run_data_synced(step: Callable[[], None], clock, timing: LoopTiming, should_stop: Callable[[], bool],
+                    is_new: Callable[[], bool], *, poll_s: float = 0.00025, max_ticks: int | None = None) -> None:
+    """Call `step()` as soon as `is_new()` reports fresh input (a new mocap frame), so the input's age at
+    the output is one tick's work instead of up to a whole period; without input for 1.5 periods, tick
+    anyway (the supervisor's failsafes must keep running when the mocap stops). Never faster than half a
+    period. `is_new()` is polled every `poll_s` while waiting.
+
+    Timing: a data-triggered tick is "scheduled" at its start (lateness 0 by construction: its real lateness
+    is the input's age, measured by the caller); a fallback tick is scheduled at its deadline."""
+    period = timing.period_s
+    t_last = clock.now_s() - period
+    ticks = 0
+    while not should_stop() and (max_ticks is None or ticks < max_ticks):
+        deadline = t_last + 1.5 * period
+        earliest = t_last + 0.5 * period
+        scheduled = deadline
+        while True:
+            now = clock.now_s()
+            if now >= deadline:
+                break
+            if now >= earliest and is_new():
+                scheduled = now
+                break
+            clock.sleep_until(min(deadline, max(earliest, now + poll_s)))
+        t_start = clock.now_s()
+        step()
+        t_end = clock.now_s()
+        timing.on_tick(min(scheduled, t_start), t_start, t_end)
+        ticks += 1
+        t_last = t_start

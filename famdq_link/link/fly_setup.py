@@ -1,0 +1,246 @@
+"""Building the `famdq fly` process from flags and the flight config (owner: H7a; used by famdq_link.fly).
+
+Flag parsing and overrides (`apply_flags`, `parse_mocap_spec`; a bad flag raises `FlagError` naming it), the
+`famdq sitl serve` command line for --sitl, the links / mocap source / telemetry builders, the child-process
+and heartbeat helpers, and the mocap-to-setpoint latency meter. Kept in famdq_link/link/ beside the links
+they build, so fly.py stays the loop and its exit codes.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import math
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+MOCAP_FORMS = ("natnet:IP[:PORT], vicon:IP[:PORT], qualisys:IP[:PORT], vrpn:HOST[:PORT], "
+               "mavlink-odometry:CONN")
+_MOCAP_KINDS = {"natnet": "optitrack", "optitrack": "optitrack", "vicon": "vicon", "qualisys": "qualisys",
+                "vrpn": "vrpn", "mavlink-odometry": "mavlink-odometry", "mock": "mock"}
+DEFAULT_NATNET_PORT = 1510
+
+
+class FlagError(ValueError):
+    """A bad command-line flag: names the flag and the reason (exit 2)."""
+
+    def __init__(self, flag: str, reason: str):
+        self.flag, self.reason = flag, reason
+        super().__init__(f"{flag}: {reason}")
+
+
+@dataclass(frozen=True)
+class MocapSpec:
+    kind: str        # a FlightConfig mocap.kind
+    address: str     # IP literal, host or connection string
+    port: int        # command port (0 = the backend's default / not applicable)
+
+
+def parse_mocap_spec(text: str) -> MocapSpec:
+    """`natnet:127.0.0.1:1510` → MocapSpec('optitrack', '127.0.0.1', 1510). Raises FlagError('--mocap', …)."""
+    scheme, sep, rest = text.partition(":")
+    kind = _MOCAP_KINDS.get(scheme.strip().lower())
+    if not sep or kind is None or not rest:
+        raise FlagError("--mocap", f"{text!r} is not a mocap source; accepted: {MOCAP_FORMS}")
+    if kind == "mavlink-odometry":
+        return MocapSpec(kind, rest, 0)
+    host, _, port_text = rest.partition(":")
+    port = DEFAULT_NATNET_PORT if kind == "optitrack" else 0
+    if port_text:
+        if not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
+            raise FlagError("--mocap", f"{text!r}: port {port_text!r} must be 1..65535")
+        port = int(port_text)
+    if not host:
+        raise FlagError("--mocap", f"{text!r}: missing host; accepted: {MOCAP_FORMS}")
+    if kind in ("optitrack", "vicon", "qualisys"):
+        try:
+            ipaddress.ip_address(host)   # libmotioncapture's OptiTrack backend needs an IP literal (FACTS.md)
+        except ValueError:
+            raise FlagError("--mocap", f"{text!r}: {host!r} must be an IP address literal") from None
+    return MocapSpec(kind, host, port)
+
+
+def apply_flags(cfg, args):
+    """The flight config with the command-line overrides applied (FlagError on a bad flag)."""
+    from famdq_link.mavlink import parse_connection
+    m1, m2 = cfg.module1, cfg.module2
+    for flag, value in (("--module1", args.module1), ("--module2", args.module2)):
+        if value is not None:
+            try:
+                parse_connection(value)
+            except ValueError as exc:
+                raise FlagError(flag, str(exc)) from None
+    if args.module1 is not None:
+        m1 = replace(m1, connection=args.module1)
+    if args.module2 is not None:
+        m2 = replace(m2, connection=args.module2)
+    if m1.connection == m2.connection:
+        raise FlagError("--module2", f"must differ from module-1's connection {m1.connection!r} (one per module)")
+    mocap = cfg.mocap
+    if args.mocap is not None:
+        spec = parse_mocap_spec(args.mocap)
+        mocap = replace(mocap, kind=spec.kind, address=spec.address, port=spec.port or mocap.port)
+    signing = cfg.signing
+    if args.signing_key is not None:
+        if not Path(args.signing_key).is_file():
+            raise FlagError("--signing-key", f"no such file: {args.signing_key}")
+        signing = replace(signing, key_file=str(Path(args.signing_key).resolve()))
+    rates = cfg.rates
+    if args.rate is not None:
+        if not (math.isfinite(args.rate) and 20.0 <= args.rate <= 1000.0):
+            raise FlagError("--rate", f"{args.rate:g} Hz is outside 20..1000 Hz")
+        rates = replace(rates, controller_hz=args.rate, setpoint_hz=min(rates.setpoint_hz, args.rate),
+                        servo_hz=min(rates.servo_hz, args.rate), odometry_hz=min(rates.odometry_hz, args.rate))
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise FlagError("--duration", f"{args.duration:g} s must be a positive number of seconds")
+    return replace(cfg, module1=m1, module2=m2, mocap=mocap, signing=signing, rates=rates)
+
+
+def sitl_command(cfg, args) -> list[str]:
+    """The `famdq sitl serve` command line that feeds this process (udpin ports ↔ udpout, NatNet port)."""
+    from famdq_link.mavlink import parse_connection
+    out = [sys.executable, "-m", "famdq_link.cli", "sitl", "serve"]
+    for i, mc in enumerate(cfg.modules, start=1):
+        kind, host, port = parse_connection(mc.connection)
+        if kind not in ("udpin", "udp") or port == 0:
+            raise FlagError("--sitl", f"module{i} connection {mc.connection!r} must be udpin:HOST:PORT "
+                                      f"(the SITL sends there)")
+        out += [f"--module{i}", f"udpout:{host}:{port}"]
+    if cfg.mocap.kind != "optitrack":
+        raise FlagError("--sitl", f"the SITL serves an OptiTrack NatNet stream; --mocap must be natnet:IP[:PORT], "
+                                  f"not {cfg.mocap.kind}")
+    out += ["--mocap-port", str(cfg.mocap.port)]
+    key = cfg.resolve(cfg.signing.key_file)
+    if key is not None:
+        out += ["--signing-key", str(key)]
+    if args.sitl_config:
+        out += ["--config", args.sitl_config]
+    return out
+
+
+def build_mocap(cfg, clock):
+    """The mocap source named by cfg.mocap (famdq_link.mocap, H5), not yet started.
+
+    mavlink-odometry: the bridge at `mocap.address` sends one ODOMETRY stream per rigid body, from
+    component ids 1, 2, 3, 4 = frame, module-1, module-2, end-effector (chosen convention, documented here)."""
+    mc = cfg.mocap
+    names = (mc.frame_body, mc.module1_body, mc.module2_body, mc.end_effector_body)
+    if mc.kind == "mavlink-odometry":
+        from famdq_link.link import COMPANION_COMPONENT_ID, COMPANION_SYSTEM_ID
+        from famdq_link.mavlink import open_connection
+        from famdq_link.mocap.odometry_source import MavlinkOdometrySource
+        conn = open_connection(mc.address, source_system=COMPANION_SYSTEM_ID, source_component=COMPANION_COMPONENT_ID)
+        return MavlinkOdometrySource(conn, clock, body_map={i + 1: name for i, name in enumerate(names)})
+    from famdq_link.mocap.motioncapture_source import MotionCaptureSource
+    return MotionCaptureSource(mc.kind, mc.address, clock, body_names=names, axes=mc.axes, port_command=mc.port)
+
+
+def build_links(cfg, clock, vehicle, signing_key):
+    from famdq_link.link import ModuleLink
+    links = []
+    try:
+        for i, mc in enumerate(cfg.modules, start=1):
+            links.append(ModuleLink(mc.connection, target_system=mc.system_id, target_component=mc.component_id,
+                                    clock=clock, signing_key=signing_key, name=f"module{i}",
+                                    servo_range_rad=vehicle.servo.range_rad))
+    except Exception:
+        for link in links:
+            link.close()
+        raise
+    return tuple(links)
+
+
+def default_mission(cfg):
+    from famdq_link.mission import mission_from_dict
+    return mission_from_dict({"kind": "hover", "point_m": [0.0, 0.0, cfg.takeoff.altitude_m], "duration_s": 5.0},
+                             None, "mission")
+
+
+class MocapLatency:
+    """Latency from a mocap frame's arrival (its t_received_s) to the setpoints written in the first tick
+    that used it (issue 4 benchmark "mocap-sample-to-setpoints-on-the-wire"). Each frame counts once."""
+
+    def __init__(self, keep: int = 100_000):
+        self.samples: list[float] = []
+        self.keep = keep
+        self._last_number = None
+
+    def on_send(self, frame, t_sent_s: float) -> None:
+        if frame is None or frame.frame_number == self._last_number or len(self.samples) >= self.keep:
+            return
+        self._last_number = frame.frame_number
+        self.samples.append(t_sent_s - frame.t_received_s)
+
+    def report(self) -> dict:
+        if not self.samples:
+            return {"samples": 0}
+        a = sorted(self.samples)
+        return {"samples": len(a), "median_s": a[len(a) // 2], "p99_s": a[min(len(a) - 1, int(0.99 * len(a)))],
+                "max_s": a[-1]}
+
+
+def link_summary(link) -> dict:
+    snap = link.stats.snapshot(link.clock.now_s())
+    return {"received": snap.received, "lost": snap.lost, "loss_fraction": snap.loss_fraction,
+            "rtt_mean_s": snap.rtt_mean_s, "since_heartbeat_s": snap.since_heartbeat_s,
+            "rates_hz": snap.rates_hz, "counters": link.counters, "mode": link.mode_name, "armed": link.armed}
+
+
+def stop_child(proc, timeout_s: float = 5.0) -> int | None:
+    """SIGINT, then SIGTERM, then SIGKILL; returns the exit code."""
+    if proc is None:
+        return None
+    for action, wait_s in ((proc.send_signal, timeout_s), (lambda _s: proc.terminate(), 3.0), (lambda _s: proc.kill(), 3.0)):
+        if proc.poll() is not None:
+            break
+        action(signal.SIGINT)
+        try:
+            proc.wait(wait_s)
+        except subprocess.TimeoutExpired:
+            continue
+    return proc.poll()
+
+
+def wait_heartbeats(links, child, timeout_s: float) -> str:
+    """Poll both links until each has a heartbeat; '' on success, else the reason."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for link in links:
+            link.poll()
+        if all(link.heartbeat is not None for link in links):
+            return ""
+        if child is not None and child.poll() is not None:
+            return f"the SITL exited with code {child.returncode} before both modules answered"
+        time.sleep(0.01)
+    missing = [link.name for link in links if link.heartbeat is None]
+    return f"no heartbeat from {', '.join(missing)} within {timeout_s:g} s"
+
+
+def build_telemetry(args, cfg, vehicle, clock, links):
+    """ControllerTelemetry (H8) to the --rerun target and/or the --tlog file; None when neither is asked for.
+
+    Frames are decimated to --telemetry-hz (default 50 Hz: a Rerun frame costs ≈ 1 ms, FACTS.md, so every
+    tick at 200 Hz would take a sixth of a core); events (supervisor, loop overruns) all go through."""
+    if args.rerun is None and args.tlog is None:
+        return None
+    from famdq_link.telemetry import ControllerTelemetry, TlogWriter, open_sink
+    start_unix_s = time.time() - clock.now_s()      # the log's time origin: this flight's start, wall time
+    sink = open_sink(args.rerun or "none", recording_id=f"famdq-fly-{int(start_unix_s)}", timeline="flight_time",
+                     vehicle=vehicle)
+    tlog = None
+    if args.tlog is not None:
+        tlog = TlogWriter(args.tlog, clock, epoch_unix_s=start_unix_s)
+        for link in links:
+            tlog.attach(link.conn)
+    every_n = max(1, round(cfg.rates.controller_hz / (args.telemetry_hz or 50.0)))
+    return ControllerTelemetry(sink, tlog=tlog, every_n=every_n, arm_length_m=vehicle.geometry.arm_length_m)
+
+
+def _telemetry_event(telemetry, t_s: float, level: str, kind: str, text: str) -> None:
+    if telemetry is None:
+        return
+    from famdq_link.supervisor import Event
+    telemetry.on_event(Event(t_s, level, kind, text))
