@@ -81,12 +81,14 @@ class MixResult:
     roll_pitch_scale: float        # fraction of the demanded roll/pitch torque kept, [0, 1]
 
 
-def mix(thrust_n: float, torque_i, mixer: Mixer) -> MixResult:
+def mix(thrust_n: float, torque_i, mixer) -> MixResult:
     """Collective thrust (N, along z_i) and body torque (N·m, F_i) → 4 rotor thrusts (N), saturated.
 
-    Priorities (PX4 airmode off): roll/pitch, then thrust, yaw last. When nothing saturates,
-    A @ result == [thrust_n, *torque_i] exactly (the round trip).
+    mixer: a Mixer, or a Vehicle (its Mixer is built). Priorities (PX4 airmode off): roll/pitch,
+    then thrust, yaw last. When nothing saturates, A @ result == [thrust_n, *torque_i] exactly.
     """
+    if not isinstance(mixer, Mixer):
+        mixer = Mixer.from_vehicle(mixer)
     tx, ty, tz = (float(v) for v in torque_i)
     out, saturated, k, rp_scale = mix_scalar(float(thrust_n), tx, ty, tz, mixer)
     return MixResult(np.array(out), saturated, k, rp_scale)

@@ -166,6 +166,11 @@ def test_saturation_shifts_thrust_before_dropping_roll_pitch():
     assert np.all(r.rotor_thrust_n >= mixer.min_thrust_n - 1e-12) and np.all(r.rotor_thrust_n <= mixer.max_thrust_n + 1e-12)
 
 
+def test_mix_accepts_the_vehicle():
+    r = mix(2.0, [0.01, 0.0, 0.0], VEH)
+    assert np.allclose(Mixer.from_vehicle(VEH).A @ r.rotor_thrust_n, [2.0, 0.01, 0.0, 0.0], atol=1e-12)
+
+
 def test_nonfinite_demand_idles_never_nan():
     mixer = Mixer.from_vehicle(VEH)
     for bad in ((float("nan"), [0, 0, 0]), (1.0, [float("inf"), 0, 0])):
