@@ -59,7 +59,7 @@ class ServerStats:
 
 
 class NatNetServer:
-    """Emulated Motive. Ports 0 pick free ones (read `.command_port` after start()).
+    """Emulated Motive. Ports 0 pick free ones (read `.command_port`, `.data_port` after bind()/start()).
 
     bind_ip: address of the command socket (127.0.0.1 unless told otherwise).
     command_port: Motive's command port (1510 by default). data_port: the port reported in
@@ -124,6 +124,11 @@ class NatNetServer:
         s.setblocking(False)
         self._sock = s
         self.command_port = s.getsockname()[1]
+        if self.data_port == 0:
+            # "0 = free": a port nobody used a moment ago, never the command port. The client
+            # binds it itself when it reads NAT_SERVERINFO, so we only pick and report it.
+            while self.data_port in (0, self.command_port):
+                self.data_port = free_udp_port(self.bind_ip)
 
     def start(self) -> "NatNetServer":
         self.bind()

@@ -329,3 +329,15 @@ def test_direct_path_equals_the_emulator_path():
     finally:
         fast.stop()
         slow.stop()
+
+
+def test_data_port_zero_picks_and_reports_a_free_port():
+    srv = NatNetServer("127.0.0.1", 0, 0, 100.0, demo_scene("static")).start()
+    c = RawClient(srv.command_port)
+    try:
+        assert srv.data_port not in (0, srv.command_port)
+        info = nn.decode_server_info(c.ask(nn.NAT_CONNECT))
+        assert info["data_port"] == srv.data_port
+    finally:
+        c.close()
+        srv.stop()
