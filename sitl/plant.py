@@ -10,8 +10,8 @@ it never uses the controller's simplified wrench model or allocation.
     tr = plant.truth()                              # PlantTruth (poses, rates, joints, thrusts, contacts)
 
 What is simulated beyond the rigid bodies and joints (friction, damping, limits from the Vehicle):
-  * rotors: thrust curve f = f_max(fac·u² + (1−fac)·u) (thrust_curve.thrust_from_command with the plant's own
-    f_max, fac), first-order lag of the thrust with τ (MuJoCo filterexact), reaction torque −spin·k_m/k_f·f.
+  * rotors: thrust curve f = f_max(fac·u² + (1−fac)·u) (thrust_curve.thrust_from_command, inlined, with the
+    plant's own f_max, fac), first-order lag of the thrust with τ (MuJoCo filterexact), reaction torque −spin·k_m/k_f·f.
   * servo: slew-rate-limited setpoint at servo.speed_rad_s, stiff PD torque-limited to servo.max_torque_nm.
   * aerodynamics, relative to the wind's air velocity: linear drag −c·(m_b/M)·v_rel on every body at its
     centre of mass (sums to −c·v_rel for a translating vehicle, adds no moment about the CoM), and rotor
@@ -48,13 +48,6 @@ HOLD_STEPS = 5                       # physics steps per chunk between drag/serv
 CRASH_TILT_RAD = math.radians(80.0)  # frame tilt beyond which the run counts as crashed
 _COS_CRASH_TILT = math.cos(CRASH_TILT_RAD)
 _FRAME, _M1, _M2, _CF, _EE = range(5)  # row order of PlantTruth arrays = BODY_NAMES
-
-
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a × b along the last axis (np.cross costs ≈ 40 µs of Python for these tiny arrays)."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
 
 
 @dataclass(frozen=True)
@@ -119,13 +112,24 @@ class PlantTruth:
 
 
 class Plant:
-    """The simulated vehicle. Time advances only through `step`; nothing here reads a clock."""
+    """The simulated vehicle. Time advances only through `step`; nothing here reads a clock.
+
+    vehicle: the plant's Vehicle (may differ from the controller's); overrides: PlantOverrides (plant only);
+    fixture: TorqueDock / ScrewFixture or None (one instance per plant: it binds to this model); wind: Wind or
+    None; seed: seeds the gusts; timestep_s: physics step, s. Start: resting on the feet at start_xy_m (m) and
+    heading start_yaw_rad (rad), or level at height start_z_m (O_b, m) when given; a fixture engaged at the
+    start places the vehicle itself (the start_* arguments are then ignored).
+    """
 
     def __init__(self, vehicle: Vehicle, *, overrides: PlantOverrides | None = None, fixture=None,
                  wind: Wind | None = None, seed: int = 0, timestep_s: float = 0.001,
                  start_xy_m=(0.0, 0.0), start_yaw_rad: float = 0.0, start_z_m: float | None = None):
         if not (math.isfinite(timestep_s) and 1e-5 <= timestep_s <= 0.01):
             raise ValueError(f"Plant timestep_s: must be in [1e-5, 0.01] s, got {timestep_s!r}")
+        start_values = (*start_xy_m, start_yaw_rad) + (() if start_z_m is None else (start_z_m,))
+        if len(start_xy_m) != 2 or not all(math.isfinite(float(x)) for x in start_values):
+            raise ValueError(f"Plant start pose: start_xy_m (2 numbers), start_yaw_rad and start_z_m must be finite, "
+                             f"got {start_xy_m!r}, {start_yaw_rad!r}, {start_z_m!r}")
         self.vehicle = vehicle
         self.overrides = overrides or PlantOverrides()
         self.fixture = fixture
@@ -139,10 +143,10 @@ class Plant:
         name = lambda kind, n: mujoco.mj_name2id(m, kind, n)  # noqa: E731
         self._bid = np.array([name(mujoco.mjtObj.mjOBJ_BODY, b) for b in BODY_NAMES])
         self._frame_id = int(self._bid[_FRAME])
-        self._jq = {j: int(m.jnt_qposadr[name(mujoco.mjtObj.mjOBJ_JOINT, j)])
-                    for j in ("phi1", "servo", "cframe", "phi2")}
-        self._jqs = np.array([self._jq[j] for j in ("phi1", "servo", "cframe", "phi2")])
-        self._jdofs = np.array([m.jnt_dofadr[name(mujoco.mjtObj.mjOBJ_JOINT, j)] for j in ("phi1", "servo", "cframe", "phi2")])
+        joints = ("phi1", "servo", "cframe", "phi2")
+        self._jq = {j: int(m.jnt_qposadr[name(mujoco.mjtObj.mjOBJ_JOINT, j)]) for j in joints}
+        self._jqs = np.array([self._jq[j] for j in joints])
+        self._jdofs = np.array([m.jnt_dofadr[name(mujoco.mjtObj.mjOBJ_JOINT, j)] for j in joints])
         self._servo_act = int(m.actuator_actadr[name(mujoco.mjtObj.mjOBJ_ACTUATOR, "servo")])
         self._servo_ctrl = name(mujoco.mjtObj.mjOBJ_ACTUATOR, "servo")
         assert list(m.actuator_actadr[:8]) == list(range(8)), "rotor activations must be act[0:8]"
@@ -175,7 +179,6 @@ class Plant:
         self._lin_drag_tree = -(aero.drag_n_per_mps * self.overrides.drag_scale) * tree_masses / tree_masses.sum()
         self._module_rows = ((int(self._bid[_M1]), 0), (int(self._bid[_M2]), 4))
         self._geom_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}" for g in range(m.ngeom)]
-        self._force6 = np.zeros(6)
         self._vel6 = np.zeros(6)
 
         self.crashed = False
@@ -299,12 +302,6 @@ class Plant:
             mujoco.mj_comPos(self.model, d)
             mujoco.mj_comVel(self.model, d)
             self._kin_time = d.time
-
-    def _velocities(self, points_w: np.ndarray) -> np.ndarray:
-        """World velocity of a point fixed in each vehicle body (rows in BODY_NAMES order)."""
-        d = self.data
-        cv = d.cvel[self._bid]
-        return cv[:, 3:] + _cross(cv[:, :3], points_w - d.subtree_com[self._frame_id])
 
     def _apply_aero(self) -> None:
         """Drag forces into xfrc_applied (world frame, at each body's CoM), held until the next update.
