@@ -81,9 +81,9 @@ class AllocationLimits:
                 "theta_limits_rad": self.theta_limits_rad, "cframe_limit_rad": self.cframe_limit_rad}
 
 
-@dataclass(frozen=True)
+@dataclass(slots=True)
 class Allocation:
-    """Result of `allocate`. Pairs are (module 1, module 2)."""
+    """Result of `allocate`. Pairs are (module 1, module 2). (Not frozen: a frozen dataclass costs ≈ 2 µs to build.)"""
     thrust_n: tuple[float, float]                  # collective module thrust f_i, N
     phi_rad: tuple[float, float]                   # hinge angles φi, rad in (−π, π]
     theta_rad: tuple[float, float]                 # pitch relative to the EE θi, rad in (−π, π]

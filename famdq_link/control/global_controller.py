@@ -37,7 +37,7 @@ from famdq_link.thrust_curve import normalized_from_newtons
 from famdq_link.vehicle import Vehicle
 
 
-@dataclass
+@dataclass(slots=True)
 class TickDebug:
     """Intermediate values of one tick (for telemetry and tests)."""
     position: PositionOutput

@@ -30,20 +30,27 @@ def mtv(R, v) -> tuple[float, float, float]:
 
 
 def mm(A, B) -> tuple:
-    """A B (3×3)."""
+    """A B (3×3), unrolled (hot path)."""
+    a0, a1, a2 = A
     b0, b1, b2 = B
-    return tuple((a[0] * b0[0] + a[1] * b1[0] + a[2] * b2[0],
-                  a[0] * b0[1] + a[1] * b1[1] + a[2] * b2[1],
-                  a[0] * b0[2] + a[1] * b1[2] + a[2] * b2[2]) for a in A)
+    b00, b01, b02 = b0
+    b10, b11, b12 = b1
+    b20, b21, b22 = b2
+    return ((a0[0] * b00 + a0[1] * b10 + a0[2] * b20, a0[0] * b01 + a0[1] * b11 + a0[2] * b21,
+             a0[0] * b02 + a0[1] * b12 + a0[2] * b22),
+            (a1[0] * b00 + a1[1] * b10 + a1[2] * b20, a1[0] * b01 + a1[1] * b11 + a1[2] * b21,
+             a1[0] * b02 + a1[1] * b12 + a1[2] * b22),
+            (a2[0] * b00 + a2[1] * b10 + a2[2] * b20, a2[0] * b01 + a2[1] * b11 + a2[2] * b21,
+             a2[0] * b02 + a2[1] * b12 + a2[2] * b22))
 
 
 def mtm(A, B) -> tuple:
-    """Aᵀ B (3×3)."""
-    a0, a1, a2 = A
-    b0, b1, b2 = B
-    return tuple((a0[i] * b0[0] + a1[i] * b1[0] + a2[i] * b2[0],
-                  a0[i] * b0[1] + a1[i] * b1[1] + a2[i] * b2[1],
-                  a0[i] * b0[2] + a1[i] * b1[2] + a2[i] * b2[2]) for i in range(3))
+    """Aᵀ B (3×3), unrolled (hot path)."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = A
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = B
+    return ((a00 * b00 + a10 * b10 + a20 * b20, a00 * b01 + a10 * b11 + a20 * b21, a00 * b02 + a10 * b12 + a20 * b22),
+            (a01 * b00 + a11 * b10 + a21 * b20, a01 * b01 + a11 * b11 + a21 * b21, a01 * b02 + a11 * b12 + a21 * b22),
+            (a02 * b00 + a12 * b10 + a22 * b20, a02 * b01 + a12 * b11 + a22 * b21, a02 * b02 + a12 * b12 + a22 * b22))
 
 
 def col(R, j: int) -> tuple[float, float, float]:
@@ -76,19 +83,33 @@ def rot_y_then_x(theta: float, phi: float) -> tuple:
 
 
 def twist_y(M) -> float:
-    """Angle of the rotation about y in the swing-twist split of M, rad in (−π, π].
+    """Angle of the rotation about y in the swing–twist split of M, rad in (−π, π].
 
-    Exact for M = R_y(α) (returns α); for M = R_swing R_y(α) with the swing about an axis ⟂ y
-    it returns α as well. Uses the quaternion of M: α = 2 atan2(q_y, q_w) with q_y ∝ M02 − M20,
-    q_w ∝ 1 + tr M, written without the square roots.
+    M = R_swing R_y(α) (or R_y(α) R_swing) with the swing about an axis ⟂ y gives α. From the
+    quaternion of M (Shepperd's branch for accuracy everywhere, also near w = 0):
+    α = 2 atan2(q_y, q_w); the sign of q does not matter. Undefined (returns some angle) only when
+    M is a half turn about an axis ⟂ y.
     """
-    qy = M[0][2] - M[2][0]            # 4 w q_y
-    qw = 1.0 + M[0][0] + M[1][1] + M[2][2]   # 4 w²  (same positive factor 4w)
-    if abs(qy) < 1e-15 and abs(qw) < 1e-15:
-        # Rotation by π about an axis ⟂ ... fall back to the xz block (pure y rotation by π).
-        return math.atan2(M[0][2], M[0][0])
-    a = 2.0 * math.atan2(qy, qw)
-    return a - 2.0 * math.pi if a > math.pi else (a + 2.0 * math.pi if a <= -math.pi else a)
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = M
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        w, y = 0.25 * s, (m02 - m20) / s
+    elif m11 >= m00 and m11 >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + m11 - m00 - m22, 1e-300))
+        w, y = (m02 - m20) / s, 0.25 * s
+    elif m00 >= m22:
+        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 1e-300))
+        w, y = (m21 - m12) / s, (m01 + m10) / s
+    else:
+        s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 1e-300))
+        w, y = (m10 - m01) / s, (m12 + m21) / s
+    a = 2.0 * math.atan2(y, w)
+    if a > math.pi:
+        a -= 2.0 * math.pi
+    elif a <= -math.pi:
+        a += 2.0 * math.pi
+    return a
 
 
 def clamp(x: float, lo: float, hi: float) -> float:

@@ -42,7 +42,7 @@ def servo_command(R_wb, R_we_d, range_rad: float) -> tuple[float, bool]:
     return c, c != s
 
 
-@dataclass
+@dataclass(slots=True)
 class PointingOutput:
     omega_d_b: tuple[float, float, float]    # desired frame rate, rad/s, F_b (y = 0)
     tau_b: tuple[float, float, float]        # torque demand, N·m, F_b (y = 0)

@@ -21,7 +21,7 @@ from famdq_link.gains import PositionGains, VelocityGains
 from famdq_link.vehicle import GRAVITY_MPS2
 
 
-@dataclass
+@dataclass(slots=True)
 class PositionOutput:
     a_w: tuple[float, float, float]          # commanded acceleration, m/s², F_w (after limits)
     f_w: tuple[float, float, float]          # commanded force M (a + g e3), N, F_w
