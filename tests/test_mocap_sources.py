@@ -160,13 +160,18 @@ def test_odometry_converts_ned_frd_to_zup_flu(odometry_link):
     src = MavlinkOdometrySource(rx, clock, body_map={197: "frame", (42, 198): "end_effector"})
     src.start()
     try:
-        # North 1, east 2, 3 m up; identity NED/FRD attitude = facing north = yaw +90° in ENU.
-        send_odometry(br[197], (1.0, 2.0, -3.0), (1, 0, 0, 0))
-        # EE pitched nose-up 0.4 rad (FRD pitch +0.4) while facing north.
+        # EE pitched nose-up 0.4 rad (FRD pitch +0.4) while facing north: cached, no frame yet.
         q_ee_ned = rot_to_quat(rot_y(0.4))
         send_odometry(br[198], (0.0, 0.0, -1.0), q_ee_ned)
-        assert wait_for(lambda: src.latest() is not None and len(src.latest().bodies) == 2, 5.0)
+        # North 1, east 2, 3 m up; identity NED/FRD attitude = facing north = yaw +90° in ENU.
+        # The primary body ("frame") publishes a frame that carries the cached EE too.
+        for _ in range(25):
+            send_odometry(br[197], (1.0, 2.0, -3.0), (1, 0, 0, 0))
+            if wait_for(lambda: src.latest() is not None and len(src.latest().bodies) == 2, 0.2):
+                break
         f = src.latest()
+        assert f is not None and set(f.bodies) == {"frame", "end_effector"}
+        assert f.t_received_s == f.bodies["frame"].t_received_s >= f.bodies["end_effector"].t_received_s
         fr = f.bodies["frame"]
         np.testing.assert_allclose(fr.p_w, [2.0, 1.0, 3.0], atol=1e-6)
         assert rotation_angle(quat_to_rot(fr.q_wb), rot_z(math.pi / 2)) < 1e-6
@@ -205,6 +210,23 @@ def test_odometry_body_map_errors():
         MavlinkOdometrySource(None, WallClock(), body_map={300: "frame"})
     with pytest.raises(ValueError, match="empty"):
         MavlinkOdometrySource(None, WallClock(), body_map={})
+    with pytest.raises(ValueError, match="primary_body"):
+        MavlinkOdometrySource(None, WallClock(), body_map={1: "frame"}, primary_body="module1")
+
+
+def test_odometry_only_the_primary_body_publishes_frames(odometry_link):
+    rx, br = odometry_link
+    src = MavlinkOdometrySource(rx, WallClock(), body_map={197: "frame", 198: "end_effector"}, own_thread=False)
+    for _ in range(3):
+        send_odometry(br[198], (0.0, 0.0, -1.0), (1, 0, 0, 0))
+    time.sleep(0.2)  # loopback delivery
+    assert src.poll() == 3  # three EE messages taken in ...
+    assert src.latest() is None and src.stats.frames == 0  # ... but EE updates alone make no frame
+    send_odometry(br[197], (0.0, 0.0, -2.0), (1, 0, 0, 0))
+    assert wait_for(lambda: (src.poll(), src.latest())[1] is not None, 5.0)
+    f = src.latest()
+    assert f.frame_number == 1 and set(f.bodies) == {"frame", "end_effector"}
+    np.testing.assert_allclose(f.bodies["end_effector"].p_w, [0, 0, 1], atol=1e-9)
 
 
 # ---- --mocap SPEC ---------------------------------------------------------------------------------

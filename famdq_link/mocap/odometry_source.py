@@ -8,10 +8,12 @@ converted once, by famdq_link.frames, into F_w (z up) / FLU:
 Anything else — another frame, a NaN/Inf or zero quaternion (MAVLink's "unknown"), an unmapped
 sender — is dropped and counted in `stats.rejected`; the last good pose stays.
 
-A frame (`latest()`) holds every body's newest sample; each sample carries its own
-t_received_s, the frame's t_received_s is the newest one. t_capture_s is t_received_s −
-latency_s unless `time_offset_s` maps the bridge's time_usec onto the consumer's clock
-(t_capture_s = time_usec·1e-6 + time_offset_s).
+Frames: each ODOMETRY carries one body, but consumers read a frame's times as those of its
+bodies. So a new frame (`latest()`) is published when the *primary* body ("frame" if mapped,
+else the first mapped name) arrives: its t_capture_s/t_received_s are that message's, and it
+holds every other body's newest sample, each with its own t_received_s. Other bodies' messages
+only refresh that cache. t_capture_s is t_received_s − latency_s unless `time_offset_s` maps
+the bridge's time_usec onto the consumer's clock (t_capture_s = time_usec·1e-6 + time_offset_s).
 
 Reading: with `own_thread=True` start() runs a reader thread on the connection handed in
 (it must then be this source's alone: recv_match consumes other messages). With
@@ -65,14 +67,21 @@ class MavlinkOdometrySource:
     conn: a pymavlink connection (mavfile) — only used by start()/poll().
     clock: stamps t_received_s. body_map: {compid: name} or {(sysid, compid): name}.
     latency_s: assumed transport latency. time_offset_s: bridge clock → consumer clock, if known.
+    primary_body: the body whose arrival publishes a frame (default "frame" or the first name).
     """
 
     def __init__(self, conn, clock: Clock, *, body_map: dict, latency_s: float = 0.0,
-                 time_offset_s: float | None = None, own_thread: bool = True, recv_timeout_s: float = 0.05):
+                 time_offset_s: float | None = None, own_thread: bool = True, recv_timeout_s: float = 0.05,
+                 primary_body: str | None = None):
         self.conn = conn
         self.clock = clock
         self.body_map = _parse_body_map(body_map)
         self.body_names = tuple(dict.fromkeys(self.body_map.values()))
+        if primary_body is None:
+            primary_body = "frame" if "frame" in self.body_names else self.body_names[0]
+        if primary_body not in self.body_names:
+            raise ValueError(f"odometry primary_body {primary_body!r} is not in the body map {self.body_names}")
+        self.primary_body = primary_body
         self.latency_s = float(latency_s)
         self.time_offset_s = time_offset_s
         self.own_thread = own_thread
@@ -149,6 +158,8 @@ class MavlinkOdometrySource:
             t_capture = t - self.latency_s
         with self._lock:
             self._bodies[name] = sample
+            if name != self.primary_body:
+                return True
             self._count += 1
             self._latest = MocapFrame(t_capture_s=t_capture, t_received_s=t, frame_number=self._count,
                                       bodies=dict(self._bodies))
