@@ -346,3 +346,38 @@ def test_module_roll_torque_swings_it_on_its_passive_hinge(vehicle):
     tr = p.truth()
     assert math.isclose(tr.phi2, 0.5 * tau / v.mass.module_inertia_kgm2[0] * t * t, rel_tol=0.02)
     assert abs(tr.phi1) < 1e-3 and tilt_deg(tr.frame.R_w) < 0.02
+
+
+def test_a_plain_pid_hovers_the_default_vehicle(vehicle):
+    """Flyable as built (EE cg offset, C-frame asymmetry, lag, drag): per-module attitude PD (PID on module-1's
+    pitch, which carries frame + EE), differential thrust for the frame's roll, rotor yaw torque for heading,
+    collective for height. Not the project's controller: a check that the plant is a sane, controllable body."""
+    p = Plant(vehicle, start_z_m=1.0)
+    xy = np.array(vehicle.geometry.rotor_xy_m)
+    spin = np.array(vehicle.geometry.rotor_spin, float)
+    A_inv = np.linalg.inv(np.vstack([np.ones(4), xy[:, 1], -xy[:, 0], -vehicle.rotor.drag_torque_per_thrust_m * spin]))
+    M, L = vehicle.mass.total_kg, vehicle.geometry.arm_length_m
+    dt, i_pitch1, worst_tilt = 4 * p.dt_s, 0.0, 0.0
+    for k in range(round(3.0 / dt)):
+        tr = p.truth()
+        Rb, wb = tr.frame.R_w, tr.frame.omega_body
+        T = M * (G + 6.0 * (1.0 - tr.p_w[0][2]) - 4.0 * tr.v_w[0][2]) / Rb[2, 2]
+        dT = (-0.7 * math.atan2(Rb[2, 1], Rb[2, 2]) - 0.2 * wb[0]) / L
+        tau_z = (-0.11 * math.atan2(Rb[1, 0], Rb[0, 0]) - 0.08 * wb[2]) / 2
+        for i, (f_i, body) in enumerate(((T / 2 - dT / 2, tr.module1), (T / 2 + dT / 2, tr.module2))):
+            R, w = body.R_w, body.omega_body
+            roll, pitch = math.atan2(R[2, 1], R[2, 2]), -math.asin(max(-1.0, min(1.0, R[2, 0])))
+            if i == 0:
+                i_pitch1 += pitch * dt
+                tau_y = -0.58 * pitch - 0.02 * w[1] - 2.0 * i_pitch1
+            else:
+                tau_y = -0.09 * pitch - 0.0064 * w[1]
+            f = A_inv @ [f_i, -0.09 * roll - 0.0064 * w[0], tau_y, tau_z]
+            p.set_rotor_commands(i, command_from_thrust(f, vehicle.rotor.max_thrust_n, vehicle.rotor.thr_mdl_fac))
+        p.step(4)
+        if k * dt > 0.5:
+            worst_tilt = max(worst_tilt, max(tilt_deg(R) for R in tr.R_w[:3]))
+    tr = p.truth()
+    assert not tr.crashed and not tr.on_ground
+    assert abs(tr.p_w[0][2] - 1.0) < 0.005 and worst_tilt < 3.0
+    assert np.linalg.norm(tr.p_w[0][:2]) < 0.3          # no position loop: only a slow drift
