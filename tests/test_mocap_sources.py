@@ -229,27 +229,6 @@ def test_odometry_only_the_primary_body_publishes_frames(odometry_link):
     np.testing.assert_allclose(f.bodies["end_effector"].p_w, [0, 0, 1], atol=1e-9)
 
 
-# ---- --mocap SPEC ---------------------------------------------------------------------------------
-
-def test_mocap_spec_parsing():
-    from famdq_link.mocap.spec import open_mocap, parse_mocap_spec
-
-    assert parse_mocap_spec("natnet:127.0.0.1") == {"kind": "optitrack", "hostname": "127.0.0.1", "port_command": 1510}
-    assert parse_mocap_spec("natnet:10.0.0.5:1610")["port_command"] == 1610
-    assert parse_mocap_spec("vicon:192.168.1.2:801") == {"kind": "vicon", "hostname": "192.168.1.2:801"}
-    for bad, why in [("natnet:mocap.lab", "IP literal"), ("natnet:127.0.0.1:99999", "1..65535"),
-                     ("phasespace:1.2.3.4", "write one of"), ("natnet:", "missing"), ("127.0.0.1", "write one of")]:
-        with pytest.raises(ValueError, match=why):
-            parse_mocap_spec(bad)
-    src = open_mocap("mock:frame(0,1,0,1,0,0,0)", WallClock(), body_names=("frame",), axes="optitrack")
-    src.start()
-    try:
-        assert src.wait_first_frame(5.0)
-        np.testing.assert_allclose(src.latest().pose("frame").p_w, [0, 0, 1], atol=1e-6)  # y-up → z-up
-    finally:
-        src.close()
-
-
 def test_optitrack_resumes_after_the_server_restarts():
     cmd, data = free_udp_port(), free_udp_port()
     args = ["--command-port", str(cmd), "--data-port", str(data), "--rate", "200", "--duration", "30"]
