@@ -131,7 +131,7 @@ def run(args) -> int:
         controller = CentralController(vehicle, load_gains(args.gains), cfg, links, mocap, clock, mission,
                                        telemetry=telemetry)
         operator.install()
-        state = {"land_sent": False, "kill_t": None, "land_t": None}
+        state = {"land_sent": False, "kill_t": None, "land_t": None, "ever_armed": False}
         t0 = clock.now_s()
         cpu["t0_s"], cpu["cpu0_s"] = t0, time.process_time()
         limit_s = args.duration
@@ -167,6 +167,7 @@ def run(args) -> int:
         def should_stop() -> bool:
             nonlocal outcome
             now = clock.now_s()
+            state["ever_armed"] = state["ever_armed"] or any(link.armed for link in links)
             if operator.presses >= 2 and state["kill_t"] is None:
                 print("famdq fly: kill: disarming both modules", file=sys.stderr)
                 controller.request_kill()
@@ -205,8 +206,13 @@ def run(args) -> int:
             outcome = f"interrupted by the operator: {'landed, ' if finished else ''}{down}"
         elif finished and not outcome:
             code = EXIT_OK if getattr(controller, "mission_completed", True) else EXIT_RUNTIME
-            outcome = ("mission flown, landed, both disarmed" if code == EXIT_OK
-                       else f"landed without completing the mission (phase {controller.phase})")
+            if code == EXIT_OK:
+                outcome = "mission flown, landed, both disarmed"
+            else:
+                errors = [e.text for e in getattr(controller, "events", ()) if e.level == "error"]
+                why = f": {errors[-1]}" if errors else ""
+                outcome = (f"{'landed' if state['ever_armed'] else 'stopped before take-off'} without completing "
+                           f"the mission (phase {controller.phase}){why}")
         elif outcome == "duration reached":
             outcome = f"--duration reached: {'landed, ' if finished else ''}{down}"
         return code

@@ -399,3 +399,17 @@ def test_data_synced_loop_ticks_on_new_frames_and_falls_back_without():
     gaps = [b - a for a, b in zip(starts, starts[1:]) if a > frame_times[-1] + 0.001]
     assert gaps and all(g == pytest.approx(0.006, abs=1e-9) for g in gaps)   # fallback at 1.5 periods
     assert timing.report().lateness_max_s <= 1e-9
+
+
+def test_fly_process_with_nobody_answering_exits_1_with_the_reason(tmp_path):
+    import subprocess
+    ports = (_free_udp_port(), _free_udp_port())
+    cfg = tmp_path / "flight.toml"
+    cfg.write_text(f'[module1]\nconnection = "udpin:127.0.0.1:{ports[0]}"\nsystem_id = 1\n'
+                   f'[module2]\nconnection = "udpin:127.0.0.1:{ports[1]}"\nsystem_id = 2\n'
+                   '[preflight]\ntimeout_s = 1.0\n')
+    proc = subprocess.run([sys.executable, "-m", "famdq_link.cli", "fly", "--config", str(cfg),
+                           "--mocap", f"natnet:127.0.0.1:{_free_udp_port()}"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 1
+    assert "stopped before take-off" in proc.stderr and "no heartbeat from module1 and module2" in proc.stderr

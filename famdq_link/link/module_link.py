@@ -152,6 +152,7 @@ class ModuleLink:
         self.stats = LinkStats()
         self.heartbeat: Heartbeat | None = None
         self.heartbeats_received = 0
+        self.statustexts_received = 0
         self.attitude: ModuleAttitude | None = None
         self.sys_status: SysStatus | None = None
         self.events: deque[StatusText] = deque(maxlen=events_kept)
@@ -341,6 +342,7 @@ class ModuleLink:
 
     def _emit_text(self, t_s: float, severity: int, text: str) -> None:
         self.events.append(StatusText(t_s, severity, text))
+        self.statustexts_received += 1       # consumers take events[-(received - seen):] to get only new ones
         if severity <= WARNING_SEVERITY:
             for pending in self._commands.values():
                 pending.on_statustext(t_s, text)
