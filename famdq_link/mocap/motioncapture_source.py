@@ -239,6 +239,7 @@ class MotionCaptureSource:
         if mc is None:
             return
         self.state = "streaming"
+        self.last_error = None  # the connect attempts' errors are history now
         while not self._stop.is_set():
             try:
                 mc.waitForNextFrame()
