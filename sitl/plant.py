@@ -41,8 +41,8 @@ _log = logging.getLogger("famdq_sitl.plant")
 if mujoco.get_mju_user_warning() is None:
     # MuJoCo otherwise appends its warnings to MUJOCO_LOG.TXT in the working directory.
     mujoco.set_mju_user_warning(lambda msg: _log.warning("MuJoCo: %s", msg))
-_DIVERGED = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL,
-                              mujoco.mjtWarning.mjWARN_BADQPOS)]
+_BADQACC, _BADQVEL, _BADQPOS = (int(mujoco.mjtWarning.mjWARN_BADQACC), int(mujoco.mjtWarning.mjWARN_BADQVEL),
+                                 int(mujoco.mjtWarning.mjWARN_BADQPOS))
 START_PENETRATION_M = 2.1e-6          # feet start pressed in by their static compression: on the ground at t = 0
 HOLD_STEPS = 5                       # physics steps per chunk between drag/servo/fixture updates
 CRASH_TILT_RAD = math.radians(80.0)  # frame tilt beyond which the run counts as crashed
@@ -186,6 +186,7 @@ class Plant:
         self.bad_command_count = 0   # non-finite rotor commands or servo targets (treated as 0 / ignored)
         self._kin_time = -1.0
         self._since_update = HOLD_STEPS   # forces an update before the first step
+        self._last_update_t = 0.0
 
         start = fixture.start_pose(vehicle) if fixture is not None and hasattr(fixture, "start_pose") else None
         if start is None:
@@ -279,14 +280,19 @@ class Plant:
 
     def _slow_update(self) -> None:
         """Every HOLD_STEPS steps: crash check, wind, aerodynamic forces, fixture law (zero-order hold)."""
+        d = self.data
         self._refresh_kinematics()
         if not self.crashed:
             self._check_crash()
-            if any(self.data.warning[w].number for w in _DIVERGED):
-                # MuJoCo has already reset the state to its defaults; the run cannot continue meaningfully.
+            w = d.warning
+            if (d.time < self._last_update_t or w[_BADQACC].number or w[_BADQVEL].number
+                    or w[_BADQPOS].number):
+                # MuJoCo found NaN/huge qpos, qvel or qacc and reset the state (and its clock) to the defaults.
                 self.crashed = True
-                self.crash_reason = f"physics diverged at t≈{self.data.time:.3f} s (MuJoCo reset the state)"
-        self._wind.advance(self._since_update * self.dt_s)
+                self.crash_reason = f"physics diverged after t={self._last_update_t:.3f} s (MuJoCo reset the state)"
+        if d.time > self._last_update_t:
+            self._wind.advance(d.time - self._last_update_t)
+        self._last_update_t = d.time
         self._apply_aero()
         if self.fixture is not None:
             self.fixture.pre_chunk(self, HOLD_STEPS)
