@@ -381,3 +381,28 @@ def test_a_plain_pid_hovers_the_default_vehicle(vehicle):
     assert not tr.crashed and not tr.on_ground
     assert abs(tr.p_w[0][2] - 1.0) < 0.005 and worst_tilt < 3.0
     assert np.linalg.norm(tr.p_w[0][:2]) < 0.3          # no position loop: only a slow drift
+
+
+def test_gust_statistics_match_the_gauss_markov_closed_form():
+    """Stationary σ per axis (z scaled) and autocorrelation e^{−Δt/T}, independent of the step."""
+    from famdq_sitl.wind import WindField
+    sigma, T, dt = 1.2, 0.5, 0.05
+    wf = WindField(Wind(mean_w_mps=(1.0, 0.0, 0.0), gust_std_mps=sigma, gust_time_constant_s=T), seed=7)
+    xs = []
+    for _ in range(40000):
+        wf.advance(dt)
+        xs.append(wf.velocity_w().copy())
+    xs = np.array(xs)
+    assert np.allclose(xs.mean(axis=0), [1.0, 0.0, 0.0], atol=0.05)
+    assert np.allclose(xs.std(axis=0), [sigma, sigma, 0.5 * sigma], rtol=0.05)
+    g = xs[:, 0] - 1.0
+    lag = round(T / dt)
+    assert math.isclose(np.corrcoef(g[:-lag], g[lag:])[0, 1], math.exp(-1.0), abs_tol=0.03)
+    with pytest.raises(ValueError, match="gust_std_mps"):
+        Wind(gust_std_mps=-1.0)
+
+
+def test_mass_override_is_the_plants_own(vehicle):
+    p = Plant(vehicle, overrides=PlantOverrides(mass_scale=1.2))
+    p.step(500)
+    assert math.isclose(p.truth().ground_force_n, 1.2 * vehicle.weight_n, rel_tol=2e-3)
