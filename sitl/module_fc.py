@@ -21,7 +21,11 @@ MAVLink behaviour is PX4's (see fc_modes, fc_params, fc_telemetry for the detail
     (param1 ∈ [−1, 1] ↦ ±range, NaN = no change); reported as servo9_raw of SERVO_OUTPUT_RAW.
   * Signing (signing_key): everything sent is signed; unsigned / wrongly signed / replayed input is dropped
     and counted (HEARTBEAT and RADIO_STATUS may pass unsigned).
-Offboard control: Land descends at LAND_THRUST_FRACTION of the module's hover share, attitude level.
+Attitude loop: famdq_link.module_control with k_R = FDQ_ATT_KR, k_ω = FDQ_ATT_KW and a clamped integral
+k_I = ATT_KI_PER_S·k_R (integrated only when airborne; reset on disarm and on the ground).
+Land (failsafe or NAV_LAND) descends at LAND_THRUST_FRACTION of the module's hover share, attitude
+level, heading kept; once the land detector (`set_landed`) says landed: idle, and auto-disarm after
+COM_DISARM_LAND (< 0 disables it, as PX4).
 """
 
 from __future__ import annotations
