@@ -447,6 +447,13 @@ class ServerProcess:
         self.stop()
 
 
+def _body_window(text: str) -> tuple[str, tuple[float, float]]:
+    name, sep, window = text.partition(":")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"body dropout {text!r}: write NAME:T0:T1 (seconds)")
+    return name, _window(window)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m famdq_sitl.natnet_server", description="Emulated OptiTrack NatNet server (unicast).")
     ap.add_argument("--bind", default="127.0.0.1")
@@ -457,6 +464,8 @@ def main(argv=None) -> int:
     ap.add_argument("--noise-pos", type=float, default=0.0, help="m (1 σ)")
     ap.add_argument("--noise-rot", type=float, default=0.0, help="rad (1 σ)")
     ap.add_argument("--dropout", type=_window, action="append", default=[], help="T0:T1 s after start; repeatable")
+    ap.add_argument("--body-dropout", type=_body_window, action="append", default=[],
+                    help="NAME:T0:T1 — the body streams untracked in that window; repeatable")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--scene", default="static", choices=("static", "clock", "circle"))
     ap.add_argument("--send-to", default="data_port", choices=SEND_MODES)
@@ -464,7 +473,8 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     try:
         emu = MocapEmulator(rate_hz=a.rate, latency_s=a.latency, noise_pos_m=a.noise_pos,
-                            noise_rot_rad=a.noise_rot, dropouts=a.dropout, seed=a.seed)
+                            noise_rot_rad=a.noise_rot, dropouts=a.dropout, seed=a.seed,
+                            body_dropouts={n: [w for m, w in a.body_dropout if m == n] for n, _ in a.body_dropout})
         srv = NatNetServer(a.bind, a.command_port, a.data_port, None, demo_scene(a.scene), emulator=emu, send_to=a.send_to)
         srv.bind()
     except (ValueError, OSError) as exc:

@@ -279,3 +279,22 @@ def test_vrpn_without_a_server_publishes_no_frames():
     finally:
         src.close()
     assert not src.stats_dict()["thread_alive"]
+
+
+def test_optitrack_untracked_body_is_absent_while_the_others_stream():
+    # Motive flags a lost body untracked; libmotioncapture drops it; the frame keeps the others.
+    with ServerProcess(["--command-port", "0", "--data-port", str(free_udp_port()), "--rate", "200",
+                        "--body-dropout", "module1:0.0:2.0", "--duration", "30"]) as sp:
+        src = MotionCaptureSource("optitrack", "127.0.0.1", WallClock(), port_command=sp.command_port)
+        src.start()
+        try:
+            assert src.wait_first_frame(1.5)  # well inside the window (connecting takes ~50 ms)
+            f = src.latest()
+            assert f.pose("module1") is None and "module1" not in f.bodies
+            assert all(f.pose(n) is not None for n in ("frame", "module2", "end_effector"))
+            assert src.stats.invalid >= 1
+            assert wait_for(lambda: src.latest().pose("module1") is not None, 5.0)  # tracked again
+            np.testing.assert_allclose(src.latest().pose("module1").p_w, demo_scene("static")(0)["module1"][0],
+                                       rtol=2e-7, atol=2e-7)
+        finally:
+            src.close()
