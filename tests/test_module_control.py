@@ -221,3 +221,25 @@ def test_integral_does_not_wind_up_about_the_constrained_axis():
     for _ in range(500):
         tau = ctrl.torque(R, [0.0, 0.0, 0.0], np.eye(3).tolist(), None, z, None, 0.004)
     assert ctrl.tau_I == [0.0, 0.0, 0.0] and abs(tau[2]) < 1e-15
+
+
+from hypothesis import given, settings, strategies as st  # noqa: E402
+
+_finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+@settings(max_examples=300, deadline=None)
+@given(f=st.floats(-5.0, 10.0), tx=st.floats(-1.0, 1.0), ty=st.floats(-1.0, 1.0), tz=st.floats(-0.2, 0.2))
+def test_mixer_always_within_bounds_and_keeps_what_it_can(f, tx, ty, tz):
+    mixer = Mixer.from_vehicle(VEH)
+    r = mix(f, [tx, ty, tz], mixer)
+    th = r.rotor_thrust_n
+    assert np.all(np.isfinite(th))
+    assert np.all(th >= mixer.min_thrust_n - 1e-12) and np.all(th <= mixer.max_thrust_n + 1e-12)
+    u = mixer.A @ th
+    if not r.saturated:
+        assert np.allclose(u, [f, tx, ty, tz], atol=1e-9)
+    else:
+        # roll/pitch keep their direction (scaled by roll_pitch_scale); yaw keeps its sign
+        assert np.allclose(u[1:3], r.roll_pitch_scale * np.array([tx, ty]), atol=1e-9)
+        assert u[3] * tz >= -1e-12
