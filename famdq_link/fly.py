@@ -203,7 +203,7 @@ def run(args) -> int:
         if state["kill_t"] is not None:
             outcome = f"killed by the operator: {down}"
         elif operator.presses:
-            outcome = f"interrupted by the operator: {'landed, ' if finished else ''}{down}"
+            outcome = f"interrupted by the operator: {'landed, ' if finished and state['ever_armed'] else ''}{down}"
         elif finished and not outcome:
             code = EXIT_OK if getattr(controller, "mission_completed", True) else EXIT_RUNTIME
             if code == EXIT_OK:
@@ -214,7 +214,7 @@ def run(args) -> int:
                 outcome = (f"{'landed' if state['ever_armed'] else 'stopped before take-off'} without completing "
                            f"the mission (phase {controller.phase}){why}")
         elif outcome == "duration reached":
-            outcome = f"--duration reached: {'landed, ' if finished else ''}{down}"
+            outcome = f"--duration reached: {'landed, ' if finished and state['ever_armed'] else ''}{down}"
         return code
     except ConfigError:
         raise

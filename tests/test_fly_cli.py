@@ -413,3 +413,34 @@ def test_fly_process_with_nobody_answering_exits_1_with_the_reason(tmp_path):
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 1
     assert "stopped before take-off" in proc.stderr and "no heartbeat from module1 and module2" in proc.stderr
+
+
+def test_fly_sitl_starts_the_bundled_sitl_and_stops_it(tmp_path):
+    """--sitl: `famdq sitl serve` runs as a child on our endpoints, both modules answer, and it is stopped
+    (its final report printed, its NatNet port released) when fly exits."""
+    import os
+    import subprocess
+    ports = [_free_udp_port(), _free_udp_port()]
+    for _ in range(20):                                   # NatNet needs the command port and the next one
+        natnet = _free_udp_port()
+        try:
+            probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            probe.bind(("127.0.0.1", natnet + 1))
+            probe.close()
+            break
+        except OSError:
+            probe.close()
+    env = dict(os.environ, HOME=str(tmp_path))
+    proc = subprocess.run([sys.executable, "-m", "famdq_link.cli", "fly", "--sitl",
+                           "--module1", f"udpin:127.0.0.1:{ports[0]}", "--module2", f"udpin:127.0.0.1:{ports[1]}",
+                           "--mocap", f"natnet:127.0.0.1:{natnet}", "--duration", "1"],
+                          capture_output=True, text=True, timeout=120, env=env, cwd=tmp_path)
+    err = proc.stderr
+    assert proc.returncode == 1 and "--duration reached" in err, err
+    assert "phase: connect → preflight (both modules answer)" in err
+    assert "famdq sitl serve: ticks=" in proc.stdout + err   # the child's exit report: it was stopped cleanly
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("127.0.0.1", natnet))                       # released
+    finally:
+        s.close()
