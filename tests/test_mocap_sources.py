@@ -15,7 +15,8 @@ from famdq_link.clock import WallClock  # noqa: E402
 from famdq_link.frames import quat_to_rot, rot_to_quat, rot_y, rot_z, rotation_angle  # noqa: E402
 from famdq_link.mocap.motioncapture_source import MotionCaptureSource  # noqa: E402
 from famdq_link.mocap.odometry_source import MavlinkOdometrySource  # noqa: E402
-from famdq_sitl.natnet_server import ServerProcess, demo_scene, free_udp_port  # noqa: E402
+from famdq_sitl.natnet_cli import ServerProcess, demo_scene  # noqa: E402
+from famdq_sitl.natnet_server import free_udp_port  # noqa: E402
 
 NAMES = ("frame", "module1", "module2", "end_effector")
 

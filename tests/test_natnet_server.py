@@ -17,7 +17,8 @@ from famdq_link.frames import quat_to_rot, rotation_angle
 from famdq_link.mocap import axes
 from famdq_sitl import natnet_packets as nn
 from famdq_sitl.mocap_emu import MocapEmulator
-from famdq_sitl.natnet_server import NatNetServer, ServerProcess, demo_scene, free_udp_port
+from famdq_sitl.natnet_cli import ServerProcess, demo_scene
+from famdq_sitl.natnet_server import NatNetServer, free_udp_port
 
 F32 = 2e-7  # relative float32 precision, with margin
 
