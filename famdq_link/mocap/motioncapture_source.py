@@ -28,7 +28,8 @@ stays parked in the C++ call (it holds no lock of ours and dies with the process
 (NAT_KEEPALIVE every keepalive_s, so that a restarted unicast server streams to us again)
 waits on the same stop flag and ends at once.
 
-Poses are converted to F_w (z up, FLU) by axes.py (`axes`: "optitrack" y-up, "vicon", "zup").
+Poses are converted to F_w (z up, FLU) with axes.py's conventions (`axes`: "optitrack" y-up,
+"vicon", "zup"); the reader thread inlines the same p_w = A p, q = (w, A v) in plain floats.
 
 Owner: H5 (mocap).
 """
