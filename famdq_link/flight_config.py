@@ -118,7 +118,7 @@ class LandingConfig:
     descent_mps: float = param("m/s", default=0.3, gt=0.0, max=2.0)
     touchdown_height_m: float = param("m", default=0.05, gt=0.0)      # above the ground point
     touchdown_speed_mps: float = param("m/s", default=0.1, gt=0.0)
-    touchdown_hold_s: float = param("s", default=0.5, min=0.0)
+    touchdown_hold_s: float = param("s", default=0.2, min=0.0)
     below_ground_m: float = param("m", default=0.15, min=0.0)         # reference ends this far below the ground
 
 
