@@ -169,7 +169,7 @@ class ScrewFixture(_WeldMount):
     Geometry: `position_w` is the hole's mouth on the workpiece's top face (m, world); the hole axis points
     down (−z_w), which is the tool axis x_e when engaged (tool pointing down: R_we = R_z(yaw) R_y(π/2), θ1 = −π/2
     with the frame level). The screw body sits in the hole on a slide (depth s ∈ [0, length_m]) and a hinge
-    (turn ψ) about the axis, coupled by a joint equality s = pitch/(2π)·ψ: a right-hand thread advances 1.25 mm
+    (turn ψ) about the axis, coupled by a tendon equality s = pitch/(2π)·ψ: a right-hand thread advances 1.25 mm
     per turn when turned clockwise seen from above (positive about x_e).
 
     Thread law (applied as the hinge's dry friction, updated every ≤ 5 ms):
