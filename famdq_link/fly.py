@@ -22,7 +22,8 @@ Flags override the flight config (`--config`, default famdq_link/data/flight.tom
 --sitl starts `famdq sitl serve` beside it as a child process (its module-i sends to our udpin ports, its
 NatNet server on our mocap port), waits for both modules' heartbeats, and stops it at exit.
 
-Operator: Ctrl-C (or SIGTERM) requests a landing; a second Ctrl-C kills (disarm both now).
+Operator: Ctrl-C (or SIGTERM) requests a landing; a second Ctrl-C kills (force-disarm both, then wait up to
+KILL_FLUSH_S for the heartbeats to confirm); a third exits without waiting.
 Exit codes: 0 — mission flown, landed and both disarmed; 2 — bad flags or config (message names the flag
 or file/key/reason; nothing flies); 1 — anything else at run time (interrupted, failsafe landing, SITL or
 link failure, duration exceeded without landing).
@@ -181,8 +182,8 @@ def run(args) -> int:
                 controller.request_land()
                 state["land_sent"], state["land_t"] = True, now
                 outcome = "duration reached"
-            if state["kill_t"] is not None and now - state["kill_t"] >= KILL_FLUSH_S:
-                outcome = "killed"
+            if state["kill_t"] is not None and (now - state["kill_t"] >= KILL_FLUSH_S or operator.presses >= 3):
+                outcome = "killed"             # a third Ctrl-C does not wait for the disarm confirmations
                 return True
             if getattr(controller, "finished", False):
                 return True
