@@ -53,6 +53,8 @@ class PointingGains:
     derivative_filter_s: float = param("s", gt=0.0, max=1.0)
     integrator_limit_rad_s2: float = param("rad/s²", min=0.0, max=1000.0)
     max_torque_nm: float = param("N·m", gt=0.0, max=20.0)
+    reference_feedforward: float = param("", min=0.0, max=1.0)
+    max_ff_accel_rad_s2: float = param("rad/s²", gt=0.0, max=1000.0)
 
 
 @dataclass(frozen=True)

@@ -159,3 +159,29 @@ def test_torque_is_mapped_into_the_ee_frame():
 def test_hat_sanity():
     # frames.hat is what the plant-side check above relies on for Ṙ = R[ω]×.
     np.testing.assert_allclose(hat([1, 2, 3]) @ [4, 5, 6], np.cross([1, 2, 3], [4, 5, 6]))
+
+
+def _track_rotating_reference(feedforward: float, rate_rad_s: float = 0.5, seconds: float = 8.0, dt: float = 0.004):
+    import dataclasses
+    g = dataclasses.replace(GAINS.pointing, reference_feedforward=feedforward)
+    ctrl = PointingController(g, J)
+    R, w = tuple(np.eye(3).tolist()), [0.0, 0.0, 0.0]
+    Jx, Jy, Jz = (float(j) for j in J)
+    n = int(seconds / dt)
+    for k in range(n):
+        R_d = rot_z(rate_rad_s * k * dt)                 # desired rod turns about world z at a constant rate
+        out = ctrl.update(R, w, R_d.tolist(), 0.0, dt)
+        tx, _, tz = out.tau_b
+        wx, wy, wz = w
+        w = [wx + dt * (tx - (wy * Jz * wz - wz * Jy * wy)) / Jx, wy + dt * (-(wz * Jx * wx - wx * Jz * wz)) / Jy,
+             wz + dt * (tz - (wx * Jy * wy - wy * Jx * wx)) / Jz]
+        R = mm(R, _rodrigues(w, dt))
+    return _angle(np.array(R)[:, 1], R_d[:, 1])
+
+
+def test_reference_feedforward_removes_the_ramp_lag():
+    # Without feed-forward the outer P loop needs an error to command the rate: k_q sin δ = ω_ref.
+    lag = _track_rotating_reference(0.0)
+    assert lag == pytest.approx(math.asin(0.5 / GAINS.pointing.k_q_per_s), rel=0.02)
+    # With the reference's own rate fed forward, the error goes (nearly) to zero.
+    assert _track_rotating_reference(1.0) < math.radians(0.2)

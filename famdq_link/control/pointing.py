@@ -7,9 +7,11 @@ y_b = y_e and differ only by the servo rotation about it.
 * Attitude extraction: a desired EE attitude R_we,d gives the desired rod direction
   q_d = R_we,d e2 and the desired EE angle about the rod θ_d = twist_y(R_we,d) (the swing–twist
   split R_we,d = R_swing(e2 → q_d) R_y(θ_d)).
-* Pointing: ω_d^b = k_q R_wbᵀ (q × q_d) (+ feed-forward of the desired rate ⟂ q), |ω_d| ≤ max_rate;
-  it is ⟂ y_b by construction. PID on the rate error e_ω = ω_d − ω^b in the x_b, z_b plane gives
-  an angular acceleration α; the torque is τ^b = J α + ω^b × J ω^b (x, z parts: the rotation
+* Pointing: ω_d^b = k_q R_wbᵀ (q × q_d) + R_wbᵀ ω_ff⊥, |ω_d| ≤ max_rate; it is ⟂ y_b by
+  construction. ω_ff is the reference's own rod rate (ref.omega_we, or q̇_d from successive
+  references) and α_ff its derivative, both ⟂ q, scaled by reference_feedforward (0 = off).
+  PID on the rate error e_ω = ω_d − ω^b in the x_b, z_b plane plus α_ff gives an angular
+  acceleration α; the torque is τ^b = J α + ω^b × J ω^b (x, z parts: the rotation
   about the rod is module-1's, not this loop's), |τ^b_xz| ≤ max_torque. The allocator wants
   F_e components: τ^e = R_b^e τ^b = R_y(θ1) τ^b (paper eq. sysdn: ω̇^b = J⁻¹(R_e^b τ^e − ω^b × Jω^b)).
   Linearised about q = q_d: δ̈ = kw (−k_q δ − δ̇) → ω_n = √(k_q kw), ζ = ½ √(kw/k_q).
@@ -67,7 +69,43 @@ class PointingController:
         self.integrator = [0.0, 0.0]            # rad/s², x_b and z_b
         self._d_filt = [0.0, 0.0]
         self._e_prev: tuple[float, float] | None = None
+        self._q_d_prev: tuple[float, float, float] | None = None
+        self._w_ff_prev: tuple[float, float, float] | None = None
         self.hold_integrator = False            # set by the caller when the allocation gave up torque
+
+    def _reference_rates(self, q_d, omega_ff_w, dt_s: float):
+        """Feed-forward (ω_ff, α_ff) in F_w of the desired rod direction, ⟂ q_d.
+
+        ω_ff: ref.omega_we if given, else the reference's own motion q̇_d ≈ (q_d,prev × q_d)/dt
+        (references are smooth and noise-free; differencing them is safe). α_ff: difference of
+        ω_ff. Both clamped (max_rate, max_ff_accel) so a step in the reference cannot kick.
+        """
+        g = self.g
+        k = g.reference_feedforward
+        if k == 0.0:
+            return None, None
+        if omega_ff_w is not None:
+            w = (omega_ff_w[0], omega_ff_w[1], omega_ff_w[2])
+        elif self._q_d_prev is not None:
+            w = cross(self._q_d_prev, q_d)
+            w = (w[0] / dt_s, w[1] / dt_s, w[2] / dt_s)
+        else:
+            w = (0.0, 0.0, 0.0)
+        self._q_d_prev = q_d
+        n = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        if n > g.max_rate_rad_s:
+            w = (w[0] * g.max_rate_rad_s / n, w[1] * g.max_rate_rad_s / n, w[2] * g.max_rate_rad_s / n)
+        w = (k * w[0], k * w[1], k * w[2])
+        if self._w_ff_prev is None:
+            a = (0.0, 0.0, 0.0)
+        else:
+            p = self._w_ff_prev
+            a = ((w[0] - p[0]) / dt_s, (w[1] - p[1]) / dt_s, (w[2] - p[2]) / dt_s)
+            na = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+            if na > g.max_ff_accel_rad_s2:
+                a = tuple(x * g.max_ff_accel_rad_s2 / na for x in a)
+        self._w_ff_prev = w
+        return w, a
 
     def update(self, R_wb, omega_b, R_we_d, theta1_rad: float, dt_s: float, omega_ff_w=None) -> PointingOutput:
         """R_wb, R_we_d: rows of the current frame / desired EE attitude; omega_b: frame rates in F_b, rad/s;
@@ -77,11 +115,15 @@ class PointingController:
         q_d = col(R_we_d, 1)
         wx, wy, wz = mtv(R_wb, cross(q, q_d))
         wx, wz = g.k_q_per_s * wx, g.k_q_per_s * wz     # y part is 0 up to rounding: q ⟂ q × q_d
-        if omega_ff_w is not None:
-            along = omega_ff_w[0] * q[0] + omega_ff_w[1] * q[1] + omega_ff_w[2] * q[2]
-            fx, _, fz = mtv(R_wb, (omega_ff_w[0] - along * q[0], omega_ff_w[1] - along * q[1],
-                                   omega_ff_w[2] - along * q[2]))
+        w_ff, a_ff = self._reference_rates(q_d, omega_ff_w, dt_s)
+        afx = afz = 0.0
+        if w_ff is not None:
+            # Only the part ⟂ q moves the rod; F_w → F_b.
+            along = w_ff[0] * q[0] + w_ff[1] * q[1] + w_ff[2] * q[2]
+            fx, _, fz = mtv(R_wb, (w_ff[0] - along * q[0], w_ff[1] - along * q[1], w_ff[2] - along * q[2]))
             wx, wz = wx + fx, wz + fz
+            along = a_ff[0] * q[0] + a_ff[1] * q[1] + a_ff[2] * q[2]
+            afx, _, afz = mtv(R_wb, (a_ff[0] - along * q[0], a_ff[1] - along * q[1], a_ff[2] - along * q[2]))
         rate = math.hypot(wx, wz)
         saturated = False
         if rate > g.max_rate_rad_s:
@@ -97,8 +139,8 @@ class PointingController:
         self._e_prev = (ex, ez)
 
         I = self.integrator
-        ax = g.rate_kp_per_s * ex + I[0] + g.rate_kd * self._d_filt[0]
-        az = g.rate_kp_per_s * ez + I[1] + g.rate_kd * self._d_filt[1]
+        ax = g.rate_kp_per_s * ex + I[0] + g.rate_kd * self._d_filt[0] + afx
+        az = g.rate_kp_per_s * ez + I[1] + g.rate_kd * self._d_filt[1] + afz
         Jx, Jy, Jz = self.J
         ox, oy, oz = omega_b[0], omega_b[1], omega_b[2]
         # τ = J α + ω × J ω, x and z components.
