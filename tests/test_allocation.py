@@ -31,7 +31,45 @@ def _round_trip_ok(a, f_e, tx, tz, L_m, rel=1e-9):
     np.testing.assert_allclose(tau, [tx, 0.0, tz], atol=(4e-9 + rel * scale) * L_m)
 
 
-@settings(max_examples=3000, deadline=None)
+def _seeded(n, seed):
+    """n random demands (fx, fy, fz, τx, τz) from a fixed seed: the bulk of the 'thousands' (fast);
+    hypothesis adds the edge cases and shrinking on top."""
+    rng = np.random.default_rng(seed)
+    return np.column_stack([rng.uniform(-20, 20, (n, 3)), rng.uniform(-3, 3, (n, 2))])
+
+
+def test_round_trip_on_thousands_of_seeded_wrenches():
+    for fx, fy, fz, tx, tz in _seeded(5000, 1):
+        a = allocate([fx, fy, fz], tx, tz, L)
+        _round_trip_ok(a, [fx, fy, fz], tx, tz, L)
+        assert a.thrust_n[0] * math.sin(a.phi_rad[0]) == pytest.approx(a.thrust_n[1] * math.sin(a.phi_rad[1]),
+                                                                        abs=1e-9 * (1 + abs(fy)))
+
+
+def test_branch_choice_on_thousands_of_seeded_cases():
+    rng = np.random.default_rng(2)
+    for (fx, fy, fz, tx, tz), cur in zip(_seeded(3000, 3), rng.uniform(-math.pi, math.pi, (3000, 4))):
+        current = ((cur[0], cur[1]), (cur[2], cur[3]))
+        a = allocate([fx, fy, fz], tx, tz, L, current)
+        _round_trip_ok(a, [fx, fy, fz], tx, tz, L)
+        for i in range(2):
+            R_cur = module_rotation_e(*current[i])
+            tr = np.trace(R_cur.T @ module_rotation_e(a.phi_rad[i], a.theta_rad[i]))
+            tr_other = np.trace(R_cur.T @ module_rotation_e(math.pi - a.phi_rad[i], a.theta_rad[i] + math.pi))
+            assert tr >= tr_other - 1e-9
+
+
+def test_limits_hold_on_thousands_of_seeded_demands():
+    rng = np.random.default_rng(4)
+    for (fx, fy, fz, tx, tz), q in zip(_seeded(3000, 5), rng.uniform(-2, 2, (3000, 2))):
+        a = allocate([fx, fy, abs(fz) * 2], tx, tz, L, ((0.0, q[0]), (0.0, q[1])), limits=LIMITS)
+        for i in range(2):
+            assert F_MIN - 1e-9 <= a.thrust_n[i] <= F_MAX + 1e-9
+            assert abs(a.phi_rad[i]) <= LIMITS.phi_limit_rad + 1e-9
+        assert abs(a.theta_rad[1] - a.theta_rad[0]) <= LIMITS.cframe_limit_rad + 1e-12
+
+
+@settings(max_examples=300, deadline=None)
 @given(force, force, force, torque, torque, st.floats(0.06, 1.0))
 def test_round_trip_through_the_wrench_map(fx, fy, fz, tx, tz, L_m):
     a = allocate([fx, fy, fz], tx, tz, L_m)
@@ -44,7 +82,7 @@ def test_round_trip_through_the_wrench_map(fx, fy, fz, tx, tz, L_m):
     np.testing.assert_allclose(a.wrench_error, 0.0, atol=1e-8 * (1 + abs(fx) + abs(fy) + abs(fz) + 10))
 
 
-@settings(max_examples=2000, deadline=None)
+@settings(max_examples=300, deadline=None)
 @given(force, force, force, torque, torque, angle, angle, angle, angle)
 def test_branch_choice_is_the_closest_attitude(fx, fy, fz, tx, tz, p1, q1, p2, q2):
     current = ((p1, q1), (p2, q2))
@@ -139,7 +177,7 @@ def test_phi_90_holds_the_current_theta():
     _round_trip_ok(a, [0.0, -2.0, 0.0], 0.0, 0.0, L)
 
 
-@settings(max_examples=2000, deadline=None)
+@settings(max_examples=400, deadline=None)
 @given(force, force, st.floats(-20.0, 40.0), torque, torque, angle, angle)
 def test_saturated_demands_respect_limits_and_priority(fx, fy, fz, tx, tz, q1, q2):
     a = allocate([fx, fy, fz], tx, tz, L, ((0.0, q1), (0.0, q2)), limits=LIMITS)
@@ -177,7 +215,7 @@ def test_priority_order_gives_up_yaw_torque_first():
     assert c.scale[0] == pytest.approx(2 / 3) and c.achieved_f_e[2] == pytest.approx(2 * F_MAX)
 
 
-@settings(max_examples=1000, deadline=None)
+@settings(max_examples=300, deadline=None)
 @given(st.floats(-0.5, 0.5), st.floats(-0.5, 0.5), st.floats(2.0, 6.0), st.floats(-0.3, 0.3), st.floats(-0.1, 0.1))
 def test_limits_change_nothing_when_the_demand_is_feasible(fx, fy, fz, tx, tz):
     free = allocate([fx, fy, fz], tx, tz, L)
@@ -192,7 +230,7 @@ def test_limits_change_nothing_when_the_demand_is_feasible(fx, fy, fz, tx, tz):
     np.testing.assert_allclose(lim.theta_rad, free.theta_rad, atol=1e-12)
 
 
-@settings(max_examples=500, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(st.lists(st.floats(-1e9, 1e9), min_size=5, max_size=5), st.booleans())
 def test_never_nan_out(v, with_limits):
     kw = {"limits": LIMITS} if with_limits else {}

@@ -6,8 +6,10 @@ from famdq_link.cli import main
 from famdq_tools import bench
 
 
-def test_registry_and_json(tmp_path, capsys):
+def test_registry_and_json(tmp_path, capsys, monkeypatch):
     assert {"controller_tick", "allocation", "vec3_numpy_vs_float"} <= set(bench.BENCHMARKS)
+    # The command side with a cheap stand-in benchmark, plus the real vec3 one with few reps.
+    monkeypatch.setitem(bench.BENCHMARKS, "vec3_numpy_vs_float", lambda: bench.bench_vec3(reps=200))
     out = tmp_path / "bench.json"
     assert main(["bench", "--only", "vec3_numpy_vs_float", "--json", str(out)]) == 0
     table = capsys.readouterr().out
@@ -25,9 +27,10 @@ def test_controller_tick_reports_median_and_p99():
     assert figs["cpu_median_us"][1] == "µs"
 
 
-def test_unknown_benchmark_and_unwritable_file_are_bad_input(tmp_path, capsys):
+def test_unknown_benchmark_and_unwritable_file_are_bad_input(tmp_path, capsys, monkeypatch):
     assert main(["bench", "--only", "nope"]) == 2
     assert "unknown benchmark" in capsys.readouterr().err
+    monkeypatch.setitem(bench.BENCHMARKS, "vec3_numpy_vs_float", lambda: {"x_us": (1.0, "µs")})
     assert main(["bench", "--only", "vec3_numpy_vs_float", "--json", str(tmp_path / "no" / "dir.json")]) == 2
     assert "cannot write" in capsys.readouterr().err
 

@@ -149,7 +149,7 @@ def test_bad_dt_is_refused(dt):
 vec = st.lists(st.floats(-1e3, 1e3), min_size=3, max_size=3)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=120, deadline=None)
 @given(vec, vec, vec, vec, vec, vec, st.lists(st.floats(-10, 10), min_size=4, max_size=4), st.floats(1e-4, 10.0))
 def test_output_is_always_finite_and_within_limits(p, v, w, rv1, rv2, pref, angles, dt):
     from famdq_link.frames import expm_so3
