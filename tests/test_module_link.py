@@ -354,6 +354,56 @@ def test_garbage_bytes_counted_link_keeps_working(rig):
     assert link.counters.get("handler_error", 0) == 0
 
 
+def _attitude_spy(monkeypatch):
+    seen = []
+    orig = ModuleLink._HANDLERS["ATTITUDE_QUATERNION"]
+
+    def spy(self, msg, t_s):
+        seen.append(msg.time_boot_ms)
+        orig(self, msg, t_s)
+    monkeypatch.setitem(ModuleLink._HANDLERS, "ATTITUDE_QUATERNION", spy)
+    return seen
+
+
+def _damaged_stream(mav):
+    """Frames 1..5 where frame 1 is cut off, a fake 3-byte header precedes frame 3 and 40 bytes of
+    garbage precede frame 4: everything but frame 1 must be found again."""
+    good = [mav.attitude_quaternion_encode(k, 1, 0, 0, 0, 0, 0, 0).pack(mav) for k in range(1, 6)]
+    return good[0][:12] + good[1] + bytes([0xFD, 9, 0]) + good[2] + bytes(range(40)) + good[3] + good[4]
+
+
+def test_stream_resyncs_after_truncated_and_fake_frames(monkeypatch):
+    """Serial radio (pseudo-terminal): a truncated frame must not swallow the real frames behind it."""
+    from famdq_sitl.ptylink import PtyPair
+    seen = _attitude_spy(monkeypatch)
+    with PtyPair() as pty:
+        link = ModuleLink(pty.device_b, target_system=1, clock=SimClock(0.0))
+        peer = open_connection(pty.device_a, source_system=1, source_component=1)
+        try:
+            peer.write(_damaged_stream(peer.mav))
+            deadline = time.monotonic() + 5.0
+            while time.monotonic() < deadline and len(seen) < 4:
+                link.poll()
+                time.sleep(0.005)
+            assert seen == [2, 3, 4, 5]
+            assert link.counters["resync"] >= 2 and link.counters.get("handler_error", 0) == 0
+        finally:
+            peer.close()
+            link.close()
+
+
+def test_datagram_resyncs_within_one_datagram(rig, monkeypatch):
+    _, link, peer, port = rig
+    seen = _attitude_spy(monkeypatch)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.sendto(_damaged_stream(peer.m.mav), ("127.0.0.1", port))
+        assert pump(link, [peer], lambda: len(seen) >= 4, timeout_s=2.0)
+    finally:
+        s.close()
+    assert seen == [2, 3, 4, 5]
+
+
 def test_param_read_int32_float_and_missing(rig):
     clock, link, peer, _ = rig
     table = {"MAV_TYPE": (struct.unpack("<f", struct.pack("<i", 2))[0], m.MAV_PARAM_TYPE_INT32),

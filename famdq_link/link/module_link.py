@@ -47,6 +47,8 @@ FORCE_MAGIC = 21196                                               # PX4's "force
 PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED", 8: "RATTITUDE"}
 PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET", 9: "PRECLAND"}
 PX4_MAIN_OFFBOARD, PX4_MAIN_AUTO, PX4_AUTO_LAND = 6, 4, 6
+_RESYNC_REASONS = ("invalid MAVLink CRC", "invalid incompat_flags", "invalid MAVLink message length",
+                   "Unable to unpack")                            # pymavlink's reasons for a malformed frame
 WARNING_SEVERITY = m.MAV_SEVERITY_WARNING                         # texts at this level or worse explain refusals
 TIMESYNC_MAX_OUTSTANDING = 16
 STATUSTEXT_CHUNK_LEN = 50                                        # STATUSTEXT.text is char[50]
@@ -225,7 +227,42 @@ class ModuleLink:
                 break
             if msg is None:
                 break
+            self._resync_after(msg)
             out.append(msg)
+        return out
+
+    def _resync_after(self, msg) -> None:
+        """After a frame that failed its CRC (or length/flags), scan its bytes again from the one after its
+        start marker. pymavlink drops the whole declared length, so a truncated frame swallowed the real
+        frames behind it on a byte stream (measured on a pseudo-terminal: 2 of 5 frames lost after one
+        truncated frame); re-scanning finds them. Frames with an unknown message id are re-scanned too
+        (pymavlink returns them before checking any CRC). Rejected signatures are not: those frames
+        were whole."""
+        mtype = msg.get_type()
+        if mtype == "BAD_DATA":
+            if not str(getattr(msg, "reason", "")).startswith(_RESYNC_REASONS):
+                return
+        elif not mtype.startswith("UNKNOWN_"):
+            return                            # unknown ids skip pymavlink's CRC check: often garbage too
+        data = bytes(getattr(msg, "data", b""))
+        if len(data) < 2:
+            return
+        mav = self.mav
+        mav.buf = bytearray(data[1:]) + mav.buf[mav.buf_index:]
+        mav.buf_index = 0
+        mav.expected_length = dialect.HEADER_LEN_V1 + 2
+        self.stats.count("resync")
+
+    def _parse_datagram(self, data: bytes) -> list:
+        mav = self.mav
+        out = []
+        msg = mav.parse_char(data)
+        for _ in range(self.max_messages_per_poll):
+            if msg is None:
+                break
+            self._resync_after(msg)
+            out.append(msg)
+            msg = mav.parse_char(b"")
         return out
 
     def _read_datagrams(self) -> list:
@@ -254,7 +291,7 @@ class ModuleLink:
             if not data:
                 break
             try:
-                msgs = mav.parse_buffer(data) or []
+                msgs = self._parse_datagram(data)
             except Exception:         # a frame the parser could not classify
                 self.stats.count("bad_frame")
                 msgs = []
@@ -276,6 +313,9 @@ class ModuleLink:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
             self.stats.count("bad_frame")
+            return
+        if mtype.startswith("UNKNOWN_"):
+            self.stats.count("unknown_id")
             return
         if msg.get_srcSystem() != self.target_system:
             self.stats.count("foreign")
