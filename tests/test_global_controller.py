@@ -175,3 +175,19 @@ def test_reset_clears_the_integrators():
     assert c.position.integrator_mps2[2] > 0.0
     c.reset()
     assert c.position.integrator_mps2 == [0.0, 0.0, 0.0] and c.pointing.integrator == [0.0, 0.0] and c.last is None
+
+
+def test_feedforward_wrench_reaches_the_allocation():
+    # Static-torque experiment: hover, plus 0.5 N·m about x_e and a 1 N push along −z_e.
+    c = GlobalController(VEHICLE, GAINS)
+    ref = dataclasses.replace(Reference.hover((0, 0, 1)), f_ff_e=np.array([0.0, 0.0, -1.0]),
+                              tau_ff_e=np.array([0.5, 0.3, 0.0]))
+    cmd = c.update(_state(), ref, 0.005)
+    a = c.last.allocation
+    f_e, tau_e = wrench(a.thrust_n, a.phi_rad, a.theta_rad, L)
+    np.testing.assert_allclose(f_e, [0.0, 0.0, W - 1.0], atol=1e-9)
+    np.testing.assert_allclose(tau_e, [0.5, 0.0, 0.0], atol=1e-9)       # τy is not a control DoF: ignored
+    # τx = L (f2 − f1) with both modules upright: module-2 carries 0.5/L more.
+    assert cmd.modules[1].thrust_n - cmd.modules[0].thrust_n == pytest.approx(0.5 / L, abs=1e-9)
+    with pytest.raises(ValueError, match="ref.tau_ff_e"):
+        c.update(_state(), dataclasses.replace(ref, tau_ff_e=np.array([np.nan, 0, 0])), 0.005)

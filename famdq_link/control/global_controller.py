@@ -1,8 +1,9 @@
 """The global controller of the central computer (paper §IV-A; MODEL.md "Global controller"). Owner: H1.
 
 One tick, `GlobalController.update(state, ref, dt_s) -> GlobalCommand`:
-  1. position (control/position.py): f^w = M (a + g e3);  f^e = R_weᵀ f^w with the *current* EE attitude;
-  2. pointing (control/pointing.py): τx^e, τz^e from the rod direction error;
+  1. position (control/position.py): f^w = M (a + g e3);  f^e = R_weᵀ f^w with the *current* EE attitude
+     (+ ref.f_ff_e, the interaction force);
+  2. pointing (control/pointing.py): τx^e, τz^e from the rod direction error (+ ref.tau_ff_e);
   3. allocation (famdq_link.allocation.allocate, closed form, vehicle limits, branch closest to the
      measured joint angles);
   4. module-1's driving torque τ_d1 (control/drive_torque.py) toward the allocation's θ1;
@@ -42,7 +43,8 @@ class TickDebug:
     """Intermediate values of one tick (for telemetry and tests)."""
     position: PositionOutput
     pointing: PointingOutput
-    f_e: tuple[float, float, float]          # force demand in F_e, N
+    f_e: tuple[float, float, float]          # force demand in F_e, N (incl. ref.f_ff_e)
+    tau_e: tuple[float, float, float]        # torque demand in F_e, N·m (τx, 0, τz; incl. ref.tau_ff_e)
     allocation: Allocation
     tau_d1_nm: float
     servo_limited: bool
@@ -151,14 +153,21 @@ class GlobalController:
         a_ref = _finite_vec("ref.a_w", ref.a_w)
         R_we_d = _finite_mat("ref.R_we", ref.R_we)
         omega_ff = None if getattr(ref, "omega_we", None) is None else _finite_vec("ref.omega_we", ref.omega_we)
+        f_ff = None if getattr(ref, "f_ff_e", None) is None else _finite_vec("ref.f_ff_e", ref.f_ff_e)
+        tau_ff = None if getattr(ref, "tau_ff_e", None) is None else _finite_vec("ref.tau_ff_e", ref.tau_ff_e)
 
         # 1. Position → force in the world, then in the current EE frame.
         pos = self.position.update(p_w, v_w, p_ref, v_ref, a_ref, dt)
         f_e = mtv(R_we, pos.f_w)
-        # 2. Rod pointing → τx^e, τz^e.
+        if f_ff is not None:                   # interaction force the EE should exert, F_e
+            f_e = (f_e[0] + f_ff[0], f_e[1] + f_ff[1], f_e[2] + f_ff[2])
+        # 2. Rod pointing → τx^e, τz^e (+ the reference's interaction torque).
         pt = self.pointing.update(R_wb, omega_b, R_we_d, theta[0], dt, omega_ff)
+        tau_x, tau_z = pt.tau_x_e, pt.tau_z_e
+        if tau_ff is not None:
+            tau_x, tau_z = tau_x + tau_ff[0], tau_z + tau_ff[2]
         # 3. Allocation, branch closest to the measured joint angles.
-        alloc = allocate(f_e, pt.tau_x_e, pt.tau_z_e, self.arm_length_m,
+        alloc = allocate(f_e, tau_x, tau_z, self.arm_length_m,
                          ((phi[0], theta[0]), (phi[1], theta[1])), limits=self.limits)
         s_vert, s_lat, s_tx, s_tz = alloc.scale
         self.position.hold_integrator = s_vert < 1.0 or s_lat < 1.0
@@ -181,7 +190,8 @@ class GlobalController:
         # 6. Servo.
         servo, servo_limited = servo_command(R_wb, R_we_d, self.servo_range_rad)
         self.drive_axis_w = y_b
-        self.last = TickDebug(position=pos, pointing=pt, f_e=f_e, allocation=alloc, tau_d1_nm=tau_d1,
+        self.last = TickDebug(position=pos, pointing=pt, f_e=f_e, tau_e=(tau_x, 0.0, tau_z), allocation=alloc,
+                              tau_d1_nm=tau_d1,
                               servo_limited=servo_limited)
         return GlobalCommand(t_s=t_s, modules=(modules[0], modules[1]), servo_angle_rad=servo,
                              saturated=alloc.saturated or pos.saturated or pt.saturated)
