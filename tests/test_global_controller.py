@@ -191,3 +191,14 @@ def test_feedforward_wrench_reaches_the_allocation():
     assert cmd.modules[1].thrust_n - cmd.modules[0].thrust_n == pytest.approx(0.5 / L, abs=1e-9)
     with pytest.raises(ValueError, match="ref.tau_ff_e"):
         c.update(_state(), dataclasses.replace(ref, tau_ff_e=np.array([np.nan, 0, 0])), 0.005)
+
+
+def test_saturated_flags_only_what_the_allocation_gave_up():
+    c = GlobalController(VEHICLE, GAINS)
+    # Far from the reference: the speed limit acts (normal during a transfer) — not "saturated".
+    cmd = c.update(_state(p=(0, 0, 1)), Reference.hover((5, 0, 1)), 0.005)
+    assert c.last.position.saturated and not cmd.saturated
+    # A torque demand beyond what the modules can make: the allocation gives up → saturated.
+    ref = dataclasses.replace(Reference.hover((0, 0, 1)), tau_ff_e=np.array([3.0, 0.0, 0.0]))
+    cmd = c.update(_state(), ref, 0.005)
+    assert cmd.saturated and c.last.allocation.scale[2] < 1.0

@@ -193,5 +193,9 @@ class GlobalController:
         self.last = TickDebug(position=pos, pointing=pt, f_e=f_e, tau_e=(tau_x, 0.0, tau_z), allocation=alloc,
                               tau_d1_nm=tau_d1,
                               servo_limited=servo_limited)
-        return GlobalCommand(t_s=t_s, modules=(modules[0], modules[1]), servo_angle_rad=servo,
-                             saturated=alloc.saturated or pos.saturated or pt.saturated)
+        # `saturated` means what state.py says: the allocation gave up part of the wrench this tick
+        # (the supervisor lands after saturation_s of it). The outer loops' own speed/rate limits are
+        # normal operation (a long transfer runs at max_speed) and stay in `last.position/pointing`;
+        # the f_min floor adds thrust rather than giving any up.
+        gave_up = any(not c.startswith("thrust_min") for c in alloc.clipped)
+        return GlobalCommand(t_s=t_s, modules=(modules[0], modules[1]), servo_angle_rad=servo, saturated=gave_up)
