@@ -565,6 +565,7 @@ def test_module_fc_params_timesync_and_counters(fc_rig):
     assert 0.0 <= link.stats.rtt_s < 0.1                          # on the sim clock: a few 4 ms iterations
     snap = link.stats.snapshot(r.clock.now_s())
     assert snap.rates_hz.get("ATTITUDE_QUATERNION", 0) > 10 and snap.lost == 0
+    assert link.sys_status is not None and 9.0 < link.sys_status.voltage_v < 13.0   # the FC's 3S battery
     assert link.counters.get("handler_error", 0) == 0 and link.counters.get("foreign", 0) == 0
 
 
