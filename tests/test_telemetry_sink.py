@@ -8,7 +8,7 @@ import time
 import numpy as np
 import pytest
 
-from famdq_link.frames import rot_to_quat, rot_x, rot_z
+from famdq_link.frames import rot_to_quat, rot_z
 from famdq_link.telemetry import entities as E
 from famdq_link.telemetry.frame import empty_frame
 from famdq_link.telemetry.rerun_sink import RerunSink
@@ -26,11 +26,9 @@ def synthetic_frame(k: int):
     p = np.array([0.1 * t, 0.0, 1.0])
     y_b = R[:, 1]
     f.p_w[:] = [p, p - 0.275 * y_b, p + 0.275 * y_b, p]
-    f.q_wb[:] = rot_to_quat(R)
+    f.R_w[:] = R
     f.ref_p_w[:] = [0.0, 0.0, 1.0]
-    f.ref_q_we[:] = [1.0, 0.0, 0.0, 0.0]
-    f.position_error_m[:] = p - f.ref_p_w
-    f.attitude_error_deg[:] = [0.0, 0.0, math.degrees(0.5 * t)]
+    f.ref_R_we[:] = np.eye(3)                 # errors left NaN: the sink derives p − ref and log(R_refᵀ R_we)
     f.thrust_n[:] = [1.1, 1.2]
     f.thrust_w[:] = [[0.0, 0.0, 1.1], [0.0, 0.0, 1.2]]
     f.joint_rad[:] = [0.01, 0.02, 0.03, 0.04]
@@ -102,7 +100,12 @@ def test_values_round_trip_units_and_quaternion_order(recording):
     k = 150
     f = synthetic_frame(k)
     quat = column(path, "/world/frame", "Transform3D:quaternion")
-    assert np.allclose(quat[k], f.q_wb[0][[1, 2, 3, 0]], atol=1e-6)        # Rerun stores [x, y, z, w]
+    q = rot_to_quat(rot_z(0.5 * f.t_s))                                      # famdq_link.frames, [w, x, y, z]
+    assert np.allclose(quat[k], q[[1, 2, 3, 0]], atol=1e-6) or np.allclose(quat[k], -q[[1, 2, 3, 0]], atol=1e-6)
+    pos = column(path, E.POSITION_ERROR, "Scalars:scalars")
+    assert np.allclose(pos[k], [0.1 * f.t_s, 0.0, 0.0], atol=1e-9)           # estimate − reference
+    att = column(path, E.ATTITUDE_ERROR, "Scalars:scalars")
+    assert np.allclose(att[k], [0.0, 0.0, np.degrees(0.5 * f.t_s)], atol=1e-6)   # log(R_refᵀ R_we), deg
     trans = column(path, "/world/module2", "Transform3D:translation")
     assert np.allclose(trans[k], f.p_w[2], atol=1e-6)
     lat = column(path, E.LATENCY, "Scalars:scalars")

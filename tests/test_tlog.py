@@ -152,6 +152,7 @@ def test_existing_callbacks_are_chained_and_restored(tmp_path):
             time.sleep(0.005)
         a.mav.heartbeat_send(18, 8, 0, 0, 4)
         assert seen_rx == [("rx", "HEARTBEAT")] and seen_tx == [("tx", "HEARTBEAT")]
+        w.flush()
         assert w.stats.incoming == 1 and w.stats.outgoing == 1
     finally:
         w.close()                                   # detaches: the old callbacks are back

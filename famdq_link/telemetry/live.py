@@ -9,22 +9,25 @@
 
 CentralController calls `on_event(event)` for each new supervisor Event and `on_tick(controller)` after every
 tick. Each builds what the sink needs (a TelemetryFrame, an event tuple) and hands it over; the sink queues it.
-`every_n` decimates frames (1 = every tick). Any exception here is caught and counted (`errors`): telemetry
+`every_n` decimates frames (1 = every tick). `deferred=True` (default) hands the sink a TickCapture (references
+to the tick's fresh state, reference and command objects, ≈2 µs) and the sink's thread copies them into a
+frame; `deferred=False` builds the frame on the controller's thread (≈15 µs) for sinks that need frames. Any exception here is caught and counted (`errors`): telemetry
 never stops the loop — CentralController also guards the call.
 """
 
 from __future__ import annotations
 
-from famdq_link.telemetry.frame import frame_from_controller
+from famdq_link.telemetry.frame import capture, frame_from_controller
 
 
 class ControllerTelemetry:
-    def __init__(self, sink, *, tlog=None, every_n: int = 1, arm_length_m: float | None = None):
+    def __init__(self, sink, *, tlog=None, every_n: int = 1, arm_length_m: float | None = None, deferred: bool = True):
         if every_n < 1:
             raise ValueError(f"every_n must be ≥ 1, got {every_n}")
         self.sink, self.tlog = sink, tlog
         self.every_n = int(every_n)
         self.arm_length_m = arm_length_m
+        self._build = capture if deferred and getattr(sink, "accepts_captures", False) else frame_from_controller
         self.ticks = 0
         self.errors = 0
 
@@ -33,7 +36,7 @@ class ControllerTelemetry:
         if (self.ticks - 1) % self.every_n:
             return
         try:
-            self.sink.log(frame_from_controller(controller, arm_length_m=self.arm_length_m))
+            self.sink.log(self._build(controller, arm_length_m=self.arm_length_m))
         except Exception:
             self.errors += 1
 

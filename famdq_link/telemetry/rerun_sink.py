@@ -6,7 +6,8 @@
     sink.close()                      # drains the queue, flushes, disconnects; returns stats
 
 `log()` and `event()` only append to bounded queues (a full queue drops the newest item and counts it).
-A background thread wakes every `batch_period_s`, stacks the queued frames into arrays and writes each
+A background thread wakes every `batch_period_s` (0.5 s: the viewer lags by that much; a batch costs ≈8 ms of
+CPU whatever its size, so 2 batches/s keep the writer near 2 % of a core), stacks the queued frames into arrays and writes each
 entity with ONE `send_columns` call per batch (FACTS.md: one `rr.log` per scalar per tick costs 2.6 ms
 at 200 Hz; `send_columns` of 2000 rows × 20 scalars ≈ 3 ms). Any failure of the recording (viewer gone,
 disk unwritable) is counted in `stats.errors`, logged once as a warning, and never raised into the
@@ -20,13 +21,14 @@ from __future__ import annotations
 
 import logging
 import threading
+import time
 from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from famdq_link.telemetry import entities as E
-from famdq_link.telemetry.frame import TelemetryFrame
+from famdq_link.telemetry.frame import TelemetryFrame, columns, derived_columns
 from famdq_link.telemetry.geometry import THRUST_ARROW_M_PER_N, THRUST_COLORS
 from famdq_link.telemetry.sinks import Target, parse_target, start_serve
 
@@ -43,6 +45,7 @@ class SinkStats:
     events_dropped: int = 0
     errors: int = 0             # failed writes / failed set-up (each counted, the first logged)
     batches: int = 0            # send batches written
+    writer_cpu_s: float = 0.0   # CPU time the writer spent converting and sending (its own thread), s
 
 
 class RerunSink:
@@ -54,9 +57,11 @@ class RerunSink:
       (default: the bundled description). queue_size: frames held at most before dropping.
     Raises ValueError only for a malformed target string (user input); I/O failures are counted."""
 
+    accepts_captures = True          # log() takes TickCaptures too (ControllerTelemetry's deferred mode)
+
     def __init__(self, target: str | Target = "flight.rrd", *, recording_id: str | None = None, app_id: str = "famdq",
                  blueprint: bool = True, timeline: str = "sim_time", vehicle=None, queue_size: int = 8192,
-                 batch_period_s: float = 0.1, threaded: bool = True, close_timeout_s: float = 2.0):
+                 batch_period_s: float = 0.5, threaded: bool = True, close_timeout_s: float = 2.0):
         import rerun as rr
 
         self._rr = rr
@@ -97,8 +102,9 @@ class RerunSink:
             self._thread.start()
 
     # ---- the hot path -------------------------------------------------------------------------------
-    def log(self, frame: TelemetryFrame) -> None:
-        """Queue one frame; O(1), never blocks. A full queue drops this frame and counts it."""
+    def log(self, frame) -> None:
+        """Queue one TelemetryFrame (or a TickCapture, made into a frame on the writer thread); O(1), never
+        blocks. A full queue drops this frame and counts it."""
         if self._closed or (self._thread is not None and len(self._frames) >= self._queue_size):
             self.stats.frames_dropped += 1
             return
@@ -197,15 +203,18 @@ class RerunSink:
 
     def _drain(self) -> None:
         with self._lock:
-            frames = [self._frames.popleft() for _ in range(len(self._frames))]
-            events = [self._events.popleft() for _ in range(len(self._events))]
-            if frames:
-                if self._guard(lambda: self._write_frames(frames), "write") is not None:
-                    self.stats.frames_logged += len(frames)
-                    self.stats.batches += 1
-            if events:
-                if self._guard(lambda: self._write_events(events), "write events") is not None:
-                    self.stats.events_logged += len(events)
+            c0 = time.thread_time()
+            self._drain_locked()
+            self.stats.writer_cpu_s += time.thread_time() - c0
+
+    def _drain_locked(self) -> None:
+        frames = [self._frames.popleft() for _ in range(len(self._frames))]
+        events = [self._events.popleft() for _ in range(len(self._events))]
+        if frames and self._guard(lambda: self._write_frames(frames), "write") is not None:
+            self.stats.frames_logged += len(frames)
+            self.stats.batches += 1
+        if events and self._guard(lambda: self._write_events(events), "write events") is not None:
+            self.stats.events_logged += len(events)
 
     def _time(self, t):
         return [self._rr.TimeColumn(self.timeline, duration=t)]
@@ -216,20 +225,24 @@ class RerunSink:
                 return
             t = t[mask]
         self.rec.send_columns(path, indexes=self._time(t), columns=columns)
+        # Let the control thread have the GIL between entities: it waits at most one call (≈0.1–0.3 ms),
+        # not Python's 5 ms switch interval.
+        time.sleep(0)
 
     def _write_frames(self, frames: list[TelemetryFrame]) -> bool:
         rr = self._rr
         t = np.fromiter((f.t_s for f in frames), float, len(frames))
-        p = np.stack([f.p_w for f in frames])                     # (n, 4, 3)
-        q = np.stack([f.q_wb for f in frames])                    # (n, 4, 4) wxyz
+        frames = [f if isinstance(f, TelemetryFrame) else f.to_frame() for f in frames]   # TickCaptures
+        rows = np.stack([f.row for f in frames])                  # (n, ROW_LEN): one copy, then views
+        d = derived_columns(rows)
+        p, q = columns(rows, "p_w"), d["q_wb"]                     # (n, 4, 3), (n, 4, 4) wxyz
         for k, path in enumerate(E.BODY_PATHS):
             ok = np.isfinite(p[:, k]).all(axis=1) & np.isfinite(q[:, k]).all(axis=1)
             self._send(path, t, ok, rr.Transform3D.columns(translation=p[ok, k], quaternion=q[ok, k][:, _XYZW]))
-        rp = np.stack([f.ref_p_w for f in frames])
-        rq = np.stack([f.ref_q_we for f in frames])
+        rp, rq = columns(rows, "ref_p_w"), d["ref_q_we"]
         ok = np.isfinite(rp).all(axis=1) & np.isfinite(rq).all(axis=1)
         self._send(E.REFERENCE, t, ok, rr.Transform3D.columns(translation=rp[ok], quaternion=rq[ok][:, _XYZW]))
-        tw = np.stack([f.thrust_w for f in frames])               # (n, 2, 3)
+        tw = columns(rows, "thrust_w")                             # (n, 2, 3)
         for i, path in enumerate(E.THRUST_ARROWS):
             origin = p[:, 1 + i]
             ok = np.isfinite(origin).all(axis=1) & np.isfinite(tw[:, i]).all(axis=1)
@@ -238,18 +251,19 @@ class RerunSink:
                 origins=origin[ok], vectors=tw[ok, i] * THRUST_ARROW_M_PER_N,
                 colors=np.tile(np.array(THRUST_COLORS[i], dtype=np.uint8), (n, 1))))
         series = {
-            E.POSITION_ERROR: np.stack([f.position_error_m for f in frames]),
-            E.ATTITUDE_ERROR: np.stack([f.attitude_error_deg for f in frames]),
-            E.THRUST: np.stack([f.thrust_n for f in frames]),
-            E.JOINT_ANGLES: np.degrees(np.stack([f.joint_rad for f in frames])),
-            E.SERVO_ANGLE: np.degrees(np.fromiter((f.servo_rad for f in frames), float, len(frames)))[:, None],
-            E.FF_TORQUE: np.fromiter((f.tau_ff_nm for f in frames), float, len(frames))[:, None],
-            E.LATENCY: 1e3 * np.stack([f.latency_s for f in frames]),
-            E.LOSS: np.stack([f.loss for f in frames]),
+            E.POSITION_ERROR: d["position_error_m"],
+            E.ATTITUDE_ERROR: d["attitude_error_deg"],
+            E.THRUST: columns(rows, "thrust_n"),
+            E.JOINT_ANGLES: np.degrees(columns(rows, "joint_rad")),
+            E.SERVO_ANGLE: np.degrees(columns(rows, "servo_rad"))[:, None],
+            E.FF_TORQUE: columns(rows, "tau_ff_nm")[:, None],
+            E.LATENCY: 1e3 * columns(rows, "latency_s"),
+            E.LOSS: columns(rows, "loss"),
         }
         for path, values in series.items():
             # A row with nothing known is left out; a partly known row keeps NaN (a gap in that series).
-            self._send(path, t, ~np.isnan(values).all(axis=1), rr.Scalars.columns(scalars=values[~np.isnan(values).all(axis=1)]))
+            known = ~np.isnan(values).all(axis=1)
+            self._send(path, t, known, rr.Scalars.columns(scalars=values[known]))
         phases_t, phases = [], []
         for f in frames:
             if f.phase and f.phase != self._phase:

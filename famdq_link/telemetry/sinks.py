@@ -152,6 +152,8 @@ def start_serve(host: str = "127.0.0.1", port: int = 0, web_port: int = 0, *, ti
 class NullSink:
     """Counts what it is given and keeps nothing (target `none`)."""
 
+    accepts_captures = True
+
     def __init__(self):
         from famdq_link.telemetry.rerun_sink import SinkStats
         self.stats = SinkStats()

@@ -11,8 +11,8 @@ repeatable byte for byte; a real-time caller passes `epoch_unix_s = time.time() 
 
 `attach(mavfile)` hooks pymavlink's receive callback (`mav.set_callback`) and send callback
 (`mav.set_send_callback`) of one connection, chaining any callbacks already there. Hook every link (both
-modules) into one writer. Thread-safe (one lock); buffered (written when BUFFER_BYTES fill, on `flush()` and
-on `close()`). A failing disk is counted in `stats` and logged once; it never raises into the caller.
+modules) into one writer. Off the hot path: a hook only queues the message with its time; a background
+thread formats and writes (buffered: one write() per BUFFER_BYTES). Thread-safe (one lock). A failing disk is counted in `stats` and logged once; it never raises into the caller.
 BAD_DATA (unparseable bytes) is not logged: there is no message to write (counted as `skipped`).
 
 `read_tlog(path)` reads a .tlog back with the project dialect (so FAMDQ_* messages decode too).
@@ -48,15 +48,23 @@ class TlogStats:
 
 
 class TlogWriter:
-    """See the module docstring. `path`: the .tlog file (parent folders are created); `clock`: a Clock."""
+    """See the module docstring. `path`: the .tlog file (parent folders are created); `clock`: a Clock.
 
-    def __init__(self, path, clock, *, epoch_unix_s: float = LOCKSTEP_EPOCH_UNIX_S, buffer_bytes: int = BUFFER_BYTES):
+    The hooks only append (time, message, direction) to a list (≈1 µs: the message objects are new per
+    send/receive and never change); a background thread (`threaded=True`) formats and writes them every
+    `flush_period_s`; `flush()` and `close()` do it on the caller's thread. More than `max_pending` unwritten
+    messages (the disk stalls) → the newest are dropped and counted."""
+
+    def __init__(self, path, clock, *, epoch_unix_s: float = LOCKSTEP_EPOCH_UNIX_S, buffer_bytes: int = BUFFER_BYTES,
+                 threaded: bool = True, flush_period_s: float = 0.5, max_pending: int = 200_000):
         self.path = Path(path)
         self.clock = clock
         self.epoch_unix_s = float(epoch_unix_s)
         self.stats = TlogStats()
         self._buffer_bytes = int(buffer_bytes)
         self._buf = bytearray()
+        self._pending: list = []
+        self._max_pending = int(max_pending)
         self._lock = threading.Lock()
         self._warned = False
         self._closed = False
@@ -67,6 +75,12 @@ class TlogWriter:
             self._file = open(self.path, "wb")
         except OSError as exc:
             self._fail("open", exc)
+        self._stop = threading.Event()
+        self._period = float(flush_period_s)
+        self._thread = None
+        if threaded and self._file is not None:
+            self._thread = threading.Thread(target=self._run, name="famdq-tlog", daemon=True)
+            self._thread.start()
 
     # ---- hooks ------------------------------------------------------------------------------------
     def attach(self, mavfile) -> None:
@@ -74,14 +88,15 @@ class TlogWriter:
         mav = mavfile.mav
         prev_rx = (mav.callback, mav.callback_args or (), mav.callback_kwargs or {})
         prev_tx = (mav.send_callback, mav.send_callback_args or (), mav.send_callback_kwargs or {})
+        write = self.write
 
         def on_rx(msg, *args, **kwargs):
-            self.write(msg, incoming=True)
+            write(msg, incoming=True)
             if prev_rx[0] is not None:
                 prev_rx[0](msg, *prev_rx[1], **prev_rx[2])
 
         def on_tx(msg, *args, **kwargs):
-            self.write(msg, incoming=False)
+            write(msg, incoming=False)
             if prev_tx[0] is not None:
                 prev_tx[0](msg, *prev_tx[1], **prev_tx[2])
 
@@ -103,41 +118,30 @@ class TlogWriter:
         self._attached = []
 
     # ---- writing -----------------------------------------------------------------------------------
-    def timestamp_us(self) -> int:
-        return int(round((self.epoch_unix_s + self.clock.now_s()) * 1e6))
+    def timestamp_us(self, t_s: float | None = None) -> int:
+        """UNIX µs of clock time t_s (default: now on the clock)."""
+        return int(round((self.epoch_unix_s + (self.clock.now_s() if t_s is None else t_s)) * 1e6))
 
     def write(self, msg, *, incoming: bool = True) -> None:
-        """Append one pymavlink message with the clock's timestamp. Never raises."""
+        """Queue one pymavlink message, stamped with the clock's time now. O(1); never raises."""
         try:
-            if msg.get_type() == "BAD_DATA":
+            if self._closed or len(self._pending) >= self._max_pending:
                 self.stats.skipped += 1
                 return
-            raw = msg.get_msgbuf()
-            if not raw:
-                self.stats.skipped += 1
-                return
-            self.write_raw(bytes(raw), self.timestamp_us(), incoming=incoming)
+            self._pending.append((self.clock.now_s(), msg, incoming))
         except Exception as exc:  # never into the flight loop
-            self._fail("encode", exc)
+            self._fail("queue", exc)
 
     def write_raw(self, raw: bytes, timestamp_us: int, *, incoming: bool = True) -> None:
-        """Append one message's raw bytes with an explicit UNIX timestamp, µs."""
+        """Append one message's raw bytes with an explicit UNIX timestamp, µs (after what is queued)."""
         with self._lock:
-            if self._closed or self._file is None:
-                self.stats.skipped += 1
-                return
-            self._buf += _TS.pack(max(0, int(timestamp_us)))
-            self._buf += raw
-            self.stats.messages += 1
-            if incoming:
-                self.stats.incoming += 1
-            else:
-                self.stats.outgoing += 1
-            if len(self._buf) >= self._buffer_bytes:
-                self._write_out()
+            self._format_pending()
+            self._append(raw, timestamp_us, incoming)
 
     def flush(self) -> None:
+        """Format and write everything queued, then flush the file (caller's thread)."""
         with self._lock:
+            self._format_pending()
             self._write_out()
             if self._file is not None:
                 try:
@@ -146,11 +150,16 @@ class TlogWriter:
                     self._fail("flush", exc)
 
     def close(self) -> TlogStats:
-        """Detach from every connection, write what is buffered, close the file. Idempotent."""
+        """Detach from every connection, write what is queued, close the file. Idempotent."""
         self.detach_all()
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join(timeout=10.0)
+            self._thread = None
         with self._lock:
             if self._closed:
                 return self.stats
+            self._format_pending()
             self._write_out()
             self._closed = True
             if self._file is not None:
@@ -166,7 +175,41 @@ class TlogWriter:
     def __exit__(self, *exc):
         self.close()
 
+    def _run(self) -> None:
+        while not self._stop.wait(self._period):
+            with self._lock:
+                self._format_pending()
+
     # ---- internals ---------------------------------------------------------------------------------
+    def _format_pending(self) -> None:   # caller holds the lock
+        batch, self._pending = self._pending, []
+        for t_s, msg, incoming in batch:
+            try:
+                if msg.get_type() == "BAD_DATA":
+                    self.stats.skipped += 1
+                    continue
+                raw = msg.get_msgbuf()
+                if not raw:
+                    self.stats.skipped += 1
+                    continue
+                self._append(raw, self.timestamp_us(t_s), incoming)
+            except Exception as exc:
+                self._fail("encode", exc)
+
+    def _append(self, raw, timestamp_us: int, incoming: bool) -> None:   # caller holds the lock
+        if self._closed or self._file is None:
+            self.stats.skipped += 1
+            return
+        self._buf += _TS.pack(max(0, int(timestamp_us)))
+        self._buf += raw
+        self.stats.messages += 1
+        if incoming:
+            self.stats.incoming += 1
+        else:
+            self.stats.outgoing += 1
+        if len(self._buf) >= self._buffer_bytes:
+            self._write_out()
+
     def _write_out(self) -> None:   # caller holds the lock
         if not self._buf or self._file is None:
             return

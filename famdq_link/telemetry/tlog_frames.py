@@ -181,7 +181,7 @@ class TlogFrames:
             f.p_w[2] = p2
         for k, R in ((1, R1), (2, R2)):
             if R is not None:
-                f.q_wb[k] = fr.rot_to_quat(R)
+                f.R_w[k] = R
             else:
                 f.p_w[k] = np.nan              # no attitude: not drawn
         theta1 = self._servo
@@ -194,13 +194,13 @@ class TlogFrames:
                 x = x / np.linalg.norm(x)
                 R_wb = np.column_stack([x, y, np.cross(x, y)])
                 f.p_w[0] = f.p_w[3] = 0.5 * (p1 + p2)
-                f.q_wb[0] = fr.rot_to_quat(R_wb)
+                f.R_w[0] = R_wb
                 R_b1 = R_wb.T @ R1
                 phi1 = math.atan2(R_b1[2, 1], R_b1[1, 1])
                 f.joint_rad[0] = phi1
                 if math.isfinite(theta1):
                     R_we = R_wb @ fr.rot_y(-theta1)
-                    f.q_wb[3] = fr.rot_to_quat(R_we)
+                    f.R_w[3] = R_we
                     f.joint_rad[1] = theta1
                     if R2 is not None:
                         R_e2 = R_we.T @ R2
