@@ -105,6 +105,12 @@ class StatusText:
     text: str
 
 
+def _floats3(v) -> tuple[float, float, float]:
+    """A 3-vector as three Python floats (ndarray.tolist() is far cheaper than float() per numpy scalar)."""
+    x, y, z = v.tolist() if isinstance(v, np.ndarray) else v
+    return float(x), float(y), float(z)
+
+
 def _finite(*values) -> bool:
     return all(math.isfinite(v) for v in values)
 
@@ -498,13 +504,18 @@ class ModuleLink:
         # Scalar math on purpose: this runs twice per tick at 200 Hz, and numpy's small-array calls
         # (cross, norm, isfinite) cost more than the MAVLink encoding (measured for both modules, 4 frames
         # with UDP writes: median 183 µs with numpy, 62 µs like this).
-        R = np.asarray(sp.R_wi_d, dtype=float)
-        wx, wy, wz = (float(v) for v in sp.omega_d_i)
-        zx, zy, zz = (float(v) for v in sp.z_c_w)
-        thrust = float(sp.thrust_norm)
-        tau = float(sp.tau_ff_nm)
-        if not (R.shape == (3, 3) and math.isfinite(float(R.sum()))
-                and math.isfinite(wx + wy + wz + zx + zy + zz + thrust + tau)):
+        try:
+            R = np.asarray(sp.R_wi_d, dtype=float)
+            (r00, _, _), (r10, _, _), (r20, _, _) = rows = R.tolist()     # plain floats: no numpy scalars
+            wx, wy, wz = _floats3(sp.omega_d_i)
+            zx, zy, zz = _floats3(sp.z_c_w)
+            thrust = float(sp.thrust_norm)
+            tau = float(sp.tau_ff_nm)
+        except (TypeError, ValueError):
+            self.stats.count("setpoint_malformed")
+            return False
+        if not (len(rows[0]) == len(rows[1]) == len(rows[2]) == 3 and math.isfinite(
+                sum(rows[0]) + sum(rows[1]) + sum(rows[2]) + wx + wy + wz + zx + zy + zz + thrust + tau)):
             self.stats.count("setpoint_nonfinite")
             return False
         q_ned = frames.rot_to_quat(frames.rot_enu_flu_to_ned_frd(R))
@@ -518,10 +529,10 @@ class ModuleLink:
             return ok
         axis_w = getattr(sp, "tau_axis_w", None)
         if axis_w is None:
-            x1x, x1y, x1z = float(R[0, 0]), float(R[1, 0]), float(R[2, 0])
+            x1x, x1y, x1z = r00, r10, r20
             ax, ay, az = zy * x1z - zz * x1y, zz * x1x - zx * x1z, zx * x1y - zy * x1x   # z_c × x_i
         else:
-            ax, ay, az = (float(v) for v in axis_w)
+            ax, ay, az = _floats3(axis_w)
         n_axis = math.sqrt(ax * ax + ay * ay + az * az)
         n_zc = math.sqrt(zx * zx + zy * zy + zz * zz)
         if not (n_axis > 1e-9 and n_zc > 1e-9 and math.isfinite(n_axis)):
