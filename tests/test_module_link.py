@@ -148,7 +148,10 @@ def test_nonfinite_setpoint_is_refused_and_counted(rig):
     sp = ModuleSetpoint(R_wi_d=np.eye(3), thrust_n=math.nan, thrust_norm=math.nan)
     assert not link.send_setpoint(sp)
     assert not link.send_servo(math.inf)
+    assert not link.send_setpoint(ModuleSetpoint(R_wi_d=np.eye(4), thrust_n=1.0, thrust_norm=0.2))
+    assert not link.send_setpoint(ModuleSetpoint(R_wi_d=np.eye(3), thrust_n=1.0, thrust_norm=0.2, z_c_w=[0, 1]))
     assert link.counters["setpoint_nonfinite"] == 1 and link.counters["servo_nonfinite"] == 1
+    assert link.counters["setpoint_malformed"] == 2
     pump(link, [peer], lambda: False, timeout_s=0.1)
     assert not peer.of_type("SET_ATTITUDE_TARGET")
 
