@@ -444,3 +444,18 @@ def test_fly_sitl_starts_the_bundled_sitl_and_stops_it(tmp_path):
         s.bind(("127.0.0.1", natnet))                       # released
     finally:
         s.close()
+
+
+def test_mocap_latency_counts_each_frame_once():
+    from types import SimpleNamespace as NS
+    from famdq_link.fly import MocapLatency
+    lat = MocapLatency()
+    assert lat.report() == {"samples": 0}
+    lat.on_send(None, 1.0)
+    for k in range(100):
+        frame = NS(frame_number=k, t_received_s=k * 0.01)
+        lat.on_send(frame, k * 0.01 + 0.001 * (1 + k % 5))     # 1..5 ms after arrival
+        lat.on_send(frame, k * 0.01 + 0.009)                    # the same frame again: not counted
+    r = lat.report()
+    assert r["samples"] == 100
+    assert r["median_s"] == pytest.approx(0.003) and r["max_s"] == pytest.approx(0.005)
