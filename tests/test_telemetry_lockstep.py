@@ -105,3 +105,45 @@ def _replay_vs_live(live, replayed, entity, component):
     k = np.searchsorted(tl, tr).clip(0, len(tl) - 1)
     late = tr > 1.5                                             # both carry the pose by then
     return np.abs(vr[late] - vl[k[late]])
+
+
+def test_failing_sinks_do_not_change_the_flight(tmp_path):
+    """An unwritable recording and a full disk under the .tlog: the same seeded flight, to the last bit."""
+    from famdq_link.clock import SimClock
+    from famdq_link.telemetry.live import ControllerTelemetry
+    from famdq_link.telemetry.rerun_sink import RerunSink
+    from famdq_link.telemetry.tlog import TlogWriter
+    from famdq_sitl.lockstep import LockstepSim
+
+    scen = scenario_from_dict({"name": "hover", "seed": 4, "duration_s": 3.0,
+                               "window": {"relative_to": "mission", "start_s": 0.5, "end_s": 1.0},
+                               "mission": {"kind": "hover", "point_m": [0.0, 0.0, 0.6], "duration_s": 10.0}})
+    (tmp_path / "file").write_text("a file where a folder should be")
+
+    def fly(telemetry, tlog=None):
+        sim = LockstepSim(scen, telemetry=telemetry)
+        if tlog is not None:
+            tlog.clock = sim.clock
+            for link in sim.module_links:
+                tlog.attach(link.conn)
+        trace = []
+        for k in range(int(scen.duration_s / sim.dt_s)):
+            sim.step()
+            if k % 50 == 0:
+                tr = sim.plant.truth()
+                trace.append(np.concatenate([tr.p_w[4], tr.R_w[4].ravel()]))
+        counters = dict(sim.controller.counters)
+        sim.close()
+        return np.array(trace), counters
+
+    base, c0 = fly(None)
+    tlog = TlogWriter("/dev/full", SimClock(), buffer_bytes=512)
+    sink = RerunSink(tmp_path / "file" / "flight.rrd")
+    tel = ControllerTelemetry(sink, tlog=tlog)
+    failing, c1 = fly(tel, tlog)
+    stats = tel.close()
+    assert stats["sink"]["errors"] >= 1 and stats["tlog"]["errors"] >= 1          # they did fail…
+    assert c1["telemetry_errors"] == 0 and stats["errors"] == 0                    # …quietly
+    assert c1["ticks"] == c0["ticks"] > 250
+    assert np.array_equal(base, failing)                                            # and the flight is the same
+    assert base[-1][2] > 0.05                                                       # it had taken off
