@@ -165,35 +165,62 @@ class LockstepSim:
                                             self.mission, telemetry=telemetry)
         self.hooks = StepHooks()
         self.k = 0
+        self._k_mocap = 0
         self.truth = self.plant.truth()
 
-    # ---- one physics step -------------------------------------------------------------------------
+    # ---- stepping --------------------------------------------------------------------------------
     def step(self) -> None:
-        k, plant = self.k, self.plant
-        t = k * self.dt_s
-        self.clock.set(t)
-        if k % self.module_every == 0:
-            dt_mod = self.module_every * self.dt_s
-            for i, fc in enumerate(self.fcs):
-                fc.service()
-                R_wi, omega_i = plant.imu(i)
-                plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, dt_mod))
-            plant.set_servo_target(self.fcs[0].servo_target_rad)
-            for fn in self.hooks.on_module_tick:
-                fn(self)
-        if self.mocap_emu.due(t):
-            self.truth = plant.truth()
-            frame = self.mocap_emu.sample(t, truth_poses(self.truth))
-            if frame is not None:
-                self.mocap.schedule(frame)
-        if k % self.controller_every == 0:
-            self.controller.step()
-            for fn in self.hooks.on_controller_tick:
-                fn(self)
-        for fc in self.fcs:
-            fc.set_landed(self.truth.on_ground)
-        plant.step(1)
-        self.k = k + 1
+        """Advance one physics step (1 ms by default)."""
+        self.run_until(self.k + 1)
+
+    def run_until(self, k_end: int, stop=None) -> None:
+        """Advance to physics step k_end. Between events (a module tick, a mocap capture, a controller
+        tick — all on the physics grid) the plant steps in one call (MuJoCo's nstep loop in C). The
+        events happen at the same instants as when stepping one physics step at a time; the plant's
+        servo slew is planned per call, so the two differ by that discretisation (< 1 mm over 4 s),
+        and each is repeatable. `stop()` is checked after every controller tick."""
+        plant, fcs = self.plant, self.fcs
+        me, ce, dt = self.module_every, self.controller_every, self.dt_s
+        while self.k < k_end:
+            k = self.k
+            t = k * dt
+            self.clock.set(t)
+            if k % me == 0:
+                dt_mod = me * dt
+                for i, fc in enumerate(fcs):
+                    fc.service()
+                    R_wi, omega_i = plant.imu(i)
+                    plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, dt_mod))
+                plant.set_servo_target(fcs[0].servo_target_rad)
+                for fn in self.hooks.on_module_tick:
+                    fn(self)
+            if k >= self._k_mocap:
+                self.mocap_emu.due(t)                  # keep the emulator's own cadence state in step
+                self.truth = plant.truth()
+                frame = self.mocap_emu.sample(t, truth_poses(self.truth))
+                if frame is not None:
+                    self.mocap.schedule(frame)
+                self._k_mocap = self._next_capture_k(k)
+            ticked = k % ce == 0
+            if ticked:
+                self.controller.step()
+                for fn in self.hooks.on_controller_tick:
+                    fn(self)
+            landed = self.truth.on_ground
+            for fc in fcs:
+                fc.set_landed(landed)
+            # Next event on the physics grid: module tick, controller tick, mocap capture, or the end.
+            k_next = min(k_end, (k // me + 1) * me, (k // ce + 1) * ce, self._k_mocap)
+            plant.step(k_next - k)
+            self.k = k_next
+            if ticked and stop is not None and stop():
+                return
+
+    def _next_capture_k(self, k: int) -> int:
+        """First physics step after k at or past the mocap's next capture instant (t_n = n / rate)."""
+        rate, dt = self.mocap_emu.rate_hz, self.dt_s
+        n = math.floor((k * dt) * rate + 1e-9) + 1
+        return max(k + 1, math.ceil(n / rate / dt - 1e-9))
 
     @property
     def t_s(self) -> float:
@@ -249,16 +276,15 @@ def run_scenario(scenario: Scenario, *, out_dir=None, telemetry=None, progress=N
 
     sim.hooks.on_controller_tick.append(record)
     n_steps = int(math.ceil(scenario.duration_s / sim.dt_s))
-    next_progress = 1.0
     wall0 = time.perf_counter()
+    def done() -> bool:
+        return sim.controller.finished or metrics.crashed
+
     try:
-        for _ in range(n_steps):
-            sim.step()
-            if sim.controller.finished or metrics.crashed:
-                break
-            if progress is not None and sim.t_s >= next_progress:
+        while sim.k < n_steps and not done():
+            sim.run_until(min(n_steps, sim.k + int(round(1.0 / sim.dt_s))), stop=done)
+            if progress is not None:
                 progress(sim.t_s, scenario.duration_s)
-                next_progress += 1.0
     finally:
         metrics.wall_time_s = time.perf_counter() - wall0
         metrics.sim_time_s = sim.t_s
