@@ -24,3 +24,6 @@ REGISTRY.append(_register_replay)
 
 from famdq_sitl.serve import register as _register_sitl  # noqa: E402  (lead: famdq sitl serve)
 REGISTRY.append(_register_sitl)
+
+from famdq_tools.report import register as _register_report  # noqa: E402  (H9: famdq report; imports H9's bench figures)
+REGISTRY.append(_register_report)

@@ -1,0 +1,312 @@
+"""Issue 7's benchmark figures for `famdq bench`, each measured side by side in one run so ratios hold.
+
+Owner: H9. Registered in famdq_tools.bench's BENCHMARKS when imported (tools/report.py imports this module,
+and famdq_link/commands.py imports tools/report.py, so the entries exist whenever the CLI is built):
+
+  setpoint_path — per round, interleaved over the same pose samples along the paper's circle:
+      `GlobalController.update` (the controller tick), the floor of pymavlink-encoding the two modules'
+      SET_ATTITUDE_TARGET alone (bytes, no send), `ModuleLink.send_setpoint` of both modules over loopback
+      UDP (NED conversion + SET_ATTITUDE_TARGET + FAMDQ_MODULE_FF each), and MAVSDK 4.1's
+      `offboard.set_attitude` for the same two setpoints, to two emulated module FCs over loopback UDP.
+  lockstep_rtf — real-time factor of the full lock-step loop (plant 1 kHz, both FCs 250 Hz, controller
+      100 Hz, MAVLink bytes through emulated links) over 10 s of the bundled circle scenario.
+  process_cpu — `famdq sitl serve` and `famdq fly` as two processes over loopback UDP and NatNet with free
+      ports for ≈ 10 s; each one's CPU (from /proc/PID/stat) over a steady-state window, and fly's
+      --summary-json loop figures.
+  telemetry_overhead — the same lock-step run with and without the Rerun recording + .tlog writer
+      (process CPU, so the sink's thread counts), per controller tick.
+The parameter upload time is H6's `params_upload` (tools/params_bench.py).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import gc
+import json
+import math
+import os
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from famdq_tools.bench import _percentile, _pose_samples, benchmark
+
+os.environ["MAVLINK20"] = "1"
+
+
+def _free_udp_port(pair: bool = False) -> int:
+    """A free loopback UDP port (pair: the next one is free too, as NatNet's data port needs)."""
+    for _ in range(50):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        s.close()
+        if not pair:
+            return port
+        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            probe.bind(("127.0.0.1", port + 1))
+            return port
+        except OSError:
+            continue
+        finally:
+            probe.close()
+    raise RuntimeError("no free UDP port pair on 127.0.0.1")
+
+
+def _stats_us(samples_ns: list[int], prefix: str) -> dict:
+    us = sorted(s / 1000.0 for s in samples_ns)
+    return {f"{prefix}_median_us": (statistics.median(us), "µs"), f"{prefix}_p99_us": (_percentile(us, 99.0), "µs")}
+
+
+# ---- setpoint_path -------------------------------------------------------------------------------
+
+def _mavsdk_setup(port: int):
+    """Two emulated module FCs (sysid 1, 2) sending to udpin port; returns (runner, coroutine factory)."""
+    from famdq_link.clock import WallClock
+    from famdq_link.vehicle import load_vehicle
+    from famdq_sitl.fc_runner import FCRunner
+    from famdq_sitl.module_fc import ModuleFC
+    veh = load_vehicle()
+    state = tempfile.mkdtemp(prefix="famdq-bench-fc-")
+    fcs = [ModuleFC(i, veh, f"udpout:127.0.0.1:{port}", WallClock(), state_dir=Path(state) / f"m{i}") for i in (1, 2)]
+    return FCRunner(fcs, rate_hz=250.0).start(), state
+
+
+@benchmark("setpoint_path")
+def bench_setpoint_path(rounds: int = 2000, warmup: int = 200, discover_timeout_s: float = 15.0) -> dict:
+    """Controller tick vs encoding floor vs our send vs MAVSDK set_attitude, interleaved per round."""
+    import shutil
+
+    from pymavlink.dialects.v20 import common as mavcommon
+
+    from famdq_link import frames
+    from famdq_link.clock import WallClock
+    from famdq_link.control import GlobalController
+    from famdq_link.gains import load_gains
+    from famdq_link.link.module_link import ModuleLink
+    from famdq_link.vehicle import load_vehicle
+
+    home = tempfile.mkdtemp(prefix="famdq-bench-home-")       # MAVSDK writes ~/.cache/mavsdk
+    old_home = os.environ.get("HOME")
+    os.environ["HOME"] = home
+    port = _free_udp_port()
+    runner, fc_state = _mavsdk_setup(port)
+    drain = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)      # where our links send (nobody reads)
+    drain.bind(("127.0.0.1", 0))
+    links = [ModuleLink(f"udpout:127.0.0.1:{drain.getsockname()[1]}", target_system=i, clock=WallClock(),
+                        name=f"module{i}") for i in (1, 2)]
+    encoder = mavcommon.MAVLink(None, srcSystem=191, srcComponent=191)
+    ctrl = GlobalController(load_vehicle(), load_gains())
+    samples = _pose_samples(500)
+    # Precompute what each path is handed: the commands (so the send paths see real setpoints), the
+    # NED quaternions (encoding floor) and MAVSDK's Euler angles.
+    cmds = []
+    for s, r in samples:
+        cmds.append(ctrl.update(s, r, 0.005))
+    quats, eulers = [], []
+    for c in cmds:
+        qs, es = [], []
+        for sp in c.modules:
+            R_ned = frames.rot_enu_flu_to_ned_frd(sp.R_wi_d)
+            qs.append([float(x) for x in frames.rot_to_quat(R_ned)])
+            es.append(tuple(math.degrees(a) for a in frames.euler_zyx(R_ned)) + (float(sp.thrust_norm),))
+        quats.append(qs)
+        eulers.append(es)
+
+    async def measure():
+        from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
+        mav = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        try:
+            await mav.add_any_connection(f"udpin://127.0.0.1:{port}")
+            deadline = time.monotonic() + discover_timeout_s
+            systems = {}
+            while time.monotonic() < deadline and not {1, 2} <= set(systems):
+                for s in await mav.get_systems():
+                    if await s.has_autopilot():
+                        systems[await s.get_system_id()] = s
+                await asyncio.sleep(0.05)
+            if not {1, 2} <= set(systems):
+                raise RuntimeError(f"MAVSDK did not discover both emulated modules in {discover_timeout_s} s")
+            offs = [OffboardAsync(systems[1]), OffboardAsync(systems[2])]
+            t_tick, t_enc, t_send, t_sdk = [], [], [], []
+            clock = time.perf_counter_ns
+            gc.collect()
+            for k in range(warmup + rounds):
+                j = k % len(samples)
+                s, r = samples[j]
+                t0 = clock()
+                ctrl.update(s, r, 0.005)
+                t1 = clock()
+                for i in range(2):
+                    encoder.set_attitude_target_encode(k, i + 1, 1, 0, quats[j][i], 0.0, 0.0, 0.0,
+                                                       eulers[j][i][3]).pack(encoder)
+                t2 = clock()
+                for i in range(2):
+                    links[i].send_setpoint(cmds[j].modules[i])
+                t3 = clock()
+                for i in range(2):
+                    e = eulers[j][i]
+                    await offs[i].set_attitude(Attitude(e[0], e[1], e[2], e[3]))
+                t4 = clock()
+                if k >= warmup:
+                    t_tick.append(t1 - t0)
+                    t_enc.append(t2 - t1)
+                    t_send.append(t3 - t2)
+                    t_sdk.append(t4 - t3)
+            return t_tick, t_enc, t_send, t_sdk
+        finally:
+            mav.destroy()
+
+    try:
+        t_tick, t_enc, t_send, t_sdk = asyncio.run(asyncio.wait_for(measure(), discover_timeout_s + 120.0))
+    finally:
+        runner.stop()
+        for link in links:
+            link.close()
+        drain.close()
+        shutil.rmtree(fc_state, ignore_errors=True)
+        if old_home is None:
+            os.environ.pop("HOME", None)
+        else:
+            os.environ["HOME"] = old_home
+        shutil.rmtree(home, ignore_errors=True)
+    figs = {}
+    figs.update(_stats_us(t_tick, "controller_tick"))
+    figs.update(_stats_us(t_enc, "encode_two_setpoints"))
+    figs.update(_stats_us(t_send, "send_two_setpoints_udp"))
+    figs.update(_stats_us(t_sdk, "mavsdk_set_attitude_two"))
+    med = {n: statistics.median(v) for n, v in (("tick", t_tick), ("enc", t_enc), ("send", t_send), ("sdk", t_sdk))}
+    figs["tick_over_encode_floor"] = (med["tick"] / med["enc"], "×")
+    figs["mavsdk_over_our_send"] = (med["sdk"] / med["send"], "×")
+    figs["rounds"] = (float(len(t_tick)), "")
+    return figs
+
+
+# ---- lockstep_rtf and telemetry_overhead ---------------------------------------------------------
+
+def _short_circle(sim_s: float):
+    from famdq_sitl.scenario import bundled_scenario, load_scenario
+    s = load_scenario(bundled_scenario("circle"))
+    window = dataclasses.replace(s.window, relative_to="start", start_s=0.0, end_s=sim_s)
+    return dataclasses.replace(s, duration_s=sim_s, window=window)
+
+
+def _timed_run(scenario, out_dir=None) -> tuple[float, float, float, int]:
+    """(sim_s, wall_s, process CPU s, controller ticks) of one lock-step run."""
+    from famdq_sitl.lockstep import run_scenario
+    gc.collect()
+    c0, w0 = time.process_time(), time.perf_counter()
+    metrics, sim = run_scenario(scenario, out_dir=out_dir)
+    w1, c1 = time.perf_counter(), time.process_time()
+    ticks = int(metrics.extra.get("counters", {}).get("controller", {}).get("ticks", 0))
+    return metrics.sim_time_s, w1 - w0, c1 - c0, ticks
+
+
+@benchmark("lockstep_rtf")
+def bench_lockstep_rtf(sim_s: float = 10.0) -> dict:
+    sim, wall, cpu, ticks = _timed_run(_short_circle(sim_s))
+    return {"sim_s": (sim, "s"), "wall_s": (wall, "s"), "real_time_factor": (sim / wall, "×"),
+            "cpu_real_time_factor": (sim / cpu, "×"), "cpu_per_controller_tick_us": (cpu / max(1, ticks) * 1e6, "µs"),
+            "controller_ticks": (float(ticks), "")}
+
+
+@benchmark("telemetry_overhead")
+def bench_telemetry_overhead(short_s: float = 3.0, long_s: float = 6.0) -> dict:
+    """Runs of two lengths without and with the Rerun recording + .tlog (process CPU, the sink's thread
+    included). The difference of the overheads over the difference of ticks is the marginal cost per
+    tick; what is left is the fixed cost (recording set-up, blueprint, final flush)."""
+    import shutil
+    over, ticks, rrd = {}, {}, 0
+    for sim_s in (short_s, long_s):
+        scenario = _short_circle(sim_s)
+        _, _, base, n = _timed_run(scenario)
+        tmp = tempfile.mkdtemp(prefix="famdq-bench-tel-")
+        try:
+            _, _, tel, _ = _timed_run(scenario, out_dir=tmp)
+            rrd = Path(tmp, "flight.rrd").stat().st_size if Path(tmp, "flight.rrd").exists() else 0
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        over[sim_s], ticks[sim_s] = (tel - base, base), n
+    d_ticks = max(1, ticks[long_s] - ticks[short_s])
+    per_tick = (over[long_s][0] - over[short_s][0]) / d_ticks
+    fixed = over[long_s][0] - per_tick * ticks[long_s]
+    base_per_tick = over[long_s][1] / max(1, ticks[long_s])
+    return {"overhead_per_tick_us": (per_tick * 1e6, "µs"), "overhead_fixed_s": (fixed, "s"),
+            "loop_cpu_per_tick_us": (base_per_tick * 1e6, "µs"),
+            "overhead_fraction_per_tick": (per_tick / base_per_tick, ""),
+            "rrd_bytes_long_run": (float(rrd), "B"), "controller_ticks_long_run": (float(ticks[long_s]), "")}
+
+
+# ---- process_cpu ---------------------------------------------------------------------------------
+
+def _proc_cpu_s(pid: int) -> float | None:
+    """utime + stime of a live process, s (None once it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@benchmark("process_cpu")
+def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0) -> dict:
+    """`famdq sitl serve` + `famdq fly` over loopback for ≈ duration_s; CPU of each over the steady part."""
+    import shutil
+    p1, p2, natnet = _free_udp_port(), _free_udp_port(), _free_udp_port(pair=True)
+    tmp = tempfile.mkdtemp(prefix="famdq-bench-proc-")
+    env = dict(os.environ, HOME=tmp)
+    summary = Path(tmp) / "summary.json"
+    cli = [sys.executable, "-m", "famdq_link.cli"]
+    serve = subprocess.Popen([*cli, "sitl", "serve", "--module1", f"udpout:127.0.0.1:{p1}", "--module2",
+                              f"udpout:127.0.0.1:{p2}", "--mocap-port", str(natnet), "--duration",
+                              str(duration_s + settle_s + 60.0), "--quiet"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=tmp)
+    fly = None
+    try:
+        fly = subprocess.Popen([*cli, "fly", "--module1", f"udpin:127.0.0.1:{p1}", "--module2",
+                                f"udpin:127.0.0.1:{p2}", "--mocap", f"natnet:127.0.0.1:{natnet}",
+                                "--duration", str(duration_s + settle_s), "--summary-json", str(summary)],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=tmp)
+        time.sleep(settle_s)                           # imports, connect, arm: not the steady state
+        a = (time.monotonic(), _proc_cpu_s(serve.pid), _proc_cpu_s(fly.pid))
+        time.sleep(duration_s * 0.8)
+        b = (time.monotonic(), _proc_cpu_s(serve.pid), _proc_cpu_s(fly.pid))
+        try:
+            fly.wait(timeout=duration_s + 90.0)
+        except subprocess.TimeoutExpired:
+            fly.kill()
+            fly.wait(timeout=10.0)
+        data = json.loads(summary.read_text()) if summary.exists() else {}
+    finally:
+        for p in (fly, serve):
+            if p is not None and p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(timeout=10.0)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait(timeout=5.0)
+        shutil.rmtree(tmp, ignore_errors=True)
+    if None in a or None in b:
+        raise RuntimeError("a process exited before the measurement window ended")
+    span = b[0] - a[0]
+    figs = {"window_s": (span, "s"), "serve_cpu_fraction": ((b[1] - a[1]) / span, "core"),
+            "fly_cpu_fraction": ((b[2] - a[2]) / span, "core"), "fly_exit_code": (float(fly.returncode), "")}
+    loop = data.get("loop") or {}
+    for key, unit in (("rate_hz", "Hz"), ("tick_median_s", "s"), ("tick_p99_s", "s"), ("lateness_p99_s", "s"),
+                      ("overruns", ""), ("ticks", "")):
+        if isinstance(loop.get(key), (int, float)):
+            figs[f"fly_{key}"] = (float(loop[key]), unit)
+    if isinstance(data.get("cpu_fraction"), (int, float)) and math.isfinite(data["cpu_fraction"]):
+        figs["fly_cpu_fraction_own_report"] = (float(data["cpu_fraction"]), "core")
+    m2s = data.get("mocap_to_setpoint") or {}
+    if isinstance(m2s.get("median_s"), (int, float)):
+        figs["fly_mocap_to_setpoint_median_s"] = (float(m2s["median_s"]), "s")
+    return figs
