@@ -179,3 +179,17 @@ def test_param_read_retries_and_missing():
 def test_param_name_validation():
     with pytest.raises(ValueError, match="1–16 ASCII"):
         ParamRead(["X" * 17], 0.0)
+
+
+# ---- STATUSTEXT chunks -------------------------------------------------------------------------
+
+def test_statustext_chunks_reassemble_and_expire():
+    from famdq_link.link.module_state import StatusTextAssembler
+    a = StatusTextAssembler()
+    assert a.add(0.0, 2, "whole", 0) == [(0.0, 2, "whole")]
+    assert a.add(1.0, 2, "x" * 50, 7) == []
+    assert a.add(1.01, 2, "tail", 7) == [(1.0, 2, "x" * 50 + "tail")]
+    assert a.add(2.0, 3, "y" * 50, 8) == []
+    # a new id flushes the unfinished one (its tail was lost) and starts over
+    assert a.add(2.1, 3, "z" * 50, 9) == [(2.0, 3, "y" * 50)]
+    assert a.expire(2.5) == [] and a.expire(2.61) == [(2.1, 3, "z" * 50)]

@@ -15,10 +15,11 @@ through `famdq_link.frames` (the one conversion point).
 Refused input — each is ignored, counted in `stats.counters`, and never acted on:
   `foreign`       frames from a system id other than target_system
   `other_component` frames from the target system but another component (telemetry only from the FC)
-  `bad_frame`     CRC / length / unknown-id garbage the parser rejected
+  `bad_frame`, `unknown_id`, `truncated`   damaged frames (frame_reader.py resyncs after them: `resync`)
   `nonfinite`     telemetry with NaN/Inf fields; `bad_value` e.g. a zero quaternion
   `not_for_us`    COMMAND_ACKs addressed to another system
-  `unsigned_dropped`, `bad_signature` when signing is on (from pymavlink's signing counters)
+  `unsigned_dropped`, `bad_signature`, `replay_dropped` when signing is on (famdq_link.mavlink.signing_stats)
+Decoded state types live in module_state.py, the damage-tolerant reader in frame_reader.py.
 """
 
 from __future__ import annotations
@@ -26,7 +27,6 @@ from __future__ import annotations
 import math
 import os
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -34,9 +34,13 @@ os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil (FACTS.md)
 from pymavlink import mavutil  # noqa: E402
 
 from famdq_link import frames  # noqa: E402
-from famdq_link.mavlink import dialect, open_connection, signing_stats  # noqa: E402
+from famdq_link.mavlink import open_connection, signing_stats  # noqa: E402
 from famdq_link.link.commands import CommandResult, CommandSpec, PendingCommand  # noqa: E402
+from famdq_link.link.frame_reader import FrameReader  # noqa: E402
 from famdq_link.link.link_stats import LinkStats  # noqa: E402
+from famdq_link.link.module_state import (PX4_AUTO_LAND, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD,  # noqa: E402,F401
+                                          Heartbeat, ModuleAttitude, StatusText, StatusTextAssembler, SysStatus,
+                                          px4_mode_name)
 from famdq_link.link.params import ParamRead  # noqa: E402
 
 m = mavutil.mavlink
@@ -44,65 +48,8 @@ m = mavutil.mavlink
 COMPANION_SYSTEM_ID = 245
 COMPANION_COMPONENT_ID = m.MAV_COMP_ID_ONBOARD_COMPUTER          # 191
 FORCE_MAGIC = 21196                                               # PX4's "force" value for arm/disarm param2
-PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED", 8: "RATTITUDE"}
-PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET", 9: "PRECLAND"}
-PX4_MAIN_OFFBOARD, PX4_MAIN_AUTO, PX4_AUTO_LAND = 6, 4, 6
-_RESYNC_REASONS = ("invalid MAVLink CRC", "invalid incompat_flags", "invalid MAVLink message length",
-                   "Unable to unpack")                            # pymavlink's reasons for a malformed frame
 WARNING_SEVERITY = m.MAV_SEVERITY_WARNING                         # texts at this level or worse explain refusals
 TIMESYNC_MAX_OUTSTANDING = 16
-STATUSTEXT_CHUNK_LEN = 50                                        # STATUSTEXT.text is char[50]
-CHUNK_TIMEOUT_S = 0.5                                             # chosen: an unfinished chunked text is emitted after this
-
-
-def px4_mode_name(custom_mode: int) -> str:
-    """PX4's custom_mode (main << 16 | sub << 24) → 'OFFBOARD', 'AUTO.LAND', ... ('MODE_<n>' when unknown)."""
-    main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
-    name = PX4_MAIN_MODES.get(main, f"MODE_{main}")
-    if main == PX4_MAIN_AUTO and sub:
-        name += "." + PX4_AUTO_SUB_MODES.get(sub, str(sub))
-    return name
-
-
-@dataclass
-class Heartbeat:
-    """The target's latest HEARTBEAT, decoded."""
-    t_s: float                       # receive time on our clock
-    mav_type: int
-    autopilot: int
-    base_mode: int
-    custom_mode: int
-    system_status: int
-    armed: bool                      # base_mode & MAV_MODE_FLAG_SAFETY_ARMED
-    main_mode: int                   # (custom_mode >> 16) & 0xFF
-    sub_mode: int                    # (custom_mode >> 24) & 0xFF
-    mode_name: str
-
-
-@dataclass
-class ModuleAttitude:
-    """Module attitude from ATTITUDE_QUATERNION, converted to the z-up world / FLU body."""
-    t_s: float                       # receive time on our clock
-    time_boot_ms: int                # the FC's own stamp
-    q_wi: np.ndarray                 # [w, x, y, z], module FLU → world z-up
-    R_wi: np.ndarray
-    omega_i: np.ndarray              # body rates in FLU, rad/s
-
-
-@dataclass
-class SysStatus:
-    t_s: float
-    voltage_v: float                 # NaN when the FC reports it unknown
-    current_a: float
-    remaining_pct: float
-    load_pct: float
-
-
-@dataclass
-class StatusText:
-    t_s: float
-    severity: int                    # MAV_SEVERITY (0 emergency … 7 debug)
-    text: str
 
 
 def _floats3(v) -> tuple[float, float, float]:
@@ -156,8 +103,8 @@ class ModuleLink:
         self.conn = open_link_connection(conn, source_system=self.source_system,
                                          source_component=self.source_component, signing_key=signing_key)
         self.mav = self.conn.mav
-        self._datagrams = isinstance(self.conn, mavutil.mavudp)
         self.stats = LinkStats()
+        self._reader = FrameReader(self.conn, self.target_system, self.stats, self.max_messages_per_poll)
         self.heartbeat: Heartbeat | None = None
         self.heartbeats_received = 0
         self.statustexts_received = 0
@@ -171,7 +118,7 @@ class ModuleLink:
         self._timesync_sent: dict[int, float] = {}
         self._next_heartbeat_s = -math.inf
         self._next_timesync_s = -math.inf
-        self._chunk: list | None = None                     # [id, severity, t_s, parts] of a chunked STATUSTEXT
+        self._texts = StatusTextAssembler()
         self._recently_refused: list[PendingCommand] = []   # refusals whose STATUSTEXT may still come
         self._has_ff = hasattr(self.mav, "famdq_module_ff_send")
 
@@ -210,7 +157,9 @@ class ModuleLink:
 
     def poll(self) -> int:
         """Read every pending message (bounded), then send what is due. Returns the messages handled."""
-        messages = self._read_datagrams() if self._datagrams else self._read_stream()
+        messages = self._reader.read()
+        if self._reader.last_error:
+            self.last_error, self._reader.last_error = self._reader.last_error, ""
         handled = 0
         for msg in messages:
             handled += 1
@@ -221,99 +170,6 @@ class ModuleLink:
                 self.last_error = f"{msg.get_type()}: {exc!r}"
         self._service(self.clock.now_s())
         return handled
-
-    def _read_stream(self) -> list:
-        out = []
-        for _ in range(self.max_messages_per_poll):
-            try:
-                msg = self.conn.recv_msg()
-            except Exception as exc:  # a transport fault must not stop the controller
-                self.stats.count("recv_error")
-                self.last_error = f"recv: {exc!r}"
-                break
-            if msg is None:
-                break
-            self._resync_after(msg)
-            out.append(msg)
-        return out
-
-    def _resync_after(self, msg) -> None:
-        """After a frame that failed its CRC (or length/flags), scan its bytes again from the one after its
-        start marker. pymavlink drops the whole declared length, so a truncated frame swallowed the real
-        frames behind it on a byte stream (measured on a pseudo-terminal: 2 of 5 frames lost after one
-        truncated frame); re-scanning finds them. Frames with an unknown message id are re-scanned too
-        (pymavlink returns them before checking any CRC). Rejected signatures are not: those frames
-        were whole."""
-        mtype = msg.get_type()
-        if mtype == "BAD_DATA":
-            if not str(getattr(msg, "reason", "")).startswith(_RESYNC_REASONS):
-                return
-        elif not mtype.startswith("UNKNOWN_"):
-            return                            # unknown ids skip pymavlink's CRC check: often garbage too
-        data = bytes(getattr(msg, "data", b""))
-        if len(data) < 2:
-            return
-        mav = self.mav
-        mav.buf = bytearray(data[1:]) + mav.buf[mav.buf_index:]
-        mav.buf_index = 0
-        mav.expected_length = dialect.HEADER_LEN_V1 + 2
-        self.stats.count("resync")
-
-    def _parse_datagram(self, data: bytes) -> list:
-        mav = self.mav
-        out = []
-        msg = mav.parse_char(data)
-        for _ in range(self.max_messages_per_poll):
-            if msg is None:
-                break
-            self._resync_after(msg)
-            out.append(msg)
-            msg = mav.parse_char(b"")
-        return out
-
-    def _read_datagrams(self) -> list:
-        """UDP: each datagram holds whole frames. A frame cut off at a datagram's end can never complete;
-        left in the parser it would swallow the start of the next datagram (the FC's real frames), so it is
-        dropped and counted (`truncated`).
-
-        For a listening socket (udpin) we read the socket ourselves so that replies go only to addresses
-        that sent a valid frame from the target system: pymavlink would otherwise add every sender — a
-        source of garbage included — to the addresses it sends our setpoints to."""
-        out = []
-        mav = self.mav
-        server = bool(getattr(self.conn, "udp_server", False))
-        for _ in range(self.max_messages_per_poll):
-            try:
-                if server:
-                    data, addr = self.conn.port.recvfrom(65535)
-                else:
-                    data, addr = self.conn.recv(), None
-            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-                break
-            except Exception as exc:
-                self.stats.count("recv_error")
-                self.last_error = f"recv: {exc!r}"
-                break
-            if not data:
-                break
-            try:
-                msgs = self._parse_datagram(data)
-            except Exception:         # a frame the parser could not classify
-                self.stats.count("bad_frame")
-                msgs = []
-            if mav.buf_len() > 0:
-                self.stats.count("truncated")
-                mav.buf, mav.buf_index = bytearray(), 0
-                mav.expected_length, mav.have_prefix_error = dialect.HEADER_LEN_V1 + 2, False  # as a new parser
-            from_target = False
-            for msg in msgs:
-                self.conn.post_message(msg)
-                out.append(msg)
-                from_target |= msg.get_type() != "BAD_DATA" and msg.get_srcSystem() == self.target_system
-            if server and from_target and addr not in self.conn.clients:
-                self.conn.clients.add(addr)
-                self.conn.clients_last_alive[addr] = math.inf   # never expire: we pick our peers
-        return out
 
     def _handle(self, msg, t_s: float) -> None:
         mtype = msg.get_type()
@@ -365,26 +221,10 @@ class ModuleLink:
         self.sys_status = SysStatus(t_s, v, a, pct, msg.load / 10.0)
 
     def _on_statustext(self, msg, t_s: float) -> None:
-        # Long texts come in 50-character chunks sharing a nonzero `id` (chunk_seq 0, 1, …); the last
-        # chunk is the one shorter than 50. id 0 is a whole text.
         text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode("utf-8", "replace")
         text = text.split("\x00", 1)[0]
-        chunk_id = int(getattr(msg, "id", 0) or 0)
-        if chunk_id == 0:
-            self._emit_text(t_s, int(msg.severity), text)
-            return
-        if self._chunk is not None and self._chunk[0] != chunk_id:
-            self._flush_chunk()                       # a new text started: the old one lost its tail
-        if self._chunk is None:
-            self._chunk = [chunk_id, int(msg.severity), t_s, []]
-        self._chunk[3].append(text)
-        if len(text) < STATUSTEXT_CHUNK_LEN:
-            self._flush_chunk()
-
-    def _flush_chunk(self) -> None:
-        chunk_id, severity, t_s, parts = self._chunk
-        self._chunk = None
-        self._emit_text(t_s, severity, "".join(parts))
+        for whole in self._texts.add(t_s, int(msg.severity), text, int(getattr(msg, "id", 0) or 0)):
+            self._emit_text(*whole)
 
     def _emit_text(self, t_s: float, severity: int, text: str) -> None:
         self.events.append(StatusText(t_s, severity, text))
@@ -443,8 +283,8 @@ class ModuleLink:
     }
 
     def _service(self, t_s: float) -> None:
-        if self._chunk is not None and t_s - self._chunk[2] > CHUNK_TIMEOUT_S:
-            self._flush_chunk()
+        for whole in self._texts.expire(t_s):
+            self._emit_text(*whole)
         if t_s >= self._next_heartbeat_s:
             self._next_heartbeat_s = t_s + self.heartbeat_period_s
             self._send("heartbeat", lambda: self.mav.heartbeat_send(
