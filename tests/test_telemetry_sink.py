@@ -39,10 +39,13 @@ def synthetic_frame(k: int):
     return f
 
 
-def read_rows(path) -> dict:
-    """entity path → (rows over the timeline, static rows) from an .rrd read back with rerun.chunk."""
+def read_rows(path, recording_id=None) -> dict:
+    """entity path → (rows over the timeline, static rows) from an .rrd read back with rerun.chunk
+    (of the recording `recording_id` when the file holds several)."""
     from rerun.chunk import RrdReader
-    store = RrdReader(str(path)).stream().collect()
+    reader = RrdReader(str(path))
+    entry = next((e for e in reader.recordings() if e.recording_id == recording_id), None) if recording_id else None
+    store = reader.stream(store=entry).collect()
     rows: dict = {}
     for ch in store.stream().to_chunks():
         r = rows.setdefault(str(ch.entity_path), [0, 0])
@@ -267,3 +270,36 @@ def test_served_web_viewer_binds_loopback_and_its_death_is_survived(tmp_path, mo
         stats = sink.close()
     assert time.monotonic() - t0 < 10.0
     assert stats.frames_logged + stats.frames_dropped == N
+
+
+@pytest.mark.filterwarnings("ignore:RRD")          # a saved stream has no footer; it holds two recordings
+def test_connect_reaches_a_running_viewer_and_replay_sends_a_recording(tmp_path, monkeypatch, recording):
+    """The 'viewer' is the bundled rerun binary as a gRPC proxy saving what it receives (--save)."""
+    import subprocess
+    from rerun.chunk import RrdReader
+
+    from famdq_link.cli import main
+    from famdq_link.telemetry.sinks import free_port, rerun_binary
+    monkeypatch.setenv("HOME", str(tmp_path))
+    saved = tmp_path / "received.rrd"
+    port = free_port()
+    proc = subprocess.Popen([rerun_binary(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
+                             "--save", str(saved)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 20.0
+        while not read_listening(port) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+        sink = RerunSink(f"connect {url}", recording_id="live-42")
+        for k in range(50):
+            sink.log(synthetic_frame(k))
+        assert sink.close().errors == 0
+        assert main(["replay", str(recording[0]), "--connect", url]) == 0       # the 200-frame file
+        time.sleep(0.5)
+    finally:
+        proc.terminate()
+        proc.wait(timeout=10)
+    ids = {e.recording_id for e in RrdReader(str(saved)).recordings()}   # (a stream has no footer: a warning)
+    assert ids == {"live-42", "test-200"}
+    assert read_rows(saved, "live-42")["/world/frame"][0] == 50
+    assert read_rows(saved, "test-200")["/world/frame"][0] == N
