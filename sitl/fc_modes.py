@@ -13,7 +13,7 @@ PX4 behaviour copied (FACTS.md "PX4 behaviour worth copying"):
   * in Land, once landed for COM_DISARM_LAND s: auto-disarm; armed and landed without take-off for
     COM_DISARM_PRFLT s: auto-disarm (both only when the land detector knows, see `landed`);
   * arming checks refuse with a reason (force = param2 21196 skips them); disarm in the air is refused
-    unless forced. A refused arm/disarm is TEMPORARILY_REJECTED, as PX4's commander answers
+    unless forced or the thrust demand is at idle ("maybe landed"). A refused arm/disarm is TEMPORARILY_REJECTED, as PX4's commander answers
     (TRANSITION_DENIED); a refused mode switch is DENIED (PX4 says TEMPORARILY_REJECTED there too;
     the project's links and tests key on DENIED for "offboard without a stream").
 """
@@ -124,12 +124,16 @@ class Commander:
         self.counters["mode_denied"] += 1
         return DENIED, f"unknown mode main={main} sub={sub}"
 
-    def request_arm(self, arm: bool, force: bool, now_s: float, thrust_sp_norm: float = 0.0) -> tuple[int, str]:
-        """COMPONENT_ARM_DISARM. Returns (MAV_RESULT, reason or '')."""
+    def request_arm(self, arm: bool, force: bool, now_s: float, thrust_sp_norm: float = 0.0,
+                    maybe_landed: bool = False) -> tuple[int, str]:
+        """COMPONENT_ARM_DISARM. Returns (MAV_RESULT, reason or '').
+
+        maybe_landed: the thrust demand is at idle (PX4's land detector "ground contact / maybe landed"
+        state, in which its commander lets a disarm through although touchdown is not yet confirmed)."""
         if not arm:
             if not self.armed:
                 return ACCEPTED, ""
-            if self.landed is False and not force:
+            if self.landed is False and not maybe_landed and not force:
                 self.counters["arm_denied"] += 1
                 return TEMPORARILY_REJECTED, "Disarming denied: not landed"
             self.disarm()

@@ -52,6 +52,7 @@ from famdq_sitl.fc_params import ParamProtocol, ParamStore  # noqa: E402
 from famdq_sitl.imu import ImuModel  # noqa: E402
 
 MAX_RX_PER_SERVICE = 256        # bound the work of one service() call
+MAYBE_LANDED_THRUST_FRACTION = 0.15  # offboard thrust below this share of hover: "maybe landed" (disarm allowed)
 LAND_THRUST_FRACTION = 0.93     # of the module's hover share: ≈ −0.7 m/s² descent, a gentle PX4-like land
 MAX_TAU_FF_NM = 5.0             # |τ_d1| beyond this is out of range (≈ 5× the vehicle's attainable torque)
 MAX_RATE_RAD_S = 40.0           # body-rate setpoints beyond this are out of range
@@ -171,6 +172,13 @@ class ModuleFC:
     def torque_i(self) -> np.ndarray:
         """The attitude controller's last body torque demand, N·m, F_i (before the mixer)."""
         return np.array(self._torque)
+
+    def thrust_at_idle(self) -> bool:
+        """The module is commanded to (near) idle: offboard thrust below MAYBE_LANDED_THRUST_FRACTION of its
+        hover share. PX4's land detector calls this "maybe landed" and lets a disarm through."""
+        if self.commander.main != Main.OFFBOARD:
+            return False
+        return self.sp_thrust_n < MAYBE_LANDED_THRUST_FRACTION * 0.5 * self.vehicle.weight_n
 
     def set_landed(self, landed: bool) -> None:
         """The land detector's verdict (from the simulator's contacts): drives EXTENDED_SYS_STATE and auto-disarm."""

@@ -208,8 +208,16 @@ def test_arming_checks_refuse_with_reasons(tmp_path):
     rig.fc.set_landed(False)
     rig.setpoint(thrust=0.7)
     assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED   # in the air
+    assert any("not landed" in t for t in rig.texts())
     rig.setpoint(thrust=0.7)
     assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == mavlink.MAV_RESULT_ACCEPTED
+    assert not rig.fc.armed
+    # thrust cut to idle at touchdown, before the land detector has confirmed: "maybe landed" → disarm passes
+    rig.setpoint(thrust=0.02)
+    rig.step()
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196) == mavlink.MAV_RESULT_ACCEPTED
+    rig.setpoint(thrust=0.02)
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_ACCEPTED
     assert not rig.fc.armed
     assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 1, 0) == mavlink.MAV_RESULT_DENIED      # manual: no RC
     assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 0, 6, 0) == mavlink.MAV_RESULT_DENIED      # no custom flag
