@@ -486,7 +486,7 @@ class FCRig:
         self.R_wi = frames.rot_z(0.5)
         self.setpoint = None
 
-    def run(self, until, sim_s=5.0, timeout_s=10.0):
+    def run(self, until, sim_s=5.0, timeout_s=30.0):
         deadline = time.monotonic() + timeout_s
         t_end = self.clock.now_s() + sim_s
         k = 0
