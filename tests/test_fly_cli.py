@@ -459,3 +459,57 @@ def test_mocap_latency_counts_each_frame_once():
     r = lat.report()
     assert r["samples"] == 100
     assert r["median_s"] == pytest.approx(0.003) and r["max_s"] == pytest.approx(0.005)
+
+
+class _FakeController:
+    """Stands in for CentralController to check fly's exit-code mapping (the real one is exercised above)."""
+
+    def __init__(self, vehicle, gains, config, links, mocap, clock, mission, telemetry=None):
+        self.links, self.clock, self.ticks = links, clock, 0
+        self.events, self.counters, self.phase = [], {"setpoints_sent": 0}, "track"
+        self.completed = _FakeController.completes
+
+    completes = True
+
+    def step(self):
+        self.ticks += 1
+        if self.ticks == 20:
+            self.phase = "done" if self.completed else "aborted"
+
+    @property
+    def finished(self):
+        return self.ticks >= 20
+
+    @property
+    def mission_completed(self):
+        return self.completed and self.phase == "done"
+
+    def request_land(self):
+        pass
+
+    def request_kill(self):
+        pass
+
+
+@pytest.mark.parametrize("completes, code, text", [(True, 0, "mission flown, landed, both disarmed"),
+                                                   (False, 1, "stopped before take-off without completing")])
+def test_exit_code_follows_the_controllers_verdict(monkeypatch, capsys, completes, code, text):
+    import famdq_link.flight as flight
+    import famdq_link.fly as fly_mod
+
+    class NoMocap:
+        def start(self):
+            pass
+
+        def latest(self):
+            return None
+
+        def close(self):
+            pass
+    monkeypatch.setattr(flight, "CentralController", _FakeController)
+    monkeypatch.setattr(_FakeController, "completes", completes)
+    monkeypatch.setattr(fly_mod, "build_mocap", lambda cfg, clock: NoMocap())
+    ports = (_free_udp_port(), _free_udp_port())
+    got, err = fly(["--module1", f"udpin:127.0.0.1:{ports[0]}", "--module2", f"udpin:127.0.0.1:{ports[1]}"], capsys)
+    assert got == code and text in err, err
+    assert "loop: 20 ticks" in err
