@@ -11,15 +11,13 @@ os.environ["MAVLINK20"] = "1"
 import numpy as np
 import pytest
 
-from famdq_link.clock import SimClock, WallClock
+from famdq_link.clock import WallClock
 from famdq_link.frames import quat_enu_flu_to_ned_frd, quat_to_rot, rot_to_quat, rot_x, rot_y, rot_z, vec_enu_to_ned
 from famdq_link.mavlink import famdq as mavlink
 from famdq_link.mavlink.connection import local_port, open_connection
-from famdq_link.module_control import Mixer
 from famdq_link.thrust_curve import command_from_thrust, thrust_from_command
 from famdq_link.vehicle import load_vehicle
 from famdq_sitl.fc_runner import FCRunner, LockstepRig
-from famdq_sitl.linkemu import LinkSpec, MemoryLink
 from famdq_sitl.module_fc import LAND_THRUST_FRACTION, ModuleFC
 from famdq_sitl import px4_params
 
@@ -383,7 +381,7 @@ def test_hot_path_quaternion_conversion_equals_frames():
 
 
 def test_telemetry_conversions_equal_frames():
-    from famdq_link.frames import euler_zyx, rot_enu_flu_to_ned_frd
+    from famdq_link.frames import rot_enu_flu_to_ned_frd
     from famdq_sitl.fc_telemetry import ned_frd_lists, quat_from_rot_lists
     rng = np.random.default_rng(12)
     for k in range(300):
