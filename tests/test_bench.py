@@ -39,3 +39,13 @@ def test_percentile_is_nearest_rank():
     v = [float(i) for i in range(1, 101)]
     assert bench._percentile(v, 99.0) == 99.0 and bench._percentile(v, 100.0) == 100.0
     assert bench._percentile([5.0], 99.0) == 5.0
+
+
+def test_a_failing_benchmark_is_reported_and_the_others_still_run(capsys, monkeypatch):
+    def broken():
+        raise RuntimeError("no peer")
+    monkeypatch.setitem(bench.BENCHMARKS, "broken_one", broken)
+    monkeypatch.setitem(bench.BENCHMARKS, "fine_one", lambda: {"x_us": (2.0, "µs")})
+    assert main(["bench", "--only", "broken_one", "--only", "fine_one"]) == 1
+    captured = capsys.readouterr()
+    assert "fine_one" in captured.out and "broken_one failed: RuntimeError: no peer" in captured.err

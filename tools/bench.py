@@ -169,13 +169,26 @@ def bench_vec3(reps: int = 20000) -> Figures:
 
 # ---- the command ----------------------------------------------------------------------------
 
-def run(names: list[str] | None = None) -> dict[str, Figures]:
-    """Run the named benchmarks (all by default) one after the other; returns their figures."""
+def run(names: list[str] | None = None, errors: dict[str, str] | None = None) -> dict[str, Figures]:
+    """Run the named benchmarks (all by default) one after the other; returns their figures.
+
+    Unknown names raise KeyError before anything runs. With `errors` (a dict), a benchmark that
+    raises is recorded there as {name: message} and the others still run; without it, it raises.
+    """
     chosen = names or list(BENCHMARKS)
     unknown = [n for n in chosen if n not in BENCHMARKS]
     if unknown:
         raise KeyError(f"unknown benchmark(s) {', '.join(unknown)} (known: {', '.join(BENCHMARKS)})")
-    return {name: BENCHMARKS[name]() for name in chosen}
+    results = {}
+    for name in chosen:
+        if errors is None:
+            results[name] = BENCHMARKS[name]()
+            continue
+        try:
+            results[name] = BENCHMARKS[name]()
+        except Exception as exc:  # one broken benchmark must not hide the others' figures
+            errors[name] = f"{type(exc).__name__}: {exc}"
+    return results
 
 
 def format_table(results: dict[str, Figures]) -> str:
@@ -194,13 +207,16 @@ def to_json(results: dict[str, Figures]) -> dict:
 
 
 def _handler(args) -> int:
-    from famdq_link.cli import EXIT_BAD_INPUT, EXIT_OK
+    from famdq_link.cli import EXIT_BAD_INPUT, EXIT_OK, EXIT_RUNTIME
+    errors: dict[str, str] = {}
     try:
-        results = run(args.only)
+        results = run(args.only, errors)
     except KeyError as exc:
         print(f"famdq bench: error: {exc.args[0]}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    print(format_table(results))
+    print(format_table(results), flush=True)
+    for name, message in errors.items():
+        print(f"famdq bench: error: benchmark {name} failed: {message}", file=sys.stderr)
     if args.json:
         path = Path(args.json)
         try:
@@ -208,7 +224,7 @@ def _handler(args) -> int:
         except OSError as exc:
             print(f"famdq bench: error: {path}: cannot write ({exc.strerror or exc})", file=sys.stderr)
             return EXIT_BAD_INPUT
-    return EXIT_OK
+    return EXIT_RUNTIME if errors else EXIT_OK
 
 
 def register(subparsers) -> None:
