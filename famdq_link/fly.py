@@ -259,7 +259,11 @@ def run(args) -> int:
             except Exception as exc:  # a sink that fails at close: report, still exit cleanly
                 summary["telemetry"] = {"error": repr(exc)}
         if args.summary_json:
-            Path(args.summary_json).write_text(json.dumps(summary, indent=2, default=str), encoding="utf-8")
+            try:
+                Path(args.summary_json).write_text(json.dumps(summary, indent=2, default=str), encoding="utf-8")
+            except OSError as exc:             # the flight is over; a log that cannot be written is reported
+                print(f"famdq fly: cannot write --summary-json {args.summary_json}: {exc.strerror or exc}",
+                      file=sys.stderr)
         if mocap is not None:
             mocap.close()
         for link in links:
