@@ -262,3 +262,22 @@ def test_rotation_helpers_agree_with_frames():
         R = rot_y(q) @ rot_x(p)
         Rc = rot_y(qc) @ rot_x(pc)
         assert _closeness(p, q, pc, qc) == pytest.approx(np.trace(Rc.T @ R), abs=1e-12)
+
+
+def test_the_attainable_torque_bound_of_the_vehicle_file():
+    # τx = L (t_2z − t_1z) is largest with module-2 at f_max and module-1 at f_min, both upright:
+    # the vehicle file's attainable_torque_x_nm, reached exactly when fz = f_max + f_min.
+    tau = VEHICLE.attainable_torque_x_nm
+    assert tau >= 1.019                                   # the paper's measured maximum
+    a = allocate([0.0, 0.0, F_MAX + F_MIN], tau, 0.0, L, limits=LIMITS)
+    assert not a.saturated
+    assert a.thrust_n == pytest.approx((F_MIN, F_MAX), abs=1e-12)
+    assert a.achieved_tau_e[0] == pytest.approx(tau, abs=1e-12)
+    # 1 % more is not attainable: τx is cut back to the bound, the vertical force kept.
+    b = allocate([0.0, 0.0, F_MAX + F_MIN], 1.01 * tau, 0.0, L, limits=LIMITS)
+    assert b.saturated and b.achieved_f_e[2] == pytest.approx(F_MAX + F_MIN, abs=1e-9)
+    assert b.achieved_tau_e[0] == pytest.approx(tau, abs=1e-6)
+    # In free hover (fz = weight) the bound is lower: 2 L (f_max − W/2).
+    w = VEHICLE.weight_n
+    c = allocate([0.0, 0.0, w], 2.0, 0.0, L, limits=LIMITS)
+    assert c.achieved_tau_e[0] == pytest.approx(2 * L * (F_MAX - w / 2), abs=1e-9)
