@@ -265,7 +265,10 @@ def run(args) -> int:
                 print(f"famdq fly: cannot write --summary-json {args.summary_json}: {exc.strerror or exc}",
                       file=sys.stderr)
         if mocap is not None:
-            mocap.close()
+            try:
+                mocap.close()
+            except Exception as exc:           # shutting down: report, keep closing the rest
+                print(f"famdq fly: mocap close: {exc!r}", file=sys.stderr)
         for link in links:
             link.close()
         stop_child(child)
