@@ -202,3 +202,49 @@ def test_saturated_flags_only_what_the_allocation_gave_up():
     ref = dataclasses.replace(Reference.hover((0, 0, 1)), tau_ff_e=np.array([3.0, 0.0, 0.0]))
     cmd = c.update(_state(), ref, 0.005)
     assert cmd.saturated and c.last.allocation.scale[2] < 1.0
+
+
+def _ideal_vehicle_flight(ref, seconds=8.0, dt=0.005, p0=(0.0, 0.0, 1.0)):
+    """Closed loop on an ideal FAM-DQ: modules take their commanded attitude and thrust at once, the
+    servo its angle, the frame follows module-1 about the rod; the rod (frame + modules about x_b, z_b)
+    is a rigid body under the modules' moments about O_b. World z up. Returns the final state."""
+    from famdq_link.control.linalg3 import twist_y
+    from famdq_link.frames import expm_so3
+    c = GlobalController(VEHICLE, GAINS)
+    J = np.array(vehicle_inertias(VEHICLE)[0])
+    M = VEHICLE.total_mass_kg
+    p, v = np.array(p0, float), np.zeros(3)
+    R_wb, w = np.eye(3), np.zeros(3)
+    servo, phi, theta2 = 0.0, (0.0, 0.0), 0.0
+    for k in range(int(seconds / dt)):
+        R_we = R_wb @ rot_y(servo).T
+        s = VehicleState(t_s=k * dt, p_w=p, v_w=v, R_wb=R_wb, omega_b=w, R_we=R_we, phi_rad=phi,
+                         theta_rad=(servo, theta2))
+        cmd = c.update(s, ref, dt)
+        a = c.last.allocation
+        q = R_wb[:, 1]
+        F = [m.thrust_n * np.asarray(m.R_wi_d)[:, 2] for m in cmd.modules]
+        tau_w = np.cross(-L * q, F[0]) + np.cross(L * q, F[1])
+        acc = (F[0] + F[1]) / M - [0.0, 0.0, 9.81]
+        p, v = p + v * dt + 0.5 * acc * dt * dt, v + acc * dt
+        tau_b = R_wb.T @ tau_w
+        wdot = (tau_b - np.cross(w, J * w)) / J
+        w = w + wdot * dt
+        w[1] = 0.0                                   # about the rod the frame follows module-1 (below)
+        R_wb = R_wb @ expm_so3(w * dt)
+        # Module-1 turns the frame about the rod to its commanded pitch; the servo and the free
+        # hinges take their commanded angles.
+        R_frame_d = R_we @ rot_y(a.theta_rad[0])
+        R_wb = R_wb @ rot_y(twist_y((R_wb.T @ R_frame_d).tolist()))
+        servo, phi, theta2 = cmd.servo_angle_rad, a.phi_rad, a.theta_rad[1]
+    return p, v, R_wb, R_wb @ rot_y(servo).T
+
+
+def test_closed_loop_on_an_ideal_vehicle_reaches_position_and_ee_attitude():
+    from famdq_link.frames import rotation_angle
+    R_d = rot_z(0.4) @ rot_x(0.2) @ rot_y(0.3)       # yaw, roll (tilts the rod) and pitch about the rod
+    ref = Reference.hover((0.3, -0.2, 1.2), R_d)
+    p, v, R_wb, R_we = _ideal_vehicle_flight(ref)
+    np.testing.assert_allclose(p, [0.3, -0.2, 1.2], atol=0.01)
+    assert np.linalg.norm(v) < 0.01
+    assert rotation_angle(R_we, R_d) < math.radians(0.5)   # rod direction and the angle about it
