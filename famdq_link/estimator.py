@@ -16,7 +16,11 @@ attitude telemetry (z-up/FLU, with its receive time) and the commanded servo ang
   flew; the default density 10 rad/s²/√Hz gives steady-state α ≈ 0.90, β ≈ 0.85 at 240 Hz (and the
   least rate error on a 2.5 Hz, 20° swing with 1 mrad noise among 2–50, measured).
 * Latency-aware: the filters live at the last capture instant t_c; the output is predicted to
-  `now_s`: p + v h, R exp([ω]× h), with h = now − t_c capped at `max_predict_s`.
+  `now_s` (h = now − t_c) with velocity and rate fading linearly to zero over H = `max_predict_s`:
+  p + v (h − h²/2H), R exp([ω]× (h − h²/2H)) — a latency of a few ms is compensated in full, a
+  dropout ends in a state at rest rather than one drifting away.
+* Mocap stale but module-1's telemetry fresh: frame attitude R_wb = R_w1 R_x(φ1)ᵀ (φ1 held) and
+  body rates R_x(φ1) ω_1 from module-1's own estimate and gyro — what a blind landing flies on.
 * EE attitude (MODEL.md R_b^e = R_y(θ1)): `body` — the EE rigid body's attitude relative to the
   frame, carried on the predicted frame attitude; `servo` — R_we = R_wb R_y(θ1)ᵀ from the
   commanded servo angle θ1 (also the fallback when the EE body is missing).
@@ -38,7 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from famdq_link.flight_config import EstimatorConfig, MocapConfig
-from famdq_link.frames import logm_so3, rot_y
+from famdq_link.frames import logm_so3, rot_x, rot_y
 from famdq_link.state import VehicleState
 
 
@@ -51,6 +55,7 @@ class EstimatorHealth:
     jumping: bool = False              # the latest new sample was rejected as a jump
     ee_source: str = "none"            # "body" | "servo"
     module_sources: tuple[str, str] = ("none", "none")   # "telemetry" | "mocap" | "frame"
+    attitude_source: str = "none"      # frame attitude: "mocap" | "module1" (telemetry while mocap is stale)
     counters: dict = field(default_factory=lambda: {"accepted": 0, "invalid": 0, "jumps": 0,
                                                     "out_of_order": 0, "reinit": 0})
 
@@ -132,17 +137,20 @@ class Estimator:
         self._jump_last: tuple[np.ndarray, np.ndarray] | None = None
         self._telemetry: list[tuple[np.ndarray, float] | None] = [None, None]
         self._servo_rad = 0.0
+        self._phi1: float | None = None          # module-1's hinge angle at the last fresh estimate
 
     # ---- inputs -------------------------------------------------------------------------
     def set_servo_angle(self, angle_rad: float) -> None:
         if math.isfinite(angle_rad):
             self._servo_rad = float(angle_rad)
 
-    def set_module_attitude(self, i: int, R_wi: np.ndarray | None, t_s: float) -> None:
-        """Module i's (0/1) attitude telemetry, z-up/FLU body → world, received at t_s."""
+    def set_module_attitude(self, i: int, R_wi: np.ndarray | None, t_s: float, omega_i=None) -> None:
+        """Module i's (0/1) attitude telemetry, z-up/FLU body → world, received at t_s; omega_i its
+        gyro rates in F_i, rad/s (optional)."""
         if R_wi is None or not np.all(np.isfinite(R_wi)):
             return
-        self._telemetry[i] = (np.asarray(R_wi, dtype=float), float(t_s))
+        w = None if omega_i is None or not np.all(np.isfinite(omega_i)) else np.asarray(omega_i, dtype=float)
+        self._telemetry[i] = (np.asarray(R_wi, dtype=float), float(t_s), w)
 
     def update(self, frame) -> bool:
         """Ingest a mocap frame (or None). Returns True when a new frame-body sample was accepted."""
@@ -255,10 +263,27 @@ class Estimator:
             return None, h
         h.age_s = max(0.0, now_s - self._t_c)
         h.fresh = h.age_s <= self.cfg.stale_s
-        dt = min(h.age_s, self.cfg.max_predict_s)
+        # Prediction with velocity and rate fading linearly to zero over max_predict_s: latency
+        # compensation is unaffected (h ≪ H), a long dropout ends at rest instead of drifting away.
+        H = self.cfg.max_predict_s
+        hh = min(h.age_s, H)
+        fade, dt = 1.0 - hh / H, hh - hh * hh / (2.0 * H)
         p_w = self._x[0] + self._x[1] * dt
+        v_w = self._x[1] * fade
         w = self._w
         R_wb = self._R @ _expm(w[0] * dt, w[1] * dt, w[2] * dt)
+        omega_b = w * fade
+        h.attitude_source = "mocap"
+        tel1 = self._telemetry[0]
+        if not h.fresh and tel1 is not None and now_s - tel1[1] <= self.cfg.telemetry_stale_s \
+                and self._phi1 is not None:
+            # Mocap stale: the frame turns with module-1 about y_b and z_b (R_w1 = R_wb R_x(φ1)), so its
+            # attitude and rates follow from module-1's own estimate and gyro, φ1 held at its last value.
+            Rx = rot_x(self._phi1)
+            R_wb = tel1[0] @ Rx.T
+            if tel1[2] is not None:
+                omega_b = Rx @ tel1[2]
+            h.attitude_source = "module1"
         if self.names.ee_attitude == "body" and self._R_be is not None:
             R_we, h.ee_source = R_wb @ self._R_be, "body"
         else:
@@ -276,6 +301,8 @@ class Estimator:
                 R_wi.append(R_wb); sources.append("frame")
         h.module_sources = (sources[0], sources[1])
         (phi1, th1), (phi2, th2) = joint_angles(R_we, R_wi[0]), joint_angles(R_we, R_wi[1])
-        state = VehicleState(t_s=now_s, p_w=p_w, v_w=self._x[1].copy(), R_wb=R_wb, omega_b=self._w.copy(),
+        if h.fresh:
+            self._phi1 = phi1
+        state = VehicleState(t_s=now_s, p_w=p_w, v_w=v_w, R_wb=R_wb, omega_b=omega_b,
                              R_we=R_we, phi_rad=(phi1, phi2), theta_rad=(th1, th2), R_w1=R_wi[0], R_w2=R_wi[1])
         return state, h

@@ -166,7 +166,7 @@ class CentralController:
         for i, link in enumerate(self.links):
             att = getattr(link, "attitude", None)
             if att is not None:
-                self.estimator.set_module_attitude(i, att.R_wi, att.t_s)
+                self.estimator.set_module_attitude(i, att.R_wi, att.t_s, getattr(att, "omega_i", None))
         self.estimator.set_servo_angle(self._servo_rad)
         state, health = self.estimator.estimate(t)
         self.last_state, self.last_health = state, health
@@ -280,6 +280,8 @@ class CentralController:
         else:
             self._t_ctrl = None
             self._finite, self._saturated = True, False
+            if control == "idle" and out.phase in ("disarm", "takeoff", "aborted", "done"):
+                self._servo_rad = 0.0       # on the ground: servo neutral (EE in line with the frame)
             if control in ("idle", "level"):
                 pair = out.thrust_n if control == "level" else (0.0, 0.0)
                 sps = self._level_setpoints(state, pair)

@@ -90,6 +90,7 @@ class FailsafeConfig:
     blind_accel_mps2: float = param("m/s²", default=0.5, gt=0.0, max=5.0)
     blind_margin_s: float = param("s", default=2.0, min=0.0)           # extra time on the ground before blind disarm
     descent_gain_per_s: float = param("1/s", default=2.0, gt=0.0)      # vertical-speed loop of the coordinated descent
+    roll_bandwidth_rad_s: float = param("rad/s", default=6.0, gt=0.0, max=50.0)  # rod-roll PID of the remaining module
     landing_timeout_s: float = param("s", default=30.0, gt=0.0)        # any landing longer → disarm anyway
 
 
@@ -118,7 +119,7 @@ class LandingConfig:
     descent_mps: float = param("m/s", default=0.3, gt=0.0, max=2.0)
     touchdown_height_m: float = param("m", default=0.05, gt=0.0)      # above the ground point
     touchdown_speed_mps: float = param("m/s", default=0.1, gt=0.0)
-    touchdown_hold_s: float = param("s", default=0.2, min=0.0)
+    touchdown_hold_s: float = param("s", default=0.1, min=0.0)
     below_ground_m: float = param("m", default=0.15, min=0.0)         # reference ends this far below the ground
 
 

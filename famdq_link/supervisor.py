@@ -54,7 +54,7 @@ from famdq_link.mission import Mission, Reference
 from famdq_link import trajectories as tj
 from famdq_link.vehicle import GRAVITY_MPS2
 
-FLYING = ("takeoff", "transfer", "track", "hold", "land", "mocap_hold", "blind_land", "descent")
+FLYING = ("takeoff", "transfer", "track", "hold", "land", "mocap_hold", "blind_land", "descent", "interact")
 PREARM = ("connect", "preflight", "stream", "offboard", "arm")
 TERMINAL = ("done", "aborted", "killed")
 
@@ -135,6 +135,7 @@ class Supervisor:
         self._climb = self._transfer = self._land = None
         self._blind = None                  # (t0, z0) of a blind descent
         self._blind_why = ""                # "mocap" (may recover) | "nonfinite" | "" (descent)
+        self._lost, self._roll_i, self._t_prev = 0, 0.0, 0.0   # coordinated descent: module out of our hands
         self._touch_since = None
         self._nonfinite_since = self._saturated_since = None
         self._redisarm: dict[int, float] = {}
@@ -156,6 +157,11 @@ class Supervisor:
     def mission_start_s(self) -> float | None:
         """Clock time tracking started (mission time 0), None before."""
         return self._t_mission
+
+    @property
+    def _docked(self) -> bool:
+        """The mission starts attached to a fixture (famdq_link/interaction.py): no take-off, no landing."""
+        return bool(getattr(self.mission, "docked", False))
 
     @property
     def terminal(self) -> bool:
@@ -200,7 +206,12 @@ class Supervisor:
             self._both("force_disarm")
             self._event(t, "warning", "operator", "kill: both modules force-disarmed")
         if self.phase in PREARM:
-            return self._prearm(t, inp)
+            out = self._prearm(t, inp)
+            if out.control == "idle" and self._docked and self.mission.anchored:
+                # Attached (dock, screw): stream the anchored zero-support reference instead of level setpoints,
+                # so the servo holds the EE where the fixture has it (idle would command the servo to 0).
+                out.control, out.reference = "track", self.mission.reference(0.0)
+            return out
         if self.phase in FLYING:
             self._watch(t, inp)
             if self.phase in FLYING:
@@ -282,6 +293,8 @@ class Supervisor:
             problems = self._preflight_problems(inp)
             if not problems:
                 self._event(t, "info", "preflight", "passed: parameters, signing, mocap, estimate")
+                if self._docked:                 # hold the pose the fixture holds: measured now, before arming
+                    self.mission.anchor(inp.state.p_w, inp.state.R_we, self.vehicle)
                 self._enter(t, "stream")
                 return Output(self.phase, control="idle")        # the stream starts this tick
             elif t - self._t_start > pf.timeout_s or any("the file says" in p or "no answer" in p or "signing" in p
@@ -315,7 +328,12 @@ class Supervisor:
             else:
                 self._ground = np.array(inp.state.p_w, dtype=float) if inp.state is not None else np.zeros(3)
                 self._ground_R = rot_z(_yaw_of(inp.state.R_we)) if inp.state is not None else np.eye(3)
-                self._enter(t, "takeoff", "both armed")
+                if self._docked:                 # attached: no take-off; the mission starts at arming
+                    self._t_mission = t
+                    self._enter(t, "interact", f"both armed, docked: {self.mission.kind} for "
+                                               f"{self.mission.duration_s:.1f} s")
+                else:
+                    self._enter(t, "takeoff", "both armed")
             return Output(self.phase, control="idle")
         if self._since(t) > self.cfg.preflight.command_timeout_s:
             slow = [f"module{i + 1}" for i, m in enumerate(inp.modules) if not confirmed(m)]
@@ -336,12 +354,12 @@ class Supervisor:
             if m.link_age_s > fs.link_loss_s:
                 self._failsafe(t, "link_loss", f"nothing heard from module{i + 1} for {m.link_age_s:.2f} s; "
                                                "coordinated level descent, module relies on COM_OF_LOSS_T → Land")
-                return self._start_descent(t, inp)
+                return self._start_descent(t, inp, lost=i)
             if not (m.offboard and m.armed):
                 what = "disarmed" if not m.armed else "left offboard"
                 self._failsafe(t, "offboard_lost", f"module{i + 1} {what} in flight; the other descends level")
                 self._cmds.append(("land", i))
-                return self._start_descent(t, inp)
+                return self._start_descent(t, inp, lost=i)
         if self.phase == "blind_land" and self._blind_why != "mocap":
             return                          # committed: the controller is not trusted any more
         if not inp.command_finite:
@@ -374,7 +392,7 @@ class Supervisor:
         if not self._inside(s.p_w) and self.phase != "land":
             self._failsafe(t, "geofence", f"estimate {np.round(s.p_w, 2).tolist()} outside the box; landing")
             return self._start_land(t, inp)
-        if inp.saturated:
+        if inp.saturated and self.phase != "interact":   # an interaction ramp saturates by design (its bound)
             self._saturated_since = t if self._saturated_since is None else self._saturated_since
             if t - self._saturated_since > fs.saturation_s and self.phase != "land":
                 self._failsafe(t, "saturation", f"thrust saturated for {t - self._saturated_since:.2f} s; landing")
@@ -392,6 +410,8 @@ class Supervisor:
             self._start_land(t, inp)
 
     def _start_land(self, t, inp):
+        if self.phase == "interact":            # attached: nothing to land; release in place
+            return self._to_disarm(t, "docked: disarm in place")
         s = inp.state
         p0 = np.array(s.p_w if s is not None else self._ref.p_w)
         R = self._ref.R_we if self._ref is not None else np.eye(3)
@@ -406,7 +426,8 @@ class Supervisor:
         self._touch_since = None
         self._enter(t, phase)
 
-    def _start_descent(self, t, inp):
+    def _start_descent(self, t, inp, lost: int):
+        self._lost, self._roll_i, self._t_prev = lost, 0.0, t
         self._start_blind(t, inp, "descent")
 
     # ---- references while flying ---------------------------------------------------------------
@@ -422,13 +443,35 @@ class Supervisor:
         total = M * (GRAVITY_MPS2 - fs.blind_accel_mps2) if tau < t_acc else M * GRAVITY_MPS2
         return (total / 2, total / 2), tau > t_touch + fs.blind_margin_s
 
-    def _descent_thrust(self, inp) -> tuple[float, float]:
-        fs, M = self.cfg.failsafe, self.vehicle.total_mass_kg
-        v_z = float(inp.state.v_w[2])
-        f = 0.5 * M * (GRAVITY_MPS2 + fs.descent_gain_per_s * (-self.cfg.landing.descent_mps - v_z))
-        lo, hi = self.vehicle.module_min_thrust_n, self.vehicle.module_max_thrust_n
-        f = min(hi, max(lo, f))
-        return (f, f)
+    def _descent_thrust(self, t, inp) -> tuple[float, float]:
+        """Coordinated descent with one module out of our hands (lost link, or it left offboard).
+
+        Both modules level. The nominal thrust f_n = ½M(g + k(−v_d − v_z)) is what a module that still
+        hears us should make. The rod's roll θ (rotation about x_b; θ > 0: module-2's end higher) obeys
+        I θ̈ = L (f₂ − f₁) (MODEL.md τx = L(t₂z − t₁z)), and the lost module's thrust is its own (PX4
+        Land), so the module we still fly keeps the rod level with a PID on θ:
+        f_r = f_n ± (I/L)(k_p θ + k_d θ̇ + k_i ∫θ) — it gives up the descent-rate control to stay
+        upright when the two differ (vertical speed then follows the lost module's Land thrust).
+        """
+        fs, M, veh = self.cfg.failsafe, self.vehicle.total_mass_kg, self.vehicle
+        s = inp.state
+        L = veh.geometry.arm_length_m
+        f_n = 0.5 * M * (GRAVITY_MPS2 + fs.descent_gain_per_s * (-self.cfg.landing.descent_mps - float(s.v_w[2])))
+        R = s.R_wb
+        q_z = max(-1.0, min(1.0, float(R[2, 1])))            # rod direction y_b, its z component
+        roll = math.asin(q_z)
+        w = s.omega_b
+        roll_rate = (-R[2, 0] * w[2] + R[2, 2] * w[0]) / max(0.2, math.cos(roll))
+        dt = min(0.1, max(0.0, t - self._t_prev))
+        self._t_prev = t
+        wn = fs.roll_bandwidth_rad_s
+        I = veh.mass.frame_inertia_kgm2[0] + 2 * veh.mass.module_kg * L * L
+        self._roll_i = max(-0.5, min(0.5, self._roll_i + roll * dt))
+        u = (I / L) * (wn * wn * roll + 1.6 * wn * roll_rate + 0.3 * wn ** 3 * self._roll_i)
+        lo, hi = veh.module_min_thrust_n, veh.module_max_thrust_n
+        f_n = min(hi, max(lo, f_n))
+        f_r = min(hi, max(lo, f_n + (u if self._lost == 1 else -u)))
+        return (f_r, f_n) if self._lost == 1 else (f_n, f_r)
 
     def _touchdown(self, t, inp) -> bool:
         ld, s = self.cfg.landing, inp.state
@@ -481,6 +524,13 @@ class Supervisor:
                 self.mission_completed = True
                 self._event(t, "info", "mission", "mission completed")
                 self._start_land(t, inp)
+        elif self.phase == "interact":
+            tm = t - self._t_mission
+            ref = self.mission.reference(tm)
+            if tm >= self.mission.duration_s:
+                self.mission_completed = True
+                self._event(t, "info", "mission", "mission completed")
+                return self._to_disarm(t, f"{self.mission.kind} done: disarm in place")
         elif self.phase in ("hold", "mocap_hold"):
             if self.phase == "mocap_hold" and tau > self.cfg.failsafe.mocap_hold_s:
                 self._event(t, "warning", "failsafe", f"mocap stale for {tau:.2f} s; blind landing")
@@ -508,7 +558,7 @@ class Supervisor:
             if inp.fresh and inp.state is not None:
                 if self._touchdown(t, inp):
                     return self._to_disarm(t, "touchdown (coordinated descent)")
-                pair = self._descent_thrust(inp)
+                pair = self._descent_thrust(t, inp)
                 if self._since(t) > self.cfg.failsafe.landing_timeout_s:
                     return self._to_disarm(t, "coordinated descent timeout")
             else:

@@ -94,8 +94,11 @@ def test_stale_after_the_threshold_and_prediction_capped():
     assert est.estimate(t_last + 0.04)[1].fresh
     s, h = est.estimate(t_last + 0.06)
     assert not h.fresh and h.age_s == pytest.approx(0.06)
-    s, h = est.estimate(t_last + 5.0)                      # prediction stops at max_predict_s
-    assert s.p_w[0] == pytest.approx(t_last + 0.2, abs=1e-3)
+    s, h = est.estimate(t_last + 5.0)                      # prediction fades to rest over max_predict_s:
+    assert s.p_w[0] == pytest.approx(t_last + 0.2 / 2, abs=1e-3)   # p0 + v·H/2
+    assert np.linalg.norm(s.v_w) == 0.0 and np.linalg.norm(s.omega_b) == 0.0
+    s, _ = est.estimate(t_last + 0.1)                      # half way: v at half, p0 + v(h − h²/2H)
+    assert s.v_w[0] == pytest.approx(0.5, abs=1e-3) and s.p_w[0] == pytest.approx(t_last + 0.075, abs=1e-3)
     assert est.update(est_frame := frame(99, 0.99, [0, 0, 0], np.eye(3))) is False   # same frame number: no news
     assert est_frame.frame_number == 99
 
@@ -194,3 +197,24 @@ def test_body_rate_follows_a_fast_swing_about_the_rod():
             errs.append(est.estimate(t)[0].omega_b[1] - w)      # asked at the capture instant
             rates.append(w)
     assert np.sqrt(np.mean(np.square(errs))) < 0.08 * np.sqrt(np.mean(np.square(rates)))
+
+
+def test_stale_mocap_falls_back_on_module1_attitude_and_gyro():
+    est = make(stale_s=0.05)
+    phi1 = 0.3
+    R_wb0 = rot_z(0.2)
+    for n in range(50):
+        t = n / 100
+        est.set_module_attitude(0, R_wb0 @ rot_x(phi1), t)
+        est.update(frame(n, t, [0, 0, 1], R_wb0))
+    s, h = est.estimate(0.49)
+    assert h.fresh and h.attitude_source == "mocap" and s.phi_rad[0] == pytest.approx(phi1, abs=1e-9)
+    # mocap stops; the frame keeps turning and module-1 reports it (hinge unchanged)
+    R_wb1 = rot_z(0.2) @ rot_y(0.4)
+    w_1 = np.array([0.0, 1.5, 0.0])                      # module-1 gyro, F_1
+    est.set_module_attitude(0, R_wb1 @ rot_x(phi1), 0.80, w_1)
+    s, h = est.estimate(0.82)
+    assert not h.fresh and h.attitude_source == "module1"
+    assert rotation_angle(s.R_wb, R_wb1) < 1e-9
+    np.testing.assert_allclose(s.omega_b, rot_x(phi1) @ w_1, atol=1e-12)
+    assert est.estimate(2.0)[1].attitude_source == "mocap"       # telemetry stale too: prediction only

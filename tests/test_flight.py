@@ -168,9 +168,14 @@ def _fly(rig, max_s=40.0, on_tick=None):
 
 def test_full_flight_over_mavlink_with_the_emulated_px4_modules(tmp_path):
     rig = _rig(tmp_path, _config(), PDController())
-    heights = []
-    body = _fly(rig, on_tick=lambda cc, t: heights.append((cc.phase, cc.last_state.p_w[2] if cc.last_state else 0)))
+    heights, servo = [], []
     clock, links, fcs, mocap, cc, _ = rig
+
+    def on_tick(cc, t):
+        heights.append((cc.phase, cc.last_state.p_w[2] if cc.last_state else 0))
+        servo.append((cc.phase, fcs[0].servo_target_rad))
+
+    body = _fly(rig, on_tick=on_tick)
     text = "\n".join(f"{e.t_s:.2f} {e.kind}: {e.text}" for e in cc.events)
     assert cc.finished and cc.phase == "done", text
     assert cc.mission_completed and cc.stats["failsafes"] == []
@@ -184,7 +189,8 @@ def test_full_flight_over_mavlink_with_the_emulated_px4_modules(tmp_path):
     assert s["interval_mean_s"] == pytest.approx(1 / RATE, rel=1e-6) and s["counters"]["overruns"] == 0
     assert fcs[0].counters["rx_setpoints"] > 0.9 * RATE * 8 and fcs[1].counters["rx_setpoints"] > 0.9 * RATE * 8
     assert s["counters"]["servo_sent"] == pytest.approx(50.0 / RATE * s["counters"]["setpoints_sent"] / 2, rel=0.05)
-    assert fcs[0].servo_target_rad == pytest.approx(0.1, abs=1e-3)       # the servo command reached module-1
+    assert [a for p, a in servo if p == "track"][-1] == pytest.approx(0.1, abs=1e-3)   # the servo reached module-1
+    assert fcs[0].servo_target_rad == 0.0                                # … and is neutral after landing
     assert s["counters"]["odometry_sent"] > 0
 
 
