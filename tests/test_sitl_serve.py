@@ -55,8 +55,21 @@ def test_serve_and_fly_over_udp_take_off_hover_land(tmp_path, env):
     try:
         mission = tmp_path / "hover.toml"
         mission.write_text('kind = "hover"\npoint_m = [0.0, 0.0, 0.8]\nduration_s = 2.0\n')
+        # A loaded test machine can starve the SITL process for a while; what this test is about is the two
+        # processes and their sockets, so the mocap-staleness thresholds are relaxed here (the failsafes
+        # themselves are tested in lock-step, where time cannot be starved).
+        from famdq_link.flight_config import DEFAULT_FLIGHT_FILE
+        config = tmp_path / "flight.toml"
+        text = DEFAULT_FLIGHT_FILE.read_text()
+        for old, new in (("stale_s = 0.05 ", "stale_s = 0.30 "), ("mocap_hold_s = 0.5 ", "mocap_hold_s = 3.0 ")):
+            assert old in text
+            text = text.replace(old, new)
+        base = DEFAULT_FLIGHT_FILE.parent                      # relative paths in it are relative to its folder
+        text = "\n".join(l.replace('params_file = "', f'params_file = "{base}/') if l.startswith("params_file = \"..") else l
+                         for l in text.splitlines())
+        config.write_text(text)
         summary = tmp_path / "fly.json"
-        fly = subprocess.run(FAMDQ + ["fly", "--module1", f"udpin:127.0.0.1:{p1}", "--module2", f"udpin:127.0.0.1:{p2}",
+        fly = subprocess.run(FAMDQ + ["fly", "--config", str(config), "--module1", f"udpin:127.0.0.1:{p1}", "--module2", f"udpin:127.0.0.1:{p2}",
                                       "--mocap", f"natnet:127.0.0.1:{p_mocap}", "--mission", str(mission),
                                       "--duration", "60", "--summary-json", str(summary)],
                              capture_output=True, text=True, timeout=120, env=env)
