@@ -192,21 +192,27 @@ class NonFiniteOutput:
 
 
 class ThrustDrop:
-    """From t_s on every rotor of the plant makes at most `scale` × its max thrust (a weak battery,
-    damaged props). The controller keeps its nominal model; only the plant changes."""
+    """From t_s on every rotor of the plant makes at most `scale` × its max thrust (a sagging battery,
+    damaged props), reached linearly over ramp_s (0 = a step). The controller keeps its nominal model;
+    only the plant changes. `scale_now` is the factor applied at the last module tick."""
 
-    def __init__(self, sim, t_s: float, scale: float):
+    def __init__(self, sim, t_s: float, scale: float, ramp_s: float = 0.0):
         if not 0.0 < scale <= 1.0:
             raise ValueError(f"scale must be in (0, 1], got {scale!r}")
-        self.plant, self.t_s, self.scale = sim.plant, float(t_s), float(scale)
-        self.applied_at_s: float | None = None
+        if not ramp_s >= 0.0:
+            raise ValueError(f"ramp_s must be ≥ 0, got {ramp_s!r}")
+        self.plant, self.t_s, self.scale, self.ramp_s = sim.plant, float(t_s), float(scale), float(ramp_s)
+        self.scale_now = 1.0
         self._f_max0 = sim.plant._f_max      # the plant's thrust-curve ceiling (rotor_max_thrust_n), N
         sim.hooks.on_module_tick.append(self._tick)
 
     def _tick(self, sim) -> None:
-        if self.applied_at_s is None and sim.clock.now_s() >= self.t_s:
-            self.plant._f_max = self._f_max0 * self.scale
-            self.applied_at_s = sim.clock.now_s()
+        t = sim.clock.now_s()
+        if t < self.t_s:
+            return
+        frac = 1.0 if self.ramp_s == 0.0 else min(1.0, (t - self.t_s) / self.ramp_s)
+        self.scale_now = 1.0 + frac * (self.scale - 1.0)
+        self.plant._f_max = self._f_max0 * self.scale_now
 
 
 # ---- truth recorder ----------------------------------------------------------------------------------

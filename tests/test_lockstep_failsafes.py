@@ -1,0 +1,139 @@
+"""Failsafes in lock-step flights on the MuJoCo plant (issue 4, "Show"): each fault injected mid-hover,
+each failsafe named with an Event and its reason, and the vehicle down (plant truth on the ground),
+upright (frame tilt < 30° at the end, never `crashed`), both FCs disarmed within a bounded time, and
+nothing non-finite on a link or at the rotors.
+
+One template: take off to 0.5 m (shortened take-off), hover, fault at T_FAULT = 6.0 s (tracking began
+at 5.4 s), run until the controller is finished (≤ 16 s simulated). The faults come from the scenario
+keys (mocap dropouts/jump, link outages) or from famdq_sitl.faults (one-way uplink outage, corrupted
+controller output, plant thrust loss). tests/test_flight.py covers the same failsafes on a fake plant.
+"""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from famdq_link.flight_config import load_flight_config
+from famdq_sitl import faults as F
+from famdq_sitl.lockstep import LockstepSim
+from famdq_sitl.scenario import scenario_from_dict
+
+T_FAULT = 6.0
+DISARM_WITHIN_S = 8.0       # fault → both FCs disarmed (measured 1.8–5.0 s; a lost module: forced after 3 s)
+MAX_TILT_IN_FLIGHT_DEG = 45.0   # the frame pitches to accelerate (it carries the thrust); measured ≤ 34° here
+HOVER = {"kind": "hover", "point_m": [0.0, 0.0, 0.5], "duration_s": 4.0}
+
+
+def short_config(**geofence):
+    base = load_flight_config()
+    cfg = replace(base, takeoff=replace(base.takeoff, altitude_m=0.5, climb_mps=0.5, settle_s=0.5))
+    if geofence:
+        cfg = replace(cfg, geofence=replace(cfg.geofence, **geofence))
+    return cfg
+
+
+def scenario(mission=None, duration_s=16.0, **keys):
+    data = {"name": "failsafe", "seed": 3, "duration_s": duration_s,
+            "window": {"relative_to": "mission", "start_s": 0.2, "end_s": 0.5}, "mission": mission or HOVER}
+    data.update(keys)
+    return scenario_from_dict(data)
+
+
+def fly(scen, setup=None, config=None):
+    """Run to the end (finished, crashed, or duration). Returns (sim, TruthLog, setup's object)."""
+    sim = LockstepSim(scen, flight_config=config or short_config())
+    log = F.TruthLog(sim)
+    obj = setup(sim) if setup is not None else None
+    try:
+        for _ in range(int(scen.duration_s / sim.dt_s)):
+            sim.step()
+            if sim.controller.finished or sim.plant.truth().crashed:
+                break
+    finally:
+        sim.close()
+    return sim, log, obj
+
+
+def assert_safe_end(sim, log, failsafe: str | None):
+    c, tr = sim.controller, sim.plant.truth()
+    events = [f"{e.t_s:.2f} {e.kind}: {e.text}" for e in c.events]
+    assert not tr.crashed, (tr.crash_reason, events)
+    if failsafe is not None:
+        assert failsafe in c.supervisor.failsafes, events
+        assert any(e.kind == "failsafe" and e.text.startswith(failsafe + ":") and e.t_s >= T_FAULT
+                   for e in c.events), events
+    assert c.phase == "done" and c.finished, events
+    assert tr.on_ground and log.tilt_deg[-1] < 30.0
+    assert log.max_tilt_deg(T_FAULT) < MAX_TILT_IN_FLIGHT_DEG
+    assert not any(fc.armed for fc in sim.fcs)
+    t_disarmed = log.disarmed_at_s()
+    assert t_disarmed is not None and t_disarmed - T_FAULT < DISARM_WITHIN_S, t_disarmed
+    for fc in sim.fcs:                               # nothing non-finite crossed a link or reached a rotor
+        assert fc.counters["rx_nonfinite"] == 0 and fc.counters["imu_nonfinite"] == 0
+    assert sim.plant.bad_command_count == 0
+    return events
+
+
+def test_mocap_dropout_holds_on_the_prediction_then_resumes():
+    sim, log, _ = fly(scenario(mocap={"dropouts": [[T_FAULT, T_FAULT + 0.3]]}))   # shorter than mocap_hold_s
+    events = assert_safe_end(sim, log, "mocap_stale")
+    assert sim.controller.mission_completed
+    assert any(e.kind == "recovered" and "resuming track" in e.text for e in sim.controller.events), events
+    assert "mocap_hold" in log.phase and "blind_land" not in log.phase
+    i0, i1 = log.t_s.index(log.first_time("mocap_hold")), log.t_s.index(log.first_time("mocap_hold")) + 30
+    assert max(abs(z - 0.5) for z in log.z_m[i0:i1]) < 0.05     # held on the prediction, truth
+
+
+def test_mocap_jump_is_rejected_then_reinitialised():
+    sim, log, _ = fly(scenario(mocap={"jump_at_s": T_FAULT, "jump_m": [0.4, 0.0, 0.0]}))
+    events = assert_safe_end(sim, log, "mocap_stale")
+    assert any(e.kind == "recovered" for e in sim.controller.events), events
+    health = sim.controller.estimator.health.counters
+    assert health["jumps"] >= 20 and health["reinit"] >= 1, health   # rejected until jump_reinit_count agree
+
+
+def test_module2_link_lost_both_ways_descends_level():
+    sim, log, _ = fly(scenario(links={"module2": {"outages": [[T_FAULT, T_FAULT + 3.0]]}}))
+    assert_safe_end(sim, log, "link_loss")
+    assert "descent" in log.phase
+    assert sim.fcs[1].counters["failsafe_offboard_loss"] == 1      # module-2 ran its own COM_OF_LOSS_T → Land
+    t_d = log.first_time("descent")
+    assert t_d - T_FAULT < 0.7                                      # link_loss_s = 0.5 s
+
+
+@pytest.mark.parametrize("module", [0, 1])
+def test_uplink_outage_longer_than_com_of_loss_t_leaves_offboard(module):
+    def cut(sim):
+        tap = F.EndpointTap(sim, module, toward="fc")      # central → module only; its telemetry still arrives
+        tap.drop_window(T_FAULT, T_FAULT + 3.0)
+        return tap
+    sim, log, tap = fly(scenario(), cut)
+    events = assert_safe_end(sim, log, "offboard_lost")
+    assert tap.dropped > 100
+    assert any(f"module{module + 1} left offboard" in e for e in events), events
+    assert sim.fcs[module].counters["failsafe_offboard_loss"] == 1
+    assert sim.fcs[1 - module].counters["failsafe_offboard_loss"] == 0
+    assert "link_loss" not in sim.controller.supervisor.failsafes    # the downlink was fine
+
+
+def test_nonfinite_controller_output_is_refused_and_the_last_safe_setpoint_held():
+    sim, log, bad = fly(scenario(), lambda s: F.NonFiniteOutput(s, T_FAULT, T_FAULT + 0.06))   # < nonfinite_s
+    events = assert_safe_end(sim, log, None)
+    c = sim.controller
+    assert bad.corrupted >= 5 and c.counters["nonfinite_refused"] == bad.corrupted
+    assert c.supervisor.counters.get("nonfinite") == 1 and c.supervisor.failsafes == []
+    assert any(e.kind == "nonfinite" and "last safe setpoint" in e.text for e in c.events), events
+    assert c.mission_completed
+    i = log.t_s.index(log.first_time("track"))
+    assert max(abs(z - 0.5) for t, z in zip(log.t_s[i:], log.z_m[i:]) if t < T_FAULT + 1.0) < 0.03
+
+
+def test_geofence_exit_lands():
+    mission = {"kind": "waypoints", "max_speed_mps": 0.6,
+               "waypoints": [{"p_m": [0.0, 0.0, 0.5], "hold_s": 0.5}, {"p_m": [1.6, 0.0, 0.5]}]}
+    sim, log, _ = fly(scenario(mission, duration_s=20.0), config=short_config(max_m=[1.0, 3.0, 3.0]))
+    events = assert_safe_end(sim, log, "geofence")
+    assert not sim.controller.mission_completed
+    x_max = max(p[0] for p in log.p_w)
+    assert 1.0 < x_max < 1.3, (x_max, events)                # caught at the fence, stopped soon after
