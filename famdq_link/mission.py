@@ -10,6 +10,7 @@ from the take-off point to `reference(0)` before tracking starts.
 The table (a mission file's top level, or `[mission]` in a scenario or mission file):
 
     kind = "hover" | "circle" | "attitude" | "waypoints" | "figure8"
+           | "torque_ramp" | "screw_drive"   # docked interaction kinds: famdq_link/interaction.py
     ee_attitude_deg = [0, 0, 0]   # base EE attitude, roll, pitch, yaw (R_we = R_z R_y R_x), deg; all kinds
 
     # hover — hold a point
@@ -318,6 +319,12 @@ def _waypoints(s: WaypointsSpec) -> Mission:
 
 
 _BUILDERS = {"hover": _hover, "circle": _circle, "attitude": _attitude, "waypoints": _waypoints, "figure8": _figure8}
+
+# The docked interaction kinds (torque_ramp, screw_drive): famdq_link/interaction.py (H11).
+from famdq_link import interaction as _interaction  # noqa: E402
+_SPECS.update(_interaction.SPECS)
+_BUILDERS.update(_interaction.BUILDERS)
+KINDS = KINDS + tuple(_interaction.SPECS)
 
 
 def mission_from_dict(data: dict, path: str | Path | None = None, prefix: str = "") -> Mission:

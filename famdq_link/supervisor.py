@@ -210,7 +210,7 @@ class Supervisor:
             if out.control == "idle" and self._docked and self.mission.anchored:
                 # Attached (dock, screw): stream the anchored zero-support reference instead of level setpoints,
                 # so the servo holds the EE where the fixture has it (idle would command the servo to 0).
-                out.control, out.reference = "track", self.mission.reference(0.0)
+                out.control, out.reference = "track", self.mission.reference(0.0, inp.state)
             return out
         if self.phase in FLYING:
             self._watch(t, inp)
@@ -294,7 +294,7 @@ class Supervisor:
             if not problems:
                 self._event(t, "info", "preflight", "passed: parameters, signing, mocap, estimate")
                 if self._docked:                 # hold the pose the fixture holds: measured now, before arming
-                    self.mission.anchor(inp.state.p_w, inp.state.R_we, self.vehicle)
+                    self.mission.anchor(inp.state.p_w, inp.state.R_we, self.vehicle, float(inp.state.theta_rad[0]))
                 self._enter(t, "stream")
                 return Output(self.phase, control="idle")        # the stream starts this tick
             elif t - self._t_start > pf.timeout_s or any("the file says" in p or "no answer" in p or "signing" in p
@@ -526,7 +526,7 @@ class Supervisor:
                 self._start_land(t, inp)
         elif self.phase == "interact":
             tm = t - self._t_mission
-            ref = self.mission.reference(tm)
+            ref = self.mission.reference(tm, inp.state)
             if tm >= self.mission.duration_s:
                 self.mission_completed = True
                 self._event(t, "info", "mission", "mission completed")
