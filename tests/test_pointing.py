@@ -185,3 +185,9 @@ def test_reference_feedforward_removes_the_ramp_lag():
     assert lag == pytest.approx(math.asin(0.5 / GAINS.pointing.k_q_per_s), rel=0.02)
     # With the reference's own rate fed forward, the error goes (nearly) to zero.
     assert _track_rotating_reference(1.0) < math.radians(0.2)
+
+
+def test_exactly_reversed_rod_is_not_a_trap():
+    # q_d = −q: the paper's k_q (q × q_d) is zero there; the controller must still turn the rod round.
+    errs = _fly_rod(np.eye(3), np.array([0.0, -1.0, 0.0]), seconds=8.0)
+    assert errs[-1] < math.radians(0.5)

@@ -8,7 +8,8 @@ y_b = y_e and differ only by the servo rotation about it.
   q_d = R_we,d e2 and the desired EE angle about the rod θ_d = twist_y(R_we,d) (the swing–twist
   split R_we,d = R_swing(e2 → q_d) R_y(θ_d)).
 * Pointing: ω_d^b = k_q R_wbᵀ (q × q_d) + R_wbᵀ ω_ff⊥, |ω_d| ≤ max_rate; it is ⟂ y_b by
-  construction. ω_ff is the reference's own rod rate (ref.omega_we, or q̇_d from successive
+  construction. At q_d = −q exactly (where q × q_d = 0 would hold the rod reversed) it turns
+  about z_b at k_q instead. ω_ff is the reference's own rod rate (ref.omega_we, or q̇_d from successive
   references) and α_ff its derivative, both ⟂ q, scaled by reference_feedforward (0 = off).
   PID on the rate error e_ω = ω_d − ω^b in the x_b, z_b plane plus α_ff gives an angular
   acceleration α; the torque is τ^b = J α + ω^b × J ω^b (x, z parts: the rotation
@@ -114,6 +115,10 @@ class PointingController:
         q = col(R_wb, 1)
         q_d = col(R_we_d, 1)
         wx, wy, wz = mtv(R_wb, cross(q, q_d))
+        if wx * wx + wz * wz < 1e-6 and q[0] * q_d[0] + q[1] * q_d[1] + q[2] * q_d[2] < 0.0:
+            # q_d ≈ −q: q × q_d vanishes at this (unstable) equilibrium of the paper's law, which
+            # would leave the rod reversed. Turn about the body z axis (a yaw of the rod) at full gain.
+            wx, wz = 0.0, 1.0
         wx, wz = g.k_q_per_s * wx, g.k_q_per_s * wz     # y part is 0 up to rounding: q ⟂ q × q_d
         w_ff, a_ff = self._reference_rates(q_d, omega_ff_w, dt_s)
         afx = afz = 0.0
