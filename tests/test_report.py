@@ -201,3 +201,25 @@ def test_torque_and_screw_figures_from_series(tmp_path):
         w, h = png_size(p)
         assert w > 500 and h > 400 and p.stat().st_size > 10_000
     assert math.isfinite(float(series["torque_x_nm"].max()))
+
+
+def test_progress_bar_on_a_tty_and_lines_otherwise():
+    import io
+
+    from famdq_tools.report import _Progress
+
+    class Tty(io.StringIO):
+        def isatty(self):
+            return True
+    tty = Tty()
+    p = _Progress(4, tty)
+    p.update("circle/nominal", 12.0, 40.0)
+    p.finished("circle/nominal", True)
+    p.close()
+    text = tty.getvalue()
+    assert "\r[" in text and "circle/nominal 12/40s" in text and "1/4 runs" in text and "[######" in text
+    plain = io.StringIO()
+    q = _Progress(2, plain)
+    q.update("circle/nominal", 5.0, 40.0)                 # no carriage-return drawing into a log
+    q.finished("circle/nominal", False)
+    assert "\r" not in plain.getvalue() and "1/2 circle/nominal FAILED" in plain.getvalue()

@@ -71,6 +71,7 @@ def series_figures(name: str, series: dict, window_s) -> dict:
     mask = tracking_mask(series, window_s)
     if mask.any():
         out["reference_amplitude_deg"] = [round(float(v), 3) for v in np.max(np.abs(series["att_ref_deg"][mask]), axis=0)]
+        out["truth_amplitude_deg"] = [round(float(v), 3) for v in np.max(np.abs(series["att_deg"][mask]), axis=0)]
     if name == "screw":
         out["torque_continuous"] = torque_continuity(series["t_s"], series["screw_depth_m"], series["screw_torque_nm"])
     return out

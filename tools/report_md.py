@@ -49,6 +49,11 @@ def _table_rows(name: str, m: dict, mass_kg: float, vehicle) -> list[tuple[str, 
             rows.append((f"EE attitude error max {ax} (°)", "±1.5" if name == "circle" else "—", f"{att_max[k]:.3f}"))
         for k, ax in enumerate(("roll", "pitch", "yaw")):
             rows.append((f"EE attitude error RMS {ax} (°)", "—", f"{att_rms[k]:.3f}"))
+    amp_ref, amp = m.get("report_extra", {}).get("reference_amplitude_deg"), m.get("report_extra", {}).get("truth_amplitude_deg")
+    if name == "attitude" and amp_ref and amp:
+        for k, ax in enumerate(("roll", "pitch", "yaw")):
+            rows.append((f"EE {ax} amplitude: commanded / reached (°)", ("20", "—", "30")[k],
+                         f"{amp_ref[k]:.2f} / {amp[k]:.2f}"))
     tq = float(m["fixture"]["max_torque_nm"])
     if name == "torque":
         rows.append(("maximum torque about x_e (N·m)", f"{PAPER_TORQUE_NM}", f"{tq:.3f}"))

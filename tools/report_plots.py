@@ -172,13 +172,15 @@ def plot_sweep(rows: list[dict], out_path: Path) -> Path:
                for v in variants]
         att = [max(by_var[v]["attitude_max_deg"]) if v in by_var and by_var[v]["attitude_max_deg"] else np.nan
                for v in variants]
-        axes[0].bar(x + (j - (len(exps) - 1) / 2) * width, pos, width, label=exp, color=f"C{j}")
-        axes[1].bar(x + (j - (len(exps) - 1) / 2) * width, att, width, label=exp, color=f"C{j}")
+        xs = x + (j - (len(exps) - 1) / 2) * width
+        hatch = ["//" if v in by_var and not by_var[v].get("completed", True) else "" for v in variants]
+        axes[0].bar(xs, pos, width, label=exp, color=f"C{j}", hatch=hatch)
+        axes[1].bar(xs, att, width, label=exp, color=f"C{j}", hatch=hatch)
     axes[0].set_ylabel("worst-axis max position error (m)")
     axes[1].set_ylabel("worst-axis max attitude error (deg)")
     axes[1].set_xticks(x, variants, rotation=15)
     for ax in axes:
         ax.grid(True, axis="y", lw=0.3)
         ax.legend(loc="upper left")
-    axes[0].set_title("Robustness sweep: how the errors degrade")
+    axes[0].set_title("Robustness sweep: how the errors degrade (hatched: mission not completed)")
     return _save(fig, Path(out_path))
