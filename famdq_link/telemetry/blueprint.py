@@ -10,8 +10,9 @@ from __future__ import annotations
 from famdq_link.telemetry import entities as E
 
 
-def default_blueprint():
-    """A `rerun.blueprint.Blueprint` laying out every entity of a recording."""
+def default_blueprint(timeline: str = "sim_time"):
+    """A `rerun.blueprint.Blueprint` laying out every entity of a recording, on `timeline`, the time cursor
+    following the newest data (live: what just happened; a file: its end)."""
     import rerun.blueprint as rrb
 
     plots = rrb.Grid(
@@ -27,5 +28,6 @@ def default_blueprint():
     right = rrb.Vertical(plots, rrb.TextLogView(origin=E.EVENTS, name="supervisor events"), row_shares=[3, 1])
     return rrb.Blueprint(
         rrb.Horizontal(rrb.Spatial3DView(origin="/world", name="FAM-DQ"), right, column_shares=[45, 55]),
+        rrb.TimePanel(timeline=timeline, play_state="following"),
         collapse_panels=True,
     )

@@ -59,12 +59,12 @@ def log_static_geometry(rec, vehicle=None) -> None:
         from famdq_link.vehicle import load_vehicle
         vehicle = load_vehicle()
     g = vehicle.geometry
-    rec.log("/world/frame/rod", rr.LineStrips3D([rod_strip(g.arm_length_m)], radii=0.006, colors=[ROD_COLOR]),
+    rec.log("/world/frame/rod", rr.LineStrips3D([rod_strip(g.arm_length_m)], radii=0.004, colors=[ROD_COLOR]),
             static=True)
     for i, color in enumerate(MODULE_COLORS, start=1):
-        rec.log(f"/world/module{i}/arms", rr.LineStrips3D(arm_strips(g.rotor_xy_m), radii=0.004, colors=[color]),
+        rec.log(f"/world/module{i}/arms", rr.LineStrips3D(arm_strips(g.rotor_xy_m), radii=0.0025, colors=[color]),
                 static=True)
-        rec.log(f"/world/module{i}/rotors", rr.LineStrips3D(rotor_circles(g.rotor_xy_m), radii=0.0015,
+        rec.log(f"/world/module{i}/rotors", rr.LineStrips3D(rotor_circles(g.rotor_xy_m), radii=0.001,
                                                             colors=[color]), static=True)
     rec.log("/world/end_effector/body", rr.Boxes3D(half_sizes=[[0.015, 0.012, 0.012]], colors=[EE_COLOR]),
             static=True)

@@ -83,7 +83,7 @@ class RerunSink:
         bp = None
         if blueprint:
             from famdq_link.telemetry.blueprint import default_blueprint
-            bp = default_blueprint()
+            bp = default_blueprint(timeline)
         self._wake = threading.Event()
         self._stop = False
         self._thread = None
