@@ -303,3 +303,17 @@ def test_connect_reaches_a_running_viewer_and_replay_sends_a_recording(tmp_path,
     assert ids == {"live-42", "test-200"}
     assert read_rows(saved, "live-42")["/world/frame"][0] == 50
     assert read_rows(saved, "test-200")["/world/frame"][0] == N
+
+
+def test_garbage_items_and_infinite_values_are_refused_not_fatal(tmp_path):
+    path = tmp_path / "junk.rrd"
+    sink = RerunSink(path, threaded=False)
+    good = synthetic_frame(0)
+    good.latency_s[:] = [float("inf"), 0.004]               # e.g. a dead link's age: not a number to plot
+    sink.log(good)
+    sink.log(object())                                       # neither a frame nor a capture
+    sink.log(synthetic_frame(1))
+    stats = sink.close()
+    assert stats.frames_logged == 2 and stats.frames_dropped == 1 and stats.errors == 1
+    lat = column(path, E.LATENCY, "Scalars:scalars")
+    assert math.isnan(lat[0][0]) and lat[0][1] == pytest.approx(4.0)

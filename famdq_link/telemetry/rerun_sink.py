@@ -158,11 +158,14 @@ class RerunSink:
         try:
             return fn()
         except Exception as exc:  # a failing sink never raises into the flight loop
-            self.stats.errors += 1
-            if not self._warned:
-                self._warned = True
-                log.warning("telemetry: Rerun sink %s failed (%r); counting further errors silently", what, exc)
+            self._count_error(what, exc)
             return None
+
+    def _count_error(self, what: str, exc: Exception) -> None:
+        self.stats.errors += 1
+        if not self._warned:
+            self._warned = True
+            log.warning("telemetry: Rerun sink %s failed (%r); counting further errors silently", what, exc)
 
     def _open(self, t: Target, bp) -> None:
         rec = self.rec
@@ -210,11 +213,24 @@ class RerunSink:
     def _drain_locked(self) -> None:
         frames = [self._frames.popleft() for _ in range(len(self._frames))]
         events = [self._events.popleft() for _ in range(len(self._events))]
+        if frames:
+            frames = self._as_frames(frames)
         if frames and self._guard(lambda: self._write_frames(frames), "write") is not None:
             self.stats.frames_logged += len(frames)
             self.stats.batches += 1
         if events and self._guard(lambda: self._write_events(events), "write events") is not None:
             self.stats.events_logged += len(events)
+
+    def _as_frames(self, items) -> list:
+        """TelemetryFrames (TickCaptures made into frames); an item that is neither is counted and left out."""
+        out = []
+        for f in items:
+            try:
+                out.append(f if isinstance(f, TelemetryFrame) else f.to_frame())
+            except Exception as exc:
+                self.stats.frames_dropped += 1
+                self._count_error("frame conversion", exc)
+        return out
 
     def _time(self, t):
         return [self._rr.TimeColumn(self.timeline, duration=t)]
@@ -232,7 +248,6 @@ class RerunSink:
     def _write_frames(self, frames: list[TelemetryFrame]) -> bool:
         rr = self._rr
         t = np.fromiter((f.t_s for f in frames), float, len(frames))
-        frames = [f if isinstance(f, TelemetryFrame) else f.to_frame() for f in frames]   # TickCaptures
         rows = np.stack([f.row for f in frames])                  # (n, ROW_LEN): one copy, then views
         d = derived_columns(rows)
         p, q = columns(rows, "p_w"), d["q_wb"]                     # (n, 4, 3), (n, 4, 4) wxyz
@@ -261,7 +276,9 @@ class RerunSink:
             E.LOSS: columns(rows, "loss"),
         }
         for path, values in series.items():
-            # A row with nothing known is left out; a partly known row keeps NaN (a gap in that series).
+            # A row with nothing known is left out; a partly known row keeps NaN (a gap in that series);
+            # ±inf (e.g. a dead link's age) would wreck the plot's scale: a gap too.
+            values = np.where(np.isfinite(values), values, np.nan)
             known = ~np.isnan(values).all(axis=1)
             self._send(path, t, known, rr.Scalars.columns(scalars=values[known]))
         phases_t, phases = [], []

@@ -24,6 +24,7 @@ import logging
 import os
 import struct
 import threading
+from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator
@@ -63,7 +64,7 @@ class TlogWriter:
         self.stats = TlogStats()
         self._buffer_bytes = int(buffer_bytes)
         self._buf = bytearray()
-        self._pending: list = []
+        self._pending: deque = deque()     # (t_s, msg, incoming); deque: append/popleft are atomic across threads
         self._max_pending = int(max_pending)
         self._lock = threading.Lock()
         self._warned = False
@@ -182,8 +183,9 @@ class TlogWriter:
 
     # ---- internals ---------------------------------------------------------------------------------
     def _format_pending(self) -> None:   # caller holds the lock
-        batch, self._pending = self._pending, []
-        for t_s, msg, incoming in batch:
+        pending = self._pending
+        for _ in range(len(pending)):
+            t_s, msg, incoming = pending.popleft()
             try:
                 if msg.get_type() == "BAD_DATA":
                     self.stats.skipped += 1
