@@ -547,8 +547,10 @@ class Supervisor:
                             a_w=np.array([0.0, 0.0, az]), R_we=R)
             if self._touchdown(t, inp):
                 return self._to_disarm(t, "touchdown")
-            if tau > self.cfg.failsafe.landing_timeout_s:
-                return self._to_disarm(t, f"landing timeout {tau:.1f} s")
+            # Measured from entering "land" (tau was taken before this tick's transitions: a track
+            # phase longer than the timeout would otherwise end the landing at once, at altitude).
+            if self._since(t) > self.cfg.failsafe.landing_timeout_s:
+                return self._to_disarm(t, f"landing timeout {self._since(t):.1f} s")
         if self.phase == "blind_land":
             pair, done = self._blind_thrust(t)
             if done:
