@@ -10,7 +10,7 @@ import famdq_link.commands  # noqa: F401  (builds the registry the CLI uses)
 from famdq_tools import bench_figures as bf
 from famdq_tools.bench import BENCHMARKS, to_json
 
-H9_BENCHMARKS = ("setpoint_path", "lockstep_rtf", "process_cpu", "telemetry_overhead")
+H9_BENCHMARKS = ("setpoint_path", "lockstep_rtf", "process_cpu")
 
 
 def _finite_positive(figs, names):

@@ -13,8 +13,8 @@ and famdq_link/commands.py imports tools/report.py, so the entries exist wheneve
   process_cpu — `famdq sitl serve` and `famdq fly` as two processes over loopback UDP and NatNet with free
       ports for ≈ 10 s; each one's CPU (from /proc/PID/stat) over a steady-state window, and fly's
       --summary-json loop figures.
-  telemetry_overhead — the same lock-step run with and without the Rerun recording + .tlog writer
-      (process CPU, so the sink's thread counts), per controller tick.
+Telemetry overhead is H8's `telemetry_200hz` and `telemetry_lockstep_tick` (one measurement, not two:
+a run-length difference of whole lock-step runs was tried here and is too noisy on a shared machine).
 The parameter upload time is H6's `params_upload` (tools/params_bench.py).
 """
 
@@ -34,9 +34,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from famdq_tools.bench import _percentile, _pose_samples, benchmark
+os.environ["MAVLINK20"] = "1"      # before anything imports pymavlink.mavutil
 
-os.environ["MAVLINK20"] = "1"
+from famdq_tools.bench import _percentile, _pose_samples, benchmark  # noqa: E402
 
 
 def _free_udp_port(pair: bool = False) -> int:
@@ -189,7 +189,7 @@ def bench_setpoint_path(rounds: int = 2000, warmup: int = 200, discover_timeout_
     return figs
 
 
-# ---- lockstep_rtf and telemetry_overhead ---------------------------------------------------------
+# ---- lockstep_rtf ---------------------------------------------------------------------
 
 def _short_circle(sim_s: float):
     from famdq_sitl.scenario import bundled_scenario, load_scenario
@@ -215,33 +215,6 @@ def bench_lockstep_rtf(sim_s: float = 10.0) -> dict:
     return {"sim_s": (sim, "s"), "wall_s": (wall, "s"), "real_time_factor": (sim / wall, "×"),
             "cpu_real_time_factor": (sim / cpu, "×"), "cpu_per_controller_tick_us": (cpu / max(1, ticks) * 1e6, "µs"),
             "controller_ticks": (float(ticks), "")}
-
-
-@benchmark("telemetry_overhead")
-def bench_telemetry_overhead(short_s: float = 3.0, long_s: float = 6.0) -> dict:
-    """Runs of two lengths without and with the Rerun recording + .tlog (process CPU, the sink's thread
-    included). The difference of the overheads over the difference of ticks is the marginal cost per
-    tick; what is left is the fixed cost (recording set-up, blueprint, final flush)."""
-    import shutil
-    over, ticks, rrd = {}, {}, 0
-    for sim_s in (short_s, long_s):
-        scenario = _short_circle(sim_s)
-        _, _, base, n = _timed_run(scenario)
-        tmp = tempfile.mkdtemp(prefix="famdq-bench-tel-")
-        try:
-            _, _, tel, _ = _timed_run(scenario, out_dir=tmp)
-            rrd = Path(tmp, "flight.rrd").stat().st_size if Path(tmp, "flight.rrd").exists() else 0
-        finally:
-            shutil.rmtree(tmp, ignore_errors=True)
-        over[sim_s], ticks[sim_s] = (tel - base, base), n
-    d_ticks = max(1, ticks[long_s] - ticks[short_s])
-    per_tick = (over[long_s][0] - over[short_s][0]) / d_ticks
-    fixed = over[long_s][0] - per_tick * ticks[long_s]
-    base_per_tick = over[long_s][1] / max(1, ticks[long_s])
-    return {"overhead_per_tick_us": (per_tick * 1e6, "µs"), "overhead_fixed_s": (fixed, "s"),
-            "loop_cpu_per_tick_us": (base_per_tick * 1e6, "µs"),
-            "overhead_fraction_per_tick": (per_tick / base_per_tick, ""),
-            "rrd_bytes_long_run": (float(rrd), "B"), "controller_ticks_long_run": (float(ticks[long_s]), "")}
 
 
 # ---- process_cpu ---------------------------------------------------------------------------------

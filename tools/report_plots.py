@@ -38,6 +38,17 @@ def _window_rows(series, window_s, pad_s: float = 2.0) -> np.ndarray:
     return mask
 
 
+def _mark_window(axes, series, rows, window_s) -> None:
+    """A dotted vertical line where the metrics window starts (what is left of it is not scored)."""
+    if window_s is None or not rows.any():
+        return
+    offset = series["t_s"][rows] - series["mission_t_s"][rows]
+    offset = offset[np.isfinite(offset)]
+    if len(offset):
+        for ax in axes:
+            ax.axvline(window_s[0] - float(offset[0]), color="0.5", ls=":", lw=1.0)
+
+
 def _bound_lines(ax, limit: float) -> None:
     ax.axhline(limit, color="0.4", ls="--", lw=0.8)
     ax.axhline(-limit, color="0.4", ls="--", lw=0.8)
@@ -79,7 +90,8 @@ def plot_circle(series: dict, window_s, out_dir: Path, prefix: str = "circle") -
     axes[1].legend(loc="upper right", ncol=3)
     for ax in axes:
         ax.grid(True, lw=0.3)
-    axes[0].set_title("Circle: position errors (bounds ±0.05 m) and EE attitude (±1.5°)")
+    _mark_window(axes, series, rows, window_s)
+    axes[0].set_title("Circle: position errors (bounds ±0.05 m) and EE attitude (±1.5°); dotted: window start")
     paths.append(_save(fig, out_dir / f"{prefix}_errors.png"))
     return paths
 
@@ -107,7 +119,8 @@ def plot_attitude(series: dict, window_s, out_dir: Path, prefix: str = "attitude
     axes[3].legend(loc="upper right", ncol=3)
     for ax in axes:
         ax.grid(True, lw=0.3)
-    axes[0].set_title("Hover attitude tracking: roll, yaw, coupled roll-yaw; position errors")
+    _mark_window(axes, series, rows, window_s)
+    axes[0].set_title("Hover attitude tracking: roll, yaw, coupled roll-yaw; position errors (dotted: window start)")
     return [_save(fig, out_dir / f"{prefix}_tracking.png")]
 
 
