@@ -23,6 +23,12 @@ torque_ramp — the static-torque rig (paper: 1.019 N·m max, 2.28 N·m/kg):
     direction = -1           # sign of τx^e (−1: module-1 at f_max; +1: module-2)
     vertical_thrust_n = 0    # V while ramping, N; 0 = f_max + f_min of one module: then the bound is
                              # reached with one module at f_max and the other at f_min exactly
+    side_force_n = 0.3       # thrust along x_e (the tool axis, into the dock) given to the module that goes to
+                             # f_min only: f_x^e = c, τz^e = direction·c·L (t_low,x = c, t_high,x = 0). Its vertical
+                             # part is still the allocation's f_min, so τx is unchanged, but its attitude stays well
+                             # defined (a thrust vector of f_min alone turns by tens of degrees with ±0.05 N of
+                             # feedback noise, and the module's rotors, at idle, cannot hold it: they spin up and
+                             # the lost torque was ≈ 0.03–0.07 N·m, measured); the dock carries c.
   With V = f_max + f_min the allocation (t_1z = (V − τ/L)/2, t_2z = (V + τ/L)/2) saturates both modules at
   the same torque, τ = L (f_max − f_min) (vehicle.attainable_torque_x_nm); the dock carries M g − V.
 
@@ -86,6 +92,7 @@ class TorqueRampSpec:
     release_s: float = param("s", default=2.0, gt=0.0, max=60.0)
     direction: int = param("", default=-1, choices={-1, 1})
     vertical_thrust_n: float = param("N", default=0.0, min=0.0, max=100.0)
+    side_force_n: float = param("N", default=0.3, min=0.0, max=5.0)
 
 
 @dataclass(frozen=True)
@@ -159,7 +166,11 @@ class InteractionMission:
     def reference(self, t_s: float, state=None) -> Reference:
         """The reference at mission time t_s (clamped to [0, duration_s]).
 
-        state (famdq_link.state.VehicleState, optional): with it, the desired EE angle about the rod is
+        state (famdq_link.state.VehicleState, optional): with it, (1) the position reference is the estimate
+        itself (p_w, v_w; a_w = 0): the fixture holds the EE, so position feedback could only fight it with
+        mocap noise (±0.1 N of lateral demand, which at a module's f_min swings its desired attitude by tens
+        of degrees); the position loop's error is then zero, its integrator frozen, and its output is the
+        gravity compensation M g that the support feed-forward shapes. (2) The desired EE angle about the rod is
         re-expressed so that the controller's servo command twist_y(R_we,dᵀ R_wb) (control/pointing.py) is
         the anchored θ1: R_we,d = R_ref R_y(δ), δ = twist_y(R_refᵀ R_wb) − θ1_hold. R_y(δ) keeps the rod
         direction q_d = R_we,d e2, so the pointing loop is unchanged. Why: with the EE held, a servo
@@ -170,6 +181,10 @@ class InteractionMission:
             return Reference.hover(np.zeros(3))
         t = min(max(float(t_s), 0.0), self.duration_s)
         ref = self._profile(t, self)
+        p_w, v_w = getattr(state, "p_w", None), getattr(state, "v_w", None)
+        if p_w is not None and v_w is not None and np.all(np.isfinite(p_w)) and np.all(np.isfinite(v_w)):
+            ref.p_w, ref.v_w = np.array(p_w, dtype=float), np.array(v_w, dtype=float)
+            ref.a_w = np.zeros(3)
         R_wb = getattr(state, "R_wb", None)
         if R_wb is not None and np.all(np.isfinite(R_wb)):
             delta = twist_y((ref.R_we.T @ np.asarray(R_wb, dtype=float)).tolist()) - self.theta1_hold_rad
@@ -180,13 +195,17 @@ class InteractionMission:
 # ---- torque ramp ----------------------------------------------------------------------------------
 
 def torque_profile(s: TorqueRampSpec, t: float) -> tuple[float, float]:
-    """(support fraction ∈ [0, 1], |τx^e| demand in N·m) at time t of the torque ramp."""
+    """(support fraction ∈ [0, 1], |τx^e| demand in N·m) at time t of the torque ramp.
+
+    Release: the torque first (first half of release_s), then the support (second half), so the module
+    that sat at f_min gets its share back before the thrust goes down."""
     t_ramp0 = s.support_s + s.settle_s
     t_rel0 = t_ramp0 + s.ramp_s + s.peak_hold_s
     if t < t_rel0:
         return smoothstep(t / s.support_s), s.peak_torque_nm * min(1.0, max(0.0, (t - t_ramp0) / s.ramp_s))
-    k = 1.0 - smoothstep((t - t_rel0) / s.release_s)
-    return k, k * s.peak_torque_nm
+    half = 0.5 * s.release_s
+    x = (t - t_rel0) / half
+    return 1.0 - smoothstep(x - 1.0), (1.0 - smoothstep(x)) * s.peak_torque_nm
 
 
 def _torque_ramp(s: TorqueRampSpec) -> InteractionMission:
@@ -195,8 +214,10 @@ def _torque_ramp(s: TorqueRampSpec) -> InteractionMission:
     def profile(t, m: InteractionMission) -> Reference:
         support, tau = torque_profile(s, t)
         v_top = s.vertical_thrust_n if s.vertical_thrust_n > 0.0 else m.f_max_n + m.f_min_n
+        side = s.side_force_n * support
         return Reference(p_w=m.p0_w.copy(), v_w=np.zeros(3), a_w=np.zeros(3), R_we=m.R_we0.copy(),
-                         f_ff_e=m.support_ff_e(support * v_top), tau_ff_e=np.array([s.direction * tau, 0.0, 0.0]))
+                         f_ff_e=m.support_ff_e(support * v_top) + np.array([side, 0.0, 0.0]),
+                         tau_ff_e=np.array([s.direction * tau, 0.0, s.direction * side * m.arm_length_m]))
 
     return InteractionMission("torque_ramp", s, duration, profile)
 
