@@ -192,27 +192,44 @@ class NonFiniteOutput:
 
 
 class ThrustDrop:
-    """From t_s on every rotor of the plant makes at most `scale` × its max thrust (a sagging battery,
-    damaged props), reached linearly over ramp_s (0 = a step). The controller keeps its nominal model;
-    only the plant changes. `scale_now` is the factor applied at the last module tick."""
+    """From t_s on the rotors of the plant make at most `scale` × their max thrust (a sagging battery,
+    damaged props), reached linearly over ramp_s (0 = a step); module None = both modules, 0 / 1 = only
+    module-1 / module-2. The controller keeps its nominal model; only the plant changes. `scale_now`
+    is the factor applied at the last module tick."""
 
-    def __init__(self, sim, t_s: float, scale: float, ramp_s: float = 0.0):
+    def __init__(self, sim, t_s: float, scale: float, ramp_s: float = 0.0, module: int | None = None):
         if not 0.0 < scale <= 1.0:
             raise ValueError(f"scale must be in (0, 1], got {scale!r}")
         if not ramp_s >= 0.0:
             raise ValueError(f"ramp_s must be ≥ 0, got {ramp_s!r}")
-        self.plant, self.t_s, self.scale, self.ramp_s = sim.plant, float(t_s), float(scale), float(ramp_s)
+        if module not in (None, 0, 1):
+            raise ValueError(f"module must be None, 0 or 1, got {module!r}")
+        self.plant, self.t_s, self.scale, self.ramp_s, self.module = sim.plant, float(t_s), float(scale), float(ramp_s), module
         self.scale_now = 1.0
         self._f_max0 = sim.plant._f_max      # the plant's thrust-curve ceiling (rotor_max_thrust_n), N
-        sim.hooks.on_module_tick.append(self._tick)
+        if module is None:
+            sim.hooks.on_module_tick.append(self._tick)
+        else:                                # scale that module's rotor thrust targets as they are set
+            self._set = sim.plant.set_rotor_commands
+            sim.plant.set_rotor_commands = self._set_scaled
+            self._clock = sim.clock
+
+    def _factor(self, t: float) -> float:
+        if t < self.t_s:
+            return 1.0
+        frac = 1.0 if self.ramp_s == 0.0 else min(1.0, (t - self.t_s) / self.ramp_s)
+        return 1.0 + frac * (self.scale - 1.0)
 
     def _tick(self, sim) -> None:
-        t = sim.clock.now_s()
-        if t < self.t_s:
-            return
-        frac = 1.0 if self.ramp_s == 0.0 else min(1.0, (t - self.t_s) / self.ramp_s)
-        self.scale_now = 1.0 + frac * (self.scale - 1.0)
+        self.scale_now = self._factor(sim.clock.now_s())
         self.plant._f_max = self._f_max0 * self.scale_now
+
+    def _set_scaled(self, module_index, u4) -> None:
+        self._set(module_index, u4)
+        if module_index == self.module:
+            self.scale_now = self._factor(self._clock.now_s())
+            s = 4 * module_index
+            self.plant.data.ctrl[s:s + 4] *= self.scale_now
 
 
 # ---- truth recorder ----------------------------------------------------------------------------------

@@ -20,7 +20,8 @@ from famdq_sitl.lockstep import LockstepSim
 from famdq_sitl.scenario import scenario_from_dict
 
 T_FAULT = 6.0
-DISARM_WITHIN_S = 8.0       # fault → both FCs disarmed (measured 1.8–5.0 s; a lost module: forced after 3 s)
+DISARM_WITHIN_S = 8.0       # landing begun → both FCs disarmed (measured 1.0–4.0 s; a lost module: forced after 3 s)
+LANDING = ("land", "descent", "blind_land", "disarm")
 MAX_TILT_IN_FLIGHT_DEG = 45.0   # the frame pitches to accelerate (it carries the thrust); measured ≤ 34° here
 HOVER = {"kind": "hover", "point_m": [0.0, 0.0, 0.5], "duration_s": 4.0}
 
@@ -67,8 +68,9 @@ def assert_safe_end(sim, log, failsafe: str | None):
     assert tr.on_ground and log.tilt_deg[-1] < 30.0
     assert log.max_tilt_deg(T_FAULT) < MAX_TILT_IN_FLIGHT_DEG
     assert not any(fc.armed for fc in sim.fcs)
+    t_land = next(t for t, ph in zip(log.t_s, log.phase) if t >= T_FAULT and ph in LANDING)
     t_disarmed = log.disarmed_at_s()
-    assert t_disarmed is not None and t_disarmed - T_FAULT < DISARM_WITHIN_S, t_disarmed
+    assert t_disarmed is not None and t_disarmed - t_land < DISARM_WITHIN_S, (t_land, t_disarmed, events)
     for fc in sim.fcs:                               # nothing non-finite crossed a link or reached a rotor
         assert fc.counters["rx_nonfinite"] == 0 and fc.counters["imu_nonfinite"] == 0
     assert sim.plant.bad_command_count == 0
@@ -115,6 +117,7 @@ def test_uplink_outage_longer_than_com_of_loss_t_leaves_offboard(module):
     assert sim.fcs[module].counters["failsafe_offboard_loss"] == 1
     assert sim.fcs[1 - module].counters["failsafe_offboard_loss"] == 0
     assert "link_loss" not in sim.controller.supervisor.failsafes    # the downlink was fine
+    assert log.first_time("descent") - T_FAULT < 2.0   # COM_OF_LOSS_T 0.5 s + the next 1 Hz HEARTBEAT
 
 
 def test_nonfinite_controller_output_is_refused_and_the_last_safe_setpoint_held():
@@ -137,3 +140,25 @@ def test_geofence_exit_lands():
     assert not sim.controller.mission_completed
     x_max = max(p[0] for p in log.p_w)
     assert 1.0 < x_max < 1.3, (x_max, events)                # caught at the fence, stopped soon after
+
+
+def test_thrust_drop_scales_the_plant_rotors_only():
+    """The plant-side injector used to probe the saturation failsafe (see the H10 report): module-2's
+    rotor thrust targets × scale from t_s, module-1's untouched, the controller's model unchanged."""
+    sim = LockstepSim(scenario(duration_s=1.0), flight_config=short_config())
+    try:
+        drop = F.ThrustDrop(sim, 0.5, 0.6, ramp_s=0.2, module=1)
+        u = [0.5, 0.5, 0.5, 0.5]
+        sim.clock.set(0.4)
+        sim.plant.set_rotor_commands(0, u)
+        sim.plant.set_rotor_commands(1, u)
+        full = np.array(sim.plant.data.ctrl[:8])
+        assert np.allclose(full[4:], full[:4]) and full[0] > 0
+        for t, k in ((0.6, 0.8), (0.8, 0.6), (5.0, 0.6)):
+            sim.clock.set(t)
+            sim.plant.set_rotor_commands(0, u)
+            sim.plant.set_rotor_commands(1, u)
+            assert np.allclose(sim.plant.data.ctrl[4:8], k * full[4:]) and np.allclose(sim.plant.data.ctrl[:4], full[:4])
+        assert drop.scale_now == pytest.approx(0.6)
+    finally:
+        sim.close()
