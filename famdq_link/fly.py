@@ -275,7 +275,6 @@ def run(args) -> int:
 
 
 def register(subparsers) -> None:
-    import famdq_tools.link_bench  # noqa: F401  (registers the "link_setpoints" benchmark with `famdq bench`)
     p = subparsers.add_parser("fly", help="the real-time central controller (optionally with the bundled SITL)",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--config", metavar="FILE", help="flight config TOML (default: the bundled data/flight.toml)")

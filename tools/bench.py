@@ -32,6 +32,24 @@ Figures = dict[str, tuple[float, str]]
 BENCHMARKS: dict[str, Callable[[], Figures]] = {}
 
 
+# The modules that register benchmarks, loaded once by `load_all()` (the command and `run` call it):
+# one list, so a benchmark is never missing because nobody happened to import its module.
+PLUGIN_MODULES = (
+    "famdq_tools.params_bench",      # params_upload (H6)
+    "famdq_tools.link_bench",        # link_setpoints (H7a)
+    "famdq_tools.fc_bench",          # module_fc_tick (H3)
+    "famdq_tools.telemetry_bench",   # telemetry_200hz, telemetry_lockstep_tick (H8)
+    "famdq_tools.bench_figures",     # setpoint_path, lockstep_rtf, process_cpu (H9)
+)
+
+
+def load_all() -> None:
+    """Import every benchmark module in PLUGIN_MODULES (idempotent)."""
+    import importlib
+    for name in PLUGIN_MODULES:
+        importlib.import_module(name)
+
+
 def benchmark(name: str):
     """Decorator: add `fn() -> {figure: (value, unit)}` to BENCHMARKS under `name`."""
     def deco(fn):
@@ -175,6 +193,7 @@ def run(names: list[str] | None = None, errors: dict[str, str] | None = None) ->
     Unknown names raise KeyError before anything runs. With `errors` (a dict), a benchmark that
     raises is recorded there as {name: message} and the others still run; without it, it raises.
     """
+    load_all()
     chosen = names or list(BENCHMARKS)
     unknown = [n for n in chosen if n not in BENCHMARKS]
     if unknown:
@@ -228,6 +247,7 @@ def _handler(args) -> int:
 
 
 def register(subparsers) -> None:
+    load_all()
     p = subparsers.add_parser("bench", help="run the benchmarks and print a table",
                               description="Run the project's benchmarks side by side and print a table "
                                           "(figures with units). Known: " + ", ".join(BENCHMARKS) + ".")
