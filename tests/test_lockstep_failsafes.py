@@ -17,7 +17,7 @@ import pytest
 from famdq_link.flight_config import load_flight_config
 from famdq_sitl import faults as F
 from famdq_sitl.lockstep import LockstepSim
-from famdq_sitl.scenario import scenario_from_dict
+from famdq_sitl.scenario import bundled_scenario, load_scenario, scenario_from_dict
 
 T_FAULT = 6.0
 DISARM_WITHIN_S = 8.0       # landing begun → both FCs disarmed (measured 1.0–4.0 s; a lost module: forced after 3 s)
@@ -162,3 +162,19 @@ def test_thrust_drop_scales_the_plant_rotors_only():
         assert drop.scale_now == pytest.approx(0.6)
     finally:
         sim.close()
+
+
+def test_bundled_failsafe_scenarios_load_with_their_fault():
+    """sitl/scenarios/failsafe_*.toml (for `famdq run`, default flight config): valid, and the fault is on."""
+    faults = {"failsafe_mocap_dropout": lambda s: s.mocap.dropouts == [[10.0, 30.0]],
+              "failsafe_mocap_freeze": lambda s: s.mocap.freeze == [[10.0, 30.0]],
+              "failsafe_link_loss": lambda s: s.links.module2.outages == [[10.0, 14.0]] and not s.links.module1.outages,
+              "failsafe_geofence": lambda s: max(w.p_m[0] for w in _waypoints(s)) > load_flight_config().geofence.max_m[0]}
+    for name, has_fault in faults.items():
+        scen = load_scenario(bundled_scenario(name))
+        assert scen.name == name and has_fault(scen), name
+
+
+def _waypoints(scen):
+    from famdq_link.mission import mission_from_dict
+    return mission_from_dict(scen.mission, scen.path, "mission").spec.waypoints
