@@ -129,3 +129,43 @@ def test_capture_then_frame_equals_the_direct_frame():
     assert later.t_s == direct.t_s and later.phase == direct.phase
     assert np.array_equal(np.isnan(later.row), np.isnan(direct.row))
     assert np.allclose(later.row[~np.isnan(later.row)], direct.row[~np.isnan(direct.row)])
+
+
+def test_open_telemetry_wires_sink_tlog_and_links(tmp_path):
+    """The one call a flight process makes: real UDP links hooked into the .tlog, ticks into the .rrd."""
+    import os
+    os.environ["MAVLINK20"] = "1"
+    from famdq_link.clock import SimClock
+    from famdq_link.mavlink import local_port, open_connection
+    from famdq_link.supervisor import Event
+    from famdq_link.telemetry.live import open_telemetry
+    from famdq_link.telemetry.tlog import read_tlog
+    from famdq_link.vehicle import load_vehicle
+    from test_telemetry_sink import read_rows
+
+    clock = SimClock(0.0)
+    central = open_connection("udpin:127.0.0.1:0", source_system=245, source_component=191)
+    fc = open_connection(f"udpout:127.0.0.1:{local_port(central)}", source_system=1)
+    try:
+        tel = open_telemetry(tmp_path / "f.rrd", clock=clock, links=[central], tlog_path=tmp_path / "f.tlog",
+                             timeline="flight_time", recording_id="rt", vehicle=load_vehicle(),
+                             epoch_unix_s=1.7e9)
+        fc.mav.heartbeat_send(2, 12, 0, 0, 4)
+        deadline = time.monotonic() + 5.0
+        while central.recv_msg() is None and time.monotonic() < deadline:
+            time.sleep(0.005)
+        ctrl, _ = _controller(t_s=0.5)
+        for _ in range(3):
+            tel.on_tick(ctrl)
+        tel.on_event(Event(0.5, "warning", "failsafe", "test"))
+        stats = tel.close()
+    finally:
+        central.close()
+        fc.close()
+    assert stats["sink"]["frames_logged"] == 3 and stats["tlog"]["incoming"] == 1 and stats["errors"] == 0
+    (t_unix, msg), = list(read_tlog(tmp_path / "f.tlog"))
+    assert msg.get_type() == "HEARTBEAT" and t_unix == pytest.approx(1.7e9)
+    rows = read_rows(tmp_path / "f.rrd")
+    assert rows["/world/module1"][0] == 3 and rows["/events"][0] == 1
+    with pytest.raises(ValueError, match="not a .rrd path"):
+        open_telemetry("flight.txt", clock=clock)

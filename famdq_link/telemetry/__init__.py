@@ -1,6 +1,6 @@
 """Telemetry of FAM-DQ flights (H8, issue 6): TelemetryFrame, the Rerun sink, the .tlog writer, replay.
 
-    from famdq_link.telemetry import TelemetryFrame, RerunSink, TlogWriter, open_sink, ControllerTelemetry
+    from famdq_link.telemetry import TelemetryFrame, RerunSink, TlogWriter, open_sink, ControllerTelemetry, open_telemetry
 
 Heavy imports (rerun) happen only when a sink is built, so importing this package stays cheap.
 """
@@ -16,7 +16,7 @@ def __getattr__(name):
     if name in ("TlogWriter", "read_tlog"):
         from famdq_link.telemetry import tlog
         return getattr(tlog, name)
-    if name == "ControllerTelemetry":
-        from famdq_link.telemetry.live import ControllerTelemetry
-        return ControllerTelemetry
+    if name in ("ControllerTelemetry", "open_telemetry"):
+        from famdq_link.telemetry import live
+        return getattr(live, name)
     raise AttributeError(name)

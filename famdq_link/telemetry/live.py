@@ -54,3 +54,26 @@ class ControllerTelemetry:
         if self.tlog is not None:
             out["tlog"] = dict(vars(self.tlog.close()))
         return out
+
+
+def open_telemetry(rerun_target, *, clock, links=(), tlog_path=None, timeline: str = "flight_time",
+                   recording_id: str | None = None, vehicle=None, epoch_unix_s: float | None = None,
+                   every_n: int = 1) -> ControllerTelemetry:
+    """One call for a flight process: the Rerun sink for `rerun_target` (a sinks.py target string: PATH.rrd,
+    spawn, connect URL, serve, none), the .tlog at `tlog_path` (None: no MAVLink log) hooked on every link
+    (`link.conn`, a pymavlink mavfile), and the ControllerTelemetry to hand to CentralController(telemetry=).
+
+    clock: the controller's Clock (stamps the .tlog). epoch_unix_s: UNIX time of clock 0 — a real-time caller
+    passes `time.time() - clock.now_s()`; default: the fixed lock-step epoch (LOCKSTEP_EPOCH_UNIX_S).
+    Raises ValueError for a malformed target (user input: exit 2); I/O failures are counted, never raised."""
+    from famdq_link.telemetry.sinks import open_sink
+    from famdq_link.telemetry.tlog import LOCKSTEP_EPOCH_UNIX_S, TlogWriter
+
+    sink = open_sink(rerun_target, recording_id=recording_id, timeline=timeline, vehicle=vehicle)
+    tlog = None
+    if tlog_path is not None:
+        tlog = TlogWriter(tlog_path, clock, epoch_unix_s=LOCKSTEP_EPOCH_UNIX_S if epoch_unix_s is None else epoch_unix_s)
+        for link in links:
+            tlog.attach(getattr(link, "conn", link))
+    L = float(vehicle.geometry.arm_length_m) if vehicle is not None else None
+    return ControllerTelemetry(sink, tlog=tlog, every_n=every_n, arm_length_m=L)
