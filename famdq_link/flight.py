@@ -102,6 +102,8 @@ class CentralController:
         self._results: dict = {}
         self._reads = [None, None]
         self._finite, self._saturated = True, False
+        self._trim = None
+        self._last_f = None                # the last closed-loop thrust pair (None outside tracking)
         self._servo_rad = 0.0
         self._control_prev = "none"
         self._t_ctrl = None
@@ -216,7 +218,8 @@ class CentralController:
                                      params_done=read is not None and read.done,
                                      params_missing=() if read is None else tuple(read.missing)))
         return Inputs(t, (mods[0], mods[1]), state=state, fresh=health.fresh, results=self._results,
-                      command_finite=self._finite, saturated=self._saturated)
+                      command_finite=self._finite, saturated=self._saturated, trim_thrust_n=self._trim,
+                      last_thrust_n=self._last_f)
 
     def _execute(self, commands):
         for name, i in commands:
@@ -268,6 +271,10 @@ class CentralController:
             self._finite = _finite_command(cmd)
             if self._finite:
                 self._safe, self._saturated = cmd, bool(cmd.saturated)
+                k = min(1.0, dt / 1.0)              # trim: 1 s average of the closed-loop thrusts
+                f = (cmd.modules[0].thrust_n, cmd.modules[1].thrust_n)
+                self._last_f = f
+                self._trim = f if self._trim is None else tuple(a + k * (b - a) for a, b in zip(self._trim, f))
             else:
                 self.counters["nonfinite_refused"] += 1
                 cmd = self._safe
@@ -279,7 +286,7 @@ class CentralController:
             self.last_command = cmd
         else:
             self._t_ctrl = None
-            self._finite, self._saturated = True, False
+            self._finite, self._saturated, self._last_f = True, False, None
             if control == "idle" and out.phase in ("disarm", "takeoff", "aborted", "done"):
                 self._servo_rad = 0.0       # on the ground: servo neutral (EE in line with the frame)
             if control in ("idle", "level"):

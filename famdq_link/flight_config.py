@@ -88,7 +88,7 @@ class FailsafeConfig:
     nonfinite_s: float = param("s", default=0.1, gt=0.0)               # non-finite controller output for longer → land blind
     blind_descent_mps: float = param("m/s", default=0.3, gt=0.0, max=2.0)
     blind_accel_mps2: float = param("m/s²", default=0.5, gt=0.0, max=5.0)
-    blind_margin_s: float = param("s", default=2.0, min=0.0)           # extra time on the ground before blind disarm
+    blind_margin_s: float = param("s", default=1.0, min=0.0)           # thrust fades to zero over this after the predicted touchdown
     descent_gain_per_s: float = param("1/s", default=2.0, gt=0.0)      # vertical-speed loop of the coordinated descent
     roll_bandwidth_rad_s: float = param("rad/s", default=6.0, gt=0.0, max=50.0)  # rod-roll PID of the remaining module
     landing_timeout_s: float = param("s", default=30.0, gt=0.0)        # any landing longer → disarm anyway

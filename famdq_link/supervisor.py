@@ -44,6 +44,7 @@ force-disarm both now (`killed`).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,6 +58,7 @@ from famdq_link.vehicle import GRAVITY_MPS2
 FLYING = ("takeoff", "transfer", "track", "hold", "land", "mocap_hold", "blind_land", "descent", "interact")
 PREARM = ("connect", "preflight", "stream", "offboard", "arm")
 TERMINAL = ("done", "aborted", "killed")
+ROLL_FIT_S = 0.25       # chosen: window of the roll-rate fit at a mocap loss (noise ≈ 1 mrad → ≈ 0.5°/s)
 
 
 @dataclass
@@ -91,6 +93,8 @@ class Inputs:
     command_finite: bool = True
     saturated: bool = False
     module_yaw_rad: tuple[float, float] = (0.0, 0.0)
+    trim_thrust_n: tuple[float, float] | None = None   # the modules' thrusts averaged over the last closed-loop second
+    last_thrust_n: tuple[float, float] | None = None   # the closed loop's last thrust pair (None when not tracking)
 
 
 @dataclass
@@ -136,6 +140,9 @@ class Supervisor:
         self._blind = None                  # (t0, z0) of a blind descent
         self._blind_why = ""                # "mocap" (may recover) | "nonfinite" | "" (descent)
         self._lost, self._roll_i, self._t_prev = 0, 0.0, 0.0   # coordinated descent: module out of our hands
+        self._last_thrust = self._trim_seen = None   # the closed loop's last thrust pair and its trim
+        self._roll_hist = deque()           # (t, roll) of fresh states over ROLL_FIT_S (start of the blind roll model)
+        self._roll_pred = None              # [roll, rate, t] of the blind roll model
         self._touch_since = None
         self._nonfinite_since = self._saturated_since = None
         self._redisarm: dict[int, float] = {}
@@ -192,6 +199,13 @@ class Supervisor:
         t = inp.t_s
         self._events, self._cmds = [], []
         self.motors_safe = all(not m.armed or m.link_age_s > self.cfg.failsafe.link_loss_s for m in inp.modules)
+        if inp.last_thrust_n is not None and inp.command_finite:
+            self._last_thrust, self._trim_seen = inp.last_thrust_n, inp.trim_thrust_n
+        if inp.fresh and inp.state is not None:
+            h = self._roll_hist
+            h.append((t, self._roll_of(inp.state)[0]))
+            while h and t - h[0][0] > ROLL_FIT_S:
+                h.popleft()
         if self._t_start is None:
             self._t_start = self.t_phase = t
         out = self._step(t, inp)
@@ -207,9 +221,10 @@ class Supervisor:
             self._event(t, "warning", "operator", "kill: both modules force-disarmed")
         if self.phase in PREARM:
             out = self._prearm(t, inp)
-            if out.control == "idle" and self._docked and self.mission.anchored:
+            if out.control == "idle" and self._docked and self.mission.anchored and self.phase == "stream":
                 # Attached (dock, screw): stream the anchored zero-support reference instead of level setpoints,
-                # so the servo holds the EE where the fixture has it (idle would command the servo to 0).
+                # so the servo is commanded where the fixture holds it (the glue's servo angle starts at 0);
+                # from offboard on, idle (level, zero thrust) keeps that servo angle and well-defined setpoints.
                 out.control, out.reference = "track", self.mission.reference(0.0, inp.state)
             return out
         if self.phase in FLYING:
@@ -379,8 +394,11 @@ class Supervisor:
                 s = inp.state
                 self._hold_p = np.array(s.p_w if s is not None else self._ref.p_w)
                 self._hold_R = self._ref.R_we if self._ref is not None else np.eye(3)
+                self._start_roll_prediction(t)
                 self._enter(t, "mocap_hold")
             return
+        if self.phase in ("mocap_hold", "blind_land"):
+            self._roll_pred = None
         if self.phase == "mocap_hold":
             self._event(t, "info", "recovered", "mocap fresh again; resuming " + self._resume)
             self._enter(t, self._resume)
@@ -419,8 +437,42 @@ class Supervisor:
         self._touch_since = None
         self._enter(t, "land")
 
+    @staticmethod
+    def _roll_of(s) -> tuple[float, float]:
+        """The rod's roll about x_b (θ > 0: module-2's end higher) and its rate, from a state."""
+        R, w = s.R_wb, s.omega_b
+        roll = math.asin(max(-1.0, min(1.0, float(R[2, 1]))))
+        return roll, float(-R[2, 0] * w[2] + R[2, 2] * w[0]) / max(0.2, math.cos(roll))
+
+    def _start_roll_prediction(self, t):
+        """The start of the roll model: roll and rate fitted (least squares) to the fresh rolls of the
+        last ROLL_FIT_S — the filtered body rate is too noisy for it (SITL: 15°/s off), the fit's
+        slope over 0.25 s is good to ≈ 0.5°/s."""
+        h = self._roll_hist
+        if len(h) < 5:
+            self._roll_pred = None
+            return
+        ts = np.array([a for a, _ in h])
+        rs = np.array([b for _, b in h])
+        tm = ts.mean()
+        var = float(((ts - tm) ** 2).sum())
+        rate = float(((ts - tm) * (rs - rs.mean())).sum()) / var if var > 0 else 0.0
+        roll = float(rs.mean()) + rate * (t - tm)
+        # Commands already sent still act for the link latency plus the motor lag: their thrust
+        # difference beyond the trim kicks the roll rate (SITL: ≈ 6°/s without this term).
+        last, trim = self._last_thrust, self._trim_seen
+        if last is not None and trim is not None:
+            veh = self.vehicle
+            L = veh.geometry.arm_length_m
+            I = veh.mass.frame_inertia_kgm2[0] + 2 * veh.mass.module_kg * L * L
+            delta = (last[1] - last[0]) - (trim[1] - trim[0])
+            rate += (L / I) * delta * (veh.link.latency_s + veh.rotor.motor_time_constant_s)
+        self._roll_pred = [roll, rate, t]
+
     def _start_blind(self, t, inp, phase="blind_land", why=""):
         self._blind_why = why
+        if phase == "blind_land" and self._roll_pred is None:
+            self._start_roll_prediction(t)
         z0 = float(inp.state.p_w[2]) if inp.state is not None else float(self._ground[2]) + self.cfg.takeoff.altitude_m
         self._blind = (t, z0)
         self._touch_since = None
@@ -431,8 +483,9 @@ class Supervisor:
         self._start_blind(t, inp, "descent")
 
     # ---- references while flying ---------------------------------------------------------------
-    def _blind_thrust(self, t) -> tuple[tuple[float, float], bool]:
-        """Open-loop level descent: total M(g − a) until v_d, then M g; (pair, done)."""
+    def _blind_thrust(self, t, inp=None) -> tuple[tuple[float, float], bool]:
+        """Open-loop level descent: total M(g − a) until v_d, then M g, fading to zero over
+        blind_margin_s after the predicted touchdown; (pair, done)."""
         fs, M = self.cfg.failsafe, self.vehicle.total_mass_kg
         t0, z0 = self._blind
         tau = t - t0
@@ -441,7 +494,44 @@ class Supervisor:
         d_acc = 0.5 * fs.blind_descent_mps * t_acc
         t_touch = t_acc + max(0.0, h - d_acc) / fs.blind_descent_mps
         total = M * (GRAVITY_MPS2 - fs.blind_accel_mps2) if tau < t_acc else M * GRAVITY_MPS2
-        return (total / 2, total / 2), tau > t_touch + fs.blind_margin_s
+        if tau > t_touch and fs.blind_margin_s > 0:   # past the predicted touchdown: thrust fades to zero
+            total *= max(0.0, 1.0 - (tau - t_touch) / fs.blind_margin_s)
+        return self._blind_pair(t, total, inp), tau > t_touch + fs.blind_margin_s
+
+    def _split(self, total_n: float, inp) -> tuple[float, float]:
+        """Total thrust shared as the closed loop last trimmed it: the rod is not balanced about x_b
+        (module-1 carries the EE side), and an even split rolls it (SITL: 0.06 N off ≈ 35°/s²)."""
+        trim = inp.trim_thrust_n if inp is not None else None
+        if trim is None or not all(math.isfinite(f) and f > 0 for f in trim):
+            return (0.5 * total_n, 0.5 * total_n)
+        share = trim[0] / (trim[0] + trim[1])
+        share = min(0.6, max(0.4, share))
+        return (share * total_n, (1.0 - share) * total_n)
+
+    def _blind_pair(self, t, total_n: float, inp) -> tuple[float, float]:
+        """Level thrusts without mocap: the trimmed split, plus a roll correction flown on a model.
+
+        The rod's roll is unobservable from the modules (both hinges turn about x), so it is
+        predicted from I θ̈ = L δ (δ = f₂ − f₁ beyond the trim), started from the last fresh estimate,
+        and braked to zero with δ = −(I/L)(ω_n² θ̂ + 1.6 ω_n θ̂̇) — "land on prediction". Without it
+        the roll rate at the loss carried on (SITL: 7°/s, 28° at touchdown)."""
+        f1, f2 = self._split(total_n, inp)
+        rp = self._roll_pred
+        if rp is None or total_n <= 0.0:
+            return (f1, f2)
+        veh = self.vehicle
+        L = veh.geometry.arm_length_m
+        I = veh.mass.frame_inertia_kgm2[0] + 2 * veh.mass.module_kg * L * L
+        wn = self.cfg.failsafe.roll_bandwidth_rad_s
+        roll, rate, t_prev = rp
+        delta = -(I / L) * (wn * wn * roll + 1.6 * wn * rate)
+        delta = max(-0.2 * total_n, min(0.2 * total_n, delta))
+        dt = min(0.1, max(0.0, t - t_prev))
+        rate += (L / I) * delta * dt
+        roll += rate * dt
+        self._roll_pred = [roll, rate, t]
+        lo, hi = veh.module_min_thrust_n, veh.module_max_thrust_n
+        return (min(hi, max(lo, f1 - 0.5 * delta)), min(hi, max(lo, f2 + 0.5 * delta)))
 
     def _descent_thrust(self, t, inp) -> tuple[float, float]:
         """Coordinated descent with one module out of our hands (lost link, or it left offboard).
@@ -536,6 +626,12 @@ class Supervisor:
                 self._event(t, "warning", "failsafe", f"mocap stale for {tau:.2f} s; blind landing")
                 self._start_blind(t, inp, why="mocap")
                 return self._fly(t, inp)
+            if self.phase == "mocap_hold":
+                # The rod's roll about x_b is seen by the mocap only (both module hinges turn about x):
+                # closing the loop on a stale roll winds the pointing loop up (SITL: 25° in 0.4 s). Hold
+                # open-loop instead — both modules level at the weight share: no differential thrust, no
+                # roll torque — and resume the closed loop if the mocap returns within mocap_hold_s.
+                return Output(self.phase, control="level", thrust_n=self._blind_pair(t, self.vehicle.weight_n, inp))
             ref = _hold(self._hold_p, self._hold_R)
         if self.phase == "land":
             t0, p0, R = self._land
@@ -552,7 +648,7 @@ class Supervisor:
             if self._since(t) > self.cfg.failsafe.landing_timeout_s:
                 return self._to_disarm(t, f"landing timeout {self._since(t):.1f} s")
         if self.phase == "blind_land":
-            pair, done = self._blind_thrust(t)
+            pair, done = self._blind_thrust(t, inp)
             if done:
                 return self._to_disarm(t, "blind landing: predicted touchdown passed")
             return Output(self.phase, control="level", thrust_n=pair)
@@ -564,7 +660,7 @@ class Supervisor:
                 if self._since(t) > self.cfg.failsafe.landing_timeout_s:
                     return self._to_disarm(t, "coordinated descent timeout")
             else:
-                pair, done = self._blind_thrust(t)
+                pair, done = self._blind_thrust(t, inp)
                 if done:
                     return self._to_disarm(t, "coordinated descent: predicted touchdown passed")
             return Output(self.phase, control="level", thrust_n=pair)

@@ -200,8 +200,9 @@ def test_short_mocap_dropout_holds_then_resumes():
     w.fresh = False
     for _ in range(20):                                    # 0.2 s < mocap_hold_s
         w.step()
-    assert w.sup.phase == "mocap_hold" and w.outputs[-1].control == "track"
-    assert np.linalg.norm(w.outputs[-1].reference.v_w) == 0.0
+    # open-loop hold: both level at the weight (the rod's roll is unobservable without the mocap)
+    assert w.sup.phase == "mocap_hold" and w.outputs[-1].control == "level"
+    assert sum(w.outputs[-1].thrust_n) == pytest.approx(VEHICLE.weight_n)
     w.fresh = True
     w.step()
     assert w.sup.phase == "track" and w.sup.failsafes == ["mocap_stale"]
@@ -216,7 +217,8 @@ def test_long_mocap_loss_lands_blind_and_disarms():
     levels = []
     assert w.run_until(lambda w: (levels.append(w.outputs[-1]) or w.sup.terminal), 30), w.text()
     thrusts = [sum(o.thrust_n) for o in levels if o.control == "level"]
-    assert thrusts[0] < VEHICLE.weight_n and thrusts[-1] == pytest.approx(VEHICLE.weight_n)
+    assert thrusts[0] < VEHICLE.weight_n and max(thrusts) == pytest.approx(VEHICLE.weight_n)   # decelerate, glide
+    assert thrusts[-1] < 0.1 * VEHICLE.weight_n                                              # faded out on the ground
     assert w.sup.phase == "done" and w.p[2] == pytest.approx(Z_GROUND)
     assert not any(m.armed for m in w.mods)
     assert "mocap_stale" in w.sup.failsafes
@@ -295,3 +297,29 @@ def test_operator_hold_land_and_kill():
     k.step()
     assert k.sup.phase == "killed" and ("force_disarm", 0) in k.commands and ("force_disarm", 1) in k.commands
     assert not any(m.armed for m in k.mods)
+
+
+def test_blind_thrust_split_keeps_the_trim_and_brakes_the_predicted_roll():
+    from famdq_link.frames import rot_x
+    w = _fly_to_track()
+    rate = 0.2                                            # rad/s about x_b: module-2's end rising
+    roll0, t0 = 0.0, w.t
+    for _ in range(30):                                   # 0.3 s of fresh states with a steady roll rate
+        R = rot_x((w.t - t0) * rate)
+        inp = Inputs(w.t, tuple(w.mods), state=replace(w.state(), R_wb=R, omega_b=np.array([rate, 0, 0])),
+                     fresh=True, trim_thrust_n=(2.0, 2.4), last_thrust_n=(2.0, 2.4))
+        w.sup.update(inp)
+        w.t = round(w.t + DT, 9)
+    out = w.sup.update(Inputs(w.t, tuple(w.mods), state=w.state(), fresh=False,
+                              trim_thrust_n=(2.0, 2.4), last_thrust_n=(2.0, 2.4)))
+    assert out.phase == "mocap_hold" and out.control == "level"
+    f1, f2 = out.thrust_n
+    assert f1 + f2 == pytest.approx(VEHICLE.weight_n)
+    trim_share = 2.0 / 4.4
+    assert (f2 - f1) < ((1 - trim_share) - trim_share) * VEHICLE.weight_n   # less on module-2 than the trim: brakes
+    # the model brings the predicted roll to rest
+    for _ in range(300):
+        w.t = round(w.t + DT, 9)
+        out = w.sup.update(Inputs(w.t, tuple(w.mods), state=w.state(), fresh=False, trim_thrust_n=(2.0, 2.4)))
+    roll, roll_rate, _ = w.sup._roll_pred
+    assert abs(roll) < 0.01 and abs(roll_rate) < 0.01
