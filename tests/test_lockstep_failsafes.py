@@ -23,7 +23,7 @@ T_FAULT = 6.0
 DISARM_WITHIN_S = 8.0       # landing begun → both FCs disarmed (measured 1.0–4.0 s; a lost module: forced after 3 s)
 LANDING = ("land", "descent", "blind_land", "disarm")
 MAX_TILT_IN_FLIGHT_DEG = 45.0   # the frame pitches to accelerate (it carries the thrust); measured ≤ 34° here
-HOVER = {"kind": "hover", "point_m": [0.0, 0.0, 0.5], "duration_s": 4.0}
+HOVER = {"kind": "hover", "point_m": [0.0, 0.0, 0.5], "duration_s": 2.5}   # tracking 5.4 → 7.9 s
 
 
 def short_config(**geofence):
@@ -134,12 +134,12 @@ def test_nonfinite_controller_output_is_refused_and_the_last_safe_setpoint_held(
 
 def test_geofence_exit_lands():
     mission = {"kind": "waypoints", "max_speed_mps": 0.6,
-               "waypoints": [{"p_m": [0.0, 0.0, 0.5], "hold_s": 0.5}, {"p_m": [1.6, 0.0, 0.5]}]}
-    sim, log, _ = fly(scenario(mission, duration_s=20.0), config=short_config(max_m=[1.0, 3.0, 3.0]))
+               "waypoints": [{"p_m": [0.0, 0.0, 0.5], "hold_s": 0.6}, {"p_m": [1.2, 0.0, 0.5]}]}
+    sim, log, _ = fly(scenario(mission, duration_s=16.0), config=short_config(max_m=[0.6, 3.0, 3.0]))
     events = assert_safe_end(sim, log, "geofence")
     assert not sim.controller.mission_completed
     x_max = max(p[0] for p in log.p_w)
-    assert 1.0 < x_max < 1.3, (x_max, events)                # caught at the fence, stopped soon after
+    assert 0.6 < x_max < 0.9, (x_max, events)                # caught at the fence, stopped soon after
 
 
 def test_thrust_drop_scales_the_plant_rotors_only():
