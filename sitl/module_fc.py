@@ -39,7 +39,7 @@ os.environ["MAVLINK20"] = "1"  # before any pymavlink import (FACTS.md)
 import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from famdq_link.frames import rot_z, vec_ned_to_enu  # noqa: E402
+from famdq_link.frames import rot_z  # noqa: E402
 from famdq_link.mavlink import famdq as mavlink  # noqa: E402
 from famdq_link.mavlink.connection import open_connection  # noqa: E402
 from famdq_link.mavlink.signing import setup_signing, signing_stats  # noqa: E402
@@ -114,8 +114,6 @@ class ModuleFC:
         self.sp_thrust_n = 0.0
         self.sp_thrust_norm = 0.0
         self.ff_t_s: float | None = None
-        self.ff_z_c_w = E3.copy()
-        self.ff_tau_w = np.zeros(3)
         self.R_wi_est = np.eye(3)
         self.omega_i_est = np.zeros(3)
         self.u4 = np.zeros(4)
@@ -312,16 +310,26 @@ class ModuleFC:
         if not all(math.isfinite(v) for v in vals):
             self._c["rx_nonfinite"] += 1
             return
-        axis, z_c = np.array(msg.tau_axis_ned, float), np.array(msg.z_c_ned, float)
-        na, nz = float(np.linalg.norm(axis)), float(np.linalg.norm(z_c))
-        if abs(msg.tau_ff_nm) > MAX_TAU_FF_NM or not 0.5 < nz < 1.5 or (msg.tau_ff_nm != 0.0 and not 0.5 < na < 1.5):
+        # Plain floats (2 × 200 Hz): numpy's small-array calls cost more than the arithmetic.
+        (ax, ay, az), (zx, zy, zz), tau = msg.tau_axis_ned, msg.z_c_ned, float(msg.tau_ff_nm)
+        na, nz = math.sqrt(ax * ax + ay * ay + az * az), math.sqrt(zx * zx + zy * zy + zz * zz)
+        if abs(tau) > MAX_TAU_FF_NM or not 0.5 < nz < 1.5 or (tau != 0.0 and not 0.5 < na < 1.5):
             self._c["rx_out_of_range"] += 1
             return
         self._c["rx_ff"] += 1
         self.ff_t_s = now
-        self.ff_z_c_w = vec_ned_to_enu(z_c / nz)
-        self.ff_tau_w = vec_ned_to_enu(axis / na) * float(msg.tau_ff_nm) if na > 0 else np.zeros(3)
-        self._ff_z_c_list, self._ff_tau_list = self.ff_z_c_w.tolist(), self.ff_tau_w.tolist()
+        self._ff_z_c_list = [zy / nz, zx / nz, -zz / nz]                       # NED → z-up: [y, x, −z]
+        self._ff_tau_list = [ay / na * tau, ax / na * tau, -az / na * tau] if na > 0 else [0.0, 0.0, 0.0]
+
+    @property
+    def ff_z_c_w(self) -> np.ndarray:
+        """The last feed-forward's constrained axis z_c, z-up world (unit)."""
+        return np.array(self._ff_z_c_list)
+
+    @property
+    def ff_tau_w(self) -> np.ndarray:
+        """The last feed-forward's torque τ_d1 as a vector, N·m, z-up world."""
+        return np.array(self._ff_tau_list)
 
     def _cache_params(self) -> None:
         """Parameters the 250 Hz loop reads, as floats (refreshed on every PARAM_SET)."""

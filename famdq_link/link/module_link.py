@@ -37,6 +37,7 @@ from famdq_link import frames  # noqa: E402
 from famdq_link.mavlink import open_connection, signing_stats  # noqa: E402
 from famdq_link.link.commands import CommandResult, CommandSpec, PendingCommand  # noqa: E402
 from famdq_link.link.frame_reader import FrameReader  # noqa: E402
+from famdq_link.link import wire_math  # noqa: E402
 from famdq_link.link.link_stats import LinkStats  # noqa: E402
 from famdq_link.link.module_state import (PX4_AUTO_LAND, PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD,  # noqa: E402,F401
                                           Heartbeat, ModuleAttitude, StatusText, StatusTextAssembler, SysStatus,
@@ -210,9 +211,9 @@ class ModuleLink:
         if not 0.5 < math.sqrt(sum(v * v for v in q_ned)) < 1.5:
             self.stats.count("bad_value")
             return
-        q_wi = frames.quat_ned_frd_to_enu_flu(q_ned)
-        self.attitude = ModuleAttitude(t_s, int(msg.time_boot_ms), q_wi, frames.quat_to_rot(q_wi),
-                                       frames.vec_frd_to_flu(rates_frd))
+        q_wi = wire_math.quat_ned_frd_to_enu_flu(q_ned)          # frames' maps on floats (hot: 2 × 50 Hz)
+        self.attitude = ModuleAttitude(t_s, int(msg.time_boot_ms), np.array(q_wi), np.array(wire_math.quat_to_rot(q_wi)),
+                                       np.array(wire_math.vec_flu_to_frd(rates_frd), dtype=float))
 
     def _on_sys_status(self, msg, t_s: float) -> None:
         v = math.nan if msg.voltage_battery == 0xFFFF else msg.voltage_battery / 1000.0
@@ -358,11 +359,11 @@ class ModuleLink:
                 sum(rows[0]) + sum(rows[1]) + sum(rows[2]) + wx + wy + wz + zx + zy + zz + thrust + tau)):
             self.stats.count("setpoint_nonfinite")
             return False
-        q_ned = frames.rot_to_quat(frames.rot_enu_flu_to_ned_frd(R))
-        rx, ry, rz = frames.vec_flu_to_frd((wx, wy, wz))
+        q_ned = wire_math.rot_to_quat(wire_math.rot_enu_flu_to_ned_frd(rows))      # frames' maps, on floats
+        rx, ry, rz = wire_math.vec_flu_to_frd((wx, wy, wz))
         boot_ms = self._boot_ms()
         ok = self._send("setpoint", lambda: self.mav.set_attitude_target_send(
-            boot_ms, self.target_system, self.target_component, 0, q_ned.tolist(),
+            boot_ms, self.target_system, self.target_component, 0, q_ned,
             rx, ry, rz, min(1.0, max(0.0, thrust))))
         if not self._has_ff:
             self.stats.count("ff_no_dialect")
@@ -378,8 +379,8 @@ class ModuleLink:
         if not (n_axis > 1e-9 and n_zc > 1e-9 and math.isfinite(n_axis)):
             self.stats.count("ff_degenerate_axis")
             return ok
-        axis_ned = frames.vec_enu_to_ned((ax / n_axis, ay / n_axis, az / n_axis)).tolist()
-        z_c_ned = frames.vec_enu_to_ned((zx / n_zc, zy / n_zc, zz / n_zc)).tolist()
+        axis_ned = wire_math.vec_enu_to_ned((ax / n_axis, ay / n_axis, az / n_axis))
+        z_c_ned = wire_math.vec_enu_to_ned((zx / n_zc, zy / n_zc, zz / n_zc))
         ok &= self._send("feed-forward", lambda: self.mav.famdq_module_ff_send(
             boot_ms, self.target_system, self.target_component, tau, axis_ned, z_c_ned))
         return ok

@@ -1,0 +1,175 @@
+"""Benchmark `lockstep_plant_fcs_rtf`: real-time factor of the plant and both module FCs (issue 3).
+
+Owner: H12. Registers "lockstep_plant_fcs_rtf" in the `famdq bench` registry when imported
+(famdq_tools.bench BENCHMARKS); also runnable alone: `python -m famdq_tools.bench_sim [SIM_S]`.
+
+What one run contains (no central controller, no mocap): the MuJoCo plant at 1 kHz, both emulated
+PX4 module FCs at 250 Hz (`service()` + `control_step()` on the plant's module attitude), and on the
+companion side two `ModuleLink`s over in-memory links (10 ms latency, 2 ms jitter, as the circle
+scenario) that `poll()` (decode every frame the FCs send) and send a scripted 200 Hz setpoint stream
+(SET_ATTITUDE_TARGET + FAMDQ_MODULE_FF to each module) and the servo at 50 Hz — every MAVLink
+message encoded and decoded as in flight. The script: offboard, arm, then a hover at 1 m held by a
+PD on the plant's truth (altitude → collective, frame roll → differential thrust), so the plant
+integrates a flying vehicle, not one resting on its feet.
+
+Figures use this process's CPU time (`time.process_time`), which a shared machine disturbs far less
+than wall time: `cpu_real_time_factor` = simulated s / CPU s. Target ≥ 50× (bare MuJoCo at 1 kHz
+caps near 65× here). Also the final altitude and tilt, to show the run flew.
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import famdq_tools.fc_bench  # noqa: F401  (H3's "module_fc_tick": registered nowhere else)
+from famdq_tools.bench import benchmark
+
+PHYSICS_HZ, MODULE_HZ, SETPOINT_HZ, SERVO_HZ = 1000, 250, 200, 50
+HOVER_Z_M = 1.0
+
+
+class PlantFcsRig:
+    """The plant, two FCs and two companion-side ModuleLinks on one SimClock (see module docstring)."""
+
+    def __init__(self, state_dir: str, seed: int = 0):
+        import numpy as np
+
+        from famdq_link.clock import SimClock
+        from famdq_link.link.module_link import ModuleLink
+        from famdq_link.vehicle import load_vehicle
+        from famdq_sitl.linkemu import LinkSpec, MemoryLink
+        from famdq_sitl.lockstep import FIRMWARE_PARAMS_DIR
+        from famdq_sitl.module_fc import ModuleFC
+        from famdq_sitl.plant import Plant
+
+        self.np = np
+        self.vehicle = v = load_vehicle()
+        self.clock = SimClock()
+        self.plant = Plant(v, seed=seed, timestep_s=1.0 / PHYSICS_HZ)
+        self.fcs, self.links = [], []
+        spec = LinkSpec(latency_s=0.010, jitter_s=0.002)
+        for i in range(2):
+            central, fc_end = MemoryLink(self.clock, spec, spec, seed=seed * 31 + i, name=f"module{i + 1}")
+            self.fcs.append(ModuleFC(i + 1, v, fc_end, self.clock,
+                                     params_path=FIRMWARE_PARAMS_DIR / f"module{i + 1}.params",
+                                     state_dir=Path(state_dir) / f"module{i + 1}", seed=seed, imu_noise=True))
+            self.links.append(ModuleLink(central, target_system=i + 1, clock=self.clock, name=f"module{i + 1}",
+                                         servo_range_rad=v.servo.range_rad))
+        self.k = 0
+        self.hover_share_n = 0.5 * v.weight_n
+        self.collective_n = 0.0         # ramped up after arming
+        self.flying = False
+
+    def _setpoints(self):
+        """The scripted stream: level modules, collective from an altitude PD, roll from a frame-roll PD."""
+        from famdq_link.state import ModuleSetpoint
+        from famdq_link.thrust_curve import normalized_from_newtons
+        np, tr = self.np, self.plant.truth()
+        f = self.collective_n
+        diff = 0.0
+        if self.flying:
+            z, vz = float(tr.p_w[0][2]), float(tr.v_w[0][2])
+            f = self.hover_share_n * (1.0 + 1.5 * (HOVER_Z_M - z) - 0.8 * vz)
+            R = tr.R_w[0]
+            roll = math.atan2(float(R[2][1]), float(R[2][2]))
+            roll_rate = float(tr.omega_body[0][0])
+            diff = -(2.0 * roll + 0.6 * roll_rate) / self.vehicle.geometry.arm_length_m
+        f_max = self.vehicle.rotor.max_thrust_n
+        out = []
+        for i, sign in ((0, -1.0), (1, 1.0)):     # module-1 at −y, module-2 at +y (sitl/mjcf.py)
+            fi = max(0.0, f + sign * 0.5 * diff)
+            out.append(ModuleSetpoint(R_wi_d=np.eye(3), thrust_n=fi, thrust_norm=normalized_from_newtons(fi, f_max)))
+        return out
+
+    def step_to(self, k_end: int) -> None:
+        """Advance to physics step k_end; the plant steps in one call between events (as lock-step does)."""
+        me, se, ve = PHYSICS_HZ // MODULE_HZ, PHYSICS_HZ // SETPOINT_HZ, PHYSICS_HZ // SERVO_HZ
+        plant, fcs, links, dt = self.plant, self.fcs, self.links, 1.0 / PHYSICS_HZ
+        while self.k < k_end:
+            k = self.k
+            self.clock.set(k * dt)
+            if k % se == 0:
+                for link in links:
+                    link.poll()
+                for link, sp in zip(links, self._setpoints()):
+                    link.send_setpoint(sp)
+                if k % ve == 0:
+                    links[0].send_servo(0.0)
+            if k % me == 0:
+                for i, fc in enumerate(fcs):
+                    fc.service()
+                    R_wi, omega_i = plant.imu(i)
+                    plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, me * dt))
+                plant.set_servo_target(fcs[0].servo_target_rad)
+                landed = plant.truth().on_ground
+                for fc in fcs:
+                    fc.set_landed(landed)
+            k_next = min(k_end, (k // me + 1) * me, (k // se + 1) * se)
+            plant.step(k_next - k)
+            self.k = k_next
+
+    def take_off(self, timeout_s: float = 6.0) -> None:
+        """Offboard and arm both modules (commands over the links), then ramp to the hover PD."""
+        self.step_to(int(0.5 * PHYSICS_HZ))                     # setpoints streaming before the switch
+        for link in self.links:
+            link.request_offboard()
+        self.step_to(self.k + int(0.5 * PHYSICS_HZ))
+        for link in self.links:
+            link.request_arm()
+        k_limit = self.k + int(timeout_s * PHYSICS_HZ)
+        while not all(fc.armed and fc.mode_name == "OFFBOARD" for fc in self.fcs):
+            if self.k >= k_limit:
+                raise RuntimeError("bench set-up failed: modules "
+                                   + ", ".join(f"armed={fc.armed} mode={fc.mode_name}" for fc in self.fcs))
+            self.step_to(self.k + 100)
+        self.flying = True
+
+    def close(self) -> None:
+        for fc in self.fcs:
+            fc.close()
+        for link in self.links:
+            link.close()
+
+
+def run_plant_fcs(sim_s: float = 10.0, settle_s: float = 2.0) -> dict:
+    """Take off, settle, then time sim_s of hover. Returns the figures (see module docstring)."""
+    with tempfile.TemporaryDirectory(prefix="famdq-bench-sim-") as state:
+        rig = PlantFcsRig(state)
+        try:
+            rig.take_off()
+            rig.step_to(rig.k + int(settle_s * PHYSICS_HZ))
+            gc.collect()
+            k0 = rig.k
+            msgs0 = [fc.counters_raw["rx_msgs"] for fc in rig.fcs]
+            tx0 = [fc.tx_count for fc in rig.fcs]
+            c0, w0 = time.process_time(), time.perf_counter()
+            rig.step_to(k0 + int(sim_s * PHYSICS_HZ))
+            w1, c1 = time.perf_counter(), time.process_time()
+            sim = (rig.k - k0) / PHYSICS_HZ
+            tr = rig.plant.truth()
+            tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(tr.R_w[0][2][2])))))
+            rx_fc = sum(fc.counters_raw["rx_msgs"] for fc in rig.fcs) - sum(msgs0)
+            return {"sim_s": (sim, "s"), "cpu_s": (c1 - c0, "s"), "cpu_real_time_factor": (sim / (c1 - c0), "×"),
+                    "wall_real_time_factor": (sim / (w1 - w0), "×"),
+                    "cpu_per_sim_s_ms": ((c1 - c0) / sim * 1000.0, "ms"),
+                    "fc_rx_msgs_per_s": (rx_fc / sim, "1/s"),
+                    "fc_tx_msgs_per_s": ((sum(fc.tx_count for fc in rig.fcs) - sum(tx0)) / sim, "1/s"),
+                    "final_altitude_m": (float(tr.p_w[0][2]), "m"), "final_tilt_deg": (tilt, "°"),
+                    "crashed": (float(tr.crashed), ""), "target_rtf": (50.0, "×")}
+        finally:
+            rig.close()
+
+
+@benchmark("lockstep_plant_fcs_rtf")
+def bench_lockstep_plant_fcs_rtf(sim_s: float = 10.0) -> dict:
+    return run_plant_fcs(sim_s)
+
+
+if __name__ == "__main__":
+    import sys
+    for name, (value, unit) in run_plant_fcs(float(sys.argv[1]) if len(sys.argv) > 1 else 10.0).items():
+        print(f"{name:24s} {value:10.3f} {unit}")
