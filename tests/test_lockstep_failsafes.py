@@ -87,6 +87,19 @@ def test_mocap_dropout_holds_on_the_prediction_then_resumes():
     assert max(abs(z - 0.5) for z in log.z_m[i0:i1]) < 0.05     # held on the prediction, truth
 
 
+def test_mocap_dropout_longer_than_the_hold_lands():
+    """stale → hold mocap_hold_s → blind landing → the mocap back at 7 s → closed-loop landing → disarm.
+    (A dropout that lasts to the ground does not end safely yet: see sitl/scenarios/failsafe_mocap_dropout.toml.)"""
+    sim, log, _ = fly(scenario(mocap={"dropouts": [[T_FAULT, T_FAULT + 1.0]]}))
+    events = assert_safe_end(sim, log, "mocap_stale")
+    assert not sim.controller.mission_completed
+    order = [p for i, p in enumerate(log.phase) if i == 0 or p != log.phase[i - 1]]
+    assert order[order.index("mocap_hold"):][:4] == ["mocap_hold", "blind_land", "land", "disarm"], order
+    hold = log.first_time("blind_land") - log.first_time("mocap_hold")
+    assert hold == pytest.approx(sim.config.failsafe.mocap_hold_s, abs=0.03)
+    assert any(e.kind == "recovered" and "closed-loop landing" in e.text for e in sim.controller.events), events
+
+
 def test_mocap_jump_is_rejected_then_reinitialised():
     sim, log, _ = fly(scenario(mocap={"jump_at_s": T_FAULT, "jump_m": [0.4, 0.0, 0.0]}))
     events = assert_safe_end(sim, log, "mocap_stale")
