@@ -21,6 +21,7 @@ torque_ramp — the static-torque rig (paper: 1.019 N·m max, 2.28 N·m/kg):
     peak_hold_s = 1.0        # s
     release_s = 2.0          # τx and V back to 0 (smooth), s
     direction = -1           # sign of τx^e (−1: module-1 at f_max; +1: module-2)
+    servo_deg = 0            # servo angle θ1 held while docked (the dock: frame level, EE in line), deg
     vertical_thrust_n = 0    # V while ramping, N; 0 = f_max + f_min of one module: then the bound is
                              # reached with one module at f_max and the other at f_min exactly
     side_force_n = 0.3       # thrust along x_e (the tool axis, into the dock) given to the module that goes to
@@ -35,7 +36,7 @@ torque_ramp — the static-torque rig (paper: 1.019 N·m max, 2.28 N·m/kg):
 screw_drive — an M8 screw on the bit, tool pointing down (x_e = −z_w), workpiece below:
     kind = "screw_drive"
     push_n = 1.5             # axial force into the work along x_e, N (the thread catches at ≥ 1 N)
-    support_s = 2.0          # V: 0 → M g − push_n and the push 0 → push_n (smooth), s
+    support_s = 2.0          # support 0 → M g and the push 0 → push_n (smooth; thrust M g − push_n), s
     settle_s = 0.5           # s
     turn_rate_rad_s = 2.5    # rate about x_e while driving, rad/s (tightening: positive about x_e)
     spin_up_s = 1.5          # rate ramp in and out, s
@@ -46,6 +47,10 @@ screw_drive — an M8 screw on the bit, tool pointing down (x_e = −z_w), workp
     hold_s = 1.0             # rest after the turning, s
     release_s = 1.5          # push, torque and V back to 0, s
     module2_torque_share = 1.0   # share of the feed-forward torque made by module-2's tilt (0.5: even)
+    servo_deg = -90          # servo angle θ1 held (tool down with the frame level), deg
+    initial_load = 0.3       # support and push start at this fraction at arming (a step): near zero thrust the
+                             # allocation's module directions follow feedback noise, and with only the thread's
+                             # friction (≈ 0.05 N·m) holding the yaw, the vehicle spun 90° and unscrewed (measured)
   The reference turns the EE about x_e by α(t) (R_we = R_we0 R_x(α)), follows the screw down by
   d = pitch·α/2π (≤ depth_m) along x_e, feeds forward ω = α̇ x_e and τx^e = torque_ff(d). With the tool
   down, τx^e comes from the modules' horizontal thrust (t_iz, the z_e = horizontal axis): τx^e = L(t_2z − t_1z).
@@ -91,6 +96,7 @@ class TorqueRampSpec:
     peak_hold_s: float = param("s", default=1.0, min=0.0, max=60.0)
     release_s: float = param("s", default=2.0, gt=0.0, max=60.0)
     direction: int = param("", default=-1, choices={-1, 1})
+    servo_deg: float = param("deg", default=0.0, min=-180.0, max=180.0)
     vertical_thrust_n: float = param("N", default=0.0, min=0.0, max=100.0)
     side_force_n: float = param("N", default=0.3, min=0.0, max=5.0)
 
@@ -110,6 +116,8 @@ class ScrewDriveSpec:
     hold_s: float = param("s", default=1.0, min=0.0, max=60.0)
     release_s: float = param("s", default=1.5, gt=0.0, max=60.0)
     module2_torque_share: float = param("", default=1.0, min=0.0, max=1.0)
+    servo_deg: float = param("deg", default=-90.0, min=-180.0, max=180.0)
+    initial_load: float = param("", default=0.3, min=0.0, max=1.0)
 
     def validate(self):
         if self.turn_rate_rad_s * self.spin_up_s > self.turn_angle_rad:
@@ -156,7 +164,11 @@ class InteractionMission:
         self.mass_kg = float(vehicle.total_mass_kg)
         self.f_min_n, self.f_max_n = float(vehicle.module_min_thrust_n), float(vehicle.module_max_thrust_n)
         self.arm_length_m = float(vehicle.geometry.arm_length_m)
-        self.theta1_hold_rad = float(theta1_rad) if math.isfinite(theta1_rad) else 0.0
+        # θ1 to hold: the fixture's geometry (the spec's servo_deg), else the angle measured at anchoring
+        # (which may already have sagged: a module FC boots with its servo output at 0).
+        servo_deg = getattr(self.spec, "servo_deg", None)
+        self.theta1_hold_rad = math.radians(servo_deg) if servo_deg is not None else (
+            float(theta1_rad) if math.isfinite(theta1_rad) else 0.0)
         self.anchored = True
 
     def support_ff_e(self, vertical_n: float) -> np.ndarray:
@@ -234,8 +246,9 @@ def _screw_drive(s: ScrewDriveSpec) -> InteractionMission:
     tq0, tq1 = s.torque_ff_nm
 
     def profile(t, m: InteractionMission) -> Reference:
+        k0 = s.initial_load
         if t < t_rel:
-            load = smoothstep(t / s.support_s)
+            load = k0 + (1.0 - k0) * smoothstep(t / s.support_s)
         else:
             load = 1.0 - smoothstep((t - t_rel) / s.release_s)
         a, da, dda = tj.ramped_phase(t - t0, s.turn_rate_rad_s, s.spin_up_s, alpha_end) if t > t0 else (0.0, 0.0, 0.0)
@@ -248,7 +261,7 @@ def _screw_drive(s: ScrewDriveSpec) -> InteractionMission:
         turning = t0 < t < t0 + t_turn
         tau_ff = (tq0 + (tq1 - tq0) * d / s.depth_m) * load if turning else 0.0
         push = s.push_n * load
-        f_ff = m.support_ff_e(load * (m.mass_kg * GRAVITY_MPS2 - s.push_n))
+        f_ff = m.support_ff_e(load * m.mass_kg * GRAVITY_MPS2)      # weight carried; the push below lowers it
         f_ff = f_ff + np.array([push, 0.0, (2.0 * s.module2_torque_share - 1.0) * tau_ff / m.arm_length_m])
         return Reference(p_w=m.p0_w + d * x_e0, v_w=dd * x_e0, a_w=ddd * x_e0, R_we=m.R_we0 @ rot_x(a),
                          omega_we=da * x_e0, f_ff_e=f_ff, tau_ff_e=np.array([tau_ff, 0.0, 0.0]))

@@ -209,6 +209,10 @@ class Supervisor:
         if self._t_start is None:
             self._t_start = self.t_phase = t
         out = self._step(t, inp)
+        if out.control == "idle" and self.phase == "disarm" and self._docked:
+            # Attached: level setpoints at zero thrust, but not "idle" — the glue puts the servo to 0 at
+            # idle on the ground, which on a fixture would swing the frame 90° about the rod (screw: tool down).
+            out.control, out.thrust_n = "level", (0.0, 0.0)
         out.commands, out.events = self._cmds, self._events
         return out
 

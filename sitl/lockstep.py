@@ -47,11 +47,12 @@ def plant_vehicle_for(scenario: Scenario, nominal: Vehicle) -> Vehicle:
 
 def build_fixture(scenario: Scenario):
     from famdq_sitl.fixtures import ScrewFixture, TorqueDock
-    kind, pos = scenario.fixture.kind, tuple(scenario.fixture.position_w_m)
+    fx = scenario.fixture
+    kind, pos, yaw = fx.kind, tuple(fx.position_w_m), math.radians(fx.yaw_deg)
     if kind == "torque_dock":
-        return TorqueDock(position_w=pos)
+        return TorqueDock(position_w=pos, yaw_rad=yaw)
     if kind == "screw":
-        return ScrewFixture(position_w=pos)
+        return ScrewFixture(position_w=pos, yaw_rad=yaw, length_m=fx.screw_length_m)
     return None
 
 

@@ -36,7 +36,9 @@ Keys (all SI; every table but `[mission]` optional, defaults shown in the datacl
     noise = true                     # module attitude estimate = truth + IMU-grade noise and bias
     [fixture]
     kind = "none"                    # "none" | "torque_dock" | "screw"
-    position_w_m = [0, 0, 0.5]       # where the EE tool tip is held (dock) / the screw head sits (screw)
+    position_w_m = [0, 0, 0.5]       # where the EE tool tip is held (dock) / the screw hole's mouth (screw)
+    yaw_deg = 0.0                    # heading of the dock's tool axis / of the vehicle on the screw, deg
+    screw_length_m = 0.024           # screw: its length = the depth to drive (M8×24)
     [rates]
     controller_hz = 100.0, module_hz = 250.0, physics_hz = 1000.0
 """
@@ -118,6 +120,8 @@ class Imu:
 class Fixture:
     kind: str = param(default="none", choices={"none", "torque_dock", "screw"})
     position_w_m: list[float] = param("m", default=[0.0, 0.0, 0.5], length=3)
+    yaw_deg: float = param("deg", default=0.0, min=-180.0, max=180.0)
+    screw_length_m: float = param("m", default=0.024, gt=0.0, max=0.2)
 
 
 @dataclass(frozen=True)
