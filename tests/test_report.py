@@ -77,19 +77,28 @@ def test_quick_report_markdown_figures_and_sweep(quick_report):
     assert all(r["completed"] for r in sweep)
 
 
-@pytest.mark.parametrize("name", ["attitude", "torque", "screw"])
-@pytest.mark.timeout(240)
-def test_quick_report_of_each_other_bundled_experiment(name, tmp_path):
-    if not bundled_scenario(name).is_file():
-        pytest.skip(f"sitl/scenarios/{name}.toml not in the tree yet")
+OTHERS = [n for n in ("attitude", "torque", "screw") if bundled_scenario(n).is_file()]
+
+
+@pytest.mark.skipif(not OTHERS, reason="no other bundled experiment scenario in the tree yet")
+@pytest.mark.timeout(300)
+def test_quick_report_of_the_other_bundled_experiments(tmp_path):
+    """Every other experiment whose scenario is bundled, --quick, in one report (two at a time)."""
     out = tmp_path / "out"
-    code = main(["report", "--out", str(out), "--quick", "--no-sweep", "--only", name, "--jobs", "1"])
+    code = main(["report", "--out", str(out), "--quick", "--no-sweep", "--only", *OTHERS, "--jobs", "2"])
     assert code == 0
     report = json.loads((out / "report.json").read_text())
-    assert set(report) == {name}
-    assert CONTRACT_KEYS <= set(report[name]) and report[name]["bounds"]
-    pngs = list(out.glob(f"{name}_*.png"))
-    assert pngs and all(p.stat().st_size > 10_000 for p in pngs)
+    assert set(report) == set(OTHERS)
+    md = (out / "REPORT.md").read_text()
+    for name in OTHERS:
+        assert CONTRACT_KEYS <= set(report[name]) and report[name]["bounds"], name
+        pngs = list(out.glob(f"{name}_*.png"))
+        assert pngs and all(p.stat().st_size > 10_000 for p in pngs), name
+        assert all(f"]({p.name})" in md for p in pngs)
+    if "torque" in report:
+        assert report["torque"]["fixture"]["max_torque_nm"] > 0.0     # the dock's sensor read the ramp
+    if "screw" in report:
+        assert report["screw"]["fixture"]["screw_depth_m"] > 0.0
 
 
 @pytest.mark.parametrize("argv, needle", [
@@ -186,7 +195,7 @@ def test_quick_shortens_to_one_lap_and_keeps_the_window_inside_the_mission():
         {"duration_s": 12.0, "roll": {"amplitude_deg": 20.0, "period_s": 4.0}},
         {"duration_s": 12.0, "yaw": {"amplitude_deg": 30.0, "period_s": 6.0}}]})
     qa = rs.quick(att)
-    assert [seg["duration_s"] for seg in qa.mission["segments"]] == [4.0, 6.0]
+    assert qa.mission["segments"] == [{"duration_s": 6.0, "yaw": {"amplitude_deg": 30.0, "period_s": 6.0}}]
     assert mission_from_dict(qa.mission, None, "mission").duration_s < mission_from_dict(att.mission, None, "mission").duration_s
 
 

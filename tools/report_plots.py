@@ -131,11 +131,14 @@ def plot_torque(series: dict, out_dir: Path, *, attainable_nm: float, paper_nm: 
     t = series["t_s"]
     fig = _figure(8.0, 5.5)
     axes = fig.subplots(2, 1, sharex=True)
-    axes[0].plot(t, series["torque_x_nm"], "C0", lw=1.1, label="sensor τx (0.001 N·m resolution)")
-    axes[0].axhline(paper_nm, color="C3", ls="--", lw=0.9, label=f"paper {paper_nm} N·m")
-    axes[0].axhline(attainable_nm, color="0.3", ls=":", lw=0.9, label=f"attainable {attainable_nm:.3f} N·m")
+    tau = np.asarray(series["torque_x_nm"], dtype=float)
+    sign = -1.0 if len(tau) and tau[np.argmax(np.abs(tau))] < 0 else 1.0    # the ramp's direction
+    axes[0].plot(t, tau, "C0", lw=1.1, label="sensor τx (0.001 N·m resolution)")
+    axes[0].axhline(sign * paper_nm, color="C3", ls="--", lw=0.9, label=f"paper {sign * paper_nm:g} N·m")
+    axes[0].axhline(sign * attainable_nm, color="0.3", ls=":", lw=0.9,
+                    label=f"attainable {sign * attainable_nm:.3f} N·m")
     axes[0].set_ylabel("torque about x_e (N·m)")
-    axes[0].legend(loc="lower right")
+    axes[0].legend(loc="best")
     thrust = series["rotor_thrust_n"]
     if thrust.ndim == 2 and len(thrust):
         axes[1].plot(t, thrust[:, 0], "C1", lw=1.0, label="module 1")

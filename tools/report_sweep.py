@@ -106,13 +106,16 @@ def apply_variant(s: Scenario, variant: str) -> Scenario:
 
 
 def quick(s: Scenario) -> Scenario:
-    """A shortened run for tests: one lap of a circle, short attitude segments, and at most QUICK_MAX_S."""
+    """A shortened run for tests: one lap of a circle, the last attitude segment only (one period of its
+    slowest sine), a 5 s hover, and at most QUICK_MAX_S of simulated time."""
     m = copy.deepcopy(s.mission)
     kind = m.get("kind")
     if kind in ("circle", "figure8"):
         m.pop("duration_s", None)
         m["laps"] = 1
     elif kind == "attitude":
+        if m.get("segments"):
+            m["segments"] = m["segments"][-1:]     # the last one (the paper's: coupled roll + yaw)
         for seg in m.get("segments", []):
             periods = [float(seg[a]["period_s"]) for a in ("roll", "pitch", "yaw")
                        if isinstance(seg.get(a), dict) and "period_s" in seg[a]]
