@@ -13,6 +13,11 @@ stream before offboard) → offboard (both) → arm (both or neither: a refusal 
 reports the reason) → takeoff (spool at idle, quintic climb at the climb rate, settle) → transfer
 (to the mission's first reference) → track → land (descent at the descent rate; touchdown from the
 estimate) → disarm → done. Pre-arm failures end in `aborted` (nothing flew).
+Docked missions (`mission.docked`: famdq_link/interaction.py, the torque dock and the screw) start attached:
+the mission is anchored at the pose measured when preflight passes, the stream carries its zero-support
+reference (so the servo is commanded where the fixture holds it), arming leads to `interact` instead of
+take-off (mission time 0 = armed), saturation is expected there (no failsafe), and at the end — or on a
+land request — the modules disarm in place (level, zero thrust; the servo kept).
 
 Controls (how flight.py drives the modules):
   none       send nothing;
