@@ -117,3 +117,57 @@ def test_out_with_an_rrd_input_is_refused(tmp_path, converted, capsys):
     _, out, _, _ = converted
     assert main(["replay", str(out), "--out", str(tmp_path / "y.rrd")]) == 2
     assert "--out" in capsys.readouterr().err
+
+
+def _packed(mav, msg):
+    msg.pack(mav)
+    mav.seq = (mav.seq + 1) % 256
+    return msg
+
+
+def test_loss_and_latency_from_the_log_closed_form():
+    """Module 1 sends 200 heartbeats with every 10th lost on the way; a TIMESYNC round trip of 30 ms."""
+    from famdq_link.mavlink import FamdqMAVLink
+    from famdq_link.telemetry.tlog_frames import TlogFrames
+    conv = TlogFrames(load_vehicle(), rate_hz=10.0)
+    fc = FamdqMAVLink(None, srcSystem=1, srcComponent=1)
+    comp = FamdqMAVLink(None, srcSystem=245, srcComponent=191)
+    for k in range(200):
+        msg = _packed(fc, fc.heartbeat_encode(2, 12, 0, 0, 4))
+        if k % 10 != 9:                                   # the 10th, 20th, … never arrive
+            conv.add(0.01 * k, msg)
+    conv.add(2.0, _packed(comp, comp.timesync_encode(0, 123456)))
+    conv.add(2.03, _packed(fc, fc.timesync_encode(999, 123456)))
+    conv.add(2.1, _packed(fc, fc.heartbeat_encode(2, 12, 0, 0, 4)))
+    conv.finish(2.1)                                      # a last sample after the last message
+    f = conv.frames[-1]
+    assert f.t_s == 2.1
+    assert f.loss[0] == pytest.approx(20 / (182 + 20))     # 180 + 2 arrived; 20 gaps in module 1's sequence
+    assert f.latency_s[0] == pytest.approx(0.015)
+    assert math.isnan(f.loss[1]) and math.isnan(f.latency_s[1])     # nothing from module 2
+    kinds = [e[2] for e in conv.events]
+    assert kinds == ["disarmed", "mode"]                    # the first heartbeat says so; no change after
+
+
+def test_odometry_is_attributed_by_the_sending_links_sequence():
+    from famdq_link.mavlink import FamdqMAVLink
+    from famdq_link.telemetry.tlog_frames import TlogFrames
+    conv = TlogFrames(load_vehicle(), rate_hz=10.0)
+    links = [FamdqMAVLink(None, srcSystem=245, srcComponent=191) for _ in range(2)]   # one mavlink object per link
+    links[1].seq = 100
+    nan = float("nan")
+    for k in range(5):
+        for i, mav in enumerate(links):
+            conv.add(0.1 * k, _packed(mav, mav.set_attitude_target_encode(0, i + 1, 1, 0, [1, 0, 0, 0], 0, 0, 0, 0.5)))
+            y_ned = -0.275 if i == 0 else 0.275               # NED x = ENU y
+            conv.add(0.1 * k, _packed(mav, mav.odometry_encode(0, 1, 8, y_ned, 0.0, -1.0, [1, 0, 0, 0], 0, 0, 0,
+                                                               nan, nan, nan, [nan] * 21, [nan] * 21, 0, 6, 0)))
+    assert conv.counters["odometry_unattributed"] == 0
+    assert np.allclose(conv._p_w[0], [0.0, -0.275, 1.0]) and np.allclose(conv._p_w[1], [0.0, 0.275, 1.0])
+    links[1].seq = links[0].seq                                # both links at the same number: ambiguous
+    conv.add(0.6, _packed(links[0], links[0].set_attitude_target_encode(0, 1, 1, 0, [1, 0, 0, 0], 0, 0, 0, 0.5)))
+    conv.add(0.6, _packed(links[1], links[1].set_attitude_target_encode(0, 2, 1, 0, [1, 0, 0, 0], 0, 0, 0, 0.5)))
+    conv.add(0.6, _packed(links[0], links[0].odometry_encode(0, 1, 8, 5.0, 5.0, -1.0, [1, 0, 0, 0], 0, 0, 0, nan, nan,
+                                                              nan, [nan] * 21, [nan] * 21, 0, 6, 0)))
+    assert conv.counters["odometry_unattributed"] == 1     # skipped, not guessed
+    assert np.allclose(conv._p_w[0], [0.0, -0.275, 1.0])
