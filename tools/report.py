@@ -69,11 +69,14 @@ def series_figures(name: str, series: dict, window_s) -> dict:
     from famdq_tools.timeseries import tracking_mask
     out: dict = {}
     mask = tracking_mask(series, window_s)
-    if mask.any():
+    if name == "attitude" and mask.any():
         out["reference_amplitude_deg"] = [round(float(v), 3) for v in np.max(np.abs(series["att_ref_deg"][mask]), axis=0)]
         out["truth_amplitude_deg"] = [round(float(v), 3) for v in np.max(np.abs(series["att_deg"][mask]), axis=0)]
     if name == "screw":
         out["torque_continuous"] = torque_continuity(series["t_s"], series["screw_depth_m"], series["screw_torque_nm"])
+        if len(series["t_s"]):
+            out["screw_torque_max_nm"] = round(float(np.max(series["screw_torque_nm"])), 4)
+            out["screw_axial_force_max_n"] = round(float(np.max(series["screw_axial_force_n"])), 3)
     return out
 
 

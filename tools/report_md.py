@@ -63,7 +63,16 @@ def _table_rows(name: str, m: dict, mass_kg: float, vehicle) -> list[tuple[str, 
     if name == "screw":
         rows.append(("screw depth reached (mm)", f"{SCREW_LENGTH_M * 1000:g} (driven in)",
                      f"{m['fixture']['screw_depth_m'] * 1000:.2f}"))
-        rows.append(("maximum torque about x_e (N·m)", "—", f"{tq:.3f}"))
+        ex = m.get("report_extra", {})
+        cont = ex.get("torque_continuous") or {}
+        if "screw_torque_max_nm" in ex:
+            tight = f"{cont['max_torque_nm']:.3f} while tightening, " if cont else ""
+            rows.append(("maximum bit torque (N·m)", "—", f"{tight}{ex['screw_torque_max_nm']:.3f} overall (seating)"))
+            rows.append(("maximum axial push (N)", "—", f"{ex['screw_axial_force_max_n']:.2f}"))
+        if cont:
+            rows.append(("tightening: time, mean bit torque", "continuous torque",
+                         f"{cont['tightening_s']:.1f} s, {cont['mean_torque_nm']:.3f} N·m, "
+                         f"{100 * cont['fraction_on']:.1f} % of samples on, longest gap {cont['longest_gap_s']:.2f} s"))
     return rows
 
 

@@ -164,8 +164,15 @@ def plot_screw(series: dict, out_dir: Path, *, length_m: float, prefix: str = "s
     axes[0].legend(loc="lower right")
     axes[1].plot(t, series["screw_axial_force_n"], "C1", lw=1.0)
     axes[1].set_ylabel("axial force (N)")
-    axes[2].plot(t, series["screw_torque_nm"], "C2", lw=1.0)
+    q = np.asarray(series["screw_torque_nm"], dtype=float)
+    axes[2].plot(t, q, "C2", lw=1.0)
     axes[2].set_ylabel("bit torque (N·m)")
+    turning = q[(series["screw_depth_m"] > 5e-4) & (series["screw_depth_m"] < length_m - 5e-5)]
+    if len(turning) and q.max() > 3.0 * max(turning.max(), 1e-3):   # a seating impact would flatten the rest
+        top = 1.5 * max(turning.max(), 1e-3)
+        axes[2].set_ylim(min(0.0, float(q.min())), top)
+        axes[2].annotate(f"seating peak {q.max():.2f} N·m (off scale)", xy=(float(t[int(np.argmax(q))]), top),
+                         xytext=(-10, -14), textcoords="offset points", ha="right", fontsize=8)
     axes[2].set_xlabel("simulated time (s)")
     for ax in axes:
         ax.grid(True, lw=0.3)

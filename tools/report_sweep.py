@@ -178,7 +178,8 @@ def check_bounds(name: str, m: dict, *, attainable_torque_nm: float | None = Non
         return out
     if name == "screw":
         depth = float(m["fixture"]["screw_depth_m"])
-        out = [Bound("screw depth", depth, f"≥ {SCREW_LENGTH_M * 1000:g} mm (seated)",
+        full_mm = (SCREW_LENGTH_M - SCREW_DEPTH_TOL_M) * 1000.0
+        out = [Bound("screw depth (mm)", depth * 1000.0, f"≥ {full_mm:g} mm (24 mm less the 0.05 mm seat zone)",
                      depth >= SCREW_LENGTH_M - SCREW_DEPTH_TOL_M)]
         cont = extra.get("torque_continuous")
         if cont is not None:
@@ -213,4 +214,5 @@ def torque_continuity(t_s, depth_m, torque_nm) -> dict | None:
     if run_start is not None:
         longest = max(longest, t[i1 - 1] - run_start)
     return {"fraction_on": float(on.mean()), "longest_gap_s": float(longest),
-            "tightening_s": float(t[i1 - 1] - t[i0]), "mean_torque_nm": float(q[i0:i1].mean())}
+            "tightening_s": float(t[i1 - 1] - t[i0]), "mean_torque_nm": float(q[i0:i1].mean()),
+            "max_torque_nm": float(q[i0:i1].max())}
