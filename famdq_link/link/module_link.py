@@ -51,6 +51,15 @@ COMPANION_COMPONENT_ID = m.MAV_COMP_ID_ONBOARD_COMPUTER          # 191
 FORCE_MAGIC = 21196                                               # PX4's "force" value for arm/disarm param2
 WARNING_SEVERITY = m.MAV_SEVERITY_WARNING                         # texts at this level or worse explain refusals
 TIMESYNC_MAX_OUTSTANDING = 16
+# Streams of the module FC this link never reads: switched off with SET_MESSAGE_INTERVAL(−1) when they
+# show up, as a PX4 companion configures its link at preflight (the FC's default set is for a GCS).
+# ATTITUDE_QUATERNION (attitude + rates) carries everything of ATTITUDE we use.
+UNUSED_STREAMS = (m.MAVLINK_MSG_ID_ATTITUDE, m.MAVLINK_MSG_ID_HIGHRES_IMU, m.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW)
+STREAM_OFF_RETRY_S = 1.0        # a stream still arriving this long after the request: ask again
+# Servo: DO_SET_ACTUATOR only when the value moves, plus a retry until ACKed and a slow keep-alive.
+SERVO_DEADBAND = 0.001          # normalised; half of PX4's 1 µs PWM step over its 1000 µs half-span
+SERVO_RETRY_S = 0.1             # no ACCEPTED ACK yet (lost either way): send again after this
+SERVO_KEEPALIVE_S = 1.0         # the same value again after this, ACKed or not
 
 
 def _floats3(v) -> tuple[float, float, float]:
@@ -88,7 +97,7 @@ class ModuleLink:
                  source_system: int = COMPANION_SYSTEM_ID, source_component: int = COMPANION_COMPONENT_ID,
                  signing_key: bytes | None = None, name: str = "module1", servo_range_rad: float = 2.094,
                  heartbeat_period_s: float = 1.0, timesync_period_s: float = 1.0,
-                 max_messages_per_poll: int = 2000, events_kept: int = 500):
+                 max_messages_per_poll: int = 2000, events_kept: int = 500, streams_off=UNUSED_STREAMS):
         if not 1 <= int(target_system) <= 255:
             raise ValueError(f"{name}: target_system must be 1..255, got {target_system!r}")
         if not servo_range_rad > 0:
@@ -122,6 +131,12 @@ class ModuleLink:
         self._texts = StatusTextAssembler()
         self._recently_refused: list[PendingCommand] = []   # refusals whose STATUSTEXT may still come
         self._has_ff = hasattr(self.mav, "famdq_module_ff_send")
+        self._streams_off = frozenset(int(i) for i in streams_off)
+        self._stream_seen: dict[int, float] = {}      # unwanted stream id → last receive time
+        self._stream_asked: dict[int, float] = {}     # … → when we last asked the FC to stop it
+        self._servo_value: float | None = None        # last DO_SET_ACTUATOR value written, its time, ACKed?
+        self._servo_t_s = -math.inf
+        self._servo_acked = False
 
     # ---- state read by the flight code ------------------------------------------------------
 
@@ -191,6 +206,8 @@ class ModuleLink:
         handler = self._HANDLERS.get(mtype)
         if handler is not None:
             handler(self, msg, t_s)
+        elif self._streams_off and msg.get_msgId() in self._streams_off:
+            self._stream_seen[msg.get_msgId()] = t_s
 
     def _on_heartbeat(self, msg, t_s: float) -> None:
         if msg.type in (m.MAV_TYPE_GCS, m.MAV_TYPE_ONBOARD_CONTROLLER):
@@ -246,10 +263,13 @@ class ModuleLink:
             if msg.command == m.MAV_CMD_DO_SET_ACTUATOR:
                 if msg.result == m.MAV_RESULT_ACCEPTED:
                     self.stats.count("servo_ack_ok")
+                    self._servo_acked = True
                 else:
                     self.stats.count("servo_ack_refused")
                     self.servo_last_refusal = mavutil.mavlink.enums["MAV_RESULT"][msg.result].name \
                         if msg.result in mavutil.mavlink.enums["MAV_RESULT"] else str(msg.result)
+            elif msg.command == m.MAV_CMD_SET_MESSAGE_INTERVAL:
+                self.stats.count("stream_off_ack_ok" if msg.result == m.MAV_RESULT_ACCEPTED else "stream_off_refused")
             else:
                 self.stats.count("ack_unexpected")
             return
@@ -299,6 +319,14 @@ class ModuleLink:
             self._send("timesync", lambda: self.mav.timesync_send(0, ts1))
         for command_id, pending in list(self._commands.items()):
             self._service_one(command_id, pending, t_s)
+        for mid, t_seen in self._stream_seen.items():
+            asked = self._stream_asked.get(mid, -math.inf)
+            if t_seen > asked + 0.1 * STREAM_OFF_RETRY_S and t_s - asked >= STREAM_OFF_RETRY_S:
+                self._stream_asked[mid] = t_s
+                self.stats.count("stream_off_requested")
+                self._send("stream interval", lambda: self.mav.command_long_send(
+                    self.target_system, self.target_component, m.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                    mid, -1, 0, 0, 0, 0, 0))
         for read in self._param_reads:
             for name in read.due(t_s):
                 self._send("param_request", lambda: self.mav.param_request_read_send(
@@ -386,16 +414,30 @@ class ModuleLink:
         return ok
 
     def send_servo(self, angle_rad: float) -> bool:
-        """MAV_CMD_DO_SET_ACTUATOR, param1 = angle / servo_range_rad clipped to [−1, 1]; fire and forget
-        (ACKs are counted as servo_ack_ok / servo_ack_refused). Params 2–6 NaN = "leave unchanged"."""
+        """MAV_CMD_DO_SET_ACTUATOR, param1 = angle / servo_range_rad clipped to [−1, 1]; params 2–6 NaN =
+        "leave unchanged". ACKs are counted as servo_ack_ok / servo_ack_refused.
+
+        Call it at the servo rate; it writes only when needed: the value moved by SERVO_DEADBAND or more
+        since the last write (less cannot change a 1 µs PWM output), or that write has no ACCEPTED ACK after
+        SERVO_RETRY_S, or SERVO_KEEPALIVE_S passed. Otherwise nothing is sent (counter `servo_unchanged`)
+        and it returns True: the module has the value. False: non-finite input or a failed write."""
         if not math.isfinite(angle_rad):
             self.stats.count("servo_nonfinite")
             return False
         value = min(1.0, max(-1.0, angle_rad / self.servo_range_rad))
+        t_s = self.clock.now_s()
+        if self._servo_value is not None and abs(value - self._servo_value) < SERVO_DEADBAND:
+            age = t_s - self._servo_t_s
+            if age < (SERVO_KEEPALIVE_S if self._servo_acked else SERVO_RETRY_S):
+                self.stats.count("servo_unchanged")
+                return True
         nan = math.nan
-        return self._send("servo", lambda: self.mav.command_long_send(
+        ok = self._send("servo", lambda: self.mav.command_long_send(
             self.target_system, self.target_component, m.MAV_CMD_DO_SET_ACTUATOR, 0,
             value, nan, nan, nan, nan, nan, 0))
+        if ok:
+            self._servo_value, self._servo_t_s, self._servo_acked = value, t_s, False
+        return ok
 
     def send_odometry(self, p_w, q_wb, v_w, t_s: float, omega_b=None) -> bool:
         """ODOMETRY (frame LOCAL_NED, child BODY_FRD, estimator VISION) of this module's mocap pose.
