@@ -336,7 +336,48 @@ def mission_from_dict(data: dict, path: str | Path | None = None, prefix: str = 
     if kind not in _SPECS:
         raise ConfigError(path, key, f"must be one of {list(KINDS)}, got {kind!r}", find_line(path, key))
     spec = load_section(_SPECS[kind], data, path, prefix)
-    return _BUILDERS[kind](spec)
+    mission = _BUILDERS[kind](spec)
+    if kind in _FREE_KINDS:
+        _check_servo_reach(mission, path, prefix, data)
+    return mission
+
+
+_FREE_KINDS = ("hover", "circle", "attitude", "waypoints", "figure8")   # the docked kinds check their own poses
+_REACH_SAMPLES = 2000        # chosen: attitude sines ≥ 1 s period sampled ≥ 30×/period up to a minute
+
+
+def servo_angle_upright_rad(R_we: np.ndarray) -> float:
+    """The servo angle θ1 (rad) that EE attitude R_we needs with the frame as upright as it can be.
+
+    R_we = R_wb R_y(θ1) (MODEL.md): the EE and the frame share the rod axis y, so the frame's z axis
+    lies in the plane ⊥ y_e; the most upright choice is world up projected on it, b3 = e3 − (e3·y_e) y_e.
+    In F_e that is (−sin θ1, 0, cos θ1). (A rod pointing straight up has no upright frame: θ1 = 0.)"""
+    R = np.asarray(R_we, dtype=float)
+    y_e = R[:, 1]
+    b3 = np.array([0.0, 0.0, 1.0]) - y_e[2] * y_e
+    if float(b3 @ b3) < 1e-12:
+        return 0.0
+    b3_e = R.T @ b3
+    return math.atan2(-float(b3_e[0]), float(b3_e[2]))
+
+
+def _check_servo_reach(mission: Mission, path, prefix: str, data: dict, range_rad: float | None = None):
+    """Refuse a mission whose EE attitude needs the servo beyond its travel (±range_rad, the bundled
+    vehicle's servo.range_rad by default) with an upright frame: flown, the controller would tilt the
+    frame to make up the difference (SITL: ee_attitude_deg = [0, 150, 0] tipped it over)."""
+    if range_rad is None:
+        from famdq_link.vehicle import load_vehicle
+        range_rad = load_vehicle().servo.range_rad
+    n = max(2, min(_REACH_SAMPLES, int(mission.duration_s * 100.0) + 1))
+    for t in np.linspace(0.0, mission.duration_s, n):
+        theta = servo_angle_upright_rad(mission.reference(float(t)).R_we)
+        if abs(theta) > range_rad + 1e-9:
+            name = "ee_attitude_deg" if mission.kind != "attitude" or "segments" not in data else "segments"
+            key = f"{prefix}.{name}" if prefix else name
+            raise ConfigError(path, key, f"the EE attitude at mission time {t:.2f} s needs the servo at "
+                                         f"{math.degrees(theta):.1f}°, beyond its ±{math.degrees(range_rad):.0f}° "
+                                         "travel (servo.range_rad) with the frame upright",
+                              find_line(path, key) or find_line(path, prefix or key))
 
 
 def load_mission(path: str | Path) -> Mission:

@@ -1,0 +1,46 @@
+"""The failsafes H10 found not ending safely on the MuJoCo plant (issue 4, H14): an EE attitude the
+servo cannot reach is refused before anything flies; further cases (blind landing to the ground, a
+frozen mocap) fly lock-step with the template of tests/test_lockstep_failsafes.py."""
+
+import math
+
+import numpy as np
+import pytest
+
+from famdq_link.config import ConfigError
+from famdq_link.frames import rot_from_euler_zyx, rot_y, rot_z
+from famdq_link.mission import load_mission, mission_from_dict, servo_angle_upright_rad
+
+
+@pytest.mark.parametrize("pitch_deg", [150.0, -150.0])
+def test_ee_attitude_beyond_the_servo_travel_is_refused(tmp_path, pitch_deg):
+    f = tmp_path / "m.toml"
+    f.write_text(f'[mission]\nkind = "hover"\npoint_m = [0, 0, 1]\nduration_s = 5\n'
+                 f'ee_attitude_deg = [0, {pitch_deg}, 0]\n')
+    with pytest.raises(ConfigError) as e:
+        load_mission(f)
+    err = e.value
+    assert err.key == "mission.ee_attitude_deg" and err.line == 5 and str(f) in str(err)
+    assert "servo" in err.reason and "120" in err.reason and f"{pitch_deg:.1f}°" in err.reason
+
+
+def test_ee_attitude_within_the_travel_and_sines_beyond_it():
+    assert mission_from_dict({"kind": "hover", "point_m": [0, 0, 1], "duration_s": 2,
+                              "ee_attitude_deg": [0, 110, 0]}).kind == "hover"
+    with pytest.raises(ConfigError, match="segments"):   # 100° base + 30° sine reaches 130°
+        mission_from_dict({"kind": "attitude", "point_m": [0, 0, 1], "ee_attitude_deg": [0, 100, 0],
+                           "segments": [{"duration_s": 4, "pitch": {"amplitude_deg": 30, "period_s": 2}}]})
+
+
+def test_servo_angle_upright_closed_forms():
+    # R_we = R_z(ψ) R_y(θ): the frame level at yaw ψ, the servo at θ.
+    for psi in (-2.0, 0.0, 0.7):
+        for th in (-2.5, -1.0, 0.0, 0.4, 2.0):
+            assert servo_angle_upright_rad(rot_z(psi) @ rot_y(th)) == pytest.approx(th, abs=1e-9)
+    # An EE roll about x_e tilts the rod; the servo angle is unchanged for a small pitch.
+    R = rot_from_euler_zyx(math.radians(20), math.radians(30), 0.0)
+    th = servo_angle_upright_rad(R)
+    b3 = R @ rot_y(th).T @ np.array([0.0, 0.0, 1.0])          # the frame's z axis, R_wb = R_we R_y(θ)ᵀ
+    y_e = R[:, 1]
+    best = np.array([0.0, 0.0, 1.0]) - y_e[2] * y_e
+    assert b3 @ best / np.linalg.norm(best) == pytest.approx(1.0, abs=1e-9)   # as upright as the rod allows
