@@ -291,8 +291,10 @@ def _handler(args) -> int:
     failed = [n for n, v in report.items() if v.get("available") is False and v.get("error")]
     print(f"wrote {Path(args.out) / 'REPORT.md'} and {Path(args.out) / 'report.json'}")
     for name, v in report.items():
-        if v.get("available") is False:
-            print(f"  {name}: not available ({v.get('reason') or v.get('error')})")
+        if v.get("available") is False and v.get("error"):
+            print(f"  {name}: run FAILED ({v['error']})")
+        elif v.get("available") is False:
+            print(f"  {name}: not available ({v.get('reason')})")
         else:
             passed = sum(b["passed"] for b in v["bounds"])
             print(f"  {name}: {passed}/{len(v['bounds'])} bounds met")

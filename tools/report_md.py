@@ -163,16 +163,22 @@ def _sweep_section(out: Path, plan, results: dict, meta: dict) -> list[str]:
     lines = ["## Robustness sweep", "",
              "Circle and attitude again, one change at a time on top of the report's conditions.", ""]
     table = []
+    nominal = {r["experiment"]: r for r in rows if r["variant"] == "nominal" and "error" not in r}
     for r in rows:
         if "error" in r:
-            table.append((r["experiment"], _VARIANT_LABEL.get(r["variant"], r["variant"]), "run FAILED", "", "", ""))
+            table.append((r["experiment"], _VARIANT_LABEL.get(r["variant"], r["variant"]), "run FAILED", "", "", "", ""))
             continue
+        nom = nominal.get(r["experiment"])
+        ratio = "—"
+        if nom and max(nom["position_max_m"]) > 0 and max(nom["attitude_max_deg"]) > 0:
+            ratio = (f"{max(r['position_max_m']) / max(nom['position_max_m']):.2f}× / "
+                     f"{max(r['attitude_max_deg']) / max(nom['attitude_max_deg']):.2f}×")
         table.append((r["experiment"], _VARIANT_LABEL.get(r["variant"], r["variant"]), _fmt3(r["position_max_m"], nd=4),
                       _fmt3(r["attitude_max_deg"], nd=2),
                       "yes" if r["completed"] else "**no**" + (f" ({r['crash_reason']})" if r["crash_reason"] else ""),
-                      f"{r['bounds_passed']}/{r['bounds']}"))
+                      f"{r['bounds_passed']}/{r['bounds']}", ratio))
     lines += _md_table(("experiment", "variant", "position error max x, y, z (m)", "attitude error max r, p, y (°)",
-                        "completed", "bounds met"), table)
+                        "completed", "bounds met", "worst-axis max vs nominal (position / attitude)"), table)
     plot_rows = [r for r in rows if "error" not in r]
     if plot_rows:
         path = plots.plot_sweep(plot_rows, out / "sweep.png")
