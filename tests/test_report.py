@@ -232,3 +232,17 @@ def test_progress_bar_on_a_tty_and_lines_otherwise():
     q.update("circle/nominal", 5.0, 40.0)                 # no carriage-return drawing into a log
     q.finished("circle/nominal", False)
     assert "\r" not in plain.getvalue() and "1/2 circle/nominal FAILED" in plain.getvalue()
+
+
+def test_a_run_that_fails_is_reported_and_exits_1(tmp_path, capsys):
+    scen = tmp_path / "scenarios"
+    scen.mkdir()
+    text = bundled_scenario("circle").read_text().replace('kind = "circle"', 'kind = "spiral"')
+    (scen / "circle.toml").write_text(text)
+    out = tmp_path / "out"
+    code = main(["report", "--out", str(out), "--only", "circle", "--no-sweep", "--jobs", "1", "--scenarios", str(scen)])
+    assert code == 1
+    report = json.loads((out / "report.json").read_text())
+    assert report["circle"]["available"] is False and "spiral" in report["circle"]["error"]
+    assert "**Run failed**" in (out / "REPORT.md").read_text()
+    assert "circle: run FAILED" in capsys.readouterr().out
