@@ -31,7 +31,9 @@ attitude telemetry (z-up/FLU, with its receive time) and the commanded servo ang
   frame_number) is no news; an older capture time is counted out-of-order; an innovation beyond
   `jump_m`/`jump_rad` rejects the sample (a jump) unless `jump_reinit_count` consecutive jumped
   samples agree with each other — then the filter re-initialises on them (the body really moved).
-  Stale = no accepted sample for longer than `stale_s`.
+  A frozen stream (frames keep coming, the pose bit-identical for `freeze_count` frames — real
+  mocap always jitters by its noise) is no news either. Stale = no accepted sample for longer
+  than `stale_s`.
 """
 
 from __future__ import annotations
@@ -53,11 +55,12 @@ class EstimatorHealth:
     age_s: float = math.inf            # now − capture time of the last accepted frame sample
     fresh: bool = False                # initialized and age_s ≤ stale_s
     jumping: bool = False              # the latest new sample was rejected as a jump
+    frozen: bool = False               # the pose stopped changing (bit-identical for freeze_count frames)
     ee_source: str = "none"            # "body" | "servo"
     module_sources: tuple[str, str] = ("none", "none")   # "telemetry" | "mocap" | "frame"
     attitude_source: str = "none"      # frame attitude: "mocap" | "module1" (telemetry while mocap is stale)
     counters: dict = field(default_factory=lambda: {"accepted": 0, "invalid": 0, "jumps": 0,
-                                                    "out_of_order": 0, "reinit": 0})
+                                                    "out_of_order": 0, "reinit": 0, "frozen": 0})
 
 
 def joint_angles(R_we: np.ndarray, R_wi: np.ndarray) -> tuple[float, float]:
@@ -138,6 +141,8 @@ class Estimator:
         self._telemetry: list[tuple[np.ndarray, float] | None] = [None, None]
         self._servo_rad = 0.0
         self._phi1: float | None = None          # module-1's hinge angle at the last fresh estimate
+        self._last_key = None                     # the previous frame-body pose, exactly (freeze detection)
+        self._frozen_run = 0
 
     # ---- inputs -------------------------------------------------------------------------
     def set_servo_angle(self, angle_rad: float) -> None:
@@ -170,6 +175,18 @@ class Estimator:
         if not _finite_pose(body):
             c["invalid"] += 1
             return False
+        key = (tuple(float(c) for c in body.p_w), tuple(float(c) for c in body.q_wb))
+        if key == self._last_key:       # bit-identical pose: a tracked body always jitters by noise
+            self._frozen_run += 1
+            if self._frozen_run >= self.cfg.freeze_count:
+                if self._frozen_run == self.cfg.freeze_count:
+                    c["frozen"] += 1
+                self.health.frozen = True
+                return False            # not news: the estimate ages and goes stale
+        else:
+            self._frozen_run = 0
+            self.health.frozen = False
+        self._last_key = key
         z_p = np.asarray(body.p_w, dtype=float)
         z_R = _quat_to_rot(body.q_wb)
         if not self.health.initialized:

@@ -77,6 +77,7 @@ class EstimatorConfig:
     jump_m: float = param("m", default=0.15, gt=0.0)                   # innovation beyond → jump (sample rejected)
     jump_rad: float = param("rad", default=0.5, gt=0.0, max=3.15)
     jump_reinit_count: int = param("", default=25, min=1)              # consistent jumped samples → re-initialise
+    freeze_count: int = param("", default=5, min=2)                    # bit-identical frame poses in a row → frozen
     telemetry_stale_s: float = param("s", default=0.1, gt=0.0)         # module attitude telemetry older → use mocap / model
 
 
@@ -86,9 +87,9 @@ class FailsafeConfig:
     link_loss_s: float = param("s", default=0.5, gt=0.0, max=10.0)     # nothing heard (heartbeat, attitude) for longer → link lost
     saturation_s: float = param("s", default=1.0, gt=0.0)              # saturated allocation for longer → land
     nonfinite_s: float = param("s", default=0.1, gt=0.0)               # non-finite controller output for longer → land blind
-    blind_descent_mps: float = param("m/s", default=0.3, gt=0.0, max=2.0)
-    blind_accel_mps2: float = param("m/s²", default=0.5, gt=0.0, max=5.0)
-    blind_margin_s: float = param("s", default=1.0, min=0.0)           # thrust fades to zero over this after the predicted touchdown
+    blind_descent_mps: float = param("m/s", default=0.5, gt=0.0, max=2.0)
+    blind_accel_mps2: float = param("m/s²", default=1.0, gt=0.0, max=5.0)
+    blind_margin_s: float = param("s", default=0.5, min=0.0)           # thrust fades to zero over this after the predicted touchdown
     descent_gain_per_s: float = param("1/s", default=2.0, gt=0.0)      # vertical-speed loop of the coordinated descent
     roll_bandwidth_rad_s: float = param("rad/s", default=6.0, gt=0.0, max=50.0)  # rod-roll PID of the remaining module
     landing_timeout_s: float = param("s", default=30.0, gt=0.0)        # any landing longer → disarm anyway

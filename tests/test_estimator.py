@@ -36,6 +36,7 @@ def frame(n, t_cap, p, R, latency=0.003, **others):
 
 
 def make(**kw):
+    kw.setdefault("freeze_count", 10**6)     # most tests feed noise-free (hence repeated) poses
     return Estimator(EstimatorConfig(**kw), MocapConfig())
 
 
@@ -168,7 +169,7 @@ def test_ee_from_servo_and_modules_from_mocap():
     R_we = rot_z(-0.5)
     R_wb = R_we @ rot_y(theta1)
     R_w1, R_w2 = R_wb @ rot_x(0.2), R_we @ rot_y(0.1) @ rot_x(-0.3)
-    est = Estimator(EstimatorConfig(), MocapConfig(ee_attitude="servo"))
+    est = Estimator(EstimatorConfig(freeze_count=10**6), MocapConfig(ee_attitude="servo"))
     est.set_servo_angle(theta1)
     est.update(frame(0, 0.0, [0, 0, 1], R_wb, module1=([0, -0.275, 1], R_w1), module2=([0, 0.275, 1], R_w2)))
     s, h = est.estimate(0.003)
@@ -218,3 +219,18 @@ def test_stale_mocap_falls_back_on_module1_attitude_and_gyro():
     assert rotation_angle(s.R_wb, R_wb1) < 1e-9
     np.testing.assert_allclose(s.omega_b, rot_x(phi1) @ w_1, atol=1e-12)
     assert est.estimate(2.0)[1].attitude_source == "mocap"       # telemetry stale too: prediction only
+
+
+def test_frozen_stream_goes_stale():
+    est = make(freeze_count=5, stale_s=0.05)
+    rng = np.random.default_rng(2)
+    for n in range(20):
+        est.update(frame(n, n / 100, [0, 0, 1] + rng.normal(0, 2e-4, 3), np.eye(3)))
+    frozen = frame(20, 0.20, [0.1, 0, 1], np.eye(3))
+    for n in range(20, 40):                      # frames keep coming, the pose does not change
+        est.update(Frame(n / 100, n / 100 + 0.003, n, dict(frozen.bodies)))
+    s, h = est.estimate(0.40)
+    assert h.frozen and not h.fresh and h.counters["frozen"] == 1
+    assert h.age_s == pytest.approx(0.40 - 0.24, abs=1e-9)   # the first 4 repeats still counted
+    est.update(frame(40, 0.40, [0.1, 0, 1.0001], np.eye(3)))  # moving again
+    assert est.estimate(0.40)[1].fresh and not est.health.frozen

@@ -80,6 +80,7 @@ class PointMass:
         self.p = np.array([0.0, 0.0, Z_GROUND])
         self.v = np.zeros(3)
         self.max_tilt = 0.0
+        self.rng = np.random.default_rng(5)
 
     def step(self, forces_w, dt):
         a = sum(forces_w) / M - np.array([0, 0, GRAVITY_MPS2])
@@ -91,8 +92,9 @@ class PointMass:
 
     def frame(self, n, t):
         q = rot_to_quat(np.eye(3))
-        return Frame(t, t, n, {"frame": Body("frame", self.p.copy(), q), "module1": Body("module1", self.p.copy(), q),
-                               "module2": Body("module2", self.p.copy(), q)})
+        p = self.p + self.rng.normal(0.0, 1e-4, 3)          # mocap noise: a frozen stream is a fault
+        return Frame(t, t, n, {"frame": Body("frame", p, q), "module1": Body("module1", p.copy(), q),
+                               "module2": Body("module2", p.copy(), q)})
 
 
 class Mocap:
