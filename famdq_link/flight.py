@@ -240,8 +240,9 @@ class CentralController:
             except Exception as exc:
                 self._count_error("link_errors", self.clock.now_s(), f"module{i + 1} {name}: {exc!r}")
 
-    def _level_setpoints(self, state, thrust_pair) -> tuple[ModuleSetpoint, ModuleSetpoint]:
-        """Both modules level at their current yaw (z up), with the given thrusts, N."""
+    def _level_setpoints(self, state, thrust_pair, tilt=(0.0, 0.0)) -> tuple[ModuleSetpoint, ModuleSetpoint]:
+        """Both modules level at their current yaw (z up), with the given thrusts, N; `tilt` pitches a
+        module about its own y (the supervisor's yaw damping in a coordinated descent), rad."""
         sps = []
         for i in range(2):
             R_wi = (state.R_w1 if i == 0 else state.R_w2) if state is not None else np.eye(3)
@@ -251,7 +252,8 @@ class CentralController:
             else:
                 z_c = E3.copy()
             f = float(thrust_pair[i])
-            sps.append(ModuleSetpoint(R_wi_d=rot_z(yaw), thrust_n=f,
+            R_d = rot_z(yaw) if not tilt[i] else rot_z(yaw) @ rot_y(float(tilt[i]))
+            sps.append(ModuleSetpoint(R_wi_d=R_d, thrust_n=f,
                                       thrust_norm=normalized_from_newtons(f, self.vehicle.rotor.max_thrust_n), z_c_w=z_c))
         return sps[0], sps[1]
 
@@ -291,7 +293,7 @@ class CentralController:
                 self._servo_rad = 0.0       # on the ground: servo neutral (EE in line with the frame)
             if control in ("idle", "level"):
                 pair = out.thrust_n if control == "level" else (0.0, 0.0)
-                sps = self._level_setpoints(state, pair)
+                sps = self._level_setpoints(state, pair, getattr(out, "tilt_rad", (0.0, 0.0)))
                 self.last_command = GlobalCommand(t_s=t, modules=sps, servo_angle_rad=self._servo_rad)
                 self._send(t, sps)
         self._control_prev = control

@@ -108,6 +108,7 @@ class Output:
     control: str = "none"
     reference: Reference | None = None
     thrust_n: tuple[float, float] | None = None
+    tilt_rad: tuple[float, float] = (0.0, 0.0)      # level modes: each module pitched about its own y by this
     commands: list = field(default_factory=list)     # [(name, i)]: offboard, arm, disarm, force_disarm, land, read_params
     events: list = field(default_factory=list)
 
@@ -572,6 +573,25 @@ class Supervisor:
         f_r = min(hi, max(lo, f_n + (u if self._lost == 1 else -u)))
         return (f_r, f_n) if self._lost == 1 else (f_n, f_r)
 
+    def _yaw_damping_tilt(self, inp, pair) -> tuple[float, float]:
+        """Coordinated descent: damp the vehicle's yaw with the module we still fly.
+
+        Neither module can yaw the vehicle by itself (each FC projects out its constrained axis), and
+        level modules make no τz = L(t₁ₓ − t₂ₓ) (MODEL.md): an undamped yaw spun up to 150°/s in the
+        SITL and tipped the vehicle at touchdown. The remaining module tilts about its y axis so that
+        t_ix = ±τz_d / L with τz_d = −I_z k ω_z (k = roll_bandwidth/2), at most ±15°.
+        """
+        veh, s = self.vehicle, inp.state
+        L = veh.geometry.arm_length_m
+        I_z = veh.mass.frame_inertia_kgm2[2] + 2 * veh.mass.module_kg * L * L
+        w_z = float((s.R_wb @ s.omega_b)[2])                 # yaw rate in the world
+        tau = -I_z * 0.5 * self.cfg.failsafe.roll_bandwidth_rad_s * w_z
+        r = 1 - self._lost                                   # the module we still fly
+        f = max(pair[r], 1e-3)
+        sign = 1.0 if r == 0 else -1.0                       # τz = L t₁ₓ, or −L t₂ₓ
+        tilt = math.asin(max(-0.26, min(0.26, sign * tau / (L * f))))
+        return (tilt, 0.0) if r == 0 else (0.0, tilt)
+
     def _touchdown(self, t, inp) -> bool:
         ld, s = self.cfg.landing, inp.state
         low = s is not None and inp.fresh and s.p_w[2] < self._ground[2] + ld.touchdown_height_m \
@@ -662,17 +682,19 @@ class Supervisor:
                 return self._to_disarm(t, "blind landing: predicted touchdown passed")
             return Output(self.phase, control="level", thrust_n=pair)
         if self.phase == "descent":
+            tilt = (0.0, 0.0)
             if inp.fresh and inp.state is not None:
                 if self._touchdown(t, inp):
                     return self._to_disarm(t, "touchdown (coordinated descent)")
                 pair = self._descent_thrust(t, inp)
+                tilt = self._yaw_damping_tilt(inp, pair)
                 if self._since(t) > self.cfg.failsafe.landing_timeout_s:
                     return self._to_disarm(t, "coordinated descent timeout")
             else:
                 pair, done = self._blind_thrust(t, inp)
                 if done:
                     return self._to_disarm(t, "coordinated descent: predicted touchdown passed")
-            return Output(self.phase, control="level", thrust_n=pair)
+            return Output(self.phase, control="level", thrust_n=pair, tilt_rad=tilt)
         self._ref = ref
         return Output(self.phase, control="track", reference=ref)
 
