@@ -64,6 +64,11 @@ FLYING = ("takeoff", "transfer", "track", "hold", "land", "mocap_hold", "blind_l
 PREARM = ("connect", "preflight", "stream", "offboard", "arm")
 TERMINAL = ("done", "aborted", "killed")
 ROLL_FIT_S = 0.25       # chosen: window of the roll-rate fit at a mocap loss (noise ≈ 1 mrad → ≈ 0.5°/s)
+# "Cannot hold altitude" (saturation failsafe): the estimate ALT_LOSS_M below the reference and sinking
+# ALT_LOSS_MPS faster than it, for ALT_LOSS_S. Chosen: the outer loop caps the climb acceleration, so a
+# thrust loss never saturates the allocation — it falls instead (SITL, rotors at 60 %: the floor in
+# 0.6 s from 0.5 m); nominal tracking stays within a few cm and cm/s of the reference.
+ALT_LOSS_M, ALT_LOSS_MPS, ALT_LOSS_S = 0.1, 0.25, 0.05
 
 
 @dataclass
@@ -151,6 +156,7 @@ class Supervisor:
         self._roll_pred = None              # [roll, rate, t] of the blind roll model
         self._touch_since = None
         self._nonfinite_since = self._saturated_since = None
+        self._alt_loss_since = None
         self._redisarm: dict[int, float] = {}
         self._t_disarm0 = math.inf
         self.motors_safe = True             # every module disarmed, or unreachable (link lost)
@@ -420,6 +426,11 @@ class Supervisor:
         if not self._inside(s.p_w) and self.phase != "land":
             self._failsafe(t, "geofence", f"estimate {np.round(s.p_w, 2).tolist()} outside the box; landing")
             return self._start_land(t, inp)
+        if self._altitude_lost(t, s):
+            ref = self._ref
+            self._failsafe(t, "saturation", f"cannot hold altitude: {ref.p_w[2] - s.p_w[2]:.2f} m below the "
+                                            f"reference, sinking at {-s.v_w[2]:.2f} m/s; landing")
+            return self._start_land(t, inp)
         if inp.saturated and self.phase != "interact":   # an interaction ramp saturates by design (its bound)
             self._saturated_since = t if self._saturated_since is None else self._saturated_since
             if t - self._saturated_since > fs.saturation_s and self.phase != "land":
@@ -436,6 +447,19 @@ class Supervisor:
             self._requests.discard("land")
             self._event(t, "info", "operator", "land now")
             self._start_land(t, inp)
+
+    def _altitude_lost(self, t, s) -> bool:
+        """True once the estimate s has been ALT_LOSS_M below the last reference (m, z up) and sinking
+        ALT_LOSS_MPS faster than it (m/s) for ALT_LOSS_S (s): the thrust cannot hold the weight."""
+        ref = self._ref
+        if ref is None or self.phase not in ("takeoff", "transfer", "track", "hold"):
+            self._alt_loss_since = None
+            return False
+        if ref.p_w[2] - s.p_w[2] > ALT_LOSS_M and ref.v_w[2] - s.v_w[2] > ALT_LOSS_MPS:
+            self._alt_loss_since = t if self._alt_loss_since is None else self._alt_loss_since
+            return t - self._alt_loss_since >= ALT_LOSS_S
+        self._alt_loss_since = None
+        return False
 
     def _start_land(self, t, inp):
         if self.phase == "interact":            # attached: nothing to land; release in place
@@ -680,7 +704,11 @@ class Supervisor:
             pair, done = self._blind_thrust(t, inp)
             if done:
                 return self._to_disarm(t, "blind landing: predicted touchdown passed")
-            return Output(self.phase, control="level", thrust_n=pair)
+            tilt = (0.0, 0.0)
+            if inp.state is not None and sum(pair) > 0.5 * self.vehicle.weight_n:
+                self._lost = 1              # yaw damped with module-1 (its gyro: the estimate's rates without mocap)
+                tilt = self._yaw_damping_tilt(inp, pair)
+            return Output(self.phase, control="level", thrust_n=pair, tilt_rad=tilt)
         if self.phase == "descent":
             tilt = (0.0, 0.0)
             if inp.fresh and inp.state is not None:
