@@ -22,16 +22,19 @@ torque_ramp — the static-torque rig (paper: 1.019 N·m max, 2.28 N·m/kg):
     release_s = 2.0          # τx and V back to 0 (smooth), s
     direction = -1           # sign of τx^e (−1: module-1 at f_max; +1: module-2)
     servo_deg = 0            # servo angle θ1 held while docked (the dock: frame level, EE in line), deg
-    vertical_thrust_n = 0    # V while ramping, N; 0 = f_max + f_min of one module: then the bound is
-                             # reached with one module at f_max and the other at f_min exactly
-    side_force_n = 0.3       # thrust along x_e (the tool axis, into the dock) given to the module that goes to
-                             # f_min only: f_x^e = c, τz^e = direction·c·L (t_low,x = c, t_high,x = 0). Its vertical
-                             # part is still the allocation's f_min, so τx is unchanged, but its attitude stays well
-                             # defined (a thrust vector of f_min alone turns by tens of degrees with ±0.05 N of
-                             # feedback noise, and the module's rotors, at idle, cannot hold it: they spin up and
-                             # the lost torque was ≈ 0.03–0.07 N·m, measured); the dock carries c.
-  With V = f_max + f_min the allocation (t_1z = (V − τ/L)/2, t_2z = (V + τ/L)/2) saturates both modules at
-  the same torque, τ = L (f_max − f_min) (vehicle.attainable_torque_x_nm); the dock carries M g − V.
+    vertical_thrust_n = 0    # V while ramping, N; 0 = f_max + low_vertical_n: the allocation then saturates
+                             # with the high module at f_max and the low one's vertical thrust at low_vertical_n
+    side_force_n = 0.3       # thrust along x_e (the tool axis, into the dock) given to the low module only:
+                             # f_x^e = c, τz^e = direction·c·L (t_low,x = c, t_high,x = 0). τx is unchanged, but the
+                             # low module's attitude stays well defined (a thrust vector of f_min alone turns by tens
+                             # of degrees with ±0.05 N of feedback noise, and its rotors, at idle, cannot hold it:
+                             # they spin up; the lost torque was ≈ 0.03–0.07 N·m, measured); the dock carries c.
+    low_vertical_n = 0.03    # vertical thrust left to the low module, N. With the side force its thrust
+                             # |(c, t_z)| stays above f_min while t_z goes below it (the module tilted ≈ 84° toward
+                             # the dock, inside the C-frame's ±90°), so τ can pass L (f_max − f_min); without a side
+                             # force it is raised to f_min (the vehicle file's attainable_torque_x_nm bound).
+  With V = f_max + t_low the allocation (t_1z = (V − τ/L)/2, t_2z = (V + τ/L)/2) saturates both modules at
+  the same torque, τ = L (f_max − t_low); the dock carries M g − V.
 
 screw_drive — an M8 screw on the bit, tool pointing down (x_e = −z_w), workpiece below:
     kind = "screw_drive"
@@ -99,6 +102,7 @@ class TorqueRampSpec:
     servo_deg: float = param("deg", default=0.0, min=-180.0, max=180.0)
     vertical_thrust_n: float = param("N", default=0.0, min=0.0, max=100.0)
     side_force_n: float = param("N", default=0.3, min=0.0, max=5.0)
+    low_vertical_n: float = param("N", default=0.03, min=0.0, max=5.0)
 
 
 @dataclass(frozen=True)
@@ -225,7 +229,8 @@ def _torque_ramp(s: TorqueRampSpec) -> InteractionMission:
 
     def profile(t, m: InteractionMission) -> Reference:
         support, tau = torque_profile(s, t)
-        v_top = s.vertical_thrust_n if s.vertical_thrust_n > 0.0 else m.f_max_n + m.f_min_n
+        low = s.low_vertical_n if s.side_force_n > 0.0 else max(s.low_vertical_n, m.f_min_n)
+        v_top = s.vertical_thrust_n if s.vertical_thrust_n > 0.0 else m.f_max_n + low
         side = s.side_force_n * support
         return Reference(p_w=m.p0_w.copy(), v_w=np.zeros(3), a_w=np.zeros(3), R_we=m.R_we0.copy(),
                          f_ff_e=m.support_ff_e(support * v_top) + np.array([side, 0.0, 0.0]),

@@ -61,6 +61,27 @@ def test_torque_ramp_saturates_the_allocation_at_f_max_and_f_min_exactly():
     assert a.achieved_tau_e[0] == pytest.approx(-VEHICLE.attainable_torque_x_nm, abs=1e-9)
 
 
+def test_torque_ramp_side_force_tilts_only_the_low_module_past_the_f_min_bound():
+    """Default side force c: the low module (2) gets t_2 = (c, 0, low_vertical_n), the high one (1) stays along z_e
+    at f_max; τx^e = −L (f_max − low_vertical_n), beyond the f_min bound, with |t_2| ≥ f_min and θ2 inside ±90°."""
+    m = _anchored({"kind": "torque_ramp"})
+    s = m.spec
+    ref = m.reference(s.support_s + s.settle_s + s.ramp_s)
+    f_e = np.array([0.0, 0.0, VEHICLE.total_mass_kg * GRAVITY_MPS2]) + ref.f_ff_e
+    L = VEHICLE.geometry.arm_length_m
+    a = allocate(f_e, ref.tau_ff_e[0], ref.tau_ff_e[2], L, limits=AllocationLimits.from_vehicle(VEHICLE))
+    # The allocator places τx before τz (its priority order), while module-1 still carries half the side force
+    # (t_1x = c/2): τx is scaled to |t_1| = f_max with t_1z = √(f_max² − (c/2)²), then τz brings t_1x to 0.
+    t1z = math.sqrt(VEHICLE.module_max_thrust_n ** 2 - (0.5 * s.side_force_n) ** 2)
+    assert a.thrust_n[0] == pytest.approx(t1z, abs=1e-9)
+    assert a.theta_rad[0] == pytest.approx(0.0, abs=1e-9)
+    t2z = f_e[2] - t1z
+    assert a.thrust_n[1] == pytest.approx(math.hypot(s.side_force_n, t2z), abs=1e-9)
+    assert a.thrust_n[1] > VEHICLE.module_min_thrust_n and abs(a.theta_rad[1]) < VEHICLE.joints.cframe_limit_rad
+    assert a.achieved_tau_e[0] == pytest.approx(-L * (t1z - t2z), abs=1e-9)
+    assert -a.achieved_tau_e[0] > VEHICLE.attainable_torque_x_nm           # past the f_min bound
+
+
 def test_torque_ramp_profile_is_linear_then_released_torque_first():
     m = _anchored({"kind": "torque_ramp", "support_s": 2.0, "settle_s": 1.0, "ramp_s": 10.0, "peak_torque_nm": 1.3,
                    "peak_hold_s": 1.0, "release_s": 2.0})
@@ -174,8 +195,10 @@ def test_static_torque_on_the_dock_reaches_the_bound():
     tq = j["fixture"]["max_torque_nm"]
     assert tq == pytest.approx(peak["tq"])
     assert tq >= PAPER_TORQUE_NM and tq >= 0.95 * bound, tq
-    # No more than the bound plus the C-frame's weight moment (4 g at L) and a sensor count or two.
-    assert tq <= bound + VEHICLE.mass.cframe_kg * GRAVITY_MPS2 * VEHICLE.geometry.arm_length_m + 0.005
+    # Physics: no more than one module at f_max against nothing (a module cannot push down), plus the C-frame's
+    # weight moment (4 g at L) and a sensor count or two.
+    L = VEHICLE.geometry.arm_length_m
+    assert tq <= L * VEHICLE.module_max_thrust_n + VEHICLE.mass.cframe_kg * GRAVITY_MPS2 * L + 0.005
     assert tq / VEHICLE.total_mass_kg >= 2.28
     assert not any(fc.commander.armed for fc in sim.fcs)
 
