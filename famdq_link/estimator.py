@@ -30,7 +30,10 @@ attitude telemetry (z-up/FLU, with its receive time) and the commanded servo ang
 * Faults: invalid/non-finite samples are skipped and counted; a frame already seen (same
   frame_number) is no news; an older capture time is counted out-of-order; an innovation beyond
   `jump_m`/`jump_rad` rejects the sample (a jump) unless `jump_reinit_count` consecutive jumped
-  samples agree with each other — then the filter re-initialises on them (the body really moved).
+  samples agree with each other — then the filter re-initialises on them (the body really moved,
+  e.g. carried on the ground). In flight (`allow_reinit = False`, set by the glue) a jump is a
+  mocap fault — no vehicle moves decimetres between frames — so it stays rejected and the
+  estimate goes stale (the supervisor's mocap failsafe).
   A frozen stream (frames keep coming, the pose bit-identical for `freeze_count` frames — real
   mocap always jitters by its noise) is no news either. Stale = no accepted sample for longer
   than `stale_s`.
@@ -142,6 +145,7 @@ class Estimator:
         self._servo_rad = 0.0
         self._phi1: float | None = None          # module-1's hinge angle at the last fresh estimate
         self._last_key = None                     # the previous frame-body pose, exactly (freeze detection)
+        self.allow_reinit = True                  # the glue forbids it in flight: a jump there is a mocap fault
         self._frozen_run = 0
 
     # ---- inputs -------------------------------------------------------------------------
@@ -251,7 +255,7 @@ class Estimator:
             and np.linalg.norm(logm_so3(last[1].T @ z_R)) < self.cfg.jump_rad
         self._jump_run = self._jump_run + 1 if consistent or last is None else 1
         self._jump_last = (z_p, z_R)
-        if self._jump_run >= self.cfg.jump_reinit_count:
+        if self._jump_run >= self.cfg.jump_reinit_count and self.allow_reinit:
             c["reinit"] += 1
             self._reinit(t_c, z_p, z_R)
             return True

@@ -234,3 +234,15 @@ def test_frozen_stream_goes_stale():
     assert h.age_s == pytest.approx(0.40 - 0.24, abs=1e-9)   # the first 4 repeats still counted
     est.update(frame(40, 0.40, [0.1, 0, 1.0001], np.eye(3)))  # moving again
     assert est.estimate(0.40)[1].fresh and not est.health.frozen
+
+
+def test_no_reinit_on_a_jump_in_flight():
+    est = make(jump_m=0.1, jump_reinit_count=5, stale_s=0.05)
+    for n in range(20):
+        est.update(frame(n, n / 100, [0, 0, 1], np.eye(3)))
+    est.allow_reinit = False                  # flying: a persistent jump is a mocap fault
+    for k in range(20):
+        est.update(frame(20 + k, 0.2 + k / 100, [0.5, 0, 1], np.eye(3)))
+    s, h = est.estimate(0.40)
+    assert h.counters["reinit"] == 0 and h.jumping and not h.fresh
+    assert np.linalg.norm(s.p_w - [0, 0, 1]) < 1e-3
