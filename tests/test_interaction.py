@@ -234,3 +234,26 @@ def test_screw_is_driven_to_full_depth_with_continuous_torque():
     assert cont is not None and cont["fraction_on"] >= 0.99 and cont["longest_gap_s"] <= 0.1, cont
     assert np.all(np.diff(d[driving]) > -2e-5)                       # never backs out while driving
     assert not any(fc.commander.armed for fc in sim.fcs)
+
+
+@pytest.mark.parametrize("fixture, key", [
+    ({"kind": "screw", "screw_length_m": 0.0}, "screw_length_m"),
+    ({"kind": "torque_dock", "yaw_deg": 400.0}, "yaw_deg"),
+    ({"kind": "vise"}, "kind"),
+])
+def test_bad_fixture_keys_name_the_key(fixture, key):
+    data = _toml_dict(bundled_scenario("screw"))
+    data["fixture"] = fixture
+    with pytest.raises(ConfigError) as e:
+        scenario_from_dict(data)
+    assert key in str(e.value)
+
+
+def test_fixture_keys_reach_the_plant_fixture():
+    from famdq_sitl.lockstep import build_fixture
+    data = _toml_dict(bundled_scenario("screw"))
+    data["fixture"] = {"kind": "screw", "position_w_m": [0.1, 0.2, 0.3], "yaw_deg": 30.0, "screw_length_m": 0.012}
+    fx = build_fixture(scenario_from_dict(data))
+    assert fx.length_m == 0.012 and fx.yaw_rad == pytest.approx(math.radians(30.0)) and fx.position_w == (0.1, 0.2, 0.3)
+    dock = build_fixture(load_scenario(bundled_scenario("torque")))
+    assert dock.kind == "torque_dock" and dock.position_w == (0.0, 0.0, 1.0) and dock.yaw_rad == 0.0
