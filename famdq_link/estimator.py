@@ -156,9 +156,9 @@ class Estimator:
     def set_module_attitude(self, i: int, R_wi: np.ndarray | None, t_s: float, omega_i=None) -> None:
         """Module i's (0/1) attitude telemetry, z-up/FLU body → world, received at t_s; omega_i its
         gyro rates in F_i, rad/s (optional)."""
-        if R_wi is None or not np.all(np.isfinite(R_wi)):
+        if R_wi is None or not math.isfinite(float(np.sum(R_wi))):
             return
-        w = None if omega_i is None or not np.all(np.isfinite(omega_i)) else np.asarray(omega_i, dtype=float)
+        w = None if omega_i is None or not math.isfinite(float(np.sum(omega_i))) else np.asarray(omega_i, dtype=float)
         self._telemetry[i] = (np.asarray(R_wi, dtype=float), float(t_s), w)
 
     def update(self, frame) -> bool:

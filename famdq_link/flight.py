@@ -55,14 +55,14 @@ def expected_params(config) -> tuple[dict, dict]:
 
 
 def _finite_command(cmd) -> bool:
-    if cmd is None or not math.isfinite(cmd.servo_angle_rad):
+    """Every number of a GlobalCommand finite (one float sum: NaN and ±inf propagate through it)."""
+    if cmd is None:
         return False
+    total = float(cmd.servo_angle_rad)
     for sp in cmd.modules:
-        if not (math.isfinite(sp.thrust_n) and math.isfinite(sp.thrust_norm) and math.isfinite(sp.tau_ff_nm)
-                and np.all(np.isfinite(sp.R_wi_d)) and np.all(np.isfinite(sp.omega_d_i))
-                and np.all(np.isfinite(sp.z_c_w))):
-            return False
-    return True
+        total += (float(sp.thrust_n) + float(sp.thrust_norm) + float(sp.tau_ff_nm) + float(np.sum(sp.R_wi_d))
+                  + float(np.sum(sp.omega_d_i)) + float(np.sum(sp.z_c_w)))
+    return math.isfinite(total)
 
 
 class _Every:
