@@ -141,6 +141,20 @@ class Vehicle:
         """
         return self.geometry.arm_length_m * (self.module_max_thrust_n - self.module_min_thrust_n)
 
+    @property
+    def docked_torque_x_bound_nm(self) -> float:
+        """The hard bound about x_e when the EE is held (docked): L·f_max.
+
+        On a fixture the low module may tilt toward the C-frame's hinge limit: its thrust stays ≥ f_min
+        but its component along z_e, t_1z = f cosφ cosθ, goes to 0 at θ = 90° (the dock takes the side
+        force). So τx^e = L (t_2z − t_1z) ≤ L f_max. `attainable_torque_x_nm` is the bound with both
+        modules upright; the static-torque experiment (interaction.py) passes it by that tilt.
+        """
+        if self.joints.cframe_limit_rad < math.pi / 2 - 1e-6:
+            c = math.cos(self.joints.cframe_limit_rad) * self.module_min_thrust_n
+            return self.geometry.arm_length_m * (self.module_max_thrust_n - c)
+        return self.geometry.arm_length_m * self.module_max_thrust_n
+
     def replace(self, **sections) -> "Vehicle":
         """A copy with whole sections replaced (scenario overrides for the plant)."""
         return dataclasses.replace(self, **sections)

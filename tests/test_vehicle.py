@@ -109,3 +109,12 @@ def test_a_bad_file_changes_nothing(tmp_path):
     with pytest.raises(ConfigError):
         load_vehicle(_write(tmp_path, TEXT.replace("total_kg = 0.447", "total_kg = 0.5")))
     assert load_vehicle() == before
+
+
+def test_docked_torque_bound_is_l_times_f_max_with_the_cframe_at_90_degrees():
+    import math
+
+    v = load_vehicle()
+    assert v.joints.cframe_limit_rad >= math.pi / 2 - 1e-3
+    assert v.docked_torque_x_bound_nm == pytest.approx(0.275 * 3.92)
+    assert v.docked_torque_x_bound_nm > v.attainable_torque_x_nm
