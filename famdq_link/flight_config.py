@@ -83,7 +83,7 @@ class EstimatorConfig:
 
 @dataclass(frozen=True)
 class FailsafeConfig:
-    mocap_hold_s: float = param("s", default=0.5, min=0.0, max=10.0)   # hold on prediction before landing blind
+    mocap_hold_s: float = param("s", default=0.5, min=0.0, max=10.0)   # open-loop level hold before landing blind
     link_loss_s: float = param("s", default=0.5, gt=0.0, max=10.0)     # nothing heard (heartbeat, attitude) for longer → link lost
     saturation_s: float = param("s", default=1.0, gt=0.0)              # saturated allocation for longer → land
     nonfinite_s: float = param("s", default=0.1, gt=0.0)               # non-finite controller output for longer → land blind

@@ -23,24 +23,35 @@ Controls (how flight.py drives the modules):
   none       send nothing;
   idle       level setpoints (each module's current yaw) at zero thrust — armed motors idle;
   track      the global controller on `reference`;
-  level      level setpoints with the thrust pair `thrust_n` (coordinated descent, blind landing).
+  level      level setpoints with the thrust pair `thrust_n`, a module pitched by `tilt_rad` about its y
+             (mocap hold, blind landing, coordinated descent).
 
 Failsafes (each: an Event with the reason, a counter, a defined reaction):
-  mocap_stale   no fresh estimate: `mocap_hold` — hold position on the prediction for mocap_hold_s
-                (fresh again → resume), then `blind_land`: both modules level, total thrust
-                M(g − a) until the descent speed is reached, then M g, until the predicted touchdown
-                + blind_margin_s → disarm. Mocap back during blind_land → closed-loop `land`.
-  link_loss     nothing (heartbeat or attitude telemetry) from module i for link_loss_s: `descent` — both modules commanded level
-                (the vehicle stays upright: equal vertical thrusts make no torque about x_e), thrust
-                from a vertical-speed loop to −descent_mps on the estimate (open-loop as in
-                blind_land without mocap); the lost module relies on its own COM_OF_LOSS_T → Land.
-                Touchdown (or the blind time) → disarm both.
-  offboard_lost a module leaves offboard or disarms in flight: `descent` as above, and the other
-                module... is the one we keep flying; the leaving module is sent AUTO.LAND.
-                Refusals before arming: offboard refused → aborted; arm refused → disarm the other.
+  mocap_stale   no fresh estimate (dropout, frozen stream, or a jump — in flight a jump is never
+                re-initialised on): `mocap_hold` — open-loop: both modules level at the weight, split
+                as the closed loop last trimmed it (the rod's roll about x_b is unobservable without
+                mocap: both hinges turn about x; a closed loop on a stale roll wound up 25° in 0.4 s in
+                the SITL); fresh again within mocap_hold_s → resume. Then `blind_land`: total thrust
+                M(g − a) until blind_descent_mps, then M g, fading to zero over blind_margin_s after the
+                predicted touchdown → disarm; a roll model (I θ̈ = L(f₂ − f₁), started from a fit of the
+                last fresh rolls and the commands in flight) is braked to zero on the thrust difference,
+                and the yaw is damped by tilting module-1 on its gyro. Mocap back → closed-loop `land`.
+  link_loss     nothing (heartbeat or attitude telemetry) from module i for link_loss_s: `descent` — both
+                modules level; the one that may still hear us gets the vertical-speed loop's thrust, the
+                one we still fly keeps the rod level with a roll PID (its thrust matches the lost one's
+                own Land thrust) and damps the yaw by tilting (τz = L t_x); the lost module relies on its
+                own COM_OF_LOSS_T → Land. Touchdown (or the blind time without mocap) → disarm; a module
+                that cannot confirm the disarm is reported and left to its auto-disarm.
+  offboard_lost a module leaves offboard or disarms in flight: it is sent AUTO.LAND, the other flies the
+                same `descent`. Refusals before arming: offboard refused → aborted; arm refused →
+                disarm the other, aborted, the reason (ACK + STATUSTEXT) in the event.
   nonfinite     the controller's output not finite: flight.py refuses it and re-sends the last safe
                 setpoints; persisting for nonfinite_s → blind_land.
-  saturation    allocation saturated continuously for saturation_s → land.
+  saturation    allocation saturated continuously for saturation_s → land; or "cannot hold altitude"
+                (the estimate ALT_LOSS_M below the reference, sinking ALT_LOSS_MPS faster, for ALT_LOSS_S —
+                a thrust loss never saturates the allocation: the outer loop caps the demand) → `descent`
+                on both modules: level, the sum on the vertical-speed loop up to full thrust, the
+                difference keeping the rod level; touchdown → disarm.
   geofence      the estimate outside the box → land.
 Operator: request_land() → land, request_hold() → hold at the current point, request_kill() →
 force-disarm both now (`killed`).
@@ -68,7 +79,7 @@ ROLL_FIT_S = 0.25       # chosen: window of the roll-rate fit at a mocap loss (n
 # ALT_LOSS_MPS faster than it, for ALT_LOSS_S. Chosen: the outer loop caps the climb acceleration, so a
 # thrust loss never saturates the allocation — it falls instead (SITL, rotors at 60 %: the floor in
 # 0.6 s from 0.5 m); nominal tracking stays within a few cm and cm/s of the reference.
-ALT_LOSS_M, ALT_LOSS_MPS, ALT_LOSS_S = 0.1, 0.25, 0.05
+ALT_LOSS_M, ALT_LOSS_MPS, ALT_LOSS_S = 0.05, 0.3, 0.05
 
 
 @dataclass
@@ -157,6 +168,7 @@ class Supervisor:
         self._touch_since = None
         self._nonfinite_since = self._saturated_since = None
         self._alt_loss_since = None
+        self._both_flown = False            # a descent on both modules (saturation), not a lost one
         self._redisarm: dict[int, float] = {}
         self._t_disarm0 = math.inf
         self.motors_safe = True             # every module disarmed, or unreachable (link lost)
@@ -429,8 +441,12 @@ class Supervisor:
         if self._altitude_lost(t, s):
             ref = self._ref
             self._failsafe(t, "saturation", f"cannot hold altitude: {ref.p_w[2] - s.p_w[2]:.2f} m below the "
-                                            f"reference, sinking at {-s.v_w[2]:.2f} m/s; landing")
-            return self._start_land(t, inp)
+                                            f"reference, sinking at {-s.v_w[2]:.2f} m/s; level descent at up to full thrust")
+            # Not the closed-loop landing: its outer loop caps the thrust (≈ 6.6 of 7.84 N) below what a
+            # weakened vehicle may still need — level modules on a vertical-speed loop use all of it.
+            self._start_descent(t, inp, lost=1)
+            self._both_flown = True
+            return
         if inp.saturated and self.phase != "interact":   # an interaction ramp saturates by design (its bound)
             self._saturated_since = t if self._saturated_since is None else self._saturated_since
             if t - self._saturated_since > fs.saturation_s and self.phase != "land":
@@ -452,7 +468,7 @@ class Supervisor:
         """True once the estimate s has been ALT_LOSS_M below the last reference (m, z up) and sinking
         ALT_LOSS_MPS faster than it (m/s) for ALT_LOSS_S (s): the thrust cannot hold the weight."""
         ref = self._ref
-        if ref is None or self.phase not in ("takeoff", "transfer", "track", "hold"):
+        if ref is None or self.phase not in ("transfer", "track", "hold"):   # not the climb: it lags the spool-up
             self._alt_loss_since = None
             return False
         if ref.p_w[2] - s.p_w[2] > ALT_LOSS_M and ref.v_w[2] - s.v_w[2] > ALT_LOSS_MPS:
@@ -514,6 +530,7 @@ class Supervisor:
 
     def _start_descent(self, t, inp, lost: int):
         self._lost, self._roll_i, self._t_prev = lost, 0.0, t
+        self._both_flown = False            # True: no module lost, the thrust is short (cannot hold altitude)
         self._start_blind(t, inp, "descent")
 
     # ---- references while flying ---------------------------------------------------------------
@@ -594,6 +611,8 @@ class Supervisor:
         u = (I / L) * (wn * wn * roll + 1.6 * wn * roll_rate + 0.3 * wn ** 3 * self._roll_i)
         lo, hi = veh.module_min_thrust_n, veh.module_max_thrust_n
         f_n = min(hi, max(lo, f_n))
+        if self._both_flown:                # both ours: the sum holds the speed, the difference the roll
+            return (min(hi, max(lo, f_n + 0.5 * u)), min(hi, max(lo, f_n - 0.5 * u)))
         f_r = min(hi, max(lo, f_n + (u if self._lost == 1 else -u)))
         return (f_r, f_n) if self._lost == 1 else (f_n, f_r)
 
