@@ -7,7 +7,8 @@ and famdq_link/commands.py imports tools/report.py, so the entries exist wheneve
       `GlobalController.update` (the controller tick), the floor of pymavlink-encoding the two modules'
       SET_ATTITUDE_TARGET alone (bytes, no send), `ModuleLink.send_setpoint` of both modules over loopback
       UDP (NED conversion + SET_ATTITUDE_TARGET + FAMDQ_MODULE_FF each), and MAVSDK 4.1's
-      `offboard.set_attitude` for the same two setpoints, to two emulated module FCs over loopback UDP.
+      `offboard.set_attitude` for the same two setpoints, to the two emulated module FCs of a
+      `famdq sitl serve` child process over loopback UDP (MAVSDK needs discovered autopilots).
   lockstep_rtf — real-time factor of the full lock-step loop (plant 1 kHz, both FCs 250 Hz, controller
       100 Hz, MAVLink bytes through emulated links) over 10 s of the bundled circle scenario.
   process_cpu — `famdq sitl serve` and `famdq fly` as two processes over loopback UDP and NatNet with free
@@ -66,20 +67,27 @@ def _stats_us(samples_ns: list[int], prefix: str) -> dict:
 
 # ---- setpoint_path -------------------------------------------------------------------------------
 
-def _mavsdk_setup(port: int):
-    """Two emulated module FCs (sysid 1, 2) sending to udpin port; returns (runner, coroutine factory)."""
-    from famdq_link.clock import WallClock
-    from famdq_link.vehicle import load_vehicle
-    from famdq_sitl.fc_runner import FCRunner
-    from famdq_sitl.module_fc import ModuleFC
-    veh = load_vehicle()
-    state = tempfile.mkdtemp(prefix="famdq-bench-fc-")
-    fcs = [ModuleFC(i, veh, f"udpout:127.0.0.1:{port}", WallClock(), state_dir=Path(state) / f"m{i}") for i in (1, 2)]
-    return FCRunner(fcs, rate_hz=250.0).start(), state
+def _module_fcs_process(port: int, home: str) -> subprocess.Popen:
+    """Both emulated module FCs (sysid 1, 2) in a `famdq sitl serve` child, each sending to udpin `port`.
+    In a process of their own so their 250 Hz loop does not take the GIL from what is measured here."""
+    cmd = [sys.executable, "-m", "famdq_link.cli", "sitl", "serve", "--module1", f"udpout:127.0.0.1:{port}",
+           "--module2", f"udpout:127.0.0.1:{port}", "--mocap-port", "0", "--duration", "300", "--quiet"]
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env=dict(os.environ, HOME=home), cwd=home)
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=5.0)
 
 
 @benchmark("setpoint_path")
-def bench_setpoint_path(rounds: int = 2000, warmup: int = 200, discover_timeout_s: float = 15.0) -> dict:
+def bench_setpoint_path(rounds: int = 2000, warmup: int = 200, discover_timeout_s: float = 30.0) -> dict:
     """Controller tick vs encoding floor vs our send vs MAVSDK set_attitude, interleaved per round."""
     import shutil
 
@@ -96,7 +104,7 @@ def bench_setpoint_path(rounds: int = 2000, warmup: int = 200, discover_timeout_
     old_home = os.environ.get("HOME")
     os.environ["HOME"] = home
     port = _free_udp_port()
-    runner, fc_state = _mavsdk_setup(port)
+    fcs_proc = _module_fcs_process(port, home)
     drain = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)      # where our links send (nobody reads)
     drain.bind(("127.0.0.1", 0))
     links = [ModuleLink(f"udpout:127.0.0.1:{drain.getsockname()[1]}", target_system=i, clock=WallClock(),
@@ -167,11 +175,10 @@ def bench_setpoint_path(rounds: int = 2000, warmup: int = 200, discover_timeout_
     try:
         t_tick, t_enc, t_send, t_sdk = asyncio.run(asyncio.wait_for(measure(), discover_timeout_s + 120.0))
     finally:
-        runner.stop()
+        _stop(fcs_proc)
         for link in links:
             link.close()
         drain.close()
-        shutil.rmtree(fc_state, ignore_errors=True)
         if old_home is None:
             os.environ.pop("HOME", None)
         else:
