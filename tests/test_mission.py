@@ -161,3 +161,18 @@ def test_top_level_mission_file(tmp_path):
     p.write_text('point_m = [0, 0, 1]\n')
     with pytest.raises(ConfigError, match="kind"):
         load_mission(p)
+
+
+def test_bundled_example_missions_load_and_stay_in_the_default_geofence():
+    from pathlib import Path
+
+    from famdq_link.flight_config import load_flight_config
+    fence = load_flight_config().geofence
+    files = sorted((Path(__file__).parents[1] / "famdq_link" / "data" / "missions").glob("*.toml"))
+    assert {f.stem for f in files} >= {"hover", "circle", "attitude", "waypoints", "figure8"}
+    for f in files:
+        m = load_mission(f)
+        assert m.kind == f.stem and m.duration_s > 0
+        for t in np.linspace(0, m.duration_s, 200):
+            p = m.reference(t).p_w
+            assert all(fence.min_m[k] < p[k] < fence.max_m[k] for k in range(3)), (f.name, t, p)
