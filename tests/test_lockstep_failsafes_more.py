@@ -44,3 +44,24 @@ def test_servo_angle_upright_closed_forms():
     y_e = R[:, 1]
     best = np.array([0.0, 0.0, 1.0]) - y_e[2] * y_e
     assert b3 @ best / np.linalg.norm(best) == pytest.approx(1.0, abs=1e-9)   # as upright as the rod allows
+
+
+# ---- lock-step flights (template and checks: tests/test_lockstep_failsafes.py) -----------------------
+
+from test_lockstep_failsafes import T_FAULT, assert_safe_end, fly, scenario  # noqa: E402
+from famdq_sitl import faults as F  # noqa: E402
+
+
+@pytest.mark.parametrize("scale", [0.55, 0.65])
+def test_thrust_loss_cannot_hold_altitude_descends_level_at_full_thrust(scale):
+    """Every rotor's thrust × scale from T_FAULT (0.2 s ramp): the controller's demand stays within the
+    allocation (its outer loop caps the climb acceleration), so nothing saturates — before H14 the vehicle
+    fell and tipped at the floor with no failsafe. Now: "cannot hold altitude" → level descent on both
+    modules at up to full thrust (0.55 × 7.84 N = 4.3 N ≈ the 4.39 N weight) → touchdown → disarm."""
+    sim, log, drop = fly(scenario(duration_s=10.0), lambda s: F.ThrustDrop(s, T_FAULT, scale, ramp_s=0.2))
+    events = assert_safe_end(sim, log, "saturation")
+    assert any("cannot hold altitude" in e for e in events), events
+    assert drop.scale_now == pytest.approx(scale)
+    t_fs = next(e.t_s for e in sim.controller.events if e.kind == "failsafe")
+    assert t_fs - T_FAULT < 0.6, events                      # measured 0.34–0.37 s
+    assert "descent" in log.phase and not sim.controller.mission_completed
