@@ -74,6 +74,7 @@ except ImportError:  # pragma: no cover - only before the controller exists
         v_w: np.ndarray
         a_w: np.ndarray
         R_we: np.ndarray
+        omega_we: np.ndarray | None = None
 
 KINDS = ("hover", "circle", "attitude", "waypoints", "figure8")
 _Z3 = np.zeros(3)
@@ -206,7 +207,10 @@ class Mission:
 
     def reference(self, t_s: float) -> Reference:
         t = min(max(float(t_s), 0.0), self.duration_s)
-        p, v, a, R = self._sample(t)
+        out = self._sample(t)
+        if len(out) == 5:            # kinds that know their angular velocity (world frame) give it
+            return Reference(p_w=out[0], v_w=out[1], a_w=out[2], R_we=out[3], omega_we=out[4])
+        p, v, a, R = out
         return Reference(p_w=p, v_w=v, a_w=a, R_we=R)
 
 
@@ -270,15 +274,23 @@ def _attitude(s: AttitudeSpec) -> Mission:
     duration = t - s.gap_s
 
     def sample(t):
-        angles = list(base)
+        angles, rates = list(base), [0.0, 0.0, 0.0]
         for t0, seg in zip(starts, s.segments):
             if t0 <= t < t0 + seg.duration_s:
                 for i, axis in enumerate((seg.roll, seg.pitch, seg.yaw)):
                     if axis is not None:
-                        angles[i] += tj.sine_with_envelope(t - t0, math.radians(axis.amplitude_deg), axis.period_s,
-                                                           seg.duration_s, s.ramp_s)[0]
+                        x, dx, _ = tj.sine_with_envelope(t - t0, math.radians(axis.amplitude_deg), axis.period_s,
+                                                         seg.duration_s, s.ramp_s)
+                        angles[i] += x
+                        rates[i] += dx
                 break
-        return p.copy(), _Z3.copy(), _Z3.copy(), rot_from_euler_zyx(*angles)
+        r, pt, y = angles
+        # ZYX Euler rates → world angular velocity: ω = ẏ e_z + ṗ R_z e_y + ṙ R_z R_y e_x
+        cy, sy, cp, sp = math.cos(y), math.sin(y), math.cos(pt), math.sin(pt)
+        omega_w = np.array([rates[1] * -sy + rates[0] * cy * cp,
+                            rates[1] * cy + rates[0] * sy * cp,
+                            rates[2] - rates[0] * sp])
+        return p.copy(), _Z3.copy(), _Z3.copy(), rot_from_euler_zyx(*angles), omega_w
 
     return Mission("attitude", duration, s, sample)
 

@@ -110,6 +110,12 @@ def test_attitude_sines_roll_then_yaw_then_coupled():
     assert max(rates) < 1.3 * peak
     for t in ts[::50]:
         np.testing.assert_allclose(m.reference(t).p_w, [0, 0, 1])
+    # the angular velocity given (world frame) is the one of R_we: Ṙ Rᵀ = [ω]× by central differences
+    from famdq_link.frames import vee
+    for t in (2.3, 15.1, 27.7, 30.2):
+        r0, r1, rm = m.reference(t - 1e-5), m.reference(t + 1e-5), m.reference(t)
+        w_num = vee((r1.R_we - r0.R_we) / 2e-5 @ rm.R_we.T)
+        np.testing.assert_allclose(rm.omega_we, w_num, atol=1e-5)
 
 
 def test_waypoints_rest_at_each_and_respect_speed():
