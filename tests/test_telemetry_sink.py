@@ -12,7 +12,7 @@ from famdq_link.frames import rot_to_quat, rot_z
 from famdq_link.telemetry import entities as E
 from famdq_link.telemetry.frame import empty_frame
 from famdq_link.telemetry.rerun_sink import RerunSink
-from famdq_link.telemetry.sinks import NullSink, open_sink, parse_target
+from famdq_link.telemetry.sinks import NullSink, open_sink, parse_target, stop_process
 
 N = 200
 DT = 0.005
@@ -259,8 +259,7 @@ def test_served_web_viewer_binds_loopback_and_its_death_is_survived(tmp_path, mo
         for k in range(100):
             sink.log(synthetic_frame(k))
         time.sleep(0.2)
-        sink.serve.proc.kill()                          # the viewer goes away mid-flight
-        sink.serve.proc.wait(timeout=5)
+        stop_process(sink.serve.proc)                  # the viewer goes away mid-flight
         t0 = time.perf_counter()
         for k in range(100, N):
             sink.log(synthetic_frame(k))
@@ -270,6 +269,7 @@ def test_served_web_viewer_binds_loopback_and_its_death_is_survived(tmp_path, mo
         stats = sink.close()
     assert time.monotonic() - t0 < 10.0
     assert stats.frames_logged + stats.frames_dropped == N
+    assert not read_listening(sink.serve.port) and not read_listening(sink.serve.web_port)   # nothing left behind
 
 
 @pytest.mark.filterwarnings("ignore:RRD")          # a saved stream has no footer; it holds two recordings
@@ -279,12 +279,13 @@ def test_connect_reaches_a_running_viewer_and_replay_sends_a_recording(tmp_path,
     from rerun.chunk import RrdReader
 
     from famdq_link.cli import main
-    from famdq_link.telemetry.sinks import free_port, rerun_binary
+    from famdq_link.telemetry.sinks import free_port, rerun_binary, stop_process
     monkeypatch.setenv("HOME", str(tmp_path))
     saved = tmp_path / "received.rrd"
     port = free_port()
     proc = subprocess.Popen([rerun_binary(), "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port),
-                             "--save", str(saved)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                             "--save", str(saved)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
     try:
         deadline = time.monotonic() + 20.0
         while not read_listening(port) and time.monotonic() < deadline:
@@ -297,8 +298,8 @@ def test_connect_reaches_a_running_viewer_and_replay_sends_a_recording(tmp_path,
         assert main(["replay", str(recording[0]), "--connect", url]) == 0       # the 200-frame file
         time.sleep(0.5)
     finally:
-        proc.terminate()
-        proc.wait(timeout=10)
+        stop_process(proc)                              # SIGTERM: the proxy closes its --save file
+    assert not read_listening(port)
     ids = {e.recording_id for e in RrdReader(str(saved)).recordings()}   # (a stream has no footer: a warning)
     assert ids == {"live-42", "test-200"}
     assert read_rows(saved, "live-42")["/world/frame"][0] == 50

@@ -101,13 +101,18 @@ def free_port(host: str = "127.0.0.1") -> int:
 
 
 def rerun_binary() -> str:
-    """The `rerun` executable bundled with rerun-sdk (beside this interpreter), else the one on PATH."""
-    here = Path(sys.executable).parent / "rerun"
-    if here.exists():
-        return str(here)
+    """The native `rerun` executable of rerun-sdk (rerun_cli/rerun). Not `.venv/bin/rerun`: that is a Python
+    wrapper that runs the binary as ITS child, so stopping the wrapper would orphan the server."""
+    try:
+        import rerun_cli
+        exe = Path(rerun_cli.__file__).parent / "rerun"
+        if exe.exists():
+            return str(exe)
+    except ImportError:
+        pass
     found = shutil.which("rerun")
     if found is None:
-        raise FileNotFoundError("the rerun binary (from rerun-sdk) is neither beside python nor on PATH")
+        raise FileNotFoundError("the rerun binary (from rerun-sdk) is neither in rerun_cli nor on PATH")
     return found
 
 
@@ -120,13 +125,28 @@ class ServeProcess:
         self.web_url = f"http://{host}:{web_port}/?url={self.url}"
 
     def stop(self, timeout_s: float = 5.0) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=timeout_s)
+        """Terminate the server and anything it started (its own process group), then reap it."""
+        stop_process(self.proc, timeout_s)
+
+
+def stop_process(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
+    """SIGTERM the process group of `proc` (started with start_new_session=True), SIGKILL after timeout_s."""
+    import signal
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        if proc.poll() is not None:
+            break
+        try:
+            os.killpg(proc.pid, sig)
+        except (ProcessLookupError, PermissionError):
+            proc.send_signal(sig)
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            continue
+    try:                                    # the group may outlive its leader: make sure nothing stays
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
 
 
 def start_serve(host: str = "127.0.0.1", port: int = 0, web_port: int = 0, *, timeout_s: float = 15.0) -> ServeProcess:
@@ -134,7 +154,8 @@ def start_serve(host: str = "127.0.0.1", port: int = 0, web_port: int = 0, *, ti
     port = port or free_port(host)
     web_port = web_port or free_port(host)
     cmd = [rerun_binary(), "--serve-web", "--bind", host, "--port", str(port), "--web-viewer-port", str(web_port)]
-    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
     serve = ServeProcess(proc, host, port, web_port)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
