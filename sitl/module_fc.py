@@ -41,6 +41,7 @@ from pymavlink import mavutil  # noqa: E402
 
 from famdq_link.frames import rot_z  # noqa: E402
 from famdq_link.mavlink import famdq as mavlink  # noqa: E402
+from famdq_link.mavlink import fastparse  # noqa: E402
 from famdq_link.mavlink.connection import open_connection  # noqa: E402
 from famdq_link.mavlink.signing import setup_signing, signing_stats  # noqa: E402
 from famdq_link.module_control import Mixer, ModuleAttitudeController, mix_scalar, rotor_commands_scalar  # noqa: E402
@@ -232,7 +233,11 @@ class ModuleFC:
             if not data:
                 return
             try:
-                msgs = mav.parse_buffer(data) or []
+                msgs = []                                # mav.parse_buffer, with the fast path for whole frames
+                msg = fastparse.parse_char(mav, data)
+                while msg is not None:
+                    msgs.append(msg)
+                    msg = fastparse.parse_char(mav, b"")
             except Exception:
                 self._c["rx_bad_data"] += 1
                 msgs = []

@@ -20,7 +20,7 @@ import os
 os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil (FACTS.md)
 from pymavlink import mavutil  # noqa: E402
 
-from famdq_link.mavlink import dialect  # noqa: E402
+from famdq_link.mavlink import dialect, fastparse  # noqa: E402
 
 _RESYNC_REASONS = ("invalid MAVLink CRC", "invalid incompat_flags", "invalid MAVLink message length",
                    "Unable to unpack")                            # pymavlink's reasons for a malformed frame
@@ -79,13 +79,13 @@ class FrameReader:
     def _parse_datagram(self, data: bytes) -> list:
         mav = self.mav
         out = []
-        msg = mav.parse_char(data)
+        msg = fastparse.parse_char(mav, data)          # = mav.parse_char, faster for whole frames
         for _ in range(self.max_frames):
             if msg is None:
                 break
             self._resync_after(msg)
             out.append(msg)
-            msg = mav.parse_char(b"")
+            msg = fastparse.parse_char(mav, b"")
         return out
 
     def _read_datagrams(self) -> list:

@@ -17,6 +17,8 @@ os.environ["MAVLINK20"] = "1"  # before importing mavutil (FACTS.md)
 
 from pymavlink import mavutil  # noqa: E402
 
+from famdq_link.mavlink import fastparse  # noqa: E402
+
 
 @runtime_checkable
 class ByteTransport(Protocol):
@@ -60,7 +62,7 @@ class TransportMavfile(mavutil.mavfile):
         data = self.recv()
         if data and self.first_byte:
             self.auto_mavlink_version(data)
-        msg = self.mav.parse_char(data)
+        msg = fastparse.parse_char(self.mav, data)     # = mav.parse_char, faster for whole frames
         if msg is not None:
             self.post_message(msg)
         return msg
