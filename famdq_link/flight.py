@@ -115,7 +115,7 @@ class CentralController:
         self.counters = {k: 0 for k in ("ticks", "link_errors", "mocap_errors", "controller_errors", "nonfinite_refused",
                                         "setpoints_sent", "servo_sent", "odometry_sent", "telemetry_errors",
                                         "overruns")}
-        self._dt = []          # tick intervals from the clock (bounded)
+        self._dt = (0, 0.0, 0.0, 0.0)   # tick intervals from the clock: count, Σ, Σ², max
 
     # ---- public ---------------------------------------------------------------------------------
     @property
@@ -143,10 +143,12 @@ class CentralController:
     @property
     def stats(self) -> dict:
         """Loop timing measured from the clock (intervals between ticks) and the counters."""
-        d = np.array(self._dt) if self._dt else np.zeros(1)
+        n, s1, s2, mx = self._dt
+        mean = s1 / n if n else 0.0
+        jitter = math.sqrt(max(0.0, s2 / n - mean * mean)) if n else 0.0
         return {"ticks": self.counters["ticks"], "period_s": self._period,
-                "interval_mean_s": float(d.mean()), "interval_max_s": float(d.max()),
-                "jitter_s": float(d.std()), "counters": dict(self.counters),
+                "interval_mean_s": mean, "interval_max_s": mx,
+                "jitter_s": jitter, "counters": dict(self.counters),
                 "supervisor": dict(self.supervisor.counters), "failsafes": list(self.supervisor.failsafes),
                 "estimator": dict(self.estimator.health.counters)}
 
@@ -188,8 +190,8 @@ class CentralController:
         self.counters["ticks"] += 1
         if self._t_prev is not None:
             dt = t - self._t_prev
-            if len(self._dt) < 100_000:
-                self._dt.append(dt)
+            n, s1, s2, mx = self._dt
+            self._dt = (n + 1, s1 + dt, s2 + dt * dt, max(mx, dt))
             if dt > 1.5 * self._period:
                 self.counters["overruns"] += 1
         self._t_prev = t
