@@ -263,7 +263,7 @@ def run_scenario(scenario: Scenario, *, out_dir=None, telemetry=None, progress=N
         out = s.controller.last_output
         ref = getattr(out, "reference", None) if out is not None else None
         if scenario.window.relative_to == "mission" and metrics.window_offset_s is None:
-            t_mission = getattr(s.controller.supervisor, "_t_mission", None)  # TODO public property
+            t_mission = s.controller.supervisor.mission_start_s
             if t_mission is not None:
                 metrics.window_offset_s = t_mission
         if ref is not None:
