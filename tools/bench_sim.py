@@ -60,15 +60,17 @@ class PlantFcsRig:
             self.links.append(ModuleLink(central, target_system=i + 1, clock=self.clock, name=f"module{i + 1}",
                                          servo_range_rad=v.servo.range_rad))
         self.k = 0
+        self.truth = self.plant.truth()
         self.hover_share_n = 0.5 * v.weight_n
         self.collective_n = 0.0         # ramped up after arming
         self.flying = False
 
-    def _setpoints(self):
-        """The scripted stream: level modules, collective from an altitude PD, roll from a frame-roll PD."""
+    def _setpoints(self, tr):
+        """The scripted stream from a PlantTruth: level modules, collective from an altitude PD, roll from a
+        frame-roll PD (the truth of the last module tick: the script itself should cost next to nothing)."""
         from famdq_link.state import ModuleSetpoint
         from famdq_link.thrust_curve import normalized_from_newtons
-        np, tr = self.np, self.plant.truth()
+        np = self.np
         f = self.collective_n
         diff = 0.0
         if self.flying:
@@ -95,7 +97,7 @@ class PlantFcsRig:
             if k % se == 0:
                 for link in links:
                     link.poll()
-                for link, sp in zip(links, self._setpoints()):
+                for link, sp in zip(links, self._setpoints(self.truth)):
                     link.send_setpoint(sp)
                 if k % ve == 0:
                     links[0].send_servo(0.0)
@@ -105,9 +107,9 @@ class PlantFcsRig:
                     R_wi, omega_i = plant.imu(i)
                     plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, me * dt))
                 plant.set_servo_target(fcs[0].servo_target_rad)
-                landed = plant.truth().on_ground
+                self.truth = plant.truth()
                 for fc in fcs:
-                    fc.set_landed(landed)
+                    fc.set_landed(self.truth.on_ground)
             k_next = min(k_end, (k // me + 1) * me, (k // se + 1) * se)
             plant.step(k_next - k)
             self.k = k_next

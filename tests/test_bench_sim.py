@@ -1,0 +1,22 @@
+"""famdq_tools.bench_sim: the plant + both FCs benchmark runs, flies, and is registered in famdq bench."""
+
+import pytest
+
+from famdq_tools.bench import BENCHMARKS
+from famdq_tools.bench_sim import run_plant_fcs
+
+
+def test_registered_through_the_cli():
+    import famdq_link.cli  # noqa: F401  (building the CLI imports every registering module)
+    from famdq_link.cli import build_parser
+    build_parser()
+    assert "lockstep_plant_fcs_rtf" in BENCHMARKS and "module_fc_tick" in BENCHMARKS
+
+
+def test_short_run_flies_and_reports_cpu_figures():
+    figs = run_plant_fcs(sim_s=0.5, settle_s=0.5)
+    assert figs["sim_s"][0] == pytest.approx(0.5)
+    assert figs["crashed"][0] == 0.0 and figs["final_tilt_deg"][0] < 10.0
+    assert 0.3 < figs["final_altitude_m"][0] < 1.5                  # taking off toward the 1 m hover
+    assert figs["cpu_real_time_factor"][0] == pytest.approx(0.5 / figs["cpu_s"][0])
+    assert figs["fc_rx_msgs_per_s"][0] > 2 * 2 * 200 * 0.9          # SET_ATTITUDE_TARGET + FF, 200 Hz, both
