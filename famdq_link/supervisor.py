@@ -80,6 +80,7 @@ ROLL_FIT_S = 0.25       # chosen: window of the roll-rate fit at a mocap loss (n
 # thrust loss never saturates the allocation — it falls instead (SITL, rotors at 60 %: the floor in
 # 0.6 s from 0.5 m); nominal tracking stays within a few cm and cm/s of the reference.
 ALT_LOSS_M, ALT_LOSS_MPS, ALT_LOSS_S = 0.05, 0.3, 0.05
+DESCENT_CONTACT_M = 0.015   # chosen: a descent at 0.7 m/s covers it in 20 ms — motors off at the feet's contact
 
 
 @dataclass
@@ -733,6 +734,11 @@ class Supervisor:
             if inp.fresh and inp.state is not None:
                 if self._touchdown(t, inp):
                     return self._to_disarm(t, "touchdown (coordinated descent)")
+                if inp.state.p_w[2] < self._ground[2] + DESCENT_CONTACT_M:
+                    # Touchdown by height alone: this descent arrives at 0.7–1 m/s (the lost module's Land
+                    # is open-loop) and bounces, and thrust on the floor (the yaw-damping tilt) pitched
+                    # the vehicle over before it came to rest (SITL: 20° in 0.2 s).
+                    return self._to_disarm(t, "touchdown (coordinated descent): at the floor")
                 pair = self._descent_thrust(t, inp)
                 tilt = self._yaw_damping_tilt(inp, pair)
                 if self._since(t) > self.cfg.failsafe.landing_timeout_s:
@@ -764,7 +770,10 @@ class Supervisor:
             return Output(self.phase)
         for i, m in enumerate(inp.modules):   # a disarm judged done on a stale heartbeat: ask again
             r = inp.results.get(("disarm", i))
-            if m.armed and m.heartbeat_t_s >= self._t_disarm0 and getattr(r, "status", "") in ("done", "superseded") \
+            # "refused": PX4 denies a disarm it judges in the air ("not landed": the last setpoint's thrust,
+            # a bounce at touchdown); at idle on the floor it accepts — ask again rather than wait to force.
+            status = getattr(r, "status", "")
+            if m.armed and (status == "refused" or (m.heartbeat_t_s >= self._t_disarm0 and status in ("done", "superseded"))) \
                     and t - self._redisarm.get(i, -math.inf) > 0.5:
                 self._redisarm[i] = t
                 self._cmds.append(("disarm", i))
