@@ -115,5 +115,5 @@ def test_every_relative_link_resolves():
 
 
 def test_bundled_scenarios_named_in_the_docs_exist():
-    for name in re.findall(r"sitl/scenarios/(\w+)\.toml", README + SCENARIOS_MD):
+    for name in re.findall(r"sitl/scenarios/([a-z0-9_]+)\.toml", README + SCENARIOS_MD):   # NAME = a placeholder
         assert (ROOT / "sitl" / "scenarios" / f"{name}.toml").is_file(), f"sitl/scenarios/{name}.toml is documented but missing"
