@@ -31,9 +31,10 @@ attitude telemetry (z-up/FLU, with its receive time) and the commanded servo ang
   frame_number) is no news; an older capture time is counted out-of-order; an innovation beyond
   `jump_m`/`jump_rad` rejects the sample (a jump) unless `jump_reinit_count` consecutive jumped
   samples agree with each other — then the filter re-initialises on them (the body really moved,
-  e.g. carried on the ground). In flight (`allow_reinit = False`, set by the glue) a jump is a
-  mocap fault — no vehicle moves decimetres between frames — so it stays rejected and the
-  estimate goes stale (the supervisor's mocap failsafe).
+  or the mocap's origin shifted: the supervisor holds meanwhile and then resumes on the new
+  estimate). `allow_reinit = False` keeps a persistent jump rejected instead, so the estimate goes
+  stale and the supervisor lands blind; the glue leaves it True (a blind landing is the riskier
+  of the two in the SITL, measured).
   A frozen stream (frames keep coming, the pose bit-identical for `freeze_count` frames — real
   mocap always jitters by its noise) is no news either. Stale = no accepted sample for longer
   than `stale_s`.
@@ -145,7 +146,7 @@ class Estimator:
         self._servo_rad = 0.0
         self._phi1: float | None = None          # module-1's hinge angle at the last fresh estimate
         self._last_key = None                     # the previous frame-body pose, exactly (freeze detection)
-        self.allow_reinit = True                  # the glue forbids it in flight: a jump there is a mocap fault
+        self.allow_reinit = True                  # False: a persistent jump stays rejected (estimate goes stale)
         self._frozen_run = 0
 
     # ---- inputs -------------------------------------------------------------------------

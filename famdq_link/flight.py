@@ -29,7 +29,7 @@ from famdq_link.config import ConfigError, find_line
 from famdq_link.estimator import Estimator
 from famdq_link.frames import E3, rot_y, rot_z
 from famdq_link.state import GlobalCommand, ModuleSetpoint
-from famdq_link.supervisor import PREARM, TERMINAL, Event, Inputs, ModuleInputs, Supervisor
+from famdq_link.supervisor import TERMINAL, Event, Inputs, ModuleInputs, Supervisor
 from famdq_link.thrust_curve import normalized_from_newtons
 
 
@@ -166,7 +166,6 @@ class CentralController:
         except Exception as exc:
             frame = None
             self._count_error("mocap_errors", t, f"mocap: {exc!r}")
-        self.estimator.allow_reinit = self.supervisor.phase in PREARM or self.supervisor.phase in TERMINAL
         self.estimator.update(frame)
         for i, link in enumerate(self.links):
             att = getattr(link, "attitude", None)
