@@ -65,3 +65,23 @@ def test_thrust_loss_cannot_hold_altitude_descends_level_at_full_thrust(scale):
     t_fs = next(e.t_s for e in sim.controller.events if e.kind == "failsafe")
     assert t_fs - T_FAULT < 0.6, events                      # measured 0.34–0.37 s
     assert "descent" in log.phase and not sim.controller.mission_completed
+
+
+def test_mocap_freeze_is_stale_and_lands_blind():
+    """The mocap keeps streaming with the pose bit-identical from T_FAULT (a hung tracker; H10: never
+    detected, crash 2.8 s later). Now stale after a few frames → hold → blind landing → disarm."""
+    sim, log, _ = fly(scenario(mocap={"freeze": [[T_FAULT, 30.0]]}))
+    events = assert_safe_end(sim, log, "mocap_stale")
+    assert sim.controller.estimator.health.counters["frozen"] >= 1
+    order = [p for i, p in enumerate(log.phase) if i == 0 or p != log.phase[i - 1]]
+    assert order[order.index("mocap_hold"):][:3] == ["mocap_hold", "blind_land", "disarm"], order
+    assert log.first_time("mocap_hold") - T_FAULT < 0.2, events     # measured 0.10 s
+
+
+def test_nonfinite_output_for_longer_lands_blind():
+    """NaN controller output for 0.5 s (> nonfinite_s): the last safe setpoint, then the blind landing
+    (H10: tipped past 80° at 8.3 s) — now down, upright, disarmed."""
+    sim, log, bad = fly(scenario(), lambda s: F.NonFiniteOutput(s, T_FAULT, T_FAULT + 0.5))
+    events = assert_safe_end(sim, log, "nonfinite")
+    assert bad.corrupted >= 5 and "blind_land" in log.phase
+    assert sim.controller.supervisor.failsafes == ["nonfinite"], events
