@@ -48,7 +48,7 @@ def test_servo_angle_upright_closed_forms():
 
 # ---- lock-step flights (template and checks: tests/test_lockstep_failsafes.py) -----------------------
 
-from test_lockstep_failsafes import T_FAULT, assert_safe_end, fly, scenario  # noqa: E402
+from test_lockstep_failsafes import T_FAULT, assert_safe_end, fly, load_flight_config, scenario  # noqa: E402
 from famdq_sitl import faults as F  # noqa: E402
 
 
@@ -85,3 +85,30 @@ def test_nonfinite_output_for_longer_lands_blind():
     events = assert_safe_end(sim, log, "nonfinite")
     assert bad.corrupted >= 5 and "blind_land" in log.phase
     assert sim.controller.supervisor.failsafes == ["nonfinite"], events
+
+
+def fly_bundled(name):
+    """A bundled failsafe scenario (sitl/scenarios/NAME.toml, default flight config: 1 m hover, fault at 10 s)
+    run to the end (finished, crashed or its duration)."""
+    from famdq_sitl.scenario import bundled_scenario, load_scenario
+    return fly(load_scenario(bundled_scenario(name)), config=load_flight_config())
+
+
+def test_bundled_mocap_dropout_to_the_ground_lands_blind_from_1m():
+    """H10: the dropout lasting to the ground crashed at 14.6 s (thrust held at M·g after the predicted
+    touchdown). Now: hold → blind landing → thrust fades → disarm, upright."""
+    sim, log, _ = fly_bundled("failsafe_mocap_dropout")
+    events = assert_safe_end(sim, log, "mocap_stale")
+    order = [p for i, p in enumerate(log.phase) if i == 0 or p != log.phase[i - 1]]
+    assert order[order.index("mocap_hold"):][:3] == ["mocap_hold", "blind_land", "disarm"], order
+    assert log.max_tilt_deg(10.0) < 30.0, events                   # measured 11.5°
+
+
+def test_bundled_link_loss_descends_level_and_disarms_from_1m():
+    """H10: module-2's own Land is open-loop, the vehicle reached ≈ 0.9 m/s and a propeller hit the floor
+    at 12.34 s. Now: descent (rod level, yaw damped) → touchdown at the floor by height → both disarmed
+    (module-1 asked again after a "not landed" refusal; module-2 forced once its link is back)."""
+    sim, log, _ = fly_bundled("failsafe_link_loss")
+    events = assert_safe_end(sim, log, "link_loss")
+    assert "descent" in log.phase and sim.fcs[1].counters["failsafe_offboard_loss"] == 1
+    assert log.max_tilt_deg(10.0) < 30.0, events                   # measured 19.3°
