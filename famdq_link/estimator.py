@@ -35,8 +35,9 @@ attitude telemetry (z-up/FLU, with its receive time) and the commanded servo ang
   estimate). `allow_reinit = False` keeps a persistent jump rejected instead, so the estimate goes
   stale and the supervisor lands blind; the glue leaves it True (a blind landing is the riskier
   of the two in the SITL, measured).
-  A frozen stream (frames keep coming, the pose bit-identical for `freeze_count` frames — real
-  mocap always jitters by its noise) is no news either. Stale = no accepted sample for longer
+  A frozen stream (frames keep coming, the pose bit-identical for `freeze_count` frames after at
+  least as many that changed — real mocap always jitters by its noise; a noise-free emulator that
+  never changed is not judged) is no news either. Stale = no accepted sample for longer
   than `stale_s`.
 """
 
@@ -148,6 +149,8 @@ class Estimator:
         self._last_key = None                     # the previous frame-body pose, exactly (freeze detection)
         self.allow_reinit = True                  # False: a persistent jump stays rejected (estimate goes stale)
         self._frozen_run = 0
+        self._change_run = 0                      # consecutive frames whose pose changed
+        self._was_live = False
 
     # ---- inputs -------------------------------------------------------------------------
     def set_servo_angle(self, angle_rad: float) -> None:
@@ -182,14 +185,18 @@ class Estimator:
             return False
         key = (tuple(float(c) for c in body.p_w), tuple(float(c) for c in body.q_wb))
         if key == self._last_key:       # bit-identical pose: a tracked body always jitters by noise
+            if self._frozen_run == 0:   # judge only a stream that was live (jittering) until now:
+                self._was_live = self._change_run >= self.cfg.freeze_count   # a noise-free source is not frozen
             self._frozen_run += 1
-            if self._frozen_run >= self.cfg.freeze_count:
+            self._change_run = 0
+            if self._was_live and self._frozen_run >= self.cfg.freeze_count:
                 if self._frozen_run == self.cfg.freeze_count:
                     c["frozen"] += 1
                 self.health.frozen = True
                 return False            # not news: the estimate ages and goes stale
         else:
             self._frozen_run = 0
+            self._change_run += 1
             self.health.frozen = False
         self._last_key = key
         z_p = np.asarray(body.p_w, dtype=float)

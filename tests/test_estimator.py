@@ -246,3 +246,11 @@ def test_no_reinit_on_a_jump_in_flight():
     s, h = est.estimate(0.40)
     assert h.counters["reinit"] == 0 and h.jumping and not h.fresh
     assert np.linalg.norm(s.p_w - [0, 0, 1]) < 1e-3
+
+
+def test_a_source_that_never_jittered_is_not_frozen():
+    est = make(freeze_count=5)
+    for n in range(50):                            # a noise-free emulator serving a vehicle at rest
+        est.update(frame(n, n / 100, [0, 0, 0.1], np.eye(3)))
+    s, h = est.estimate(0.49)
+    assert h.fresh and not h.frozen and h.counters["frozen"] == 0
