@@ -9,8 +9,8 @@ Identity of the companion (this side), chosen and documented:
   Not 255, so a ground station on its usual 255 can talk to the same modules without id clashes.
 The module FC is `target_system` (1 or 2), component 1; every message we send names both explicitly.
 
-Frames: telemetry comes in NED/FRD and is stored z-up/FLU; setpoints go out NED/FRD. All conversions go
-through `famdq_link.frames` (the one conversion point).
+Frames: telemetry comes in NED/FRD and is stored z-up/FLU; setpoints go out NED/FRD. All conversions are
+`famdq_link.frames`' maps (the one conversion point), on plain floats through `wire_math` (tested equal).
 
 Refused input — each is ignored, counted in `stats.counters`, and never acted on:
   `foreign`       frames from a system id other than target_system
@@ -33,7 +33,6 @@ import numpy as np
 os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil (FACTS.md)
 from pymavlink import mavutil  # noqa: E402
 
-from famdq_link import frames  # noqa: E402
 from famdq_link.mavlink import open_connection, signing_stats  # noqa: E402
 from famdq_link.link.commands import CommandResult, CommandSpec, PendingCommand  # noqa: E402
 from famdq_link.link.frame_reader import FrameReader  # noqa: E402
@@ -445,18 +444,23 @@ class ModuleLink:
         p_w (m), v_w (m/s) in the z-up world, q_wb [w,x,y,z] FLU body → z-up world, t_s the capture time
         on our clock. Velocity is sent in the child (body FRD) frame as the message defines; body rates
         omega_b (FLU, rad/s) or NaN (unknown); covariances unknown (NaN first element)."""
-        p = np.asarray(p_w, dtype=float)
-        q = np.asarray(q_wb, dtype=float)
-        v = np.asarray(v_w, dtype=float)
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(q)) and np.all(np.isfinite(v))
-                and math.isfinite(t_s)) or float(np.dot(q, q)) < 0.25:
+        try:                                  # plain floats (2 × 30 Hz): frames' maps via wire_math
+            p = [float(x) for x in np.asarray(p_w, dtype=float).reshape(3).tolist()]
+            q = [float(x) for x in np.asarray(q_wb, dtype=float).reshape(4).tolist()]
+            v = [float(x) for x in np.asarray(v_w, dtype=float).reshape(3).tolist()]
+            t_s = float(t_s)
+        except (TypeError, ValueError):
             self.stats.count("odometry_nonfinite")
             return False
-        R_ned_frd = frames.rot_enu_flu_to_ned_frd(frames.quat_to_rot(q))
-        q_ned = frames.rot_to_quat(R_ned_frd)
-        p_ned = frames.vec_enu_to_ned(p)
-        v_frd = R_ned_frd.T @ frames.vec_enu_to_ned(v)
-        w_frd = (math.nan,) * 3 if omega_b is None else frames.vec_flu_to_frd(omega_b)
+        if not math.isfinite(sum(p) + sum(q) + sum(v) + t_s) or q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] < 0.25:
+            self.stats.count("odometry_nonfinite")
+            return False
+        R = wire_math.rot_enu_flu_to_ned_frd(wire_math.quat_to_rot(q))
+        q_ned = wire_math.rot_to_quat(R)
+        p_ned = wire_math.vec_enu_to_ned(p)
+        vn = wire_math.vec_enu_to_ned(v)
+        v_frd = [R[0][k] * vn[0] + R[1][k] * vn[1] + R[2][k] * vn[2] for k in range(3)]     # R_ned_frdᵀ v
+        w_frd = (math.nan,) * 3 if omega_b is None else wire_math.vec_flu_to_frd([float(x) for x in omega_b])
         cov = [math.nan] + [0.0] * 20
         return self._send("odometry", lambda: self.mav.odometry_send(
             int(max(0.0, t_s) * 1e6), m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_FRD,
