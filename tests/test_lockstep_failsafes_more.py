@@ -46,6 +46,63 @@ def test_servo_angle_upright_closed_forms():
     assert b3 @ best / np.linalg.norm(best) == pytest.approx(1.0, abs=1e-9)   # as upright as the rod allows
 
 
+
+# ---- the "cannot hold altitude" rule on the supervisor alone (tests/test_supervisor.py's toy world) ----
+
+from test_supervisor import DT, VEHICLE, World, flown  # noqa: E402
+from famdq_link import supervisor as S  # noqa: E402
+from famdq_link.vehicle import GRAVITY_MPS2  # noqa: E402
+from famdq_link.mission import mission_from_dict as _mission  # noqa: E402
+
+
+class SinkingWorld(World):
+    """Tracking gives way: from `t_sink` the toy vehicle sinks at sink_mps whatever the reference; level
+    thrust is delivered × thrust_scale (a weakened plant)."""
+
+    def __init__(self, sup, sink_mps, t_sink, thrust_scale=0.6):
+        super().__init__(sup)
+        self.sink_mps, self.t_sink, self.thrust_scale = sink_mps, t_sink, thrust_scale
+
+    def _dynamics(self, out):
+        if out.control == "track" and self.t >= self.t_sink:
+            self.p = np.array([out.reference.p_w[0], out.reference.p_w[1], self.p[2] - self.sink_mps * DT])
+            self.v = np.array([0.0, 0.0, -self.sink_mps])
+            return
+        if out.control == "level":
+            out = type(out)(out.phase, control="level", thrust_n=tuple(self.thrust_scale * f for f in out.thrust_n))
+        super()._dynamics(out)
+
+
+def _sinking(sink_mps):
+    w0 = flown(_mission({"kind": "hover", "point_m": [0, 0, 1], "duration_s": 30.0}))
+    w = SinkingWorld(w0.sup, sink_mps, t_sink=math.inf)
+    assert w.run_until(lambda w: w.sup.phase == "track", 60), w.text()
+    w.t_sink = w.t
+    return w
+
+
+def test_sinking_faster_than_the_threshold_is_cannot_hold_altitude():
+    w = _sinking(0.5)
+    t0 = w.t
+    assert w.run_until(lambda w: w.sup.phase == "descent", 1.0), w.text()
+    # below by ALT_LOSS_M after 0.1 s at 0.5 m/s, then held ALT_LOSS_S (± a tick)
+    assert w.t - t0 == pytest.approx(S.ALT_LOSS_M / 0.5 + S.ALT_LOSS_S, abs=2.5 * DT)
+    assert w.sup.failsafes == ["saturation"] and "cannot hold altitude" in w.text()
+    out = w.outputs[-1]
+    M, k, v_d = VEHICLE.total_mass_kg, w.sup.cfg.failsafe.descent_gain_per_s, w.sup.cfg.landing.descent_mps
+    f_n = min(VEHICLE.module_max_thrust_n, 0.5 * M * (GRAVITY_MPS2 + k * (-v_d + 0.5)))   # level rod: equal pair
+    assert out.control == "level" and out.thrust_n == pytest.approx((f_n, f_n), abs=1e-6)
+    assert w.run_until(lambda w: w.sup.terminal, 30), w.text()          # full thrust × 0.6 > weight: lands
+    assert w.sup.phase == "done" and not any(m.armed for m in w.mods)
+
+
+def test_sinking_slower_than_the_threshold_is_no_failsafe():
+    w = _sinking(0.8 * S.ALT_LOSS_MPS)
+    for _ in range(int(1.0 / DT)):                # 0.24 m below the reference, but not falling
+        w.step()
+    assert w.sup.phase == "track" and w.sup.failsafes == [], w.text()
+
+
 # ---- lock-step flights (template and checks: tests/test_lockstep_failsafes.py) -----------------------
 
 from test_lockstep_failsafes import T_FAULT, assert_safe_end, fly, load_flight_config, scenario  # noqa: E402
