@@ -70,75 +70,24 @@ from famdq_link.frames import expm_so3, logm_so3, rot_z, rotation_angle
 from famdq_link.mission import Mission, Reference
 from famdq_link import trajectories as tj
 from famdq_link.vehicle import GRAVITY_MPS2
+from famdq_link.descent import ROLL_FIT_S, DescentLaws
+from famdq_link.preflight import PrearmSteps
+from famdq_link.supervisor_io import Event, Inputs, ModuleInputs, Output, _hold, _yaw_of  # noqa: F401 (re-exported)
 
 FLYING = ("takeoff", "transfer", "track", "hold", "land", "mocap_hold", "blind_land", "descent", "interact")
 PREARM = ("connect", "preflight", "stream", "offboard", "arm")
 TERMINAL = ("done", "aborted", "killed")
-ROLL_FIT_S = 0.25       # chosen: window of the roll-rate fit at a mocap loss (noise ≈ 1 mrad → ≈ 0.5°/s)
 # "Cannot hold altitude" (saturation failsafe): the estimate ALT_LOSS_M below the reference and sinking
 # ALT_LOSS_MPS faster than it, for ALT_LOSS_S. Chosen: the outer loop caps the climb acceleration, so a
 # thrust loss never saturates the allocation — it falls instead (SITL, rotors at 60 %: the floor in
 # 0.6 s from 0.5 m); nominal tracking stays within a few cm and cm/s of the reference.
 ALT_LOSS_M, ALT_LOSS_MPS, ALT_LOSS_S = 0.05, 0.3, 0.05
+LIFTOFF_M, LIFTOFF_S = 0.1, 0.2   # chosen: the reference this far above a vehicle still on the ground (within
+                                  # touchdown_height_m), this long → cannot lift off (a normal climb lags ≈ 5 cm)
 DESCENT_CONTACT_M = 0.015   # chosen: a descent at 0.7 m/s covers it in 20 ms — motors off at the feet's contact
 
 
-@dataclass
-class Event:
-    t_s: float
-    level: str          # "info" | "warning" | "error"
-    kind: str           # e.g. "phase", "failsafe", "refused", "preflight"
-    text: str
-
-
-@dataclass
-class ModuleInputs:
-    """One module as the link sees it this tick."""
-    link_age_s: float = math.inf        # since the newest message (heartbeat or attitude telemetry), s
-    heartbeat_seen: bool = False        # a HEARTBEAT has arrived (mode and armed state known)
-    heartbeat_t_s: float = -math.inf    # when the newest HEARTBEAT arrived (armed/offboard are that old)
-    armed: bool = False
-    offboard: bool = False
-    signing: bool = False
-    params: dict | None = None          # name → value read so far (None: no read started)
-    params_done: bool = False
-    params_missing: tuple = ()
-
-
-@dataclass
-class Inputs:
-    t_s: float
-    modules: tuple[ModuleInputs, ModuleInputs]
-    state: object = None                # famdq_link.state.VehicleState or None
-    fresh: bool = False                 # estimator health: fresh
-    results: dict = field(default_factory=dict)   # (command, i) → CommandResult-like (status, reason)
-    command_finite: bool = True
-    saturated: bool = False
-    module_yaw_rad: tuple[float, float] = (0.0, 0.0)
-    trim_thrust_n: tuple[float, float] | None = None   # the modules' thrusts averaged over the last closed-loop second
-    last_thrust_n: tuple[float, float] | None = None   # the closed loop's last thrust pair (None when not tracking)
-
-
-@dataclass
-class Output:
-    phase: str
-    control: str = "none"
-    reference: Reference | None = None
-    thrust_n: tuple[float, float] | None = None
-    tilt_rad: tuple[float, float] = (0.0, 0.0)      # level modes: each module pitched about its own y by this
-    commands: list = field(default_factory=list)     # [(name, i)]: offboard, arm, disarm, force_disarm, land, read_params
-    events: list = field(default_factory=list)
-
-
-def _hold(p, R) -> Reference:
-    return Reference(p_w=np.array(p, dtype=float), v_w=np.zeros(3), a_w=np.zeros(3), R_we=np.array(R, dtype=float))
-
-
-def _yaw_of(R) -> float:
-    return math.atan2(R[1, 0], R[0, 0])
-
-
-class Supervisor:
+class Supervisor(PrearmSteps, DescentLaws):
     """The state machine. `expected_params[i]`: name → value the module must report (may be empty)."""
 
     def __init__(self, config: FlightConfig, vehicle, mission: Mission, expected_params=({}, {})):
@@ -270,122 +219,6 @@ class Supervisor:
         return Output(self.phase)
 
     # ---- before arming -------------------------------------------------------------------------
-    def _abort(self, t, reason, disarm=False):
-        self._abort_reason = reason
-        self._event(t, "error", "abort", reason)
-        if disarm:
-            self._both("disarm")
-            self._t_disarm0 = t
-            self._enter(t, "disarm", "aborted: " + reason)
-        else:
-            self._enter(t, "aborted", reason)
-        return Output(self.phase)
-
-    def _preflight_problems(self, inp: Inputs) -> list[str]:
-        pf, problems = self.cfg.preflight, []
-        for i, m in enumerate(inp.modules):
-            name = f"module{i + 1}"
-            want = self.expected[i]
-            if want:
-                if m.params is None or not m.params_done:
-                    problems.append(f"{name}: parameters not read yet")
-                elif m.params_missing:
-                    problems.append(f"{name}: no answer for parameter(s) {', '.join(m.params_missing)}")
-                else:
-                    for key, value in want.items():
-                        got = m.params.get(key)
-                        if got is None or abs(got - value) > pf.param_tolerance * max(1.0, abs(value)):
-                            problems.append(f"{name}: parameter {key} = {got}, the file says {value}")
-            expect_signing = bool(self.cfg.signing.key_file)
-            if m.signing != expect_signing:
-                problems.append(f"{name}: signing {'off' if expect_signing else 'on'}, configured "
-                                f"{'on' if expect_signing else 'off'}")
-        s = inp.state
-        if s is None or not inp.fresh:
-            problems.append("mocap: no fresh pose of the frame")
-        else:
-            tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(s.R_wb[2, 2])))))
-            if not (np.all(np.isfinite(s.p_w)) and np.all(np.isfinite(s.v_w))):
-                problems.append("estimate: not finite")
-            elif tilt > pf.max_tilt_deg:
-                problems.append(f"estimate: frame tilted {tilt:.1f}° > {pf.max_tilt_deg}°")
-            elif np.linalg.norm(s.v_w) > pf.max_speed_mps:
-                problems.append(f"estimate: moving at {np.linalg.norm(s.v_w):.2f} m/s")
-            elif not self._inside(s.p_w):
-                problems.append(f"estimate: {np.round(s.p_w, 2).tolist()} outside the geofence")
-        return problems
-
-    def _prearm(self, t, inp: Inputs) -> Output:
-        pf = self.cfg.preflight
-        if self._requests & {"land", "hold"}:
-            self._requests -= {"land", "hold"}
-            return self._abort(t, "operator stop before take-off", disarm=self.phase == "arm")
-        lost = [i for i, m in enumerate(inp.modules)
-                if m.link_age_s > self.cfg.failsafe.link_loss_s or not m.heartbeat_seen]
-        if self.phase == "connect":
-            if not lost:
-                self._enter(t, "preflight", "both modules answer")
-                if any(self.expected):
-                    self._cmds += [("read_params", i) for i in range(2) if self.expected[i]]
-            elif t - self._t_start > pf.timeout_s:
-                return self._abort(t, "no heartbeat from " + " and ".join(f"module{i + 1}" for i in lost))
-            return Output(self.phase)
-        if lost:
-            return self._abort(t, "lost the heartbeat of " + " and ".join(f"module{i + 1}" for i in lost),
-                               disarm=self.phase == "arm")
-        if self.phase == "preflight":
-            problems = self._preflight_problems(inp)
-            if not problems:
-                self._event(t, "info", "preflight", "passed: parameters, signing, mocap, estimate")
-                if self._docked:                 # hold the pose the fixture holds: measured now, before arming
-                    self.mission.anchor(inp.state.p_w, inp.state.R_we, self.vehicle, float(inp.state.theta_rad[0]))
-                self._enter(t, "stream")
-                return Output(self.phase, control="idle")        # the stream starts this tick
-            elif t - self._t_start > pf.timeout_s or any("the file says" in p or "no answer" in p or "signing" in p
-                                                         for p in problems):
-                return self._abort(t, "preflight: " + "; ".join(problems))
-            return Output(self.phase)
-        if self.phase == "stream":
-            if self._since(t) >= pf.stream_before_offboard_s:
-                self._both("offboard")
-                self._enter(t, "offboard", f"streamed {self._since(t):.2f} s")
-            return Output(self.phase, control="idle")
-        if self.phase == "offboard":
-            return self._await_both(t, inp, "offboard", lambda m: m.offboard, next_phase="arm")
-        return self._await_both(t, inp, "arm", lambda m: m.armed, next_phase="takeoff")
-
-    def _await_both(self, t, inp, name, confirmed, next_phase) -> Output:
-        """Both modules must confirm `name`; a refusal or timeout of either stops it for both."""
-        for i in range(2):
-            r = inp.results.get((name, i))
-            status = getattr(r, "status", "pending")
-            if status in ("refused", "timeout", "superseded"):
-                reason = getattr(r, "reason", "") or status
-                self.counters[f"{name}_refused"] = self.counters.get(f"{name}_refused", 0) + 1
-                self._event(t, "error", "refused", f"module{i + 1} refused {name}: {reason}")
-                other = "the other module disarmed" if name == "arm" else "nothing armed"
-                return self._abort(t, f"module{i + 1} refused {name} ({reason}); {other}", disarm=name == "arm")
-        if all(confirmed(m) for m in inp.modules):
-            if next_phase == "arm":
-                self._both("arm")
-                self._enter(t, "arm", "both in offboard")
-            else:
-                self._ground = np.array(inp.state.p_w, dtype=float) if inp.state is not None else np.zeros(3)
-                self._ground_R = rot_z(_yaw_of(inp.state.R_we)) if inp.state is not None else np.eye(3)
-                if self._docked:                 # attached: no take-off; the mission starts at arming
-                    self._t_mission = t
-                    self._enter(t, "interact", f"both armed, docked: {self.mission.kind} for "
-                                               f"{self.mission.duration_s:.1f} s")
-                else:
-                    self._enter(t, "takeoff", "both armed")
-            return Output(self.phase, control="idle")
-        if self._since(t) > self.cfg.preflight.command_timeout_s:
-            slow = [f"module{i + 1}" for i, m in enumerate(inp.modules) if not confirmed(m)]
-            return self._abort(t, f"{name} not confirmed by {' and '.join(slow)} within "
-                                  f"{self.cfg.preflight.command_timeout_s} s", disarm=name == "arm")
-        return Output(self.phase, control="idle")
-
-    # ---- watching for failsafes while flying ---------------------------------------------------
     def _inside(self, p) -> bool:
         g = self.cfg.geofence
         return all(g.min_m[k] <= p[k] <= g.max_m[k] for k in range(3))
@@ -439,6 +272,11 @@ class Supervisor:
         if not self._inside(s.p_w) and self.phase != "land":
             self._failsafe(t, "geofence", f"estimate {np.round(s.p_w, 2).tolist()} outside the box; landing")
             return self._start_land(t, inp)
+        if self._cannot_lift_off(t, s):
+            self._failsafe(t, "saturation", f"cannot lift off: the reference {self._ref.p_w[2] - s.p_w[2]:.2f} m "
+                                            "above, the vehicle still on the ground; disarm in place")
+            self._to_disarm(t, "cannot lift off")
+            return
         if self._altitude_lost(t, s):
             ref = self._ref
             self._failsafe(t, "saturation", f"cannot hold altitude: {ref.p_w[2] - s.p_w[2]:.2f} m below the "
@@ -465,6 +303,19 @@ class Supervisor:
             self._event(t, "info", "operator", "land now")
             self._start_land(t, inp)
 
+    def _cannot_lift_off(self, t, s) -> bool:
+        """True once the last reference has been LIFTOFF_M above the estimate s (m, z up) while s stays
+        within touchdown_height_m of the ground point, for LIFTOFF_S (s): too heavy, or too little thrust, to
+        leave the ground — pushing on would tip it over on its feet (SITL, mass × 1.9: over at 6 s)."""
+        ref = self._ref
+        on_ground = s.p_w[2] < self._ground[2] + self.cfg.landing.touchdown_height_m if self._ground is not None else False
+        if ref is None or not on_ground or self.phase not in ("takeoff", "transfer", "track", "hold") \
+                or ref.p_w[2] - s.p_w[2] <= LIFTOFF_M:
+            self._liftoff_since = None
+            return False
+        self._liftoff_since = t if getattr(self, "_liftoff_since", None) is None else self._liftoff_since
+        return t - self._liftoff_since >= LIFTOFF_S
+
     def _altitude_lost(self, t, s) -> bool:
         """True once the estimate s has been ALT_LOSS_M below the last reference (m, z up) and sinking
         ALT_LOSS_MPS faster than it (m/s) for ALT_LOSS_S (s): the thrust cannot hold the weight."""
@@ -488,38 +339,6 @@ class Supervisor:
         self._touch_since = None
         self._enter(t, "land")
 
-    @staticmethod
-    def _roll_of(s) -> tuple[float, float]:
-        """The rod's roll about x_b (θ > 0: module-2's end higher) and its rate, from a state."""
-        R, w = s.R_wb, s.omega_b
-        roll = math.asin(max(-1.0, min(1.0, float(R[2, 1]))))
-        return roll, float(-R[2, 0] * w[2] + R[2, 2] * w[0]) / max(0.2, math.cos(roll))
-
-    def _start_roll_prediction(self, t):
-        """The start of the roll model: roll and rate fitted (least squares) to the fresh rolls of the
-        last ROLL_FIT_S — the filtered body rate is too noisy for it (SITL: 15°/s off), the fit's
-        slope over 0.25 s is good to ≈ 0.5°/s."""
-        h = self._roll_hist
-        if len(h) < 5:
-            self._roll_pred = None
-            return
-        ts = np.array([a for a, _ in h])
-        rs = np.array([b for _, b in h])
-        tm = ts.mean()
-        var = float(((ts - tm) ** 2).sum())
-        rate = float(((ts - tm) * (rs - rs.mean())).sum()) / var if var > 0 else 0.0
-        roll = float(rs.mean()) + rate * (t - tm)
-        # Commands already sent still act for the link latency plus the motor lag: their thrust
-        # difference beyond the trim kicks the roll rate (SITL: ≈ 6°/s without this term).
-        last, trim = self._last_thrust, self._trim_seen
-        if last is not None and trim is not None:
-            veh = self.vehicle
-            L = veh.geometry.arm_length_m
-            I = veh.mass.frame_inertia_kgm2[0] + 2 * veh.mass.module_kg * L * L
-            delta = (last[1] - last[0]) - (trim[1] - trim[0])
-            rate += (L / I) * delta * (veh.link.latency_s + veh.rotor.motor_time_constant_s)
-        self._roll_pred = [roll, rate, t]
-
     def _start_blind(self, t, inp, phase="blind_land", why=""):
         self._blind_why = why
         if phase == "blind_land" and self._roll_pred is None:
@@ -535,107 +354,6 @@ class Supervisor:
         self._start_blind(t, inp, "descent")
 
     # ---- references while flying ---------------------------------------------------------------
-    def _blind_thrust(self, t, inp=None) -> tuple[tuple[float, float], bool]:
-        """Open-loop level descent: total M(g − a) until v_d, then M g, fading to zero over
-        blind_margin_s after the predicted touchdown; (pair, done)."""
-        fs, M = self.cfg.failsafe, self.vehicle.total_mass_kg
-        t0, z0 = self._blind
-        tau = t - t0
-        t_acc = fs.blind_descent_mps / fs.blind_accel_mps2
-        h = max(0.0, z0 - float(self._ground[2]))
-        d_acc = 0.5 * fs.blind_descent_mps * t_acc
-        t_touch = t_acc + max(0.0, h - d_acc) / fs.blind_descent_mps
-        total = M * (GRAVITY_MPS2 - fs.blind_accel_mps2) if tau < t_acc else M * GRAVITY_MPS2
-        if tau > t_touch and fs.blind_margin_s > 0:   # past the predicted touchdown: thrust fades to zero
-            total *= max(0.0, 1.0 - (tau - t_touch) / fs.blind_margin_s)
-        return self._blind_pair(t, total, inp), tau > t_touch + fs.blind_margin_s
-
-    def _split(self, total_n: float, inp) -> tuple[float, float]:
-        """Total thrust shared as the closed loop last trimmed it: the rod is not balanced about x_b
-        (module-1 carries the EE side), and an even split rolls it (SITL: 0.06 N off ≈ 35°/s²)."""
-        trim = inp.trim_thrust_n if inp is not None else None
-        if trim is None or not all(math.isfinite(f) and f > 0 for f in trim):
-            return (0.5 * total_n, 0.5 * total_n)
-        share = trim[0] / (trim[0] + trim[1])
-        share = min(0.6, max(0.4, share))
-        return (share * total_n, (1.0 - share) * total_n)
-
-    def _blind_pair(self, t, total_n: float, inp) -> tuple[float, float]:
-        """Level thrusts without mocap: the trimmed split, plus a roll correction flown on a model.
-
-        The rod's roll is unobservable from the modules (both hinges turn about x), so it is
-        predicted from I θ̈ = L δ (δ = f₂ − f₁ beyond the trim), started from the last fresh estimate,
-        and braked to zero with δ = −(I/L)(ω_n² θ̂ + 1.6 ω_n θ̂̇) — "land on prediction". Without it
-        the roll rate at the loss carried on (SITL: 7°/s, 28° at touchdown)."""
-        f1, f2 = self._split(total_n, inp)
-        rp = self._roll_pred
-        if rp is None or total_n <= 0.0:
-            return (f1, f2)
-        veh = self.vehicle
-        L = veh.geometry.arm_length_m
-        I = veh.mass.frame_inertia_kgm2[0] + 2 * veh.mass.module_kg * L * L
-        wn = self.cfg.failsafe.roll_bandwidth_rad_s
-        roll, rate, t_prev = rp
-        delta = -(I / L) * (wn * wn * roll + 1.6 * wn * rate)
-        delta = max(-0.2 * total_n, min(0.2 * total_n, delta))
-        dt = min(0.1, max(0.0, t - t_prev))
-        rate += (L / I) * delta * dt
-        roll += rate * dt
-        self._roll_pred = [roll, rate, t]
-        lo, hi = veh.module_min_thrust_n, veh.module_max_thrust_n
-        return (min(hi, max(lo, f1 - 0.5 * delta)), min(hi, max(lo, f2 + 0.5 * delta)))
-
-    def _descent_thrust(self, t, inp) -> tuple[float, float]:
-        """Coordinated descent with one module out of our hands (lost link, or it left offboard).
-
-        Both modules level. The nominal thrust f_n = ½M(g + k(−v_d − v_z)) is what a module that still
-        hears us should make. The rod's roll θ (rotation about x_b; θ > 0: module-2's end higher) obeys
-        I θ̈ = L (f₂ − f₁) (MODEL.md τx = L(t₂z − t₁z)), and the lost module's thrust is its own (PX4
-        Land), so the module we still fly keeps the rod level with a PID on θ:
-        f_r = f_n ± (I/L)(k_p θ + k_d θ̇ + k_i ∫θ) — it gives up the descent-rate control to stay
-        upright when the two differ (vertical speed then follows the lost module's Land thrust).
-        """
-        fs, M, veh = self.cfg.failsafe, self.vehicle.total_mass_kg, self.vehicle
-        s = inp.state
-        L = veh.geometry.arm_length_m
-        f_n = 0.5 * M * (GRAVITY_MPS2 + fs.descent_gain_per_s * (-self.cfg.landing.descent_mps - float(s.v_w[2])))
-        R = s.R_wb
-        q_z = max(-1.0, min(1.0, float(R[2, 1])))            # rod direction y_b, its z component
-        roll = math.asin(q_z)
-        w = s.omega_b
-        roll_rate = (-R[2, 0] * w[2] + R[2, 2] * w[0]) / max(0.2, math.cos(roll))
-        dt = min(0.1, max(0.0, t - self._t_prev))
-        self._t_prev = t
-        wn = fs.roll_bandwidth_rad_s
-        I = veh.mass.frame_inertia_kgm2[0] + 2 * veh.mass.module_kg * L * L
-        self._roll_i = max(-0.5, min(0.5, self._roll_i + roll * dt))
-        u = (I / L) * (wn * wn * roll + 1.6 * wn * roll_rate + 0.3 * wn ** 3 * self._roll_i)
-        lo, hi = veh.module_min_thrust_n, veh.module_max_thrust_n
-        f_n = min(hi, max(lo, f_n))
-        if self._both_flown:                # both ours: the sum holds the speed, the difference the roll
-            return (min(hi, max(lo, f_n + 0.5 * u)), min(hi, max(lo, f_n - 0.5 * u)))
-        f_r = min(hi, max(lo, f_n + (u if self._lost == 1 else -u)))
-        return (f_r, f_n) if self._lost == 1 else (f_n, f_r)
-
-    def _yaw_damping_tilt(self, inp, pair) -> tuple[float, float]:
-        """Coordinated descent: damp the vehicle's yaw with the module we still fly.
-
-        Neither module can yaw the vehicle by itself (each FC projects out its constrained axis), and
-        level modules make no τz = L(t₁ₓ − t₂ₓ) (MODEL.md): an undamped yaw spun up to 150°/s in the
-        SITL and tipped the vehicle at touchdown. The remaining module tilts about its y axis so that
-        t_ix = ±τz_d / L with τz_d = −I_z k ω_z (k = roll_bandwidth/2), at most ±15°.
-        """
-        veh, s = self.vehicle, inp.state
-        L = veh.geometry.arm_length_m
-        I_z = veh.mass.frame_inertia_kgm2[2] + 2 * veh.mass.module_kg * L * L
-        w_z = float((s.R_wb @ s.omega_b)[2])                 # yaw rate in the world
-        tau = -I_z * 0.5 * self.cfg.failsafe.roll_bandwidth_rad_s * w_z
-        r = 1 - self._lost                                   # the module we still fly
-        f = max(pair[r], 1e-3)
-        sign = 1.0 if r == 0 else -1.0                       # τz = L t₁ₓ, or −L t₂ₓ
-        tilt = math.asin(max(-0.26, min(0.26, sign * tau / (L * f))))
-        return (tilt, 0.0) if r == 0 else (0.0, tilt)
-
     def _touchdown(self, t, inp) -> bool:
         ld, s = self.cfg.landing, inp.state
         low = s is not None and inp.fresh and s.p_w[2] < self._ground[2] + ld.touchdown_height_m \

@@ -1,0 +1,162 @@
+"""The supervisor's failsafe thrust laws: level modes without the global controller (H7b).
+
+A mixin of `famdq_link.supervisor.Supervisor` (it reads the supervisor's config, vehicle and state):
+pure functions of the tick's inputs and time, no I/O.
+
+* `_split`: a total thrust shared as the closed loop last trimmed it — the rod is not balanced about
+  x_b (module-1 carries the EE side); an even split rolled it at ≈ 35°/s² in the SITL.
+* `_blind_thrust` / `_blind_pair`: the blind landing (no mocap): M(g − a) until the descent speed,
+  then M g, fading to zero after the predicted touchdown; the rod's roll — unobservable from the
+  modules, both hinges turn about x — flown on a model I θ̈ = L(f₂ − f₁) started from a fit of the
+  last fresh rolls (ROLL_FIT_S) plus the commands still in flight, braked to zero.
+* `_descent_thrust`: the coordinated descent with one module out of our hands: a vertical-speed loop
+  for the module that may still hear us, a roll PID for the one we fly.
+* `_yaw_damping_tilt`: yaw damping by tilting the module we fly (τz = L(t₁ₓ − t₂ₓ), MODEL.md).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from famdq_link.vehicle import GRAVITY_MPS2
+
+ROLL_FIT_S = 0.25       # chosen: window of the roll-rate fit at a mocap loss (noise ≈ 1 mrad → ≈ 0.5°/s)
+
+
+class DescentLaws:
+    """Mixin: the level-mode thrust laws (see the module docstring)."""
+
+    @staticmethod
+    def _roll_of(s) -> tuple[float, float]:
+        """The rod's roll about x_b (θ > 0: module-2's end higher) and its rate, from a state."""
+        R, w = s.R_wb, s.omega_b
+        roll = math.asin(max(-1.0, min(1.0, float(R[2, 1]))))
+        return roll, float(-R[2, 0] * w[2] + R[2, 2] * w[0]) / max(0.2, math.cos(roll))
+
+    def _start_roll_prediction(self, t):
+        """The start of the roll model: roll and rate fitted (least squares) to the fresh rolls of the
+        last ROLL_FIT_S — the filtered body rate is too noisy for it (SITL: 15°/s off), the fit's
+        slope over 0.25 s is good to ≈ 0.5°/s."""
+        h = self._roll_hist
+        if len(h) < 5:
+            self._roll_pred = None
+            return
+        ts = np.array([a for a, _ in h])
+        rs = np.array([b for _, b in h])
+        tm = ts.mean()
+        var = float(((ts - tm) ** 2).sum())
+        rate = float(((ts - tm) * (rs - rs.mean())).sum()) / var if var > 0 else 0.0
+        roll = float(rs.mean()) + rate * (t - tm)
+        # Commands already sent still act for the link latency plus the motor lag: their thrust
+        # difference beyond the trim kicks the roll rate (SITL: ≈ 6°/s without this term).
+        last, trim = self._last_thrust, self._trim_seen
+        if last is not None and trim is not None:
+            veh = self.vehicle
+            L = veh.geometry.arm_length_m
+            I = veh.mass.frame_inertia_kgm2[0] + 2 * veh.mass.module_kg * L * L
+            delta = (last[1] - last[0]) - (trim[1] - trim[0])
+            rate += (L / I) * delta * (veh.link.latency_s + veh.rotor.motor_time_constant_s)
+        self._roll_pred = [roll, rate, t]
+
+    def _blind_thrust(self, t, inp=None) -> tuple[tuple[float, float], bool]:
+        """Open-loop level descent: total M(g − a) until v_d, then M g, fading to zero over
+        blind_margin_s after the predicted touchdown; (pair, done)."""
+        fs, M = self.cfg.failsafe, self.vehicle.total_mass_kg
+        t0, z0 = self._blind
+        tau = t - t0
+        t_acc = fs.blind_descent_mps / fs.blind_accel_mps2
+        h = max(0.0, z0 - float(self._ground[2]))
+        d_acc = 0.5 * fs.blind_descent_mps * t_acc
+        t_touch = t_acc + max(0.0, h - d_acc) / fs.blind_descent_mps
+        total = M * (GRAVITY_MPS2 - fs.blind_accel_mps2) if tau < t_acc else M * GRAVITY_MPS2
+        if tau > t_touch and fs.blind_margin_s > 0:   # past the predicted touchdown: thrust fades to zero
+            total *= max(0.0, 1.0 - (tau - t_touch) / fs.blind_margin_s)
+        return self._blind_pair(t, total, inp), tau > t_touch + fs.blind_margin_s
+
+    def _split(self, total_n: float, inp) -> tuple[float, float]:
+        """Total thrust shared as the closed loop last trimmed it: the rod is not balanced about x_b
+        (module-1 carries the EE side), and an even split rolls it (SITL: 0.06 N off ≈ 35°/s²)."""
+        trim = inp.trim_thrust_n if inp is not None else None
+        if trim is None or not all(math.isfinite(f) and f > 0 for f in trim):
+            return (0.5 * total_n, 0.5 * total_n)
+        share = trim[0] / (trim[0] + trim[1])
+        share = min(0.6, max(0.4, share))
+        return (share * total_n, (1.0 - share) * total_n)
+
+    def _blind_pair(self, t, total_n: float, inp) -> tuple[float, float]:
+        """Level thrusts without mocap: the trimmed split, plus a roll correction flown on a model.
+
+        The rod's roll is unobservable from the modules (both hinges turn about x), so it is
+        predicted from I θ̈ = L δ (δ = f₂ − f₁ beyond the trim), started from the last fresh estimate,
+        and braked to zero with δ = −(I/L)(ω_n² θ̂ + 1.6 ω_n θ̂̇) — "land on prediction". Without it
+        the roll rate at the loss carried on (SITL: 7°/s, 28° at touchdown)."""
+        f1, f2 = self._split(total_n, inp)
+        rp = self._roll_pred
+        if rp is None or total_n <= 0.0:
+            return (f1, f2)
+        veh = self.vehicle
+        L = veh.geometry.arm_length_m
+        I = veh.mass.frame_inertia_kgm2[0] + 2 * veh.mass.module_kg * L * L
+        wn = self.cfg.failsafe.roll_bandwidth_rad_s
+        roll, rate, t_prev = rp
+        delta = -(I / L) * (wn * wn * roll + 1.6 * wn * rate)
+        delta = max(-0.2 * total_n, min(0.2 * total_n, delta))
+        dt = min(0.1, max(0.0, t - t_prev))
+        rate += (L / I) * delta * dt
+        roll += rate * dt
+        self._roll_pred = [roll, rate, t]
+        lo, hi = veh.module_min_thrust_n, veh.module_max_thrust_n
+        return (min(hi, max(lo, f1 - 0.5 * delta)), min(hi, max(lo, f2 + 0.5 * delta)))
+
+    def _descent_thrust(self, t, inp) -> tuple[float, float]:
+        """Coordinated descent with one module out of our hands (lost link, or it left offboard).
+
+        Both modules level. The nominal thrust f_n = ½M(g + k(−v_d − v_z)) is what a module that still
+        hears us should make. The rod's roll θ (rotation about x_b; θ > 0: module-2's end higher) obeys
+        I θ̈ = L (f₂ − f₁) (MODEL.md τx = L(t₂z − t₁z)), and the lost module's thrust is its own (PX4
+        Land), so the module we still fly keeps the rod level with a PID on θ:
+        f_r = f_n ± (I/L)(k_p θ + k_d θ̇ + k_i ∫θ) — it gives up the descent-rate control to stay
+        upright when the two differ (vertical speed then follows the lost module's Land thrust).
+        """
+        fs, M, veh = self.cfg.failsafe, self.vehicle.total_mass_kg, self.vehicle
+        s = inp.state
+        L = veh.geometry.arm_length_m
+        f_n = 0.5 * M * (GRAVITY_MPS2 + fs.descent_gain_per_s * (-self.cfg.landing.descent_mps - float(s.v_w[2])))
+        R = s.R_wb
+        q_z = max(-1.0, min(1.0, float(R[2, 1])))            # rod direction y_b, its z component
+        roll = math.asin(q_z)
+        w = s.omega_b
+        roll_rate = (-R[2, 0] * w[2] + R[2, 2] * w[0]) / max(0.2, math.cos(roll))
+        dt = min(0.1, max(0.0, t - self._t_prev))
+        self._t_prev = t
+        wn = fs.roll_bandwidth_rad_s
+        I = veh.mass.frame_inertia_kgm2[0] + 2 * veh.mass.module_kg * L * L
+        self._roll_i = max(-0.5, min(0.5, self._roll_i + roll * dt))
+        u = (I / L) * (wn * wn * roll + 1.6 * wn * roll_rate + 0.3 * wn ** 3 * self._roll_i)
+        lo, hi = veh.module_min_thrust_n, veh.module_max_thrust_n
+        f_n = min(hi, max(lo, f_n))
+        if self._both_flown:                # both ours: the sum holds the speed, the difference the roll
+            return (min(hi, max(lo, f_n + 0.5 * u)), min(hi, max(lo, f_n - 0.5 * u)))
+        f_r = min(hi, max(lo, f_n + (u if self._lost == 1 else -u)))
+        return (f_r, f_n) if self._lost == 1 else (f_n, f_r)
+
+    def _yaw_damping_tilt(self, inp, pair) -> tuple[float, float]:
+        """Coordinated descent: damp the vehicle's yaw with the module we still fly.
+
+        Neither module can yaw the vehicle by itself (each FC projects out its constrained axis), and
+        level modules make no τz = L(t₁ₓ − t₂ₓ) (MODEL.md): an undamped yaw spun up to 150°/s in the
+        SITL and tipped the vehicle at touchdown. The remaining module tilts about its y axis so that
+        t_ix = ±τz_d / L with τz_d = −I_z k ω_z (k = roll_bandwidth/2), at most ±15°.
+        """
+        veh, s = self.vehicle, inp.state
+        L = veh.geometry.arm_length_m
+        I_z = veh.mass.frame_inertia_kgm2[2] + 2 * veh.mass.module_kg * L * L
+        w_z = float((s.R_wb @ s.omega_b)[2])                 # yaw rate in the world
+        tau = -I_z * 0.5 * self.cfg.failsafe.roll_bandwidth_rad_s * w_z
+        r = 1 - self._lost                                   # the module we still fly
+        f = max(pair[r], 1e-3)
+        sign = 1.0 if r == 0 else -1.0                       # τz = L t₁ₓ, or −L t₂ₓ
+        tilt = math.asin(max(-0.26, min(0.26, sign * tau / (L * f))))
+        return (tilt, 0.0) if r == 0 else (0.0, tilt)
