@@ -169,3 +169,17 @@ def test_bundled_link_loss_descends_level_and_disarms_from_1m():
     events = assert_safe_end(sim, log, "link_loss")
     assert "descent" in log.phase and sim.fcs[1].counters["failsafe_offboard_loss"] == 1
     assert log.max_tilt_deg(10.0) < 30.0, events                   # measured 19.3°
+
+
+def test_too_heavy_to_lift_off_disarms_in_place():
+    """Plant mass × 1.9 (8.3 N weight > the 7.84 N the rotors make): H10 saw it tip over on its feet at
+    take-off. Now: the climb reference leaves it behind on the ground → "cannot lift off" → disarm in place."""
+    sim, log, _ = fly(scenario(duration_s=8.0, plant={"mass_scale": 1.9}))
+    c, tr = sim.controller, sim.plant.truth()
+    events = [f"{e.t_s:.2f} {e.kind}: {e.text}" for e in c.events]
+    assert not tr.crashed and tr.on_ground and log.tilt_deg[-1] < 5.0, events
+    assert c.supervisor.failsafes == ["saturation"] and any("cannot lift off" in e for e in events), events
+    assert c.phase == "done" and c.finished and not any(fc.armed for fc in sim.fcs)
+    assert log.max_z_m() < 0.125 and log.max_tilt_deg() < 5.0          # never left the floor, never tipped
+    t_fs = next(e.t_s for e in c.events if e.kind == "failsafe")
+    assert t_fs - next(e.t_s for e in c.events if "→ takeoff" in e.text) < 2.5, events   # measured 1.34 s
