@@ -84,8 +84,6 @@ TERMINAL = ("done", "aborted", "killed")
 ALT_LOSS_M, ALT_LOSS_MPS, ALT_LOSS_S = 0.05, 0.3, 0.05
 LIFTOFF_M, LIFTOFF_S = 0.1, 0.2   # chosen: the reference this far above a vehicle still on the ground (within
                                   # touchdown_height_m), this long → cannot lift off (a normal climb lags ≈ 5 cm)
-LIFTOFF_M, LIFTOFF_S = 0.1, 0.2   # chosen: the reference this far above a vehicle still on the ground (within
-                                  # touchdown_height_m), this long → cannot lift off (a normal climb lags ≈ 5 cm)
 DESCENT_CONTACT_M = 0.015   # chosen: a descent at 0.7 m/s covers it in 20 ms — motors off at the feet's contact
 
 
@@ -279,11 +277,6 @@ class Supervisor(PrearmSteps, DescentLaws):
                                             "above, the vehicle still on the ground; disarm in place")
             self._to_disarm(t, "cannot lift off")
             return
-        if self._cannot_lift_off(t, s):
-            self._failsafe(t, "saturation", f"cannot lift off: the reference {self._ref.p_w[2] - s.p_w[2]:.2f} m "
-                                            "above, the vehicle still on the ground; disarm in place")
-            self._to_disarm(t, "cannot lift off")
-            return
         if self._altitude_lost(t, s):
             ref = self._ref
             self._failsafe(t, "saturation", f"cannot hold altitude: {ref.p_w[2] - s.p_w[2]:.2f} m below the "
@@ -309,19 +302,6 @@ class Supervisor(PrearmSteps, DescentLaws):
             self._requests.discard("land")
             self._event(t, "info", "operator", "land now")
             self._start_land(t, inp)
-
-    def _cannot_lift_off(self, t, s) -> bool:
-        """True once the last reference has been LIFTOFF_M above the estimate s (m, z up) while s stays
-        within touchdown_height_m of the ground point, for LIFTOFF_S (s): too heavy, or too little thrust, to
-        leave the ground — pushing on would tip it over on its feet (SITL, mass × 1.9: over at 6 s)."""
-        ref = self._ref
-        on_ground = s.p_w[2] < self._ground[2] + self.cfg.landing.touchdown_height_m if self._ground is not None else False
-        if ref is None or not on_ground or self.phase not in ("takeoff", "transfer", "track", "hold") \
-                or ref.p_w[2] - s.p_w[2] <= LIFTOFF_M:
-            self._liftoff_since = None
-            return False
-        self._liftoff_since = t if getattr(self, "_liftoff_since", None) is None else self._liftoff_since
-        return t - self._liftoff_since >= LIFTOFF_S
 
     def _cannot_lift_off(self, t, s) -> bool:
         """True once the last reference has been LIFTOFF_M above the estimate s (m, z up) while s stays
