@@ -89,7 +89,7 @@ def test_mocap_dropout_holds_on_the_prediction_then_resumes():
 
 def test_mocap_dropout_longer_than_the_hold_lands():
     """stale → hold mocap_hold_s → blind landing → the mocap back at 7 s → closed-loop landing → disarm.
-    (A dropout that lasts to the ground does not end safely yet: see sitl/scenarios/failsafe_mocap_dropout.toml.)"""
+    (A dropout to the ground from 1 m: tests/test_lockstep_failsafes_more.py.)"""
     sim, log, _ = fly(scenario(mocap={"dropouts": [[T_FAULT, T_FAULT + 1.0]]}))
     events = assert_safe_end(sim, log, "mocap_stale")
     assert not sim.controller.mission_completed
