@@ -145,7 +145,7 @@ class MocapEmulator:
         bodies = {}
         for j, name in enumerate(truth):
             p_w, rot = truth[name]
-            x, y, z = (float(v) for v in p_w)
+            x, y, z = p_w.tolist() if isinstance(p_w, np.ndarray) else (float(v) for v in p_w)   # tolist: floats, cheaper
             q = _as_quat(rot)
             if self.faults:
                 x, y, z, q = self._apply_jumps(t_s, name, x, y, z, q)
