@@ -304,7 +304,7 @@ def test_fly_process_arms_both_and_lands_at_duration(make_rig, signing, pty_modu
     import json
     import threading
     rig = make_rig(signing=signing, pty_module1=pty_module1)
-    proc = rig["start"]("--duration", "6")      # preflight + arming must fit inside it on a loaded machine
+    proc = rig["start"]("--duration", "3")      # lands before the stand-in vehicle (no physics) trips "cannot lift off"
     stop = threading.Event()
     injector = None
     if not signing:
