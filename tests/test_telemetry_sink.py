@@ -173,18 +173,37 @@ def test_unwritable_path_counts_one_error_and_carries_on(tmp_path, caplog):
 
 
 def test_viewer_gone_never_raises_and_close_is_bounded(tmp_path):
+    # In a child process: rerun's gRPC client for the unreachable viewer lives on after close() and can
+    # abort() in interpreter teardown — that must not take the test runner's process down with it.
+    import json
+    import subprocess
+    import sys
     with socket.socket() as s:                        # a port nobody listens on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    sink = RerunSink(f"connect rerun+http://127.0.0.1:{port}/proxy", batch_period_s=0.02, close_timeout_s=0.5)
-    for k in range(N):
-        sink.log(synthetic_frame(k))
-    time.sleep(0.1)
-    t0 = time.monotonic()
-    stats = sink.close()
-    assert time.monotonic() - t0 < 10.0
-    assert stats.frames_logged + stats.frames_dropped == N
-    assert stats.errors >= 1                          # the failed flush is counted
+    script = f"""
+import json, sys, time
+sys.path.insert(0, {str(__import__("pathlib").Path(__file__).parent)!r})
+from test_telemetry_sink import N, synthetic_frame
+from famdq_link.telemetry.rerun_sink import RerunSink
+sink = RerunSink("connect rerun+http://127.0.0.1:{port}/proxy", batch_period_s=0.02, close_timeout_s=0.5)
+for k in range(N):
+    sink.log(synthetic_frame(k))
+time.sleep(0.1)
+t0 = time.monotonic()
+stats = sink.close()
+print(json.dumps({{"close_s": time.monotonic() - t0, "logged": stats.frames_logged,
+                  "dropped": stats.frames_dropped, "errors": stats.errors}}), flush=True)
+import os
+os._exit(0)   # skip interpreter teardown: rerun's gRPC thread for the dead viewer may abort() in it
+"""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60,
+                       env=dict(__import__("os").environ, HOME=str(tmp_path)))
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["close_s"] < 10.0
+    assert out["logged"] + out["dropped"] == N
+    assert out["errors"] >= 1                         # the failed flush is counted
 
 
 def test_two_sinks_coexist(tmp_path):
