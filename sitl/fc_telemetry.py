@@ -19,6 +19,7 @@ import numpy as np
 from famdq_link.frames import rot_enu_flu_to_ned_frd, vec_flu_to_frd
 from famdq_link.mavlink import famdq as mavlink
 from famdq_link.vehicle import GRAVITY_MPS2
+from famdq_link.link.wire_math import rot_to_quat as _wire_rot_to_quat
 
 HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
 SYS_STATUS = mavlink.MAVLINK_MSG_ID_SYS_STATUS
@@ -153,24 +154,8 @@ def ned_frd_lists(R_wi, omega_i):
     return [[a10, -a11, -a12], [a00, -a01, -a02], [-a20, a21, a22]], (w0, -w1, -w2)
 
 
-def quat_from_rot_lists(m) -> tuple:
-    """Rotation (nested lists) → unit quaternion (w, x, y, z), w ≥ 0 (Shepperd, as frames.rot_to_quat)."""
-    tr = m[0][0] + m[1][1] + m[2][2]
-    if tr > 0.0:
-        s = math.sqrt(tr + 1.0) * 2.0
-        q = (0.25 * s, (m[2][1] - m[1][2]) / s, (m[0][2] - m[2][0]) / s, (m[1][0] - m[0][1]) / s)
-    elif m[0][0] > m[1][1] and m[0][0] > m[2][2]:
-        s = math.sqrt(1.0 + m[0][0] - m[1][1] - m[2][2]) * 2.0
-        q = ((m[2][1] - m[1][2]) / s, 0.25 * s, (m[0][1] + m[1][0]) / s, (m[0][2] + m[2][0]) / s)
-    elif m[1][1] > m[2][2]:
-        s = math.sqrt(1.0 + m[1][1] - m[0][0] - m[2][2]) * 2.0
-        q = ((m[0][2] - m[2][0]) / s, (m[0][1] + m[1][0]) / s, 0.25 * s, (m[1][2] + m[2][1]) / s)
-    else:
-        s = math.sqrt(1.0 + m[2][2] - m[0][0] - m[1][1]) * 2.0
-        q = ((m[1][0] - m[0][1]) / s, (m[0][2] + m[2][0]) / s, (m[1][2] + m[2][1]) / s, 0.25 * s)
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    sign = -1.0 if q[0] < 0 else 1.0
-    return tuple(sign * v / n for v in q)
+# Rotation (nested lists) → unit quaternion (w, x, y, z), w ≥ 0: the one float version (frames.rot_to_quat's twin).
+quat_from_rot_lists = _wire_rot_to_quat
 
 
 def _attitude(fc, mav, t_ms):

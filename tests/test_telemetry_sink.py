@@ -273,7 +273,7 @@ def test_served_web_viewer_binds_loopback_and_its_death_is_survived(tmp_path, mo
         while sink.serve is None and time.monotonic() < deadline:
             time.sleep(0.05)
         assert sink.serve is not None, sink.stats
-        assert read_listening(sink.serve.port) == {"0100007F"}       # 127.0.0.1 only, not 0.0.0.0
+        assert read_listening(sink.serve.port) == {"0100007F"}       # 127.0.0.1 only, not the wildcard address
         assert read_listening(sink.serve.web_port) == {"0100007F"}
         for k in range(100):
             sink.log(synthetic_frame(k))
