@@ -39,6 +39,10 @@ class MocapSpec:
     port: int        # command port (0 = the backend's default / not applicable)
 
 
+# What each system streams when left at its factory setting (Motive: y up; Vicon Tracker, QTM: z up).
+DEFAULT_AXES = {"optitrack": "optitrack", "vicon": "vicon", "qualisys": "zup"}
+
+
 def parse_mocap_spec(text: str) -> MocapSpec:
     """`natnet:127.0.0.1:1510` → MocapSpec('optitrack', '127.0.0.1', 1510). Raises FlagError('--mocap', …)."""
     scheme, sep, rest = text.partition(":")
@@ -82,7 +86,10 @@ def apply_flags(cfg, args):
     mocap = cfg.mocap
     if args.mocap is not None:
         spec = parse_mocap_spec(args.mocap)
-        mocap = replace(mocap, kind=spec.kind, address=spec.address, port=spec.port or mocap.port)
+        axes = mocap.axes
+        if spec.kind != mocap.kind and spec.kind in DEFAULT_AXES:
+            axes = DEFAULT_AXES[spec.kind]      # the config's axes were for another system: take the new one's
+        mocap = replace(mocap, kind=spec.kind, address=spec.address, port=spec.port or mocap.port, axes=axes)
     signing = cfg.signing
     if args.signing_key is not None:
         if not Path(args.signing_key).is_file():
