@@ -42,6 +42,8 @@ from famdq_link.link.module_state import (PX4_AUTO_LAND, PX4_MAIN_AUTO, PX4_MAIN
                                           Heartbeat, ModuleAttitude, StatusText, StatusTextAssembler, SysStatus,
                                           px4_mode_name)
 from famdq_link.link.params import ParamRead  # noqa: E402
+from famdq_link.link.module_tx import (SERVO_DEADBAND, SERVO_KEEPALIVE_S, SERVO_RETRY_S,  # noqa: E402,F401
+                                       ModuleSender)
 
 m = mavutil.mavlink
 
@@ -55,16 +57,6 @@ TIMESYNC_MAX_OUTSTANDING = 16
 # ATTITUDE_QUATERNION (attitude + rates) carries everything of ATTITUDE we use.
 UNUSED_STREAMS = (m.MAVLINK_MSG_ID_ATTITUDE, m.MAVLINK_MSG_ID_HIGHRES_IMU, m.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW)
 STREAM_OFF_RETRY_S = 1.0        # a stream still arriving this long after the request: ask again
-# Servo: DO_SET_ACTUATOR only when the value moves, plus a retry until ACKed and a slow keep-alive.
-SERVO_DEADBAND = 0.001          # normalised; half of PX4's 1 µs PWM step over its 1000 µs half-span
-SERVO_RETRY_S = 0.1             # no ACCEPTED ACK yet (lost either way): send again after this
-SERVO_KEEPALIVE_S = 1.0         # the same value again after this, ACKed or not
-
-
-def _floats3(v) -> tuple[float, float, float]:
-    """A 3-vector as three Python floats (ndarray.tolist() is far cheaper than float() per numpy scalar)."""
-    x, y, z = v.tolist() if isinstance(v, np.ndarray) else v
-    return float(x), float(y), float(z)
 
 
 def _finite(*values) -> bool:
@@ -80,7 +72,7 @@ def open_link_connection(conn, *, source_system: int, source_component: int, sig
                            signing_key=signing_key)
 
 
-class ModuleLink:
+class ModuleLink(ModuleSender):
     """One module's link. Call `poll()` every controller tick; read the latest state from the attributes.
 
     Args:
@@ -360,112 +352,6 @@ class ModuleLink:
             self.stats.count("send_error")
             self.last_error = f"send {what}: {exc!r}"
             return False
-
-    def send_setpoint(self, sp) -> bool:
-        """SET_ATTITUDE_TARGET + FAMDQ_MODULE_FF for this module (paper §IV-B inputs). Returns False if refused.
-
-        `sp`: famdq_link.state.ModuleSetpoint — R_wi_d (z-up ← FLU) sent as the NED ← FRD quaternion,
-        thrust_norm ∈ [0, 1] as thrust, omega_d_i (FLU, rad/s) sent as FRD body rates (type_mask 0: rates
-        used as feed-forward). The feed-forward carries tau_ff_nm about y_b and z_c_w, both in NED; the
-        torque axis is `sp.tau_axis_w` when present, else y_b = z_c × x_i (module-1's hinge keeps x_1 = x_b).
-        Non-finite input is refused (counter `setpoint_nonfinite`), nothing is sent."""
-        # Scalar math on purpose: this runs twice per tick at 200 Hz, and numpy's small-array calls
-        # (cross, norm, isfinite) cost more than the MAVLink encoding (measured for both modules, 4 frames
-        # with UDP writes: median 183 µs with numpy, 62 µs like this).
-        try:
-            R = np.asarray(sp.R_wi_d, dtype=float)
-            (r00, _, _), (r10, _, _), (r20, _, _) = rows = R.tolist()     # plain floats: no numpy scalars
-            wx, wy, wz = _floats3(sp.omega_d_i)
-            zx, zy, zz = _floats3(sp.z_c_w)
-            thrust = float(sp.thrust_norm)
-            tau = float(sp.tau_ff_nm)
-        except (TypeError, ValueError):
-            self.stats.count("setpoint_malformed")
-            return False
-        if not (len(rows[0]) == len(rows[1]) == len(rows[2]) == 3 and math.isfinite(
-                sum(rows[0]) + sum(rows[1]) + sum(rows[2]) + wx + wy + wz + zx + zy + zz + thrust + tau)):
-            self.stats.count("setpoint_nonfinite")
-            return False
-        q_ned = wire_math.rot_to_quat(wire_math.rot_enu_flu_to_ned_frd(rows))      # frames' maps, on floats
-        rx, ry, rz = wire_math.vec_flu_to_frd((wx, wy, wz))
-        boot_ms = self._boot_ms()
-        ok = self._send("setpoint", lambda: self.mav.set_attitude_target_send(
-            boot_ms, self.target_system, self.target_component, 0, q_ned,
-            rx, ry, rz, min(1.0, max(0.0, thrust))))
-        if not self._has_ff:
-            self.stats.count("ff_no_dialect")
-            return ok
-        axis_w = getattr(sp, "tau_axis_w", None)
-        if axis_w is None:
-            x1x, x1y, x1z = r00, r10, r20
-            ax, ay, az = zy * x1z - zz * x1y, zz * x1x - zx * x1z, zx * x1y - zy * x1x   # z_c × x_i
-        else:
-            ax, ay, az = _floats3(axis_w)
-        n_axis = math.sqrt(ax * ax + ay * ay + az * az)
-        n_zc = math.sqrt(zx * zx + zy * zy + zz * zz)
-        if not (n_axis > 1e-9 and n_zc > 1e-9 and math.isfinite(n_axis)):
-            self.stats.count("ff_degenerate_axis")
-            return ok
-        axis_ned = wire_math.vec_enu_to_ned((ax / n_axis, ay / n_axis, az / n_axis))
-        z_c_ned = wire_math.vec_enu_to_ned((zx / n_zc, zy / n_zc, zz / n_zc))
-        ok &= self._send("feed-forward", lambda: self.mav.famdq_module_ff_send(
-            boot_ms, self.target_system, self.target_component, tau, axis_ned, z_c_ned))
-        return ok
-
-    def send_servo(self, angle_rad: float) -> bool:
-        """MAV_CMD_DO_SET_ACTUATOR, param1 = angle / servo_range_rad clipped to [−1, 1]; params 2–6 NaN =
-        "leave unchanged". ACKs are counted as servo_ack_ok / servo_ack_refused.
-
-        Call it at the servo rate; it writes only when needed: the value moved by SERVO_DEADBAND or more
-        since the last write (less cannot change a 1 µs PWM output), or that write has no ACCEPTED ACK after
-        SERVO_RETRY_S, or SERVO_KEEPALIVE_S passed. Otherwise nothing is sent (counter `servo_unchanged`)
-        and it returns True: the module has the value. False: non-finite input or a failed write."""
-        if not math.isfinite(angle_rad):
-            self.stats.count("servo_nonfinite")
-            return False
-        value = min(1.0, max(-1.0, angle_rad / self.servo_range_rad))
-        t_s = self.clock.now_s()
-        if self._servo_value is not None and abs(value - self._servo_value) < SERVO_DEADBAND:
-            age = t_s - self._servo_t_s
-            if age < (SERVO_KEEPALIVE_S if self._servo_acked else SERVO_RETRY_S):
-                self.stats.count("servo_unchanged")
-                return True
-        nan = math.nan
-        ok = self._send("servo", lambda: self.mav.command_long_send(
-            self.target_system, self.target_component, m.MAV_CMD_DO_SET_ACTUATOR, 0,
-            value, nan, nan, nan, nan, nan, 0))
-        if ok:
-            self._servo_value, self._servo_t_s, self._servo_acked = value, t_s, False
-        return ok
-
-    def send_odometry(self, p_w, q_wb, v_w, t_s: float, omega_b=None) -> bool:
-        """ODOMETRY (frame LOCAL_NED, child BODY_FRD, estimator VISION) of this module's mocap pose.
-
-        p_w (m), v_w (m/s) in the z-up world, q_wb [w,x,y,z] FLU body → z-up world, t_s the capture time
-        on our clock. Velocity is sent in the child (body FRD) frame as the message defines; body rates
-        omega_b (FLU, rad/s) or NaN (unknown); covariances unknown (NaN first element)."""
-        try:                                  # plain floats (2 × 30 Hz): frames' maps via wire_math
-            p = [float(x) for x in np.asarray(p_w, dtype=float).reshape(3).tolist()]
-            q = [float(x) for x in np.asarray(q_wb, dtype=float).reshape(4).tolist()]
-            v = [float(x) for x in np.asarray(v_w, dtype=float).reshape(3).tolist()]
-            t_s = float(t_s)
-        except (TypeError, ValueError):
-            self.stats.count("odometry_nonfinite")
-            return False
-        if not math.isfinite(sum(p) + sum(q) + sum(v) + t_s) or q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] < 0.25:
-            self.stats.count("odometry_nonfinite")
-            return False
-        R = wire_math.rot_enu_flu_to_ned_frd(wire_math.quat_to_rot(q))
-        q_ned = wire_math.rot_to_quat(R)
-        p_ned = wire_math.vec_enu_to_ned(p)
-        vn = wire_math.vec_enu_to_ned(v)
-        v_frd = [R[0][k] * vn[0] + R[1][k] * vn[1] + R[2][k] * vn[2] for k in range(3)]     # R_ned_frdᵀ v
-        w_frd = (math.nan,) * 3 if omega_b is None else wire_math.vec_flu_to_frd([float(x) for x in omega_b])
-        cov = [math.nan] + [0.0] * 20
-        return self._send("odometry", lambda: self.mav.odometry_send(
-            int(max(0.0, t_s) * 1e6), m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_FRD,
-            p_ned[0], p_ned[1], p_ned[2], q_ned, v_frd[0], v_frd[1], v_frd[2],
-            w_frd[0], w_frd[1], w_frd[2], cov, cov, 0, m.MAV_ESTIMATOR_TYPE_VISION, 100))
 
     # ---- commands ---------------------------------------------------------------------------
 
