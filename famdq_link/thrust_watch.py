@@ -1,0 +1,46 @@
+"""Thrust-loss detectors of the supervisor: cannot lift off, cannot hold altitude (issue 4 failsafes).
+
+A mixin of `Supervisor` (supervisor.py): pure functions of the last reference (`self._ref`), the
+estimate, the ground point and the phase, with their own timers. The supervisor turns a True into the
+`saturation` failsafe (disarm in place / level descent).
+"""
+
+from __future__ import annotations
+
+# "Cannot hold altitude" (saturation failsafe): the estimate ALT_LOSS_M below the reference and sinking
+# ALT_LOSS_MPS faster than it, for ALT_LOSS_S. Chosen: the outer loop caps the climb acceleration, so a
+# thrust loss never saturates the allocation — it falls instead (SITL, rotors at 60 %: the floor in
+# 0.6 s from 0.5 m); nominal tracking stays within a few cm and cm/s of the reference.
+ALT_LOSS_M, ALT_LOSS_MPS, ALT_LOSS_S = 0.05, 0.3, 0.05
+LIFTOFF_M, LIFTOFF_S = 0.1, 0.2   # chosen: the reference this far above a vehicle still on the ground (within
+                                  # touchdown_height_m), this long → cannot lift off (a normal climb lags ≈ 5 cm)
+
+
+class ThrustWatch:
+    """`_cannot_lift_off(t, state)` and `_altitude_lost(t, state)`, each True once its condition held long enough."""
+
+    def _cannot_lift_off(self, t, s) -> bool:
+        """True once the last reference has been LIFTOFF_M above the estimate s (m, z up) while s stays
+        within touchdown_height_m of the ground point, for LIFTOFF_S (s): too heavy, or too little thrust, to
+        leave the ground — pushing on would tip it over on its feet (SITL, mass × 1.9: over at 6 s)."""
+        ref = self._ref
+        on_ground = s.p_w[2] < self._ground[2] + self.cfg.landing.touchdown_height_m if self._ground is not None else False
+        if ref is None or not on_ground or self.phase not in ("takeoff", "transfer", "track", "hold") \
+                or ref.p_w[2] - s.p_w[2] <= LIFTOFF_M:
+            self._liftoff_since = None
+            return False
+        self._liftoff_since = t if getattr(self, "_liftoff_since", None) is None else self._liftoff_since
+        return t - self._liftoff_since >= LIFTOFF_S
+
+    def _altitude_lost(self, t, s) -> bool:
+        """True once the estimate s has been ALT_LOSS_M below the last reference (m, z up) and sinking
+        ALT_LOSS_MPS faster than it (m/s) for ALT_LOSS_S (s): the thrust cannot hold the weight."""
+        ref = self._ref
+        if ref is None or self.phase not in ("transfer", "track", "hold"):   # not the climb: it lags the spool-up
+            self._alt_loss_since = None
+            return False
+        if ref.p_w[2] - s.p_w[2] > ALT_LOSS_M and ref.v_w[2] - s.v_w[2] > ALT_LOSS_MPS:
+            self._alt_loss_since = t if self._alt_loss_since is None else self._alt_loss_since
+            return t - self._alt_loss_since >= ALT_LOSS_S
+        self._alt_loss_since = None
+        return False
