@@ -35,7 +35,6 @@ DEFAULT_CONNECTIONS = ("udpout:127.0.0.1:14541", "udpout:127.0.0.1:14542")
 
 
 def register(subparsers) -> None:
-    import famdq_tools.bench_sim  # noqa: F401  (H12: registers "lockstep_plant_fcs_rtf" and "module_fc_tick" in famdq bench)
     p = subparsers.add_parser("sitl", help="the bundled SITL (real time)")
     sub = p.add_subparsers(dest="sitl_command", metavar="SUBCOMMAND")
     s = sub.add_parser("serve", help="the SITL in real time behind real MAVLink and NatNet endpoints",

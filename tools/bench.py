@@ -40,6 +40,7 @@ PLUGIN_MODULES = (
     "famdq_tools.fc_bench",          # module_fc_tick (H3)
     "famdq_tools.telemetry_bench",   # telemetry_200hz, telemetry_lockstep_tick (H8)
     "famdq_tools.bench_figures",     # setpoint_path, lockstep_rtf, process_cpu (H9)
+    "famdq_tools.bench_sim",         # lockstep_plant_fcs_rtf (H12)
 )
 
 

@@ -25,7 +25,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import famdq_tools.fc_bench  # noqa: F401  (H3's "module_fc_tick": registered nowhere else)
 from famdq_tools.bench import benchmark
 
 PHYSICS_HZ, MODULE_HZ, SETPOINT_HZ, SERVO_HZ = 1000, 250, 200, 50

@@ -26,7 +26,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from famdq_tools import bench_figures  # noqa: F401  (registers H9's benchmarks in famdq bench)
 from famdq_tools.report_sweep import (EXPERIMENT_NAMES, EXPERIMENTS, INERTIA_SCALE, QUICK_SWEEP, SWEEP,
                                       THRUST_SCALE, experiment)
 

@@ -137,7 +137,6 @@ def run(args) -> int:
 
 
 def register(subparsers) -> None:
-    import famdq_tools.telemetry_bench  # noqa: F401  (registers "telemetry_200hz" and "telemetry_lockstep_tick" in famdq bench)
     p = subparsers.add_parser("replay", help="a past flight (.rrd or .tlog) into the Rerun viewer",
                               description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("file", metavar="FILE", help="FILE.rrd (a recording) or FILE.tlog (a MAVLink log)")
