@@ -106,6 +106,9 @@ class Direction:
         self._rng = random.Random(self.seed)
         self._last_delivery_s = -math.inf
         self._tx_free_s = -math.inf  # when the sender's queue will have drained (bandwidth model)
+        spec = self.spec
+        # Same draws and the same arithmetic either way; the plain case only skips the checks that cannot apply.
+        self._plain = not spec.outages and spec.bandwidth_bps <= 0 and spec.buffer_bytes <= 0 and spec.loss <= 0.0
 
     def backlog_bytes(self, t_s: float) -> float:
         """Bytes queued at the sender and not yet on the air at t_s (0 without a bandwidth)."""
@@ -114,14 +117,21 @@ class Direction:
         return max(self._tx_free_s - t_s, 0.0) * self.spec.bandwidth_bps / 8.0
 
     def admit(self, t_s: float, size: int) -> float | None:
-        loss_draw, jitter_draw = self._rng.random(), self._rng.random()
+        rng = self._rng
+        loss_draw, jitter_draw = rng.random(), rng.random()
         c = self.counters
         c.sent += 1
         c.bytes_sent += size
-        if self.spec.in_outage(t_s):
+        spec = self.spec
+        if self._plain:             # no outages, bandwidth, buffer or loss (the common lock-step link)
+            deliver_s = t_s + spec.latency_s + jitter_draw * spec.jitter_s
+            if deliver_s < self._last_delivery_s:
+                deliver_s = self._last_delivery_s
+            self._last_delivery_s = deliver_s
+            return deliver_s
+        if spec.outages and spec.in_outage(t_s):
             c.dropped_outage += 1
             return None
-        spec = self.spec
         if spec.buffer_bytes > 0 and self.backlog_bytes(t_s) + size > spec.buffer_bytes + 1e-9:
             c.dropped_overflow += 1
             return None
@@ -166,26 +176,46 @@ class Endpoint:
         data = bytes(data)
         with self._lock:
             deliver_s = self._out.admit(self._clock.now_s(), len(data))
-            if deliver_s is not None and self.peer is not None and not self.peer.closed:
-                self.peer._in_flight.append((deliver_s, data))
+            peer = self.peer
+            if deliver_s is not None and peer is not None and not peer.closed:
+                peer._in_flight.append((deliver_s, data))
         return len(data)
 
-    def _collect(self) -> None:
-        now = self._clock.now_s()
-        while self._in_flight and self._in_flight[0][0] <= now:
-            _, data = self._in_flight.popleft()
-            self._rx.extend(data)
-            self.peer._out.delivered(len(data))
+    def _collect(self, now: float) -> None:
+        q, rx = self._in_flight, self._rx
+        c = self.peer._out.counters
+        while q and q[0][0] <= now:
+            data = q.popleft()[1]
+            rx += data
+            c.delivered += 1
+            c.bytes_delivered += len(data)
+
+    def ready(self) -> bool:
+        """True when `read()` would return bytes now (delivered, or due by the clock). Cheap: lets a
+        reader skip its parser when nothing has arrived."""
+        with self._lock:
+            if self.closed:
+                return False
+            q = self._in_flight
+            return bool(self._rx) or (bool(q) and q[0][0] <= self._clock.now_s())
 
     def read(self, n: int | None = None) -> bytes:
         """Bytes delivered by now (up to n); b"" if none. Never blocks."""
         with self._lock:
             if self.closed:
                 return b""
-            self._collect()
-            count = len(self._rx) if n is None else min(n, len(self._rx))
-            data = bytes(self._rx[:count])
-            del self._rx[:count]
+            q = self._in_flight
+            if q and q[0][0] <= self._clock.now_s():
+                self._collect(self._clock.now_s())
+            rx = self._rx
+            if not rx:
+                return b""
+            if n is None or n >= len(rx):
+                data = bytes(rx)
+                rx.clear()
+                return data
+            data = bytes(rx[:n])
+            del rx[:n]
             return data
 
     def pending(self) -> int:

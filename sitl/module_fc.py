@@ -44,6 +44,7 @@ from famdq_link.mavlink import famdq as mavlink  # noqa: E402
 from famdq_link.mavlink import fastparse  # noqa: E402
 from famdq_link.mavlink.connection import open_connection  # noqa: E402
 from famdq_link.mavlink.signing import setup_signing, signing_stats  # noqa: E402
+from famdq_link.mavlink.transport import TransportMavfile  # noqa: E402
 from famdq_link.module_control import Mixer, ModuleAttitudeController, mix_scalar, rotor_commands_scalar  # noqa: E402
 from famdq_link.thrust_curve import newtons_from_normalized  # noqa: E402
 from famdq_sitl import fc_telemetry as tm  # noqa: E402
@@ -92,6 +93,9 @@ class ModuleFC:
                                         signing_key=signing_key)
         self.mav = self.link.mav
         self._datagrams = isinstance(self.link, mavutil.mavudp)
+        # A TransportMavfile whose transport can say "nothing delivered" cheaply (linkemu.Endpoint.ready).
+        transport = getattr(self.link, "transport", None) if isinstance(self.link, TransportMavfile) else None
+        self._rx_ready = getattr(transport, "ready", None)
         self.signing = signing_key is not None
         self.commander = Commander(self.params)
         self.ctrl = ModuleAttitudeController(vehicle, self.params["FDQ_ATT_KR"], self.params["FDQ_ATT_KW"],
@@ -208,6 +212,10 @@ class ModuleFC:
         now = self.clock.now_s()
         if self._datagrams:
             self._rx_datagrams(now)
+        elif self._rx_ready is not None:
+            mav = self.mav
+            if len(mav.buf) > mav.buf_index or self._rx_ready():    # most 250 Hz ticks: nothing has arrived
+                self._rx_transport(now)
         else:
             for _ in range(MAX_RX_PER_SERVICE):
                 try:
@@ -223,6 +231,29 @@ class ModuleFC:
         self.param_proto.pump()
         for mid in self.streams.due(now):
             tm.send(self, mid)
+
+    def _rx_transport(self, now: float) -> None:
+        """A byte transport (TransportMavfile, e.g. a lock-step MemoryLink): read what has been delivered
+        once and parse every whole frame in one pass — what repeated `recv_msg()` calls do, without a
+        read per frame and the final empty call. The unparsed rest stays buffered in the parser."""
+        link, mav = self.link, self.mav
+        data = link.recv()
+        if data and link.first_byte:
+            link.auto_mavlink_version(data)
+            mav = self.mav
+        parse, post, handle = fastparse.parse_char, link.post_message, self._handle
+        for _ in range(MAX_RX_PER_SERVICE):
+            try:
+                msg = parse(mav, data)
+            except Exception:                # a malformed frame the parser could not classify: count, go on
+                self._c["rx_bad_data"] += 1
+                data = b""
+                continue
+            data = b""
+            if msg is None:
+                return
+            post(msg)
+            handle(msg, now)
 
     def _rx_datagrams(self, now: float) -> None:
         """UDP: every datagram holds whole frames. A frame cut off at a datagram's end can never
