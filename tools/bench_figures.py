@@ -235,35 +235,81 @@ def _proc_cpu_s(pid: int) -> float | None:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def _thread_cpu_s(pid: int) -> dict[int, float]:
+    """utime + stime of each live thread of a process (tid → s); threads that are gone are left out."""
+    out = {}
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            fields = Path(f"/proc/{pid}/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        out[int(tid)] = (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return out
+
+
+def _thread_split(pid: int, before: dict[int, float], after: dict[int, float], span_s: float) -> tuple[float, float]:
+    """(main thread, all other threads) CPU fraction over a window: where a process's CPU goes."""
+    main = (after.get(pid, 0.0) - before.get(pid, 0.0)) / span_s
+    rest = sum(v - before.get(tid, 0.0) for tid, v in after.items() if tid != pid) / span_s
+    return main, rest
+
+
+def _load_1min() -> float:
+    try:
+        return float(Path("/proc/loadavg").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return math.nan
+
+
 @benchmark("process_cpu")
-def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0) -> dict:
-    """`famdq sitl serve` + `famdq fly` over loopback for ≈ duration_s; CPU of each over the steady part."""
+def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0, fly_args: tuple[str, ...] = ()) -> dict:
+    """`famdq sitl serve` + `famdq fly` over loopback for ≈ duration_s; CPU of each over the steady part.
+
+    fly_args: extra `famdq fly` flags (e.g. ("--sync-mocap",)). Besides each process's CPU, the split
+    between its main thread (the loop) and its other threads (NatNet server / mocap reader / relays),
+    the 1-minute load average at the start (a shared machine: read the numbers with it), and fly's
+    mocap-frame-received → setpoints-written latency from its --summary-json. fly's outcome line goes
+    to stderr when it did not exit 0 (a --duration run lands after the limit: exit 1 is expected)."""
     import shutil
     p1, p2, natnet = _free_udp_port(), _free_udp_port(), _free_udp_port(pair=True)
     tmp = tempfile.mkdtemp(prefix="famdq-bench-proc-")
     env = dict(os.environ, HOME=tmp)
     summary = Path(tmp) / "summary.json"
     cli = [sys.executable, "-m", "famdq_link.cli"]
+    load0 = _load_1min()
     serve = subprocess.Popen([*cli, "sitl", "serve", "--module1", f"udpout:127.0.0.1:{p1}", "--module2",
                               f"udpout:127.0.0.1:{p2}", "--mocap-port", str(natnet), "--duration",
                               str(duration_s + settle_s + 60.0), "--quiet"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=tmp)
     fly = None
+    fly_err = open(Path(tmp) / "fly.stderr", "w+b")
     try:
         fly = subprocess.Popen([*cli, "fly", "--module1", f"udpin:127.0.0.1:{p1}", "--module2",
                                 f"udpin:127.0.0.1:{p2}", "--mocap", f"natnet:127.0.0.1:{natnet}",
-                                "--duration", str(duration_s + settle_s), "--summary-json", str(summary)],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=tmp)
+                                "--duration", str(duration_s + settle_s), "--summary-json", str(summary),
+                                *fly_args],
+                               stdout=subprocess.DEVNULL, stderr=fly_err, env=env, cwd=tmp)
         time.sleep(settle_s)                           # imports, connect, arm: not the steady state
         a = (time.monotonic(), _proc_cpu_s(serve.pid), _proc_cpu_s(fly.pid))
+        ta = (_thread_cpu_s(serve.pid), _thread_cpu_s(fly.pid))
         time.sleep(duration_s * 0.8)
         b = (time.monotonic(), _proc_cpu_s(serve.pid), _proc_cpu_s(fly.pid))
+        tb = (_thread_cpu_s(serve.pid), _thread_cpu_s(fly.pid))
         try:
             fly.wait(timeout=duration_s + 90.0)
         except subprocess.TimeoutExpired:
             fly.kill()
             fly.wait(timeout=10.0)
         data = json.loads(summary.read_text()) if summary.exists() else {}
+        if fly.returncode != 0:
+            fly_err.seek(0)
+            tail = fly_err.read().decode(errors="replace").strip().splitlines()[-1:]
+            print(f"process_cpu: famdq fly exited {fly.returncode}: {tail[0] if tail else '(no output)'}",
+                  file=sys.stderr)
     finally:
         for p in (fly, serve):
             if p is not None and p.poll() is None:
@@ -273,12 +319,18 @@ def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0) -> dict:
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait(timeout=5.0)
+        fly_err.close()
         shutil.rmtree(tmp, ignore_errors=True)
     if None in a or None in b:
         raise RuntimeError("a process exited before the measurement window ended")
     span = b[0] - a[0]
-    figs = {"window_s": (span, "s"), "serve_cpu_fraction": ((b[1] - a[1]) / span, "core"),
+    figs = {"window_s": (span, "s"), "load_1min_at_start": (load0, ""),
+            "serve_cpu_fraction": ((b[1] - a[1]) / span, "core"),
             "fly_cpu_fraction": ((b[2] - a[2]) / span, "core"), "fly_exit_code": (float(fly.returncode), "")}
+    for name, pid, before, after in (("serve", serve.pid, ta[0], tb[0]), ("fly", fly.pid, ta[1], tb[1])):
+        main, rest = _thread_split(pid, before, after, span)
+        figs[f"{name}_main_thread_cpu_fraction"] = (main, "core")
+        figs[f"{name}_other_threads_cpu_fraction"] = (rest, "core")
     loop = data.get("loop") or {}
     for key, unit in (("rate_hz", "Hz"), ("tick_median_s", "s"), ("tick_p99_s", "s"), ("lateness_p99_s", "s"),
                       ("overruns", ""), ("ticks", "")):
@@ -287,6 +339,9 @@ def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0) -> dict:
     if isinstance(data.get("cpu_fraction"), (int, float)) and math.isfinite(data["cpu_fraction"]):
         figs["fly_cpu_fraction_own_report"] = (float(data["cpu_fraction"]), "core")
     m2s = data.get("mocap_to_setpoint") or {}
-    if isinstance(m2s.get("median_s"), (int, float)):
-        figs["fly_mocap_to_setpoint_median_s"] = (float(m2s["median_s"]), "s")
+    for key in ("median", "p99", "max"):           # the summary's seconds, shown in ms (3 decimals in the table)
+        if isinstance(m2s.get(f"{key}_s"), (int, float)):
+            figs[f"fly_mocap_to_setpoint_{key}_ms"] = (1000.0 * float(m2s[f"{key}_s"]), "ms")
+    if isinstance(m2s.get("samples"), int):
+        figs["fly_mocap_to_setpoint_samples"] = (float(m2s["samples"]), "")
     return figs
