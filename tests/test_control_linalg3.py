@@ -36,3 +36,13 @@ def test_rotations_and_twist(theta, alpha, sx, sz):
     for M, tol in ((swing @ rot_y(alpha), 1e-9), (rot_y(alpha) @ swing, 1e-9), (rot_y(alpha), 1e-12)):
         d = la.twist_y(la.to_rows(M)) - alpha
         assert abs(math.atan2(math.sin(d), math.cos(d))) < tol      # equal as angles (±π alike)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(-3.0, 3.0), min_size=6, max_size=6))
+def test_twist_of_a_product_equals_the_full_product_bit_for_bit(rv):
+    # The servo command's shortcut twist_y_tm(A, B) = twist_y(Aᵀ B), on rotations and on any matrix.
+    A, B = expm_so3(np.array(rv[:3])).tolist(), expm_so3(np.array(rv[3:])).tolist()
+    assert la.twist_y_tm(A, B) == la.twist_y(la.mtm(A, B))
+    C = np.array(rv + rv[:3]).reshape(3, 3).tolist()
+    assert la.twist_y_tm(C, A) == la.twist_y(la.mtm(C, A))

@@ -23,19 +23,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from math import hypot
 
 import numpy as np
 
 from famdq_link.allocation import Allocation, AllocationLimits, allocate
 from famdq_link.control.drive_torque import DriveTorque
-from famdq_link.control.linalg3 import col, mm, mtv, mv, rot_y_then_x, roty
 from famdq_link.control.pointing import PointingController, PointingOutput, servo_command
 from famdq_link.control.position import PositionController, PositionOutput
 from famdq_link.control.reference import Reference
 from famdq_link.gains import Gains
 from famdq_link.state import GlobalCommand, ModuleSetpoint, VehicleState
-from famdq_link.thrust_curve import normalized_from_newtons
 from famdq_link.vehicle import Vehicle
+
+_INF = math.inf
 
 
 @dataclass(slots=True)
@@ -140,56 +141,54 @@ class GlobalController:
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt_s: must be finite and > 0 s, got {dt_s!r}")
         dt = min(dt, self.gains.timing.max_dt_s)
-        p_w = _finite_vec("state.p_w", state.p_w)
-        v_w = _finite_vec("state.v_w", state.v_w)
-        omega_b = _finite_vec("state.omega_b", state.omega_b)
-        R_wb = _finite_mat("state.R_wb", state.R_wb)
-        R_we = _finite_mat("state.R_we", state.R_we)
-        phi = _finite_vec("state.phi_rad", state.phi_rad, 2)
-        theta = _finite_vec("state.theta_rad", state.theta_rad, 2)
+        inputs = _fast_inputs(state, ref)
+        if inputs is None:                     # something is off: the per-field checks name it
+            inputs = _checked_inputs(state, ref)
+        p_w, v_w, omega_b, R_wb, R_we, phi, theta, p_ref, v_ref, a_ref, R_we_d, omega_ff, f_ff, tau_ff = inputs
         t_s = float(state.t_s) if math.isfinite(state.t_s) else 0.0
-        p_ref = _finite_vec("ref.p_w", ref.p_w)
-        v_ref = _finite_vec("ref.v_w", ref.v_w)
-        a_ref = _finite_vec("ref.a_w", ref.a_w)
-        R_we_d = _finite_mat("ref.R_we", ref.R_we)
-        omega_ff = None if getattr(ref, "omega_we", None) is None else _finite_vec("ref.omega_we", ref.omega_we)
-        f_ff = None if getattr(ref, "f_ff_e", None) is None else _finite_vec("ref.f_ff_e", ref.f_ff_e)
-        tau_ff = None if getattr(ref, "tau_ff_e", None) is None else _finite_vec("ref.tau_ff_e", ref.tau_ff_e)
+        th1, th2 = theta
 
-        # 1. Position → force in the world, then in the current EE frame.
+        # 1. Position → force in the world, then in the current EE frame (f^e = R_weᵀ f^w).
         pos = self.position.update(p_w, v_w, p_ref, v_ref, a_ref, dt)
-        f_e = mtv(R_we, pos.f_w)
+        fwx, fwy, fwz = pos.f_w
+        (e00, e01, e02), (e10, e11, e12), (e20, e21, e22) = R_we
+        f_e = (e00 * fwx + e10 * fwy + e20 * fwz, e01 * fwx + e11 * fwy + e21 * fwz,
+               e02 * fwx + e12 * fwy + e22 * fwz)
         if f_ff is not None:                   # interaction force the EE should exert, F_e
             f_e = (f_e[0] + f_ff[0], f_e[1] + f_ff[1], f_e[2] + f_ff[2])
         # 2. Rod pointing → τx^e, τz^e (+ the reference's interaction torque).
-        pt = self.pointing.update(R_wb, omega_b, R_we_d, theta[0], dt, omega_ff)
+        pt = self.pointing.update(R_wb, omega_b, R_we_d, th1, dt, omega_ff)
         tau_x, tau_z = pt.tau_x_e, pt.tau_z_e
         if tau_ff is not None:
             tau_x, tau_z = tau_x + tau_ff[0], tau_z + tau_ff[2]
         # 3. Allocation, branch closest to the measured joint angles.
         alloc = allocate(f_e, tau_x, tau_z, self.arm_length_m,
-                         ((phi[0], theta[0]), (phi[1], theta[1])), limits=self.limits)
+                         ((phi[0], th1), (phi[1], th2)), limits=self.limits)
         s_vert, s_lat, s_tx, s_tz = alloc.scale
         self.position.hold_integrator = s_vert < 1.0 or s_lat < 1.0
         self.pointing.hold_integrator = s_tx < 1.0 or s_tz < 1.0
+        a_th1, a_th2 = alloc.theta_rad
+        a_ph1, a_ph2 = alloc.phi_rad
+        f1, f2 = alloc.thrust_n
         # 4. Module-1's driving torque toward the allocation's θ1.
-        tau_d1 = self.drive.update(alloc.theta_rad[0], theta[0], phi[0], omega_b, dt)
-        # 5. Setpoints.
-        z_b = col(R_wb, 2)
-        z_c = mv(R_wb, col(roty(theta[1] - theta[0]), 2))
-        y_b = col(R_wb, 1)
-        modules = []
-        for i in range(2):
-            R_d = mm(R_we, rot_y_then_x(alloc.theta_rad[i], alloc.phi_rad[i]))
-            f = alloc.thrust_n[i]
-            modules.append(ModuleSetpoint(
-                R_wi_d=np.array(R_d), thrust_n=f,
-                thrust_norm=normalized_from_newtons(f, self.rotor_max_thrust_n),
-                tau_ff_nm=tau_d1 if i == 0 else 0.0,
-                z_c_w=np.array(z_b if i == 0 else z_c)))
+        tau_d1 = self.drive.update(a_th1, th1, phi[0], omega_b, dt)
+        # 5. Setpoints: R_wi,d = R_we R_y(θi) R_x(φi); z_c in F_w (module-1: z_b = R_wb e3, module-2:
+        #    R_wb R_y(θ2 − θ1) e3 = R_wb (sin Δ, 0, cos Δ)); thrust normalised through the thrust curve.
+        (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = R_wb
+        d = th2 - th1
+        sd, cd = math.sin(d), math.cos(d)
+        four_f_max = 4.0 * self.rotor_max_thrust_n      # = thrust_curve.normalized_from_newtons (f is finite)
+        m1 = ModuleSetpoint(R_wi_d=_array(_module_attitude(e00, e01, e02, e10, e11, e12, e20, e21, e22,
+                                                           a_th1, a_ph1)),
+                            thrust_n=f1, thrust_norm=min(1.0, max(0.0, f1 / four_f_max)), tau_ff_nm=tau_d1,
+                            z_c_w=_array((b02, b12, b22)))
+        m2 = ModuleSetpoint(R_wi_d=_array(_module_attitude(e00, e01, e02, e10, e11, e12, e20, e21, e22,
+                                                           a_th2, a_ph2)),
+                            thrust_n=f2, thrust_norm=min(1.0, max(0.0, f2 / four_f_max)), tau_ff_nm=0.0,
+                            z_c_w=_array((b00 * sd + b02 * cd, b10 * sd + b12 * cd, b20 * sd + b22 * cd)))
         # 6. Servo.
         servo, servo_limited = servo_command(R_wb, R_we_d, self.servo_range_rad)
-        self.drive_axis_w = y_b
+        self.drive_axis_w = (b01, b11, b21)
         self.last = TickDebug(position=pos, pointing=pt, f_e=f_e, tau_e=(tau_x, 0.0, tau_z), allocation=alloc,
                               tau_d1_nm=tau_d1,
                               servo_limited=servo_limited)
@@ -197,5 +196,88 @@ class GlobalController:
         # (the supervisor lands after saturation_s of it). The outer loops' own speed/rate limits are
         # normal operation (a long transfer runs at max_speed) and stay in `last.position/pointing`;
         # the f_min floor adds thrust rather than giving any up.
-        gave_up = any(not c.startswith("thrust_min") for c in alloc.clipped)
-        return GlobalCommand(t_s=t_s, modules=(modules[0], modules[1]), servo_angle_rad=servo, saturated=gave_up)
+        gave_up = False
+        for c in alloc.clipped:
+            if not c.startswith("thrust_min"):
+                gave_up = True
+                break
+        return GlobalCommand(t_s=t_s, modules=(m1, m2), servo_angle_rad=servo, saturated=gave_up)
+
+
+_array = np.array
+
+
+def _module_attitude(e00, e01, e02, e10, e11, e12, e20, e21, e22, theta: float, phi: float) -> tuple:
+    """R_we R_y(θ) R_x(φ) as rows, R_we given by its nine entries (MODEL.md: R_i^w = R_e^w R_y(θi) R_x(φi))."""
+    cp, sp, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
+    ss, sc, cs, cc = st * sp, st * cp, ct * sp, ct * cp       # R_y R_x = [[ct, ss, sc], [0, cp, −sp], [−st, cs, cc]]
+    return ((e00 * ct - e02 * st, e00 * ss + e01 * cp + e02 * cs, e00 * sc - e01 * sp + e02 * cc),
+            (e10 * ct - e12 * st, e10 * ss + e11 * cp + e12 * cs, e10 * sc - e11 * sp + e12 * cc),
+            (e20 * ct - e22 * st, e20 * ss + e21 * cp + e22 * cs, e20 * sc - e21 * sp + e22 * cc))
+
+
+def _seq(v):
+    """A vector as a list of Python floats (ndarray fast path); unpacking it checks the length."""
+    return v.tolist() if type(v) is np.ndarray else list(map(float, v))
+
+
+def _rows(R):
+    """A 3×3 matrix as row sequences (ndarray fast path); unpacking them checks the shape."""
+    return R.tolist() if type(R) is np.ndarray else R
+
+
+def _fast_inputs(state, ref):
+    """All controller inputs as plain floats, or None when any is malformed, non-finite or a zero matrix.
+
+    One C-level `math.hypot` over the vectors and one per matrix replaces a check per field: NaN or
+    ±inf anywhere makes the norm non-finite; a matrix norm ≥ 1e-6 implies its |entries| sum is too
+    (what `_finite_mat` demands). None → `_checked_inputs` finds and names the culprit.
+    """
+    try:
+        px, py, pz = p_w = _seq(state.p_w)
+        vx, vy, vz = v_w = _seq(state.v_w)
+        wx, wy, wz = omega_b = _seq(state.omega_b)
+        ph1, ph2 = phi = _seq(state.phi_rad)
+        th1, th2 = theta = _seq(state.theta_rad)
+        rx, ry, rz = p_ref = _seq(ref.p_w)
+        ux, uy, uz = v_ref = _seq(ref.v_w)
+        ax, ay, az = a_ref = _seq(ref.a_w)
+        (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = R_wb = _rows(state.R_wb)
+        (e00, e01, e02), (e10, e11, e12), (e20, e21, e22) = R_we = _rows(state.R_we)
+        (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = R_we_d = _rows(ref.R_we)
+        if not (hypot(px, py, pz, vx, vy, vz, wx, wy, wz, ph1, ph2, th1, th2, rx, ry, rz, ux, uy, uz, ax, ay, az)
+                < _INF and 1e-6 <= hypot(b00, b01, b02, b10, b11, b12, b20, b21, b22) < _INF
+                and 1e-6 <= hypot(e00, e01, e02, e10, e11, e12, e20, e21, e22) < _INF
+                and 1e-6 <= hypot(d00, d01, d02, d10, d11, d12, d20, d21, d22) < _INF):
+            return None
+        omega_ff = getattr(ref, "omega_we", None)
+        if omega_ff is not None:
+            fx_, fy_, fz_ = omega_ff = _seq(omega_ff)
+            if not hypot(fx_, fy_, fz_) < _INF:
+                return None
+        f_ff = getattr(ref, "f_ff_e", None)
+        if f_ff is not None:
+            fx_, fy_, fz_ = f_ff = _seq(f_ff)
+            if not hypot(fx_, fy_, fz_) < _INF:
+                return None
+        tau_ff = getattr(ref, "tau_ff_e", None)
+        if tau_ff is not None:
+            fx_, fy_, fz_ = tau_ff = _seq(tau_ff)
+            if not hypot(fx_, fy_, fz_) < _INF:
+                return None
+    except (TypeError, ValueError, OverflowError, AttributeError):
+        return None
+    return p_w, v_w, omega_b, R_wb, R_we, phi, theta, p_ref, v_ref, a_ref, R_we_d, omega_ff, f_ff, tau_ff
+
+
+def _checked_inputs(state, ref):
+    """The same as `_fast_inputs`, field by field: ValueError naming the first bad field."""
+    omega_ff = None if getattr(ref, "omega_we", None) is None else _finite_vec("ref.omega_we", ref.omega_we)
+    f_ff = None if getattr(ref, "f_ff_e", None) is None else _finite_vec("ref.f_ff_e", ref.f_ff_e)
+    tau_ff = None if getattr(ref, "tau_ff_e", None) is None else _finite_vec("ref.tau_ff_e", ref.tau_ff_e)
+    return (_finite_vec("state.p_w", state.p_w), _finite_vec("state.v_w", state.v_w),
+            _finite_vec("state.omega_b", state.omega_b), _finite_mat("state.R_wb", state.R_wb),
+            _finite_mat("state.R_we", state.R_we), _finite_vec("state.phi_rad", state.phi_rad, 2),
+            _finite_vec("state.theta_rad", state.theta_rad, 2), _finite_vec("ref.p_w", ref.p_w),
+            _finite_vec("ref.v_w", ref.v_w), _finite_vec("ref.a_w", ref.a_w), _finite_mat("ref.R_we", ref.R_we),
+            omega_ff, f_ff, tau_ff)

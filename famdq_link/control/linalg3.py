@@ -112,5 +112,30 @@ def twist_y(M) -> float:
     return a
 
 
+def twist_y_tm(A, B) -> float:
+    """twist_y(Aᵀ B), equal to it bit for bit, computing only the entries of Aᵀ B the branch needs.
+
+    The servo command's hot path (control/pointing.py `servo_command`): usually 5 of the 9 entries.
+    """
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = A
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = B
+    m00 = a00 * b00 + a10 * b10 + a20 * b20
+    m11 = a01 * b01 + a11 * b11 + a21 * b21
+    m22 = a02 * b02 + a12 * b12 + a22 * b22
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        m02 = a00 * b02 + a10 * b12 + a20 * b22
+        m20 = a02 * b00 + a12 * b10 + a22 * b20
+        w, y = 0.25 * s, (m02 - m20) / s
+        a = 2.0 * math.atan2(y, w)
+        if a > math.pi:
+            a -= 2.0 * math.pi
+        elif a <= -math.pi:
+            a += 2.0 * math.pi
+        return a
+    return twist_y(mtm(A, B))
+
+
 def clamp(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else (hi if x > hi else x)

@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from famdq_link.control.linalg3 import clamp, col, cross, mtm, mtv, twist_y
+from famdq_link.control.linalg3 import clamp, col, cross, mtv, twist_y, twist_y_tm
 from famdq_link.gains import PointingGains
 
 
@@ -40,7 +40,7 @@ def servo_command(R_wb, R_we_d, range_rad: float) -> tuple[float, bool]:
     R_wb: current frame attitude; R_we_d: desired EE attitude (rows or arrays). Limited to
     ±range_rad; returns (angle, limited?).
     """
-    s = twist_y(mtm(R_we_d, R_wb))
+    s = twist_y_tm(R_we_d, R_wb)
     c = clamp(s, -range_rad, range_rad)
     return c, c != s
 
@@ -85,26 +85,30 @@ class PointingController:
         k = g.reference_feedforward
         if k == 0.0:
             return None, None
+        prev = self._q_d_prev
         if omega_ff_w is not None:
-            w = (omega_ff_w[0], omega_ff_w[1], omega_ff_w[2])
-        elif self._q_d_prev is not None:
-            w = cross(self._q_d_prev, q_d)
-            w = (w[0] / dt_s, w[1] / dt_s, w[2] / dt_s)
+            wx, wy, wz = omega_ff_w[0], omega_ff_w[1], omega_ff_w[2]
+        elif prev is not None:
+            (px, py, pz), (dx, dy, dz) = prev, q_d                       # (q_d,prev × q_d) / dt
+            wx, wy, wz = (py * dz - pz * dy) / dt_s, (pz * dx - px * dz) / dt_s, (px * dy - py * dx) / dt_s
         else:
-            w = (0.0, 0.0, 0.0)
+            wx = wy = wz = 0.0
         self._q_d_prev = q_d
-        n = math.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
-        if n > g.max_rate_rad_s:
-            w = (w[0] * g.max_rate_rad_s / n, w[1] * g.max_rate_rad_s / n, w[2] * g.max_rate_rad_s / n)
-        w = (k * w[0], k * w[1], k * w[2])
-        if self._w_ff_prev is None:
+        n = math.sqrt(wx * wx + wy * wy + wz * wz)
+        lim = g.max_rate_rad_s
+        if n > lim:
+            wx, wy, wz = wx * lim / n, wy * lim / n, wz * lim / n
+        w = (k * wx, k * wy, k * wz)
+        p = self._w_ff_prev
+        if p is None:
             a = (0.0, 0.0, 0.0)
         else:
-            p = self._w_ff_prev
-            a = ((w[0] - p[0]) / dt_s, (w[1] - p[1]) / dt_s, (w[2] - p[2]) / dt_s)
-            na = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
-            if na > g.max_ff_accel_rad_s2:
-                a = tuple(x * g.max_ff_accel_rad_s2 / na for x in a)
+            ax, ay, az = (w[0] - p[0]) / dt_s, (w[1] - p[1]) / dt_s, (w[2] - p[2]) / dt_s
+            na = math.sqrt(ax * ax + ay * ay + az * az)
+            lim = g.max_ff_accel_rad_s2
+            if na > lim:
+                ax, ay, az = ax * lim / na, ay * lim / na, az * lim / na
+            a = (ax, ay, az)
         self._w_ff_prev = w
         return w, a
 
@@ -112,10 +116,15 @@ class PointingController:
         """R_wb, R_we_d: rows of the current frame / desired EE attitude; omega_b: frame rates in F_b, rad/s;
         theta1_rad: current servo angle; dt_s > 0; omega_ff_w: optional desired angular velocity in F_w."""
         g = self.g
-        q = col(R_wb, 1)
-        q_d = col(R_we_d, 1)
-        wx, wy, wz = mtv(R_wb, cross(q, q_d))
-        if wx * wx + wz * wz < 1e-6 and q[0] * q_d[0] + q[1] * q_d[1] + q[2] * q_d[2] < 0.0:
+        # Scalar and unrolled on purpose (every controller tick; see control/linalg3.py).
+        (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = R_wb
+        q = (b01, b11, b21)                               # rod direction y_b in F_w
+        q_d = (R_we_d[0][1], R_we_d[1][1], R_we_d[2][1])
+        dx, dy, dz = q_d
+        cx, cy, cz = b11 * dz - b21 * dy, b21 * dx - b01 * dz, b01 * dy - b11 * dx      # q × q_d
+        wx = b00 * cx + b10 * cy + b20 * cz                                          # R_wbᵀ (q × q_d), x and z
+        wz = b02 * cx + b12 * cy + b22 * cz
+        if wx * wx + wz * wz < 1e-6 and b01 * dx + b11 * dy + b21 * dz < 0.0:
             # q_d ≈ −q: q × q_d vanishes at this (unstable) equilibrium of the paper's law, which
             # would leave the rod reversed. Turn about the body z axis (a yaw of the rod) at full gain.
             wx, wz = 0.0, 1.0
@@ -124,30 +133,34 @@ class PointingController:
         afx = afz = 0.0
         if w_ff is not None:
             # Only the part ⟂ q moves the rod; F_w → F_b.
-            along = w_ff[0] * q[0] + w_ff[1] * q[1] + w_ff[2] * q[2]
-            fx, _, fz = mtv(R_wb, (w_ff[0] - along * q[0], w_ff[1] - along * q[1], w_ff[2] - along * q[2]))
+            along = w_ff[0] * b01 + w_ff[1] * b11 + w_ff[2] * b21
+            fx, _, fz = mtv(R_wb, (w_ff[0] - along * b01, w_ff[1] - along * b11, w_ff[2] - along * b21))
             wx, wz = wx + fx, wz + fz
-            along = a_ff[0] * q[0] + a_ff[1] * q[1] + a_ff[2] * q[2]
-            afx, _, afz = mtv(R_wb, (a_ff[0] - along * q[0], a_ff[1] - along * q[1], a_ff[2] - along * q[2]))
+            along = a_ff[0] * b01 + a_ff[1] * b11 + a_ff[2] * b21
+            afx, _, afz = mtv(R_wb, (a_ff[0] - along * b01, a_ff[1] - along * b11, a_ff[2] - along * b21))
         rate = math.hypot(wx, wz)
         saturated = False
         if rate > g.max_rate_rad_s:
             k = g.max_rate_rad_s / rate
             wx, wz = wx * k, wz * k
             saturated = True
-        ex, ez = wx - omega_b[0], wz - omega_b[2]
+        ox, oy, oz = omega_b[0], omega_b[1], omega_b[2]
+        ex, ez = wx - ox, wz - oz
 
-        if g.rate_kd > 0.0 and self._e_prev is not None:
+        D = self._d_filt
+        kd = g.rate_kd
+        e_prev = self._e_prev
+        if kd > 0.0 and e_prev is not None:
             alpha = dt_s / (g.derivative_filter_s + dt_s)
-            self._d_filt[0] += alpha * ((ex - self._e_prev[0]) / dt_s - self._d_filt[0])
-            self._d_filt[1] += alpha * ((ez - self._e_prev[1]) / dt_s - self._d_filt[1])
+            D[0] += alpha * ((ex - e_prev[0]) / dt_s - D[0])
+            D[1] += alpha * ((ez - e_prev[1]) / dt_s - D[1])
         self._e_prev = (ex, ez)
 
         I = self.integrator
-        ax = g.rate_kp_per_s * ex + I[0] + g.rate_kd * self._d_filt[0] + afx
-        az = g.rate_kp_per_s * ez + I[1] + g.rate_kd * self._d_filt[1] + afz
+        kp = g.rate_kp_per_s
+        ax = kp * ex + I[0] + kd * D[0] + afx
+        az = kp * ez + I[1] + kd * D[1] + afz
         Jx, Jy, Jz = self.J
-        ox, oy, oz = omega_b[0], omega_b[1], omega_b[2]
         # τ = J α + ω × J ω, x and z components.
         tx = Jx * ax + (oy * Jz * oz - oz * Jy * oy)
         tz = Jz * az + (ox * Jy * oy - oy * Jx * ox)
@@ -156,12 +169,14 @@ class PointingController:
         if torque_sat:
             k = g.max_torque_nm / tn
             tx, tz = tx * k, tz * k
-        saturated = saturated or torque_sat
+            saturated = True
 
-        if g.rate_ki_per_s2 > 0.0 and not self.hold_integrator and not torque_sat:
+        ki = g.rate_ki_per_s2
+        if ki > 0.0 and not self.hold_integrator and not torque_sat:
             lim = g.integrator_limit_rad_s2
-            I[0] = clamp(I[0] + g.rate_ki_per_s2 * ex * dt_s, -lim, lim)
-            I[1] = clamp(I[1] + g.rate_ki_per_s2 * ez * dt_s, -lim, lim)
+            i0, i1 = I[0] + ki * ex * dt_s, I[1] + ki * ez * dt_s
+            I[0] = -lim if i0 < -lim else (lim if i0 > lim else i0)        # clamp, inlined
+            I[1] = -lim if i1 < -lim else (lim if i1 > lim else i1)
 
         c, s = math.cos(theta1_rad), math.sin(theta1_rad)
         # τ^e = R_y(θ1) τ^b with τ^b_y = 0.

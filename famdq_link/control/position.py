@@ -51,54 +51,64 @@ class PositionController:
     def update(self, p_w, v_w, p_ref_w, v_ref_w, a_ref_w, dt_s: float) -> PositionOutput:
         """One tick. Inputs are 3-sequences of floats in F_w (m, m/s, m/s²); dt_s > 0 in s."""
         pg, vg = self.pg, self.vg
+        # Scalar and unrolled on purpose: this runs every controller tick (see control/linalg3.py).
+        px, py, pz = p_w
+        rx, ry, rz = p_ref_w
+        kp = pg.kp_per_s
         # Outer loop → velocity setpoint, limited in norm (direction kept).
-        vx = v_ref_w[0] + pg.kp_per_s * (p_ref_w[0] - p_w[0])
-        vy = v_ref_w[1] + pg.kp_per_s * (p_ref_w[1] - p_w[1])
-        vz = v_ref_w[2] + pg.kp_per_s * (p_ref_w[2] - p_w[2])
+        vx = v_ref_w[0] + kp * (rx - px)
+        vy = v_ref_w[1] + kp * (ry - py)
+        vz = v_ref_w[2] + kp * (rz - pz)
         saturated = False
         speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         if speed > pg.max_speed_mps:
             k = pg.max_speed_mps / speed
             vx, vy, vz = vx * k, vy * k, vz * k
             saturated = True
-        e_v = (vx - v_w[0], vy - v_w[1], vz - v_w[2])
+        ex, ey, ez = vx - v_w[0], vy - v_w[1], vz - v_w[2]
 
         # Filtered derivative of the velocity error (zero on the first tick: no kick).
-        if vg.kd > 0.0 and self._e_v_prev is not None:
+        D = self._d_filt
+        kd = vg.kd
+        prev = self._e_v_prev
+        if kd > 0.0 and prev is not None:
             alpha = dt_s / (vg.derivative_filter_s + dt_s)
-            for k in range(3):
-                raw = (e_v[k] - self._e_v_prev[k]) / dt_s
-                self._d_filt[k] += alpha * (raw - self._d_filt[k])
-        self._e_v_prev = e_v
+            D[0] += alpha * ((ex - prev[0]) / dt_s - D[0])
+            D[1] += alpha * ((ey - prev[1]) / dt_s - D[1])
+            D[2] += alpha * ((ez - prev[2]) / dt_s - D[2])
+        self._e_v_prev = (ex, ey, ez)
 
         I = self.integrator_mps2
-        a = [a_ref_w[k] + vg.kp_per_s * e_v[k] + I[k] + vg.kd * self._d_filt[k] for k in range(3)]
+        kv = vg.kp_per_s
+        ax = a_ref_w[0] + kv * ex + I[0] + kd * D[0]
+        ay = a_ref_w[1] + kv * ey + I[1] + kd * D[1]
+        az = a_ref_w[2] + kv * ez + I[2] + kd * D[2]
         # Limits: horizontal in norm, vertical asymmetric (never ask for less than g − max_descent).
-        sat_xy = sat_z = False
-        hxy = math.hypot(a[0], a[1])
+        sat_xy = sat_z = pushed_z = False
+        hxy = math.hypot(ax, ay)
         if hxy > vg.max_accel_xy_mps2:
             k = vg.max_accel_xy_mps2 / hxy
-            a[0] *= k
-            a[1] *= k
+            ax *= k
+            ay *= k
             sat_xy = True
-        az = clamp(a[2], -vg.max_descent_accel_mps2, vg.max_climb_accel_mps2)
-        if az != a[2]:
+        az_c = clamp(az, -vg.max_descent_accel_mps2, vg.max_climb_accel_mps2)
+        if az_c != az:
             sat_z = True
-            pushed_z = (a[2] > az) == (e_v[2] > 0.0)
-            a[2] = az
+            pushed_z = (az > az_c) == (ez > 0.0)
+            az = az_c
         saturated = saturated or sat_xy or sat_z
 
         # Conditional integration (anti-windup): skip an axis that is saturated in the direction
         # the error pushes, and everything while the allocation reports it gave up force.
-        if vg.ki_per_s2 > 0.0 and not self.hold_integrator:
+        ki = vg.ki_per_s2
+        if ki > 0.0 and not self.hold_integrator:
             lim = vg.integrator_limit_mps2
-            push_xy = sat_xy and (e_v[0] * a[0] + e_v[1] * a[1]) > 0.0
-            for k in range(3):
-                if (k < 2 and push_xy) or (k == 2 and sat_z and pushed_z):
-                    continue
-                I[k] = clamp(I[k] + vg.ki_per_s2 * e_v[k] * dt_s, -lim, lim)
+            if not (sat_xy and (ex * ax + ey * ay) > 0.0):
+                I[0] = clamp(I[0] + ki * ex * dt_s, -lim, lim)
+                I[1] = clamp(I[1] + ki * ey * dt_s, -lim, lim)
+            if not (sat_z and pushed_z):
+                I[2] = clamp(I[2] + ki * ez * dt_s, -lim, lim)
 
-        m, g = self.mass_kg, self.g
-        a_t = (a[0], a[1], a[2])
-        return PositionOutput(a_w=a_t, f_w=(m * a[0], m * a[1], m * (a[2] + g)), v_sp_w=(vx, vy, vz),
+        m = self.mass_kg
+        return PositionOutput(a_w=(ax, ay, az), f_w=(m * ax, m * ay, m * (az + self.g)), v_sp_w=(vx, vy, vz),
                               saturated=saturated)
