@@ -146,6 +146,11 @@ def run(args) -> int:
             f = mocap.latest()
             return f is not None and f.frame_number != used["frame_number"]
 
+        wait_frame = getattr(mocap, "wait_frame", None)     # the reader thread's hand-off (no polling)
+
+        def wait_new(deadline_s: float) -> bool:
+            return wait_frame(used["frame_number"], deadline_s - clock.now_s())
+
         def step():
             frame = mocap.latest()
             used["frame_number"] = frame.frame_number if frame is not None else None
@@ -196,7 +201,8 @@ def run(args) -> int:
             return False
 
         if args.sync_mocap:
-            run_data_synced(step, clock, timing, should_stop, is_new)
+            run_data_synced(step, clock, timing, should_stop, is_new,
+                            wait_new=wait_new if wait_frame is not None else None)
         else:
             run_fixed_rate(step, clock, timing, should_stop)
         finished = bool(getattr(controller, "finished", False))

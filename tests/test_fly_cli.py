@@ -513,3 +513,43 @@ def test_exit_code_follows_the_controllers_verdict(monkeypatch, capsys, complete
     got, err = fly(["--module1", f"udpin:127.0.0.1:{ports[0]}", "--module2", f"udpin:127.0.0.1:{ports[1]}"], capsys)
     assert got == code and text in err, err
     assert "loop: 20 ticks" in err
+
+
+def test_data_synced_loop_waits_on_the_hand_off_instead_of_polling():
+    """With wait_new (the mocap reader's condition), the loop ticks on each frame without polling is_new
+    while it waits, and still falls back after 1.5 periods when the frames stop."""
+    from famdq_link.link.loop_timing import run_data_synced
+    clock = SteppedClock()
+    timing = LoopTiming(250.0)
+    frame_times = [0.0041 * k for k in range(1, 25)]
+    state = {"used": 0, "waits": 0, "polls": 0}
+
+    def arrived():
+        return sum(1 for t in frame_times if t <= clock.now_s() + 1e-12)
+
+    def is_new():
+        state["polls"] += 1
+        return arrived() > state["used"]
+
+    def wait_new(deadline_s):                     # a blocking wait: jump to the next frame or the deadline
+        state["waits"] += 1
+        nxt = [t for t in frame_times if t > clock.now_s() + 1e-12]
+        if nxt and nxt[0] <= deadline_s:
+            clock.set(nxt[0])
+            return True
+        clock.set(max(clock.now_s(), deadline_s))
+        return False
+    starts = []
+
+    def step():
+        starts.append(clock.now_s())
+        state["used"] = arrived()
+        clock.advance(0.0003)
+    run_data_synced(step, clock, timing, lambda: clock.now_s() > 0.15, is_new, wait_new=wait_new)
+    synced = [t for t in starts if t <= frame_times[-1] + 1e-9][1:]
+    for t in synced:                              # each tick starts at its frame's arrival exactly
+        assert min(abs(t - f) for f in frame_times) < 1e-9
+    assert len(synced) >= 22
+    assert state["polls"] <= len(starts) + 1      # one look per tick, no polling in between
+    gaps = [b - a for a, b in zip(starts, starts[1:]) if a > frame_times[-1] + 0.001]
+    assert gaps and all(g == pytest.approx(0.006, abs=1e-9) for g in gaps)

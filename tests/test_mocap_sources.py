@@ -299,3 +299,42 @@ def test_optitrack_untracked_body_is_absent_while_the_others_stream():
                                        rtol=2e-7, atol=2e-7)
         finally:
             src.close()
+
+
+def test_wait_frame_wakes_on_the_next_frame_of_the_reader_thread():
+    """The data-synced loop's hand-off: wait_frame returns when the reader publishes a newer frame
+    (mock backend, 100 Hz), at once when one is already there, and False after its timeout otherwise."""
+    src = MotionCaptureSource("mock", "", WallClock(), body_names=("a",), options={"rigid_bodies": "a(0,0,1,1,0,0,0)"})
+    assert src.wait_frame(None, 0.0) is False                 # nothing published yet, no wait asked
+    src.start()
+    try:
+        assert src.wait_frame(None, 5.0)
+        for _ in range(5):
+            n = src.latest().frame_number
+            assert src.wait_frame(n, 5.0)                     # mock streams at 100 Hz: well inside 5 s
+            assert src.latest().frame_number != n
+        assert src.wait_frame(n, 0.0)                         # an older number: newer frame already there
+    finally:
+        src.close()
+    n = src.latest().frame_number
+    t0 = time.monotonic()
+    assert src.wait_frame(n, 0.05) is False                   # closed: no new frame, the timeout holds
+    assert time.monotonic() - t0 >= 0.04
+
+
+def test_odometry_wait_frame_with_and_without_the_reader_thread(odometry_link):
+    rx, br = odometry_link
+    src = MavlinkOdometrySource(rx, WallClock(), body_map={197: "frame"}, own_thread=False)
+    t0 = time.monotonic()
+    assert src.wait_frame(None, 1.0) is False                 # no reader thread: returns at once
+    assert time.monotonic() - t0 < 0.5
+    src = MavlinkOdometrySource(rx, WallClock(), body_map={197: "frame"}, own_thread=True)
+    src.start()
+    try:
+        send_odometry(br[197], (0.0, 0.0, -1.0), (1, 0, 0, 0))
+        assert src.wait_frame(None, 5.0)
+        n = src.latest().frame_number
+        send_odometry(br[197], (0.0, 0.0, -2.0), (1, 0, 0, 0))
+        assert src.wait_frame(n, 5.0) and src.latest().frame_number == n + 1
+    finally:
+        src.close()

@@ -118,11 +118,18 @@ def run_fixed_rate(step: Callable[[], None], clock, timing: LoopTiming, should_s
 
 
 def run_data_synced(step: Callable[[], None], clock, timing: LoopTiming, should_stop: Callable[[], bool],
-                    is_new: Callable[[], bool], *, poll_s: float = 0.00025, max_ticks: int | None = None) -> None:
+                    is_new: Callable[[], bool], *, poll_s: float = 0.00025, max_ticks: int | None = None,
+                    wait_new: Callable[[float], bool] | None = None) -> None:
     """Call `step()` as soon as `is_new()` reports fresh input (a new mocap frame), so the input's age at
     the output is one tick's work instead of up to a whole period; without input for 1.5 periods, tick
     anyway (the supervisor's failsafes must keep running when the mocap stops). Never faster than half a
-    period. `is_new()` is polled every `poll_s` while waiting.
+    period.
+
+    Waiting: with `wait_new(deadline_s)` — a blocking wait that returns True as soon as fresh input is
+    there, or False once `clock` reaches deadline_s (e.g. MotionCaptureSource.wait_frame on the reader
+    thread's condition) — the loop sleeps until the input arrives: one wake-up per frame, and the hand-off
+    is the thread wake-up alone. Without it, `is_new()` is polled every `poll_s` (each poll is a timed
+    sleep: on a VM ≈ 50 µs of CPU per wake-up, so 4000 polls/s cost a fifth of a core).
 
     Timing: a data-triggered tick is "scheduled" at its start (lateness 0 by construction: its real lateness
     is the input's age, measured by the caller); a fallback tick is scheduled at its deadline."""
@@ -137,10 +144,18 @@ def run_data_synced(step: Callable[[], None], clock, timing: LoopTiming, should_
             now = clock.now_s()
             if now >= deadline:
                 break
-            if now >= earliest and is_new():
+            if now < earliest:
+                clock.sleep_until(earliest)
+                continue
+            if is_new():
                 scheduled = now
                 break
-            clock.sleep_until(min(deadline, max(earliest, now + poll_s)))
+            if wait_new is not None:
+                if wait_new(deadline):
+                    scheduled = clock.now_s()
+                    break
+                now = clock.now_s()       # a wait that gave up early (no reader thread): poll, never spin
+            clock.sleep_until(min(deadline, now + poll_s))
         t_start = clock.now_s()
         step()
         t_end = clock.now_s()

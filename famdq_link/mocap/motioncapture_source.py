@@ -124,7 +124,7 @@ class MotionCaptureSource:
         self.last_error: str | None = None
         self.data_port: int | None = None
         self._latest: MocapFrame | None = None
-        self._lock = threading.Lock()
+        self._lock = threading.Condition(threading.Lock())   # guards _latest; notified on each new frame
         self._stop = threading.Event()
         self._first = threading.Event()
         self._thread: threading.Thread | None = None
@@ -190,6 +190,21 @@ class MotionCaptureSource:
     def latest(self) -> MocapFrame | None:
         with self._lock:
             return self._latest
+
+    def wait_frame(self, after_number: int | None, timeout_s: float) -> bool:
+        """Block up to timeout_s (s) until a frame newer than frame number `after_number` (None: any
+        frame) is published; True if one is there. The reader thread notifies on each frame, so a
+        data-synced loop wakes once per frame instead of polling `latest()` (famdq_link.link.loop_timing)."""
+        with self._lock:
+            if self._is_newer(after_number):
+                return True
+            if timeout_s > 0:
+                self._lock.wait(timeout_s)
+            return self._is_newer(after_number)
+
+    def _is_newer(self, after_number: int | None) -> bool:
+        f = self._latest
+        return f is not None and (after_number is None or f.frame_number != after_number)
 
     def stats_dict(self) -> dict:
         d = self.stats.as_dict()
@@ -289,5 +304,6 @@ class MotionCaptureSource:
         frame = MocapFrame(t_capture_s=t - self.latency_s, t_received_s=t, frame_number=self._count, bodies=bodies)
         with self._lock:
             self._latest = frame
+            self._lock.notify_all()
         self.stats.on_frame(t, None, n_invalid)
         self._first.set()

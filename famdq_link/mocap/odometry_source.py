@@ -90,7 +90,7 @@ class MavlinkOdometrySource:
         self._bodies: dict[str, RigidBodySample] = {}
         self._latest: MocapFrame | None = None
         self._count = 0
-        self._lock = threading.Lock()
+        self._lock = threading.Condition(threading.Lock())   # guards _bodies/_latest; notified per frame
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -109,6 +109,21 @@ class MavlinkOdometrySource:
     def latest(self) -> MocapFrame | None:
         with self._lock:
             return self._latest
+
+    def wait_frame(self, after_number: int | None, timeout_s: float) -> bool:
+        """Block up to timeout_s (s) until a frame newer than `after_number` (None: any) is published;
+        True if one is there. Only the reader thread (own_thread, started) publishes while this waits:
+        without it, poll() first (this then returns at once)."""
+        with self._lock:
+            if self._is_newer(after_number):
+                return True
+            if timeout_s > 0 and self._thread is not None:
+                self._lock.wait(timeout_s)
+            return self._is_newer(after_number)
+
+    def _is_newer(self, after_number: int | None) -> bool:
+        f = self._latest
+        return f is not None and (after_number is None or f.frame_number != after_number)
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -163,6 +178,7 @@ class MavlinkOdometrySource:
             self._count += 1
             self._latest = MocapFrame(t_capture_s=t_capture, t_received_s=t, frame_number=self._count,
                                       bodies=dict(self._bodies))
+            self._lock.notify_all()
         n_missing = sum(1 for b in self.body_names if b not in self._bodies)
         self.stats.on_frame(t, None, n_missing)
         return True
