@@ -101,7 +101,8 @@ def mix_scalar(f: float, tx: float, ty: float, tz: float, mixer: Mixer):
         # Never NaN out: a non-finite demand means idle on every rotor.
         return [lo] * 4, True, 0.0, 0.0
     (a0, a1, a2, a3), (b0, b1, b2, b3), (p0, p1, p2, p3), (y0, y1, y2, y3) = mixer.columns
-    # roll/pitch part (zero-sum), yaw part, collective: unrolled over the four rotors (250 Hz path)
+    # roll/pitch part (zero-sum), yaw part, collective: unrolled over the four rotors, and conditional
+    # expressions instead of min()/max() calls (250 Hz path; same values)
     r0, r1, r2, r3 = b0 * tx + p0 * ty, b1 * tx + p1 * ty, b2 * tx + p2 * ty, b3 * tx + p3 * ty
     saturated = False
     rp_scale = 1.0
@@ -110,31 +111,37 @@ def mix_scalar(f: float, tx: float, ty: float, tz: float, mixer: Mixer):
         rp_scale = (hi - lo) / spread
         r0, r1, r2, r3 = r0 * rp_scale, r1 * rp_scale, r2 * rp_scale, r3 * rp_scale
         saturated = True
-    base = [a0 * f + r0, a1 * f + r1, a2 * f + r2, a3 * f + r3]
-    d = (a0, a1, a2, a3)
+    c0, c1, c2, c3 = a0 * f + r0, a1 * f + r1, a2 * f + r2, a3 * f + r3
     # Shift the collective (the least amount) so that thrust + roll/pitch fits: base + s·d, d = pure collective.
-    s_lo = max((lo - base[0]) / a0, (lo - base[1]) / a1, (lo - base[2]) / a2, (lo - base[3]) / a3)
-    s_hi = min((hi - base[0]) / a0, (hi - base[1]) / a1, (hi - base[2]) / a2, (hi - base[3]) / a3)
+    s_lo = max((lo - c0) / a0, (lo - c1) / a1, (lo - c2) / a2, (lo - c3) / a3)
+    s_hi = min((hi - c0) / a0, (hi - c1) / a1, (hi - c2) / a2, (hi - c3) / a3)
     shift = 0.0
     if s_lo > 0.0:
-        shift = min(s_lo, s_hi) if s_hi >= s_lo else 0.5 * (s_lo + s_hi)
+        shift = s_lo if s_hi >= s_lo else 0.5 * (s_lo + s_hi)
     elif s_hi < 0.0:
         shift = s_hi
     if shift != 0.0:
-        base = [base[j] + shift * d[j] for j in range(4)]
+        c0, c1, c2, c3 = c0 + shift * a0, c1 + shift * a1, c2 + shift * a2, c3 + shift * a3
         saturated = True
     # Yaw: the largest k in [0, 1] with lo ≤ base + k·yaw ≤ hi.
     yaw = (y0 * tz, y1 * tz, y2 * tz, y3 * tz)
     k = 1.0
-    for b, y in zip(base, yaw):
+    for b, y in ((c0, yaw[0]), (c1, yaw[1]), (c2, yaw[2]), (c3, yaw[3])):
         if y > 1e-15:
-            k = min(k, (hi - b) / y)
+            q = (hi - b) / y
+            if q < k:
+                k = q
         elif y < -1e-15:
-            k = min(k, (lo - b) / y)
+            q = (lo - b) / y
+            if q < k:
+                k = q
     if k < 1.0:
-        k = max(0.0, k)
+        k = 0.0 if k < 0.0 else k
         saturated = True
-    out = [min(hi, max(lo, base[j] + k * yaw[j])) for j in range(4)]
+    out = []
+    for b, y in ((c0, yaw[0]), (c1, yaw[1]), (c2, yaw[2]), (c3, yaw[3])):
+        v = b + k * y
+        out.append(hi if v > hi else (v if v > lo else lo))     # NaN → lo, as max/min did
     return out, saturated, k, rp_scale
 
 
@@ -146,10 +153,13 @@ def rotor_commands(rotor_thrust_n, max_thrust_n: float, thr_mdl_fac: float) -> n
 def rotor_commands_scalar(rotor_thrust_n, max_thrust_n: float, thr_mdl_fac: float) -> list:
     """`rotor_commands` on Python floats: u = 2r / (b + √(b² + 4·fac·r)), r = f/f_max clipped, b = 1 − fac."""
     b = 1.0 - thr_mdl_fac
+    bb, fac4 = b * b, 4.0 * thr_mdl_fac
+    linear = thr_mdl_fac < 1e-9
     out = []
     for f in rotor_thrust_n:
-        r = min(1.0, max(0.0, f / max_thrust_n))
-        out.append(r if thr_mdl_fac < 1e-9 else 2.0 * r / (b + math.sqrt(b * b + 4.0 * thr_mdl_fac * r)))
+        r = f / max_thrust_n
+        r = 1.0 if r > 1.0 else (r if r > 0.0 else 0.0)          # NaN → 0, as min/max did
+        out.append(r if linear else 2.0 * r / (b + math.sqrt(bb + fac4 * r)))
     return out
 
 
@@ -207,18 +217,29 @@ class ModuleAttitudeController:
         ±integral_limit_nm): it removes the steady error a constant disturbance torque leaves behind
         (module-1 holds the end-effector's gravity moment about y_b), as PX4's rate-loop integrators do.
         """
-        # M = R_dᵀ R
-        M = [[Rd[0][i] * R[0][j] + Rd[1][i] * R[1][j] + Rd[2][i] * R[2][j] for j in range(3)] for i in range(3)]
-        eR0 = 0.5 * (M[2][1] - M[1][2])
-        eR1 = 0.5 * (M[0][2] - M[2][0])
-        eR2 = 0.5 * (M[1][0] - M[0][1])
+        # M = R_dᵀ R, written out (m_ij = Σ_k Rd[k][i] R[k][j])
+        (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = Rd
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R
+        m01 = d00 * r01 + d10 * r11 + d20 * r21
+        m02 = d00 * r02 + d10 * r12 + d20 * r22
+        m10 = d01 * r00 + d11 * r10 + d21 * r20
+        m12 = d01 * r02 + d11 * r12 + d21 * r22
+        m20 = d02 * r00 + d12 * r10 + d22 * r20
+        m21 = d02 * r01 + d12 * r11 + d22 * r21
+        eR0 = 0.5 * (m21 - m12)
+        eR1 = 0.5 * (m02 - m20)
+        eR2 = 0.5 * (m10 - m01)
         w0, w1, w2 = w
         if wd is None:
             ew0, ew1, ew2 = w0, w1, w2
         else:                                   # e_ω = ω − Mᵀ ω_d (Mᵀ = RᵀR_d)
-            ew0 = w0 - (M[0][0] * wd[0] + M[1][0] * wd[1] + M[2][0] * wd[2])
-            ew1 = w1 - (M[0][1] * wd[0] + M[1][1] * wd[1] + M[2][1] * wd[2])
-            ew2 = w2 - (M[0][2] * wd[0] + M[1][2] * wd[1] + M[2][2] * wd[2])
+            m00 = d00 * r00 + d10 * r10 + d20 * r20
+            m11 = d01 * r01 + d11 * r11 + d21 * r21
+            m22 = d02 * r02 + d12 * r12 + d22 * r22
+            wd0, wd1, wd2 = wd
+            ew0 = w0 - (m00 * wd0 + m10 * wd1 + m20 * wd2)
+            ew1 = w1 - (m01 * wd0 + m11 * wd1 + m21 * wd2)
+            ew2 = w2 - (m02 * wd0 + m12 * wd1 + m22 * wd2)
         if dt_s > 0.0 and self.k_I > 0.0:
             i0, i1, i2 = eR0, eR1, eR2
             if zc is not None:                  # do not wind up about the constrained axis
@@ -227,8 +248,9 @@ class ModuleAttitudeController:
                 i0, i1, i2 = i0 - z0 * d, i1 - z1 * d, i2 - z2 * d
             lim, g = self.integral_limit_nm, self.k_I * dt_s
             tI = self.tau_I
-            self.tau_I = [min(lim, max(-lim, tI[0] - g * i0)), min(lim, max(-lim, tI[1] - g * i1)),
-                          min(lim, max(-lim, tI[2] - g * i2))]
+            v0, v1, v2 = tI[0] - g * i0, tI[1] - g * i1, tI[2] - g * i2
+            self.tau_I = [lim if v0 > lim else (v0 if v0 > -lim else -lim), lim if v1 > lim else (v1 if v1 > -lim else -lim),
+                          lim if v2 > lim else (v2 if v2 > -lim else -lim)]
         J0, J1, J2 = self._J
         h0, h1, h2 = J0 * w0, J1 * w1, J2 * w2       # ω × Jω
         kR, kw = self.k_R, self.k_omega

@@ -147,10 +147,10 @@ def _battery_status(fc, mav, t_ms):
 
 
 def ned_frd_lists(R_wi, omega_i):
-    """z-up/FLU attitude and rates → R_ned_frd (nested lists) and FRD rates: frames' T R B written out
+    """z-up/FLU attitude and rates (arrays or nested lists) → R_ned_frd (nested lists) and FRD rates: frames' T R B written out
     (rows 0↔1 swapped, row 2 negated; columns 1, 2 negated), cheap enough for 50 Hz streams."""
-    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = R_wi.tolist()
-    w0, w1, w2 = omega_i.tolist()
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = R_wi.tolist() if hasattr(R_wi, "tolist") else R_wi
+    w0, w1, w2 = omega_i.tolist() if hasattr(omega_i, "tolist") else omega_i
     return [[a10, -a11, -a12], [a00, -a01, -a02], [-a20, a21, a22]], (w0, -w1, -w2)
 
 
@@ -159,14 +159,14 @@ quat_from_rot_lists = _wire_rot_to_quat
 
 
 def _attitude(fc, mav, t_ms):
-    R, w = ned_frd_lists(fc.R_wi_est, fc.omega_i_est)
+    R, w = ned_frd_lists(fc._R_est_l, fc._w_est_l)
     pitch = math.asin(max(-1.0, min(1.0, -R[2][0])))              # frames.euler_zyx, on lists
     roll, yaw = math.atan2(R[2][1], R[2][2]), math.atan2(R[1][0], R[0][0])
     mav.attitude_send(t_ms, roll, pitch, yaw, w[0], w[1], w[2])
 
 
 def _attitude_quaternion(fc, mav, t_ms):
-    R, w = ned_frd_lists(fc.R_wi_est, fc.omega_i_est)
+    R, w = ned_frd_lists(fc._R_est_l, fc._w_est_l)
     q = quat_from_rot_lists(R)
     mav.attitude_quaternion_send(t_ms, q[0], q[1], q[2], q[3], w[0], w[1], w[2])
 

@@ -48,7 +48,7 @@ class ImuModel:
         self._sigma_att = np.array([s.tilt_error_rad, s.tilt_error_rad, s.heading_error_rad])
         self.att_error_rad = self._rng.normal(0.0, 1.0, 3) * self._sigma_att if self.noise else np.zeros(3)
         self._since_update_s = 0.0
-        self._noise = np.zeros((0, 3))
+        self._noise: list = []
         self._k = 0
         self._rotate()
 
@@ -56,6 +56,8 @@ class ImuModel:
         e = self.att_error_rad
         self._E_w = expm_so3([0.0, 0.0, e[2]])          # heading error about the world vertical
         self._E_b = expm_so3([e[0], e[1], 0.0])         # tilt error about the body axes
+        self._E_w_l, self._E_b_l = self._E_w.tolist(), self._E_b.tolist()
+        self._bias_l = self.bias_rad_s.tolist()
 
     def _advance_slow(self, dt: float) -> None:
         s = self.spec
@@ -66,18 +68,38 @@ class ImuModel:
 
     def sample(self, R_wi, omega_i, dt_s: float):
         """One estimate. R_wi: true attitude (z-up world ← FLU module); omega_i: true rates (rad/s, F_i);
-        dt_s: time since the last sample (s). Returns (R_wi_est, omega_i_est)."""
+        dt_s: time since the last sample (s). Returns (R_wi_est, omega_i_est) as numpy arrays."""
         R = np.asarray(R_wi, dtype=float)
         w = np.asarray(omega_i, dtype=float)
         if not self.noise:
             return R, w
+        R_est, w_est = self.sample_lists(R.tolist(), w.tolist(), dt_s)
+        return np.array(R_est), np.array(w_est)
+
+    def sample_lists(self, R_wi: list, omega_i: list, dt_s: float) -> tuple[list, list]:
+        """`sample` on plain floats (the FC's 250 Hz path): R_wi as nested lists (3×3), omega_i 3 floats
+        → (R̂ nested lists, ω̂ list). Same generator draws as `sample`; numpy on 3×3 costs more than the
+        45 multiplications."""
+        if not self.noise:
+            return R_wi, omega_i
         self._since_update_s += max(0.0, float(dt_s))
         if self._since_update_s >= ERROR_UPDATE_S:
             self._advance_slow(self._since_update_s)
             self._since_update_s = 0.0
         if self._k >= len(self._noise):
-            self._noise = self._rng.normal(0.0, self.spec.gyro_noise_rad_s, (NOISE_BLOCK, 3))
+            self._noise = self._rng.normal(0.0, self.spec.gyro_noise_rad_s, (NOISE_BLOCK, 3)).tolist()
             self._k = 0
-        n = self._noise[self._k]
+        n0, n1, n2 = self._noise[self._k]
         self._k += 1
-        return self._E_w @ R @ self._E_b, w + self.bias_rad_s + n
+        b0, b1, b2 = self._bias_l
+        w0, w1, w2 = omega_i
+        return _mat3(_mat3(self._E_w_l, R_wi), self._E_b_l), [w0 + b0 + n0, w1 + b1 + n1, w2 + b2 + n2]
+
+
+def _mat3(A, B) -> list:
+    """A B of two 3×3 nested lists."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = A
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = B
+    return [[a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21, a00 * b02 + a01 * b12 + a02 * b22],
+            [a10 * b00 + a11 * b10 + a12 * b20, a10 * b01 + a11 * b11 + a12 * b21, a10 * b02 + a11 * b12 + a12 * b22],
+            [a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21, a20 * b02 + a21 * b12 + a22 * b22]]

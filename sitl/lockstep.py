@@ -190,7 +190,7 @@ class LockstepSim:
                 dt_mod = me * dt
                 for i, fc in enumerate(fcs):
                     fc.service()
-                    R_wi, omega_i = plant.imu(i)
+                    R_wi, omega_i = plant.imu_lists(i)
                     plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, dt_mod))
                 plant.set_servo_target(fcs[0].servo_target_rad)
                 for fn in self.hooks.on_module_tick:

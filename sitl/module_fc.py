@@ -39,7 +39,6 @@ os.environ["MAVLINK20"] = "1"  # before any pymavlink import (FACTS.md)
 import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from famdq_link.frames import rot_z  # noqa: E402
 from famdq_link.mavlink import famdq as mavlink  # noqa: E402
 from famdq_link.mavlink import fastparse  # noqa: E402
 from famdq_link.mavlink.connection import open_connection  # noqa: E402
@@ -119,8 +118,8 @@ class ModuleFC:
         self.sp_thrust_n = 0.0
         self.sp_thrust_norm = 0.0
         self.ff_t_s: float | None = None
-        self.R_wi_est = np.eye(3)
-        self.omega_i_est = np.zeros(3)
+        self._R_est_l = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]   # the estimate, floats (R_wi_est)
+        self._w_est_l = [0.0, 0.0, 0.0]
         self.u4 = np.zeros(4)
         self._torque = (0.0, 0.0, 0.0)
         self._generic_warned = False
@@ -129,6 +128,7 @@ class ModuleFC:
         self._ff_z_c_list = [0.0, 0.0, 1.0]
         self._ff_tau_list = [0.0, 0.0, 0.0]
         self._rotor_max_n = float(vehicle.rotor.max_thrust_n)
+        self._hover_share_n = 0.5 * float(vehicle.weight_n)
         self._cache_params()
         for w in self.params.load_warnings:
             self.statustext(4, w)
@@ -160,6 +160,16 @@ class ModuleFC:
         out.update(self.commander.counters)
         out.update(self.param_proto.counters)
         return out
+
+    @property
+    def R_wi_est(self) -> np.ndarray:
+        """The attitude estimate of the last control_step (z-up world ← FLU module)."""
+        return np.array(self._R_est_l)
+
+    @property
+    def omega_i_est(self) -> np.ndarray:
+        """The body-rate estimate of the last control_step, rad/s, F_i (FLU)."""
+        return np.array(self._w_est_l)
 
     @property
     def sp_R_wi_d(self):
@@ -311,35 +321,38 @@ class ModuleFC:
             self.param_proto.handle(msg)
 
     def _on_setpoint(self, msg, now: float) -> None:
+        # Plain floats, one pass (2 × 200 Hz): the checks and the frame change of the previous version, unrolled.
         mask = int(msg.type_mask)
         use_att, use_thrust = not mask & IGNORE_ATTITUDE, not mask & IGNORE_THRUST
-        rates = (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate)
-        used = (not mask & IGNORE_ROLL_RATE, not mask & IGNORE_PITCH_RATE, not mask & IGNORE_YAW_RATE)
-        rates = [r if u else 0.0 for r, u in zip(rates, used)]        # ignored axes track zero rate
+        r0 = 0.0 if mask & IGNORE_ROLL_RATE else msg.body_roll_rate       # ignored axes track zero rate
+        r1 = 0.0 if mask & IGNORE_PITCH_RATE else msg.body_pitch_rate
+        r2 = 0.0 if mask & IGNORE_YAW_RATE else msg.body_yaw_rate
         qw, qx, qy, qz = msg.q
-        check = sum(rates) + (qw + qx + qy + qz if use_att else 0.0) + (msg.thrust if use_thrust else 0.0)
+        thrust = msg.thrust
+        check = r0 + r1 + r2 + (qw + qx + qy + qz if use_att else 0.0) + (thrust if use_thrust else 0.0)
         if not math.isfinite(check):                                   # NaN/Inf in any used field
             self._c["rx_nonfinite"] += 1
             return
         qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        if (use_att and abs(qn - 1.0) > 0.1) or (use_thrust and not 0.0 <= msg.thrust <= 1.0) \
-                or max(abs(r) for r in rates) > MAX_RATE_RAD_S:
+        if (use_att and abs(qn - 1.0) > 0.1) or (use_thrust and not 0.0 <= thrust <= 1.0) \
+                or abs(r0) > MAX_RATE_RAD_S or abs(r1) > MAX_RATE_RAD_S or abs(r2) > MAX_RATE_RAD_S:
             self._c["rx_out_of_range"] += 1
             return
         self._c["rx_setpoints"] += 1
         self.commander.note_setpoint(now)
         self._sp_R_list = _enu_flu_from_ned_frd_quat(qw / qn, qx / qn, qy / qn, qz / qn) if use_att else None
         # FRD body rates → FLU (B = diag(1, −1, −1))
-        self._sp_omega_list = [float(rates[0]), -float(rates[1]), -float(rates[2])]
+        self._sp_omega_list = [float(r0), -float(r1), -float(r2)]
         if use_thrust:
-            if int(self.params["MAV_TYPE"]) == 0:
+            if self._mav_type_generic:
                 self._c["thrust_dropped_generic"] += 1
                 if not self._generic_warned:
                     self._generic_warned = True
                     self.statustext(4, "MAV_TYPE is generic (0): attitude setpoint thrust ignored")
             else:
-                self.sp_thrust_norm = float(msg.thrust)
-                self.sp_thrust_n = newtons_from_normalized(self.sp_thrust_norm, self.vehicle.rotor.max_thrust_n)
+                self.sp_thrust_norm = t = float(thrust)
+                # thrust_curve.newtons_from_normalized (t is already checked to lie in [0, 1])
+                self.sp_thrust_n = t * 4.0 * self._rotor_max_n
 
     def _on_ff(self, msg, now: float) -> None:
         vals = [msg.tau_ff_nm, *msg.tau_axis_ned, *msg.z_c_ned]
@@ -371,6 +384,7 @@ class ModuleFC:
         """Parameters the 250 Hz loop reads, as floats (refreshed on every PARAM_SET)."""
         self._ff_timeout_s = float(self.params["FDQ_FF_TMO"])
         self._thr_mdl_fac = float(self.params["THR_MDL_FAC"])
+        self._mav_type_generic = int(self.params["MAV_TYPE"]) == 0
 
     def _on_param_change(self, name: str, value) -> None:
         if name in ("FDQ_ATT_KR", "FDQ_ATT_KW"):
@@ -395,17 +409,20 @@ class ModuleFC:
     # ---- the 250 Hz attitude loop ---------------------------------------------------------------
     def control_step(self, R_wi, omega_i, dt_s: float) -> np.ndarray:
         """True module attitude R_wi (z-up world ← FLU) and rates omega_i (rad/s, F_i), time step dt_s (s)
-        → motor commands u4 ∈ [0, 1] (PX4 thrust model, THR_MDL_FAC). Zeros when disarmed."""
+        → motor commands u4 ∈ [0, 1] (PX4 thrust model, THR_MDL_FAC). Zeros when disarmed.
+        R_wi / omega_i: arrays, or nested lists / lists of floats (Plant.imu_lists: no conversion)."""
         now = self.clock.now_s()
         c = self._c
         c["control_steps"] += 1
-        R_wi = np.asarray(R_wi, dtype=float)
-        omega_i = np.asarray(omega_i, dtype=float)
-        if not math.isfinite(float(R_wi.sum()) + float(omega_i.sum())):   # NaN/Inf anywhere poisons the sum
+        Rl = R_wi if type(R_wi) is list else np.asarray(R_wi, dtype=float).tolist()
+        wl = omega_i if type(omega_i) is list else np.asarray(omega_i, dtype=float).tolist()
+        r0, r1, r2 = Rl
+        if not math.isfinite(r0[0] + r0[1] + r0[2] + r1[0] + r1[1] + r1[2] + r2[0] + r2[1] + r2[2]
+                             + wl[0] + wl[1] + wl[2]):   # NaN/Inf anywhere poisons the sum
             c["imu_nonfinite"] += 1         # keep the last output; the estimate goes stale → arming refused
             return self.u4.copy()
-        R, w = self.imu.sample(R_wi, omega_i, dt_s)
-        self.R_wi_est, self.omega_i_est = R, w
+        Rl, wl = self.imu.sample_lists(Rl, wl, dt_s)
+        self._R_est_l, self._w_est_l = Rl, wl
         cm = self.commander
         cm.last_attitude_s = now
         if not cm.armed:
@@ -414,27 +431,29 @@ class ModuleFC:
             self._torque = (0.0, 0.0, 0.0)
             self.battery.step(0.0, dt_s)
             return u
-        Rl, wl = R.tolist(), w.tolist()
         omega_d = None
         if cm.main == Main.OFFBOARD:
             Rd = self._sp_R_list if self._sp_R_list is not None else Rl
             omega_d = self._sp_omega_list
             thrust_n = self.sp_thrust_n
         else:
-            hover_share_n = 0.5 * self.vehicle.weight_n
-            Rd = rot_z(math.atan2(Rl[1][0], Rl[0][0])).tolist()      # level, keep heading
+            hover_share_n = self._hover_share_n
+            yaw = math.atan2(Rl[1][0], Rl[0][0])                    # level, keep heading (frames.rot_z)
+            cy, sy = math.cos(yaw), math.sin(yaw)
+            Rd = [[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]
             if cm.main == Main.AUTO and cm.sub == AutoSub.LAND:      # touched down: idle (PX4 land detector)
                 thrust_n = 0.0 if cm.landed is True else LAND_THRUST_FRACTION * hover_share_n
             else:                                                    # Hold: idle on the ground, hover share aloft
                 thrust_n = hover_share_n if cm.landed is False else 0.0
         if self.ff_t_s is not None and now - self.ff_t_s <= self._ff_timeout_s:
-            zc, tw = self._ff_z_c_list, self._ff_tau_list             # world → F_i: Rᵀ v
-            z_c_i = [Rl[0][k] * zc[0] + Rl[1][k] * zc[1] + Rl[2][k] * zc[2] for k in range(3)]
-            tau_ff_i = [Rl[0][k] * tw[0] + Rl[1][k] * tw[1] + Rl[2][k] * tw[2] for k in range(3)]
+            (zx, zy, zz), (tx, ty, tz) = self._ff_z_c_list, self._ff_tau_list     # world → F_i: Rᵀ v
+            (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = Rl
+            z_c_i = (a00 * zx + a10 * zy + a20 * zz, a01 * zx + a11 * zy + a21 * zz, a02 * zx + a12 * zy + a22 * zz)
+            tau_ff_i = (a00 * tx + a10 * ty + a20 * tz, a01 * tx + a11 * ty + a21 * tz, a02 * tx + a12 * ty + a22 * tz)
         else:
             z_c_i, tau_ff_i = (0.0, 0.0, 1.0), None                   # stale: project out own body z
         # integrate only when the module can act on its attitude (not on the ground, not at idle)
-        airborne = cm.landed is not True and thrust_n >= 0.3 * 0.5 * self.vehicle.weight_n
+        airborne = cm.landed is not True and thrust_n >= 0.3 * self._hover_share_n
         if not airborne:
             self.ctrl.reset_integral()
         tau = self.ctrl.torque(Rl, wl, Rd, omega_d, z_c_i, tau_ff_i, dt_s if airborne else 0.0)

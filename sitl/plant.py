@@ -143,6 +143,7 @@ class Plant:
         name = lambda kind, n: mujoco.mj_name2id(m, kind, n)  # noqa: E731
         self._bid = np.array([name(mujoco.mjtObj.mjOBJ_BODY, b) for b in BODY_NAMES])
         self._frame_id = int(self._bid[_FRAME])
+        self._module_bids = (int(self._bid[_M1]), int(self._bid[_M2]))
         joints = ("phi1", "servo", "cframe", "phi2")
         self._jq = {j: int(m.jnt_qposadr[name(mujoco.mjtObj.mjOBJ_JOINT, j)]) for j in joints}
         self._jqs = np.array([self._jq[j] for j in joints])
@@ -398,6 +399,18 @@ class Plant:
         b = self._bid[_M1 if module_index == 0 else _M2]
         R = self.data.xmat[b].reshape(3, 3).copy()
         return R, R.T @ self.data.cvel[b, :3]
+
+    def imu_lists(self, module_index: int) -> tuple[list, list]:
+        """`imu` as plain floats for the 250 Hz lock-step path: (R_wi as nested lists 3×3, ω_i as 3 floats)."""
+        if module_index not in (0, 1):
+            raise IndexError(f"module_index must be 0 or 1, got {module_index!r}")
+        self._refresh_kinematics()
+        b = self._module_bids[module_index]
+        d = self.data
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = d.xmat[b].tolist()
+        wx, wy, wz = d.cvel[b, :3].tolist()        # angular velocity, world frame
+        return ([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]],
+                [r00 * wx + r10 * wy + r20 * wz, r01 * wx + r11 * wy + r21 * wz, r02 * wx + r12 * wy + r22 * wz])
 
     def specific_force(self, module_index: int) -> np.ndarray:
         """Accelerometer of module i (0 or 1): specific force (acceleration minus gravity) in F_i, m/s², at rest

@@ -103,7 +103,7 @@ class PlantFcsRig:
             if k % me == 0:
                 for i, fc in enumerate(fcs):
                     fc.service()
-                    R_wi, omega_i = plant.imu(i)
+                    R_wi, omega_i = plant.imu_lists(i)
                     plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, me * dt))
                 plant.set_servo_target(fcs[0].servo_target_rad)
                 self.truth = plant.truth()
