@@ -49,7 +49,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from famdq_link.flight_config import EstimatorConfig, MocapConfig
-from famdq_link.frames import logm_so3, rot_x, rot_y
+from famdq_link.control.linalg3 import mm, mtm
+from famdq_link.frames import logm_so3
 from famdq_link.state import VehicleState
 
 
@@ -74,76 +75,118 @@ def joint_angles(R_we: np.ndarray, R_wi: np.ndarray) -> tuple[float, float]:
     return math.atan2(-M[1, 2], M[1, 1]), math.atan2(-M[2, 0], M[0, 0])
 
 
-# ---- small-rotation math with plain floats (numpy's per-call overhead dominates on 3×3; measured
-# ≈ 120 µs per update with frames.expm_so3/logm_so3/quat_to_rot, ≈ 30 µs with these) -----------------
+# ---- small-rotation math on plain floats: matrices are 3 row sequences, vectors 3-tuples (numpy's
+# per-call overhead dominates on 3×3: measured ≈ 120 µs per update with frames.expm_so3/logm_so3/
+# quat_to_rot, ≈ 30 µs with scalar helpers returning arrays, less again with no array inside) -------
 
-def _quat_to_rot(q) -> np.ndarray:
-    w, x, y, z = (float(c) for c in q)
+def _joint_angles(E, M) -> tuple[float, float]:
+    """joint_angles on rows: only the four entries of Eᵀ M it needs."""
+    (e00, e01, e02), (e10, e11, e12), (e20, e21, e22) = E
+    (m00, _, m02), (m10, m11, m12), (m20, m21, m22) = M
+    a12 = e01 * m02 + e11 * m12 + e21 * m22
+    a11 = e01 * M[0][1] + e11 * m11 + e21 * m21
+    a20 = e02 * m00 + e12 * m10 + e22 * m20
+    a00 = e00 * m00 + e10 * m10 + e20 * m20
+    return math.atan2(-a12, a11), math.atan2(-a20, a00)
+
+
+def _quat_to_rot(w: float, x: float, y: float, z: float) -> tuple:
+    """As frames.quat_to_rot (any norm > 0), rows."""
     n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w * n, x * n, y * n, z * n
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
 
 
-def _expm(wx: float, wy: float, wz: float) -> np.ndarray:
-    """Rodrigues, as frames.expm_so3."""
+def _expm(wx: float, wy: float, wz: float) -> tuple:
+    """Rodrigues, as frames.expm_so3, rows."""
     a2 = wx * wx + wy * wy + wz * wz
     if a2 < 1e-24:
-        return np.array([[1.0, -wz, wy], [wz, 1.0, -wx], [-wy, wx, 1.0]])
+        return ((1.0, -wz, wy), (wz, 1.0, -wx), (-wy, wx, 1.0))
     a = math.sqrt(a2)
     s, c = math.sin(a) / a, (1.0 - math.cos(a)) / a2
-    return np.array([[1 - c * (wy * wy + wz * wz), c * wx * wy - s * wz, c * wx * wz + s * wy],
-                     [c * wx * wy + s * wz, 1 - c * (wx * wx + wz * wz), c * wy * wz - s * wx],
-                     [c * wx * wz - s * wy, c * wy * wz + s * wx, 1 - c * (wx * wx + wy * wy)]])
+    return ((1 - c * (wy * wy + wz * wz), c * wx * wy - s * wz, c * wx * wz + s * wy),
+            (c * wx * wy + s * wz, 1 - c * (wx * wx + wz * wz), c * wy * wz - s * wx),
+            (c * wx * wz - s * wy, c * wy * wz + s * wx, 1 - c * (wx * wx + wy * wy)))
 
 
 def _logm(M) -> tuple[float, float, float]:
-    """Rotation vector of M (small-angle fast path; frames.logm_so3 near π)."""
-    vx, vy, vz = 0.5 * (M[2, 1] - M[1, 2]), 0.5 * (M[0, 2] - M[2, 0]), 0.5 * (M[1, 0] - M[0, 1])
-    c = 0.5 * (M[0, 0] + M[1, 1] + M[2, 2] - 1.0)
+    """Rotation vector of M, rows (small-angle fast path; frames.logm_so3 near π)."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = M
+    vx, vy, vz = 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01)
+    c = 0.5 * (m00 + m11 + m22 - 1.0)
     if c > 1.0 - 1e-12:
         return vx, vy, vz
     if c < -0.999:
-        r = logm_so3(np.asarray(M))
+        r = logm_so3(np.array(M, dtype=float))
         return float(r[0]), float(r[1]), float(r[2])
     angle = math.acos(max(-1.0, c))
     k = angle / math.sin(angle)
     return vx * k, vy * k, vz * k
 
 
+def _rows(R) -> tuple:
+    """A 3×3 matrix (ndarray or nested sequence) as a tuple of 3 row tuples of floats."""
+    if type(R) is np.ndarray:
+        r0, r1, r2 = R.tolist()
+    else:
+        r0, r1, r2 = ([float(v) for v in r] for r in R)
+    return (tuple(r0), tuple(r1), tuple(r2))
+
+
+def _floats(v) -> list:
+    return v.tolist() if type(v) is np.ndarray else [float(c) for c in v]
+
+
+def _pose(sample):
+    """(p, q) of a usable sample as tuples of floats — valid flag, 3 finite coordinates, a finite non-zero
+    quaternion — else None."""
+    if sample is None or not getattr(sample, "valid", True):
+        return None
+    try:
+        px, py, pz = _floats(sample.p_w)
+        qw, qx, qy, qz = _floats(sample.q_wb)
+        if not (math.isfinite(px + py + pz) and math.isfinite(qw + qx + qy + qz)
+                and qw * qw + qx * qx + qy * qy + qz * qz > 1e-12):
+            return None
+    except (TypeError, ValueError):
+        return None
+    return (px, py, pz), (qw, qx, qy, qz)
+
+
 def _finite_pose(sample) -> bool:
     """A usable sample: valid flag, 3 finite coordinates, a finite non-zero quaternion."""
-    if sample is None or not getattr(sample, "valid", True):
-        return False
-    try:
-        px, py, pz = (float(c) for c in sample.p_w)
-        qw, qx, qy, qz = (float(c) for c in sample.q_wb)
-    except (TypeError, ValueError):
-        return False
-    isf = math.isfinite
-    return isf(px + py + pz) and isf(qw + qx + qy + qz) and qw * qw + qx * qx + qy * qy + qz * qz > 1e-12
+    return _pose(sample) is not None
+
+
+_ZERO3 = (0.0, 0.0, 0.0)
+_EYE3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
 
 class Estimator:
-    """Mocap + telemetry → VehicleState. `update()` ingests, `estimate(now_s)` predicts to now."""
+    """Mocap + telemetry → VehicleState. `update()` ingests, `estimate(now_s)` predicts to now.
+
+    Internally plain floats (3-tuples, 3×3 as row tuples); the VehicleState it returns holds fresh
+    numpy arrays, built once per `estimate`."""
 
     def __init__(self, est: EstimatorConfig, mocap: MocapConfig):
         self.cfg = est
         self.names = mocap
         self.health = EstimatorHealth()
-        self._x = np.zeros((2, 3))               # rows: position, velocity (per axis columns)
+        self._p = _ZERO3                          # filter position of O_b at t_c, m, F_w
+        self._v = _ZERO3                          # its velocity, m/s
         self._P = (1.0, 0.0, 10.0)               # position/velocity covariance (p00, p01, p11), shared by the axes
         self._Pa = (1.0, 0.0, 10.0)              # attitude-error/body-rate covariance, the same way
-        self._R = np.eye(3)
-        self._w = np.zeros(3)
+        self._R = _EYE3                           # frame attitude at t_c (rows)
+        self._w = _ZERO3                          # body rates, rad/s, F_b
         self._t_c = -math.inf                     # capture time of the filter state
         self._last_number: int | None = None
-        self._R_be: np.ndarray | None = None      # EE relative to frame (EE body)
-        self._R_bi: list[np.ndarray | None] = [None, None]   # modules relative to frame (mocap bodies)
+        self._R_be: tuple | None = None           # EE relative to frame (EE body), rows
+        self._R_bi: list[tuple | None] = [None, None]   # modules relative to frame (mocap bodies), rows
         self._jump_run = 0
-        self._jump_last: tuple[np.ndarray, np.ndarray] | None = None
-        self._telemetry: list[tuple[np.ndarray, float] | None] = [None, None]
+        self._jump_last: tuple | None = None      # (p, R rows) of the last jumped sample
+        self._telemetry: list[tuple | None] = [None, None]   # (R_wi rows, t_s, ω_i or None)
         self._servo_rad = 0.0
         self._phi1: float | None = None          # module-1's hinge angle at the last fresh estimate
         self._last_key = None                     # the previous frame-body pose, exactly (freeze detection)
@@ -159,11 +202,25 @@ class Estimator:
 
     def set_module_attitude(self, i: int, R_wi: np.ndarray | None, t_s: float, omega_i=None) -> None:
         """Module i's (0/1) attitude telemetry, z-up/FLU body → world, received at t_s; omega_i its
-        gyro rates in F_i, rad/s (optional)."""
-        if R_wi is None or not math.isfinite(float(np.sum(R_wi))):
+        gyro rates in F_i, rad/s (optional). Non-finite or malformed telemetry is ignored."""
+        if R_wi is None:
             return
-        w = None if omega_i is None or not math.isfinite(float(np.sum(omega_i))) else np.asarray(omega_i, dtype=float)
-        self._telemetry[i] = (np.asarray(R_wi, dtype=float), float(t_s), w)
+        try:
+            R = _rows(R_wi)
+            total = sum(R[0]) + sum(R[1]) + sum(R[2])     # NaN/inf anywhere → non-finite
+        except (TypeError, ValueError):
+            return
+        if not math.isfinite(total):
+            return
+        w = None
+        if omega_i is not None:
+            try:
+                wx, wy, wz = _floats(omega_i)
+                if math.isfinite(wx + wy + wz):
+                    w = (wx, wy, wz)
+            except (TypeError, ValueError):
+                pass
+        self._telemetry[i] = (R, float(t_s), w)
 
     def update(self, frame) -> bool:
         """Ingest a mocap frame (or None). Returns True when a new frame-body sample was accepted."""
@@ -179,12 +236,11 @@ class Estimator:
             self._last_number = number
             return False
         self._last_number = number
-        body = frame.bodies.get(self.names.frame_body)
-        if not _finite_pose(body):
+        pose = _pose(frame.bodies.get(self.names.frame_body))
+        if pose is None:
             c["invalid"] += 1
             return False
-        key = (tuple(float(c) for c in body.p_w), tuple(float(c) for c in body.q_wb))
-        if key == self._last_key:       # bit-identical pose: a tracked body always jitters by noise
+        if pose == self._last_key:      # bit-identical pose: a tracked body always jitters by noise
             if self._frozen_run == 0:   # judge only a stream that was live (jittering) until now:
                 self._was_live = self._change_run >= self.cfg.freeze_count   # a noise-free source is not frozen
             self._frozen_run += 1
@@ -198,9 +254,9 @@ class Estimator:
             self._frozen_run = 0
             self._change_run += 1
             self.health.frozen = False
-        self._last_key = key
-        z_p = np.asarray(body.p_w, dtype=float)
-        z_R = _quat_to_rot(body.q_wb)
+        self._last_key = pose
+        z_p, q = pose
+        z_R = _quat_to_rot(*q)
         if not self.health.initialized:
             self._reinit(t_c, z_p, z_R)
         elif not self._filter(t_c, z_p, z_R):
@@ -211,46 +267,51 @@ class Estimator:
 
     # ---- filters ------------------------------------------------------------------------
     def _reinit(self, t_c, z_p, z_R):
-        self._x[0], self._x[1] = z_p, 0.0
+        self._p, self._v = z_p, _ZERO3
         self._P = (self.cfg.position_noise_m ** 2, 0.0, 1.0)
         self._Pa = (self.cfg.attitude_noise_rad ** 2, 0.0, 4.0)
-        self._R, self._w, self._t_c = z_R, np.zeros(3), t_c
+        self._R, self._w, self._t_c = z_R, _ZERO3, t_c
         self.health.initialized = True
         self.health.jumping = False
         self._jump_run, self._jump_last = 0, None
 
     def _filter(self, t_c, z_p, z_R) -> bool:
         """One Kalman step of both filters (2×2 covariances as scalars: p00, p01, p11)."""
+        cfg = self.cfg
         dt = t_c - self._t_c
         dt2, dt3 = dt * dt, dt * dt * dt
-        x_p = self._x[0] + self._x[1] * dt
-        w = self._w
-        R_pred = self._R @ _expm(w[0] * dt, w[1] * dt, w[2] * dt)
-        innov_p = z_p - x_p
-        ex, ey, ez = _logm(R_pred.T @ z_R)
-        if (innov_p @ innov_p) > self.cfg.jump_m ** 2 or ex * ex + ey * ey + ez * ez > self.cfg.jump_rad ** 2:
+        (px, py, pz), (vx, vy, vz) = self._p, self._v
+        xx, xy, xz = px + vx * dt, py + vy * dt, pz + vz * dt
+        wx, wy, wz = self._w
+        R_pred = mm(self._R, _expm(wx * dt, wy * dt, wz * dt))
+        ix, iy, iz = z_p[0] - xx, z_p[1] - xy, z_p[2] - xz
+        ex, ey, ez = _logm(mtm(R_pred, z_R))
+        if ix * ix + iy * iy + iz * iz > cfg.jump_m ** 2 or ex * ex + ey * ey + ez * ez > cfg.jump_rad ** 2:
             return self._jumped(t_c, z_p, z_R)
         self._jump_run, self._jump_last = 0, None
         self.health.jumping = False
         # position/velocity
         p00, p01, p11 = self._P
-        q = self.cfg.accel_noise_density ** 2
+        q = cfg.accel_noise_density ** 2
         a00 = p00 + 2 * dt * p01 + dt2 * p11 + q * dt3 / 3.0
         a01 = p01 + dt * p11 + q * dt2 / 2.0
         a11 = p11 + q * dt
-        k0, k1 = a00 / (a00 + self.cfg.position_noise_m ** 2), a01 / (a00 + self.cfg.position_noise_m ** 2)
+        r = cfg.position_noise_m ** 2
+        k0, k1 = a00 / (a00 + r), a01 / (a00 + r)
         self._P = (a00 - k0 * a00, a01 - k0 * a01, a11 - k1 * a01)
-        self._x = np.array([x_p + k0 * innov_p, self._x[1] + k1 * innov_p])
+        self._p = (xx + k0 * ix, xy + k0 * iy, xz + k0 * iz)
+        self._v = (vx + k1 * ix, vy + k1 * iy, vz + k1 * iz)
         # attitude/body rates (error state in the body frame)
         p00, p01, p11 = self._Pa
-        q = self.cfg.angular_accel_noise_density ** 2
+        q = cfg.angular_accel_noise_density ** 2
         a00 = p00 + 2 * dt * p01 + dt2 * p11 + q * dt3 / 3.0
         a01 = p01 + dt * p11 + q * dt2 / 2.0
         a11 = p11 + q * dt
-        k0, k1 = a00 / (a00 + self.cfg.attitude_noise_rad ** 2), a01 / (a00 + self.cfg.attitude_noise_rad ** 2)
+        r = cfg.attitude_noise_rad ** 2
+        k0, k1 = a00 / (a00 + r), a01 / (a00 + r)
         self._Pa = (a00 - k0 * a00, a01 - k0 * a01, a11 - k1 * a01)
-        self._R = R_pred @ _expm(k0 * ex, k0 * ey, k0 * ez)
-        self._w = np.array([w[0] + k1 * ex, w[1] + k1 * ey, w[2] + k1 * ez])
+        self._R = mm(R_pred, _expm(k0 * ex, k0 * ey, k0 * ez))
+        self._w = (wx + k1 * ex, wy + k1 * ey, wz + k1 * ez)
         self._t_c = t_c
         return True
 
@@ -259,8 +320,12 @@ class Estimator:
         c["jumps"] += 1
         self.health.jumping = True
         last = self._jump_last
-        consistent = last is not None and np.linalg.norm(z_p - last[0]) < self.cfg.jump_m \
-            and np.linalg.norm(logm_so3(last[1].T @ z_R)) < self.cfg.jump_rad
+        consistent = False
+        if last is not None:
+            (lx, ly, lz), lR = last
+            ex, ey, ez = _logm(mtm(lR, z_R))
+            consistent = (math.sqrt((z_p[0] - lx) ** 2 + (z_p[1] - ly) ** 2 + (z_p[2] - lz) ** 2) < self.cfg.jump_m
+                          and math.sqrt(ex * ex + ey * ey + ez * ez) < self.cfg.jump_rad)
         self._jump_run = self._jump_run + 1 if consistent or last is None else 1
         self._jump_last = (z_p, z_R)
         if self._jump_run >= self.cfg.jump_reinit_count and self.allow_reinit:
@@ -271,17 +336,18 @@ class Estimator:
 
     def _relatives(self, frame, R_wb_meas):
         """EE and module attitudes relative to the frame, only those that will be used."""
-        if self.names.ee_attitude == "body":
-            ee = frame.bodies.get(self.names.end_effector_body)
-            self._R_be = R_wb_meas.T @ _quat_to_rot(ee.q_wb) if _finite_pose(ee) else None
+        names = self.names
+        if names.ee_attitude == "body":
+            ee = _pose(frame.bodies.get(names.end_effector_body))
+            self._R_be = mtm(R_wb_meas, _quat_to_rot(*ee[1])) if ee is not None else None
         t_rx = float(getattr(frame, "t_received_s", frame.t_capture_s))
-        for i, name in enumerate((self.names.module1_body, self.names.module2_body)):
+        for i, name in enumerate((names.module1_body, names.module2_body)):
             tel = self._telemetry[i]
-            if self.names.module_attitude == "telemetry" and tel is not None \
+            if names.module_attitude == "telemetry" and tel is not None \
                     and t_rx - tel[1] <= 0.5 * self.cfg.telemetry_stale_s:
                 continue                          # fresh telemetry will be used: skip the work
-            m = frame.bodies.get(name)
-            self._R_bi[i] = R_wb_meas.T @ _quat_to_rot(m.q_wb) if _finite_pose(m) else None
+            m = _pose(frame.bodies.get(name))
+            self._R_bi[i] = mtm(R_wb_meas, _quat_to_rot(*m[1])) if m is not None else None
 
     # ---- output -------------------------------------------------------------------------
     def estimate(self, now_s: float) -> tuple[VehicleState | None, EstimatorHealth]:
@@ -290,48 +356,54 @@ class Estimator:
         if not h.initialized:
             h.age_s, h.fresh = math.inf, False
             return None, h
+        cfg = self.cfg
         h.age_s = max(0.0, now_s - self._t_c)
-        h.fresh = h.age_s <= self.cfg.stale_s
+        h.fresh = h.age_s <= cfg.stale_s
         # Prediction with velocity and rate fading linearly to zero over max_predict_s: latency
         # compensation is unaffected (h ≪ H), a long dropout ends at rest instead of drifting away.
-        H = self.cfg.max_predict_s
+        H = cfg.max_predict_s
         hh = min(h.age_s, H)
         fade, dt = 1.0 - hh / H, hh - hh * hh / (2.0 * H)
-        p_w = self._x[0] + self._x[1] * dt
-        v_w = self._x[1] * fade
-        w = self._w
-        R_wb = self._R @ _expm(w[0] * dt, w[1] * dt, w[2] * dt)
-        omega_b = w * fade
+        (px, py, pz), (vx, vy, vz) = self._p, self._v
+        p_w = (px + vx * dt, py + vy * dt, pz + vz * dt)
+        v_w = (vx * fade, vy * fade, vz * fade)
+        wx, wy, wz = self._w
+        R_wb = mm(self._R, _expm(wx * dt, wy * dt, wz * dt))
+        omega_b = (wx * fade, wy * fade, wz * fade)
         h.attitude_source = "mocap"
         tel1 = self._telemetry[0]
-        if not h.fresh and tel1 is not None and now_s - tel1[1] <= self.cfg.telemetry_stale_s \
+        if not h.fresh and tel1 is not None and now_s - tel1[1] <= cfg.telemetry_stale_s \
                 and self._phi1 is not None:
             # Mocap stale: the frame turns with module-1 about y_b and z_b (R_w1 = R_wb R_x(φ1)), so its
             # attitude and rates follow from module-1's own estimate and gyro, φ1 held at its last value.
-            Rx = rot_x(self._phi1)
-            R_wb = tel1[0] @ Rx.T
+            c, s = math.cos(self._phi1), math.sin(self._phi1)
+            R_wb = mm(tel1[0], ((1.0, 0.0, 0.0), (0.0, c, s), (0.0, -s, c)))       # R_w1 R_x(φ1)ᵀ
             if tel1[2] is not None:
-                omega_b = Rx @ tel1[2]
+                gx, gy, gz = tel1[2]
+                omega_b = (gx, c * gy - s * gz, s * gy + c * gz)                     # R_x(φ1) ω_1
             h.attitude_source = "module1"
         if self.names.ee_attitude == "body" and self._R_be is not None:
-            R_we, h.ee_source = R_wb @ self._R_be, "body"
+            R_we, h.ee_source = mm(R_wb, self._R_be), "body"
         else:
-            R_we, h.ee_source = R_wb @ rot_y(self._servo_rad).T, "servo"
+            c, s = math.cos(self._servo_rad), math.sin(self._servo_rad)
+            R_we, h.ee_source = mm(R_wb, ((c, 0.0, -s), (0.0, 1.0, 0.0), (s, 0.0, c))), "servo"   # R_wb R_y(θ1)ᵀ
         R_wi, sources = [], []
         for i in range(2):
             tel = self._telemetry[i]
-            tel_fresh = tel is not None and now_s - tel[1] <= self.cfg.telemetry_stale_s
+            tel_fresh = tel is not None and now_s - tel[1] <= cfg.telemetry_stale_s
             use_tel = tel_fresh and (self.names.module_attitude == "telemetry" or self._R_bi[i] is None)
             if use_tel:
                 R_wi.append(tel[0]); sources.append("telemetry")
             elif self._R_bi[i] is not None:
-                R_wi.append(R_wb @ self._R_bi[i]); sources.append("mocap")
+                R_wi.append(mm(R_wb, self._R_bi[i])); sources.append("mocap")
             else:
                 R_wi.append(R_wb); sources.append("frame")
         h.module_sources = (sources[0], sources[1])
-        (phi1, th1), (phi2, th2) = joint_angles(R_we, R_wi[0]), joint_angles(R_we, R_wi[1])
+        (phi1, th1), (phi2, th2) = _joint_angles(R_we, R_wi[0]), _joint_angles(R_we, R_wi[1])
         if h.fresh:
             self._phi1 = phi1
-        state = VehicleState(t_s=now_s, p_w=p_w, v_w=v_w, R_wb=R_wb, omega_b=omega_b,
-                             R_we=R_we, phi_rad=(phi1, phi2), theta_rad=(th1, th2), R_w1=R_wi[0], R_w2=R_wi[1])
+        arr = np.array
+        state = VehicleState(t_s=now_s, p_w=arr(p_w), v_w=arr(v_w), R_wb=arr(R_wb), omega_b=arr(omega_b),
+                             R_we=arr(R_we), phi_rad=(phi1, phi2), theta_rad=(th1, th2),
+                             R_w1=arr(R_wi[0]), R_w2=arr(R_wi[1]))
         return state, h

@@ -54,14 +54,25 @@ def expected_params(config) -> tuple[dict, dict]:
     return out[0], out[1]
 
 
+def _total(x) -> float:
+    """Sum of every number in x as a Python float (NaN and ±inf propagate; a sum of finite values can
+    overflow to inf only beyond 1e308 — refusing that is right too). ndarray fast path: tolist + sum."""
+    if type(x) is np.ndarray:
+        return sum(x.ravel().tolist())
+    return float(np.sum(x))
+
+
 def _finite_command(cmd) -> bool:
     """Every number of a GlobalCommand finite (one float sum: NaN and ±inf propagate through it)."""
     if cmd is None:
         return False
-    total = float(cmd.servo_angle_rad)
-    for sp in cmd.modules:
-        total += (float(sp.thrust_n) + float(sp.thrust_norm) + float(sp.tau_ff_nm) + float(np.sum(sp.R_wi_d))
-                  + float(np.sum(sp.omega_d_i)) + float(np.sum(sp.z_c_w)))
+    try:
+        total = float(cmd.servo_angle_rad)
+        for sp in cmd.modules:
+            total += (float(sp.thrust_n) + float(sp.thrust_norm) + float(sp.tau_ff_nm) + _total(sp.R_wi_d)
+                      + _total(sp.omega_d_i) + _total(sp.z_c_w))
+    except (TypeError, ValueError, AttributeError):
+        return False
     return math.isfinite(total)
 
 
@@ -101,6 +112,7 @@ class CentralController:
         self._safe: GlobalCommand | None = None
         self._results: dict = {}
         self._reads = [None, None]
+        self._params_cache = [None, None]          # (key, read, values copy, missing) per module
         self._finite, self._saturated = True, False
         self._trim = None
         self._last_f = None                # the last closed-loop thrust pair (None outside tracking)
@@ -203,7 +215,6 @@ class CentralController:
     def _inputs(self, t, state, health) -> Inputs:
         mods = []
         for i, link in enumerate(self.links):
-            read = self._reads[i]
             try:                       # link alive: the newest heartbeat or attitude message (50 Hz vs 1 Hz)
                 age = float(link.since_heartbeat_s())
                 att = getattr(link, "attitude", None)
@@ -211,17 +222,29 @@ class CentralController:
                     age = min(age, max(0.0, t - att.t_s))
             except Exception:
                 age = math.inf
+            hb = getattr(link, "heartbeat", None)
+            params, done, missing = self._params_view(i)
             mods.append(ModuleInputs(link_age_s=age if not math.isnan(age) else math.inf,
-                                     heartbeat_seen=getattr(link, "heartbeat", None) is not None,
-                                     heartbeat_t_s=link.heartbeat.t_s if getattr(link, "heartbeat", None) else -math.inf,
+                                     heartbeat_seen=hb is not None,
+                                     heartbeat_t_s=hb.t_s if hb else -math.inf,
                                      armed=bool(link.armed), offboard=bool(link.in_offboard),
                                      signing=bool(getattr(link, "signing", False)),
-                                     params=None if read is None else dict(read.values),
-                                     params_done=read is not None and read.done,
-                                     params_missing=() if read is None else tuple(read.missing)))
+                                     params=params, params_done=done, params_missing=missing))
         return Inputs(t, (mods[0], mods[1]), state=state, fresh=health.fresh, results=self._results,
                       command_finite=self._finite, saturated=self._saturated, trim_thrust_n=self._trim,
                       last_thrust_n=self._last_f)
+
+    def _params_view(self, i):
+        """(params copy, done, missing) of module i's parameter read; the copy is made again only when the
+        read changed (a read only ever adds names to `values`/`missing`), not every tick."""
+        read = self._reads[i]
+        if read is None:
+            return None, False, ()
+        key = (id(read), len(read.values), len(read.missing), read.done)
+        cached = self._params_cache[i]
+        if cached is None or cached[0] != key:
+            cached = self._params_cache[i] = (key, read, dict(read.values), tuple(read.missing))
+        return cached[2], read.done, cached[3]
 
     def _execute(self, commands):
         for name, i in commands:

@@ -254,3 +254,41 @@ def test_a_source_that_never_jittered_is_not_frozen():
         est.update(frame(n, n / 100, [0, 0, 0.1], np.eye(3)))
     s, h = est.estimate(0.49)
     assert h.fresh and not h.frozen and h.counters["frozen"] == 0
+
+
+# ---- the float helpers of the hot path against the numpy reference (famdq_link.frames) -------------
+
+from hypothesis import given, settings                 # noqa: E402
+from hypothesis import strategies as st                # noqa: E402
+
+from famdq_link import estimator as est_mod           # noqa: E402
+from famdq_link.frames import logm_so3, quat_to_rot   # noqa: E402
+
+_rv = st.lists(st.floats(-3.1, 3.1), min_size=3, max_size=3)
+
+
+@settings(max_examples=200, deadline=None)
+@given(_rv, _rv, st.lists(st.floats(-2.0, 2.0), min_size=4, max_size=4).filter(lambda q: sum(c * c for c in q) > 1e-6))
+def test_float_rotation_helpers_equal_the_numpy_reference(rv, rv2, q):
+    np.testing.assert_allclose(est_mod._expm(*rv), expm_so3(rv), atol=1e-12)
+    np.testing.assert_allclose(est_mod._expm(*(1e-13 * np.array(rv))), expm_so3(1e-13 * np.array(rv)), atol=1e-15)
+    R, R2 = expm_so3(rv), expm_so3(rv2)
+    np.testing.assert_allclose(est_mod._logm(R.tolist()), logm_so3(R), atol=1e-9)    # also near π (→ logm_so3)
+    np.testing.assert_allclose(est_mod._quat_to_rot(*q), quat_to_rot(np.array(q)), atol=1e-12)
+    assert est_mod._joint_angles(R.tolist(), R2.tolist()) == pytest.approx(joint_angles(R, R2), abs=1e-12)
+
+
+def test_state_holds_fresh_arrays_and_bad_telemetry_is_ignored():
+    est = make()
+    R_w1 = rot_x(0.2)
+    est.set_module_attitude(0, R_w1, 0.0, np.array([0.0, 0.1, 0.0]))
+    est.set_module_attitude(1, np.full((3, 3), np.nan), 0.0)           # non-finite: ignored
+    est.set_module_attitude(1, [[1.0, 0.0], [0.0, 1.0]], 0.0)          # malformed: ignored
+    est.update(frame(0, 0.0, [0, 0, 1], np.eye(3)))
+    s, h = est.estimate(0.003)
+    assert h.module_sources == ("telemetry", "frame")
+    for name in ("p_w", "v_w", "R_wb", "omega_b", "R_we", "R_w1", "R_w2"):
+        assert isinstance(getattr(s, name), np.ndarray)
+    np.testing.assert_allclose(s.R_w1, R_w1, atol=1e-15)
+    s.R_wb[0, 0] = 7.0                                                  # a caller's edit does not reach the filter
+    assert est.estimate(0.003)[0].R_wb[0, 0] == pytest.approx(1.0)
