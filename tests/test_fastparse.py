@@ -3,6 +3,8 @@ messages (fields, header, raw bytes), the same BAD_DATA for damaged input, the s
 
 import math
 import os
+import random
+import struct
 
 os.environ["MAVLINK20"] = "1"
 
@@ -125,3 +127,64 @@ def test_signed_input_and_signing_parser_use_pymavlink():
         mav.signing.secret_key = key
     slow, fast = _both([signed, _frames()[0]], configure=with_key)
     assert slow == fast
+
+
+def _frame_of(cls, payload: bytes, seq: int, src: tuple[int, int], compat: int = 0) -> bytes:
+    """An unsigned MAVLink 2 frame of `cls` around a raw payload (trailing zeros trimmed), valid CRC."""
+    p = payload.rstrip(b"\x00") or payload[:1]
+    body = struct.pack("<BBBBBBHB", len(p), 0, compat, seq, src[0], src[1], cls.id & 0xFFFF, cls.id >> 16) + p
+    crc = mavlink.x25crc(body + bytes((cls.crc_extra,))).crc
+    return b"\xfd" + body + struct.pack("<H", crc)
+
+
+def _attributes(m):
+    """Every attribute of a message and of its header, in order, NaN-safe (repr)."""
+    d = dict(vars(m))
+    header = vars(d.pop("_header"))
+    return repr(list(d.items())), repr(list(header.items())), type(m)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_every_dialect_message_builds_the_same_object_as_pymavlink(seed):
+    """Random payload bytes (any float bit pattern, strings with and without NULs, trimmed payloads) for
+    every message class of the dialect: the fast object has every attribute pymavlink's has, in the same
+    order, with the same values."""
+    rng = random.Random(seed)
+    for cls in mavlink.mavlink_map.values():
+        size = cls.unpacker.size
+        payload = bytes(rng.getrandbits(8) if rng.random() < 0.8 else 0 for _ in range(size))
+        if rng.random() < 0.5:
+            payload = payload[: rng.randint(1, size)] + bytes(size)       # zeros to trim
+        frame = _frame_of(cls, payload, rng.randint(0, 255), (7, 9), compat=rng.randint(0, 1))
+        slow, fast = mavlink.MAVLink(_Sink(), 1, 1), mavlink.MAVLink(_Sink(), 1, 1)
+        a = slow.parse_char(frame)
+        b = fastparse.parse_char(fast, frame)
+        assert _attributes(a) == _attributes(b), cls.msgname
+        assert a.to_dict().keys() == b.to_dict().keys() and str(a) == str(b)
+        assert (a.get_type(), a.get_srcSystem(), a.get_seq(), a.get_msgbuf()) == \
+            (b.get_type(), b.get_srcSystem(), b.get_seq(), b.get_msgbuf())
+        assert _state(slow) == _state(fast)
+
+
+def test_parse_all_and_parse_clean():
+    frames = _frames()
+    bad = bytearray(frames[1])
+    bad[-1] ^= 0xFF                                                   # CRC error in the second frame
+    stream = frames[0] + bytes(bad) + frames[2] + frames[3][:7]        # … and a partial frame at the end
+    mav = mavlink.MAVLink(_Sink(), 1, 1)
+    mav.robust_parsing = True
+    clean = fastparse.parse_clean(mav, stream)
+    assert [m.get_type() for m in clean] == ["SET_ATTITUDE_TARGET"]     # stops before the damaged frame
+    assert bytes(mav.buf[mav.buf_index:]) == bytes(bad) + frames[2] + frames[3][:7]
+    assert fastparse.has_clean_frame(mav)                              # whole (its CRC is parse_char's business)
+    ref = mavlink.MAVLink(_Sink(), 1, 1)
+    ref.robust_parsing = True
+    expect = [_describe(m) for m in ref.parse_buffer(stream)]
+    got = [_describe(m) for m in clean + fastparse.parse_all(mav, b"")]
+    assert got == expect and expect[1][0] == "BAD_DATA"
+    assert _state(mav) == _state(ref)
+    assert fastparse.parse_all(mav, b"") == [] and fastparse.parse_clean(mav, b"") == []
+    assert fastparse.has_clean_frame(mav) is False
+    fastparse.parse_clean(mav, frames[3][7:])
+    assert mav.buf_len() == 0

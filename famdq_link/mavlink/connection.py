@@ -17,7 +17,9 @@ os.environ["MAVLINK20"] = "1"  # before importing mavutil (FACTS.md)
 
 from pymavlink import mavutil  # noqa: E402
 
-from famdq_link.mavlink.signing import DEFAULT_ALLOW_UNSIGNED, FamdqMAVLink, message_ids, setup_signing  # noqa: E402
+from famdq_link.mavlink.fastfile import FastUdp  # noqa: E402
+from famdq_link.mavlink.fastpack import FastMAVLink  # noqa: E402
+from famdq_link.mavlink.signing import DEFAULT_ALLOW_UNSIGNED, message_ids, setup_signing  # noqa: E402
 from famdq_link.mavlink.transport import TransportMavfile, is_transport  # noqa: E402
 
 ACCEPTED_FORMS = (
@@ -59,9 +61,10 @@ def parse_connection(conn: str) -> tuple[str, str, int]:
 
 
 def _bind_dialect(m: Any, source_system: int, source_component: int) -> None:
-    """Replace the mavfile's MAVLink object with the project dialect's, bound to the same file."""
+    """Replace the mavfile's MAVLink object with the project dialect's, bound to the same file
+    (FastMAVLink: FamdqMAVLink with the lean encoders of the hot messages, famdq_link.mavlink.fastpack)."""
     old = m.mav
-    new = FamdqMAVLink(m, srcSystem=source_system, srcComponent=source_component, use_native=False)
+    new = FastMAVLink(m, srcSystem=source_system, srcComponent=source_component, use_native=False)
     new.robust_parsing = m.robust_parsing
     new.seq = old.seq
     new.callback, new.callback_args, new.callback_kwargs = old.callback, old.callback_args, old.callback_kwargs
@@ -134,12 +137,17 @@ def open_connection(
             else:
                 if kind == "udpin" or (kind == "udp" and input):
                     _refuse_shared_udp_port(address, extra)
-                m = mavutil.mavlink_connection(
-                    f"{kind}:{address}:{extra}",
-                    source_system=source_system,
-                    source_component=source_component,
-                    input=input,
-                )
+                if kind.startswith("udp"):
+                    # mavutil.mavlink_connection's mavudp, with the lean receive path (fastfile.FastUdp)
+                    m = FastUdp(f"{address}:{extra}", input=kind == "udpin" or (kind == "udp" and input),
+                                source_system=source_system, source_component=source_component)
+                else:
+                    m = mavutil.mavlink_connection(
+                        f"{kind}:{address}:{extra}",
+                        source_system=source_system,
+                        source_component=source_component,
+                        input=input,
+                    )
         except ValueError:
             raise
         except Exception as exc:  # socket.error, serial.SerialException: name what failed

@@ -18,6 +18,7 @@ os.environ["MAVLINK20"] = "1"  # before importing mavutil (FACTS.md)
 from pymavlink import mavutil  # noqa: E402
 
 from famdq_link.mavlink import fastparse  # noqa: E402
+from famdq_link.mavlink.fastfile import LeanPostMixin  # noqa: E402
 
 
 @runtime_checkable
@@ -34,10 +35,11 @@ def is_transport(obj: Any) -> bool:
     return not isinstance(obj, (str, bytes, os.PathLike)) and isinstance(obj, ByteTransport)
 
 
-class TransportMavfile(mavutil.mavfile):
+class TransportMavfile(LeanPostMixin, mavutil.mavfile):
     """mavfile whose bytes go through a ByteTransport; `recv_match(blocking=False)` returns the
     messages delivered so far. No file descriptor (fd=None): blocking waits poll with sleeps, so
-    with a simulated clock use non-blocking reads and let the simulator advance time."""
+    with a simulated clock use non-blocking reads and let the simulator advance time.
+    `post_message` is the lean one of famdq_link.mavlink.fastfile (the same state kept)."""
 
     def __init__(self, transport: Any, source_system: int = 255, source_component: int = 0, input: bool = True):
         self.transport = transport
@@ -56,13 +58,23 @@ class TransportMavfile(mavutil.mavfile):
         return self.transport.write(bytes(buf))
 
     def recv_msg(self):
-        """One message (or None): feeds every delivered byte to the parser, which keeps the rest
-        buffered for the next call (as pymavlink's UDP mavfile does with a datagram)."""
+        """One message (or None): the same sequence as feeding every delivered byte to the parser on
+        each call (as pymavlink's UDP mavfile does with a datagram), the rest staying buffered. A clean
+        whole frame already buffered is decoded without reading the transport first (the bytes behind
+        it are the same whenever they are read), so a loop of recv_msg() reads the transport twice per
+        batch, not once per frame; nothing delivered and nothing buffered returns at once."""
         self.pre_message()
-        data = self.recv()
-        if data and self.first_byte:
-            self.auto_mavlink_version(data)
-        msg = fastparse.parse_char(self.mav, data)     # = mav.parse_char, faster for whole frames
+        mav = self.mav
+        if fastparse.has_clean_frame(mav):
+            msg = fastparse.parse_char(mav, b"")
+        else:
+            data = self.recv()
+            if data and self.first_byte:
+                self.auto_mavlink_version(data)
+                mav = self.mav
+            if not data and len(mav.buf) == mav.buf_index:
+                return None
+            msg = fastparse.parse_char(mav, data)     # = mav.parse_char, faster for whole frames
         if msg is not None:
             self.post_message(msg)
         return msg
