@@ -3,8 +3,8 @@
 A mixin of `famdq_link.supervisor.Supervisor` (it reads the supervisor's config, vehicle and state):
 pure functions of the tick's inputs and time, no I/O.
 
-* `_split`: a total thrust shared as the closed loop last trimmed it — the rod is not balanced about
-  x_b (module-1 carries the EE side); an even split rolled it at ≈ 35°/s² in the SITL.
+* `_split`: a total thrust shared by the rod's statics — module-2 also carries the C-frame (0.039 N more
+  at hover); the closed loop's thrust trim flown level rolled the rod at 9.5°/s² in the SITL.
 * `_blind_thrust` / `_blind_pair`: the blind landing (no mocap): M(g − a) until the descent speed,
   then M g, fading to zero after the predicted touchdown; the rod's roll — unobservable from the
   modules, both hinges turn about x — flown on a model I θ̈ = L(f₂ − f₁) started from a fit of the
@@ -23,6 +23,14 @@ import numpy as np
 from famdq_link.vehicle import GRAVITY_MPS2
 
 ROLL_FIT_S = 0.25       # chosen: window of the roll-rate fit at a mocap loss (noise ≈ 1 mrad → ≈ 0.5°/s)
+# Blind ground contact (no mocap): module-1's gyro (the frame's rates without mocap) or a module's attitude
+# off its level setpoint, once the predicted height is within the contact window. Chosen from the SITL: in the
+# blind descent the rates stay ≤ 30°/s and the modules within 4° of level; one end's feet touching kicks
+# module-1 past 60°/s within 25 ms, and with the thrust still on it pitched over (0.5 m dropout: 76°, crash).
+CONTACT_RATE_RAD_S = math.radians(50.0)
+CONTACT_TILT_RAD = math.radians(8.0)
+CONTACT_WINDOW_M, CONTACT_WINDOW_FRAC = 0.05, 0.15  # window: predicted height left < 5 cm + 15 % of the drop
+                                                    # (SITL: contact 10–40 ms after the predicted touchdown)
 
 
 class DescentLaws:
@@ -60,30 +68,72 @@ class DescentLaws:
             rate += (L / I) * delta * (veh.link.latency_s + veh.rotor.motor_time_constant_s)
         self._roll_pred = [roll, rate, t]
 
-    def _blind_thrust(self, t, inp=None) -> tuple[tuple[float, float], bool]:
-        """Open-loop level descent: total M(g − a) until v_d, then M g, fading to zero over
-        blind_margin_s after the predicted touchdown; (pair, done)."""
-        fs, M = self.cfg.failsafe, self.vehicle.total_mass_kg
+    def _blind_profile(self, t) -> tuple[float, float, float, float]:
+        """The open-loop descent's plan at time t (s): (τ since its start, s; predicted touchdown τ, s;
+        the drop h, m; the predicted height left above the ground point, m)."""
+        fs = self.cfg.failsafe
         t0, z0 = self._blind
         tau = t - t0
-        t_acc = fs.blind_descent_mps / fs.blind_accel_mps2
+        a, v = fs.blind_accel_mps2, fs.blind_descent_mps
+        t_acc = v / a
         h = max(0.0, z0 - float(self._ground[2]))
-        d_acc = 0.5 * fs.blind_descent_mps * t_acc
-        t_touch = t_acc + max(0.0, h - d_acc) / fs.blind_descent_mps
+        d_acc = 0.5 * v * t_acc
+        t_touch = t_acc + max(0.0, h - d_acc) / v
+        dist = 0.5 * a * tau * tau if tau < t_acc else d_acc + v * (tau - t_acc)
+        return tau, t_touch, h, max(0.0, h - dist)
+
+    def _blind_contact(self, t, inp) -> str:
+        """Ground contact without mocap: "" or the cue that fired. Within the contact window of the
+        predicted touchdown (CONTACT_WINDOW_M + CONTACT_WINDOW_FRAC × the drop), module-1's gyro above
+        CONTACT_RATE_RAD_S or a module CONTACT_TILT_RAD off level (both from the modules' own telemetry,
+        which needs no mocap). A real landing gear would add a load cell; the predicted time stays the
+        fallback (thrust fades after it)."""
+        s = inp.state if inp is not None else None
+        if s is None or not self._near_ground(t):
+            return ""
+        rate = float(np.linalg.norm(s.omega_b))
+        if rate > CONTACT_RATE_RAD_S:
+            return f"module-1 rate {math.degrees(rate):.0f}°/s"
+        for i, R in enumerate((s.R_w1, s.R_w2)):
+            tilt = math.acos(max(-1.0, min(1.0, float(R[2, 2]))))
+            if tilt > CONTACT_TILT_RAD + abs(self._tilt_sent[i]):      # beyond the tilt we asked for
+                return f"module{i + 1} {math.degrees(tilt):.0f}° off level"
+        return ""
+
+    def _near_ground(self, t) -> bool:
+        """Within the contact window of the blind descent's predicted touchdown."""
+        if self._blind is None:
+            return False
+        _, _, h, left = self._blind_profile(t)
+        return left <= CONTACT_WINDOW_M + CONTACT_WINDOW_FRAC * h
+
+    def _blind_thrust(self, t, inp=None) -> tuple[tuple[float, float], bool]:
+        """Open-loop level descent: total M(g − a) until v_d, then M g, less the vehicle's linear drag at
+        the planned speed (vehicle aero.drag_n_per_mps: without it the descent slowed to 0.34 m/s from
+        1 m and reached the ground 0.3 s after the predicted touchdown, thrust already fading — SITL);
+        fading to zero over blind_margin_s after the predicted touchdown; (pair, done)."""
+        fs, M = self.cfg.failsafe, self.vehicle.total_mass_kg
+        tau, t_touch, _, _ = self._blind_profile(t)
+        t_acc = fs.blind_descent_mps / fs.blind_accel_mps2
         total = M * (GRAVITY_MPS2 - fs.blind_accel_mps2) if tau < t_acc else M * GRAVITY_MPS2
+        v_plan = fs.blind_descent_mps * min(1.0, max(0.0, tau) / t_acc) if tau <= t_touch else 0.0
+        total -= self.vehicle.aero.drag_n_per_mps * v_plan    # the drag pushes up while descending
         if tau > t_touch and fs.blind_margin_s > 0:   # past the predicted touchdown: thrust fades to zero
             total *= max(0.0, 1.0 - (tau - t_touch) / fs.blind_margin_s)
         return self._blind_pair(t, total, inp), tau > t_touch + fs.blind_margin_s
 
-    def _split(self, total_n: float, inp) -> tuple[float, float]:
-        """Total thrust shared as the closed loop last trimmed it: the rod is not balanced about x_b
-        (module-1 carries the EE side), and an even split rolls it (SITL: 0.06 N off ≈ 35°/s²)."""
-        trim = inp.trim_thrust_n if inp is not None else None
-        if trim is None or not all(math.isfinite(f) and f > 0 for f in trim):
-            return (0.5 * total_n, 0.5 * total_n)
-        share = trim[0] / (trim[0] + trim[1])
-        share = min(0.6, max(0.4, share))
-        return (share * total_n, (1.0 - share) * total_n)
+    def _split(self, total_n: float, inp=None) -> tuple[float, float]:
+        """Total thrust (N) shared so that two level modules make no roll torque: the statics of the rod
+        (MODEL.md bodies). Each module carries its own mass, module-2 also the C-frame, and the frame and
+        EE (their centre of mass on O_b) load both hinges equally; every body accelerating with the same
+        vertical a, f_i = (m_i + m_0/2)(g + a), i.e. f_i = total (m_i + m_0/2)/M. Default vehicle:
+        0.4955 / 0.5045, f₂ − f₁ = m_c g = 0.039 N at hover. The closed loop's trim (inputs.trim_thrust_n)
+        is no measure of it: it flies the modules tilted against the frame and lets the C-frame pitch
+        (SITL: 0.021 N) — flown level, that trim rolled the rod at 9.5°/s² (12° by touchdown from 0.5 m)."""
+        m = self.vehicle.mass
+        centre = 0.5 * (m.frame_kg + m.end_effector_kg)
+        share1 = (m.module_kg + centre) / (2 * m.module_kg + m.cframe_kg + 2 * centre)
+        return (share1 * total_n, (1.0 - share1) * total_n)
 
     def _blind_pair(self, t, total_n: float, inp) -> tuple[float, float]:
         """Level thrusts without mocap: the trimmed split, plus a roll correction flown on a model.

@@ -29,13 +29,17 @@ Controls (how flight.py drives the modules):
 Failsafes (each: an Event with the reason, a counter, a defined reaction):
   mocap_stale   no fresh estimate (dropout, frozen stream, or a jump — in flight a jump is never
                 re-initialised on): `mocap_hold` — open-loop: both modules level at the weight, split
-                as the closed loop last trimmed it (the rod's roll about x_b is unobservable without
-                mocap: both hinges turn about x; a closed loop on a stale roll wound up 25° in 0.4 s in
-                the SITL); fresh again within mocap_hold_s → resume. Then `blind_land`: total thrust
-                M(g − a) until blind_descent_mps, then M g, fading to zero over blind_margin_s after the
-                predicted touchdown → disarm; a roll model (I θ̈ = L(f₂ − f₁), started from a fit of the
-                last fresh rolls and the commands in flight) is braked to zero on the thrust difference,
-                and the yaw is damped by tilting module-1 on its gyro. Mocap back → closed-loop `land`.
+                by the rod's statics (module-2 carries the C-frame; the rod's roll about x_b is
+                unobservable without mocap: both hinges turn about x; a closed loop on a stale roll wound
+                up 25° in 0.4 s in the SITL); fresh again within mocap_hold_s → resume. Then `blind_land`:
+                total thrust M(g − a) until blind_descent_mps, then M g, less the drag at the planned
+                speed, fading to zero over blind_margin_s after the predicted touchdown → disarm; a roll
+                model (I θ̈ = L(f₂ − f₁), started from a fit of the last fresh rolls and the commands in
+                flight) is braked to zero on the thrust difference, and the yaw is damped by tilting
+                module-1 on its gyro (not near the floor). Near the predicted touchdown a ground-contact
+                cue from the modules' own telemetry (module-1's gyro, a module off level) cuts the thrust
+                at once → disarm (thrust on the floor pitched the frame over its feet). Mocap back →
+                closed-loop `land`.
   link_loss     nothing (heartbeat or attitude telemetry) from module i for link_loss_s: `descent` — both
                 modules level; the one that may still hear us gets the vertical-speed loop's thrust, the
                 one we still fly keeps the rod level with a roll PID (its thrust matches the lost one's
@@ -110,6 +114,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch):
         self._roll_hist = deque()           # (t, roll) of fresh states over ROLL_FIT_S (start of the blind roll model)
         self._roll_pred = None              # [roll, rate, t] of the blind roll model
         self._touch_since = None
+        self._tilt_sent = (0.0, 0.0)        # the level modes' last module tilts, rad (blind contact cue)
         self._nonfinite_since = self._saturated_since = None
         self._alt_loss_since = None
         self._both_flown = False            # a descent on both modules (saturation), not a lost one
@@ -410,10 +415,14 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch):
             pair, done = self._blind_thrust(t, inp)
             if done:
                 return self._to_disarm(t, "blind landing: predicted touchdown passed")
+            contact = self._blind_contact(t, inp)
+            if contact:                     # cut at once: thrust on the floor pitched it over (SITL: 76°)
+                return self._to_disarm(t, f"blind landing: ground contact ({contact})")
             tilt = (0.0, 0.0)
-            if inp.state is not None and sum(pair) > 0.5 * self.vehicle.weight_n:
+            if inp.state is not None and sum(pair) > 0.5 * self.vehicle.weight_n and not self._near_ground(t):
                 self._lost = 1              # yaw damped with module-1 (its gyro: the estimate's rates without mocap)
-                tilt = self._yaw_damping_tilt(inp, pair)
+                tilt = self._yaw_damping_tilt(inp, pair)   # not near the floor: a module tilted on its feet tips
+            self._tilt_sent = tilt
             return Output(self.phase, control="level", thrust_n=pair, tilt_rad=tilt)
         if self.phase == "descent":
             tilt = (0.0, 0.0)

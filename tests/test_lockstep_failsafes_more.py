@@ -158,7 +158,8 @@ def test_bundled_mocap_dropout_to_the_ground_lands_blind_from_1m():
     events = assert_safe_end(sim, log, "mocap_stale")
     order = [p for i, p in enumerate(log.phase) if i == 0 or p != log.phase[i - 1]]
     assert order[order.index("mocap_hold"):][:3] == ["mocap_hold", "blind_land", "disarm"], order
-    assert log.max_tilt_deg(10.0) < 30.0, events                   # measured 11.5°
+    assert log.max_tilt_deg(10.0) < 15.0, events                   # measured 3.9° (11.5° before S2's statics split)
+    assert any(e.kind == "landed" and "ground contact" in e.text for e in sim.controller.events), events
 
 
 def test_bundled_link_loss_descends_level_and_disarms_from_1m():
@@ -169,6 +170,24 @@ def test_bundled_link_loss_descends_level_and_disarms_from_1m():
     events = assert_safe_end(sim, log, "link_loss")
     assert "descent" in log.phase and sim.fcs[1].counters["failsafe_offboard_loss"] == 1
     assert log.max_tilt_deg(10.0) < 30.0, events                   # measured 19.3°
+
+
+def test_mocap_dropout_to_the_ground_from_half_a_metre_lands_level_and_cuts_at_contact():
+    """S2: the dropout lasting to the ground from the 0.5 m hover tipped over at touchdown (76°, a propeller on
+    the floor): the level split was the closed loop's trim, 0.017 N short on module-2 (the C-frame's side), the
+    rod rolled at 9.5°/s² to 12° by touchdown, module-2's feet struck first and the thrust still on pitched the
+    frame over its feet. Now: the split from the rod's statics (roll ≈ 1° at touchdown), and the first
+    contact cue near the predicted touchdown cuts the thrust."""
+    sim, log, _ = fly(scenario(mocap={"dropouts": [[T_FAULT, 30.0]]}, duration_s=9.0))
+    events = assert_safe_end(sim, log, "mocap_stale")
+    order = [p for i, p in enumerate(log.phase) if i == 0 or p != log.phase[i - 1]]
+    assert order[order.index("mocap_hold"):][:3] == ["mocap_hold", "blind_land", "disarm"], order
+    cut = next(e for e in sim.controller.events if e.kind == "landed")
+    assert "ground contact" in cut.text, events
+    i = min(range(len(log.t_s)), key=lambda k: abs(log.t_s[k] - cut.t_s))
+    assert log.z_m[i] - log.z_m[-1] < 0.03, (log.z_m[i], log.z_m[-1])     # cut on the ground, not above it
+    assert log.tilt_deg[i] < 10.0 and log.max_tilt_deg(T_FAULT) < 10.0, events   # measured 3.4° and 4.9°
+    assert log.tilt_deg[-1] < 3.0                                                # measured 0.0°
 
 
 def test_too_heavy_to_lift_off_disarms_in_place():

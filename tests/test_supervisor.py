@@ -219,7 +219,10 @@ def test_long_mocap_loss_lands_blind_and_disarms():
     levels = []
     assert w.run_until(lambda w: (levels.append(w.outputs[-1]) or w.sup.terminal), 30), w.text()
     thrusts = [sum(o.thrust_n) for o in levels if o.control == "level"]
-    assert thrusts[0] < VEHICLE.weight_n and max(thrusts) == pytest.approx(VEHICLE.weight_n)   # decelerate, glide
+    assert thrusts[0] < VEHICLE.weight_n and max(thrusts) <= VEHICLE.weight_n + 1e-9         # accelerate down, glide
+    fs = w.sup.cfg.failsafe                  # the glide: M g less the linear drag at the planned speed
+    glide = VEHICLE.weight_n - VEHICLE.aero.drag_n_per_mps * fs.blind_descent_mps
+    assert sum(abs(f - glide) < 1e-9 for f in thrusts) > 0.2 / DT
     assert thrusts[-1] < 0.1 * VEHICLE.weight_n                                              # faded out on the ground
     assert w.sup.phase == "done" and w.p[2] == pytest.approx(Z_GROUND)
     assert not any(m.armed for m in w.mods)
@@ -301,7 +304,62 @@ def test_operator_hold_land_and_kill():
     assert not any(m.armed for m in k.mods)
 
 
-def test_blind_thrust_split_keeps_the_trim_and_brakes_the_predicted_roll():
+def test_level_split_is_the_rods_statics():
+    """Two level modules, every body at the same vertical acceleration a = T/M − g: the hinge loads
+    f_i − m_i T/M must be equal (the frame's and EE's mass sits on O_b), module-2's side carrying the C-frame."""
+    sup = Supervisor(CFG, VEHICLE, HOVER)
+    m, M = VEHICLE.mass, VEHICLE.total_mass_kg
+    for total in (0.5 * VEHICLE.weight_n, VEHICLE.weight_n, 6.0):
+        f1, f2 = sup._split(total)
+        assert f1 + f2 == pytest.approx(total, rel=1e-12)
+        load1, load2 = f1 - m.module_kg * total / M, f2 - (m.module_kg + m.cframe_kg) * total / M
+        assert load1 == pytest.approx(load2, abs=1e-12)
+        assert load1 + load2 == pytest.approx((m.frame_kg + m.end_effector_kg) * total / M, abs=1e-12)
+    f1, f2 = sup._split(VEHICLE.weight_n)
+    assert f2 - f1 == pytest.approx(m.cframe_kg * GRAVITY_MPS2, rel=1e-9)       # hover: the C-frame's weight
+
+
+def _blind_world():
+    w = _fly_to_track()
+    w.fresh = False
+    assert w.run_until(lambda w: w.sup.phase == "blind_land", 2), w.text()
+    return w
+
+
+def _blind_step(w, omega_b=(0.0, 0.0, 0.0), R_w2=np.eye(3)):
+    st = replace(w.state(), omega_b=np.array(omega_b, dtype=float), R_w2=R_w2)
+    out = w.sup.update(Inputs(w.t, tuple(w.mods), state=st, fresh=False))
+    w.t = round(w.t + DT, 9)
+    return out
+
+
+def test_blind_ground_contact_cuts_the_thrust_only_near_the_predicted_touchdown():
+    from famdq_link import descent as D
+    from famdq_link.frames import rot_x
+    kick = (0.0, 1.2 * D.CONTACT_RATE_RAD_S, 0.0)            # module-1's gyro, as a foot strikes
+    w = _blind_world()
+    out = _blind_step(w, kick)                               # just after the start, far above the ground: ignored
+    assert out.phase == "blind_land" and out.control == "level" and sum(out.thrust_n) > 0.5 * VEHICLE.weight_n
+    _, t_touch, h, left = w.sup._blind_profile(w.t)
+    assert left > D.CONTACT_WINDOW_M + D.CONTACT_WINDOW_FRAC * h
+    while not w.sup._near_ground(w.t):                       # glide on, quiet modules: no contact
+        out = _blind_step(w)
+        assert out.phase == "blind_land", w.text()
+    assert out.tilt_rad == (0.0, 0.0)                        # no yaw-damping tilt near the floor
+    tau, t_touch, h, left = w.sup._blind_profile(w.t)
+    assert t_touch - tau < (D.CONTACT_WINDOW_M + D.CONTACT_WINDOW_FRAC * h) / CFG.failsafe.blind_descent_mps + DT
+    out = _blind_step(w, kick)
+    assert out.phase == "disarm" and out.control == "idle" and ("disarm", 0) in out.commands
+    assert any("ground contact (module-1 rate" in e.text for e in out.events), out.events
+    # the tilt cue: module-2's attitude knocked 10° off level by its feet
+    w2 = _blind_world()
+    while not w2.sup._near_ground(w2.t):
+        _blind_step(w2)
+    out = _blind_step(w2, R_w2=rot_x(math.radians(10.0)))
+    assert out.phase == "disarm" and any("module2 10° off level" in e.text for e in out.events), out.events
+
+
+def test_blind_thrust_split_keeps_the_statics_and_brakes_the_predicted_roll():
     from famdq_link.frames import rot_x
     w = _fly_to_track()
     rate = 0.2                                            # rad/s about x_b: module-2's end rising
@@ -317,8 +375,7 @@ def test_blind_thrust_split_keeps_the_trim_and_brakes_the_predicted_roll():
     assert out.phase == "mocap_hold" and out.control == "level"
     f1, f2 = out.thrust_n
     assert f1 + f2 == pytest.approx(VEHICLE.weight_n)
-    trim_share = 2.0 / 4.4
-    assert (f2 - f1) < ((1 - trim_share) - trim_share) * VEHICLE.weight_n   # less on module-2 than the trim: brakes
+    assert (f2 - f1) < VEHICLE.mass.cframe_kg * GRAVITY_MPS2 - 1e-3   # less on module-2 than the statics: brakes
     # the model brings the predicted roll to rest
     for _ in range(300):
         w.t = round(w.t + DT, 9)
