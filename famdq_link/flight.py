@@ -27,7 +27,7 @@ import numpy as np
 
 from famdq_link.config import ConfigError, find_line
 from famdq_link.estimator import Estimator
-from famdq_link.frames import E3, rot_y, rot_z
+from famdq_link.frames import E3
 from famdq_link.state import GlobalCommand, ModuleSetpoint
 from famdq_link.supervisor import TERMINAL, Event, Inputs, ModuleInputs, Supervisor
 from famdq_link.thrust_curve import normalized_from_newtons
@@ -267,19 +267,33 @@ class CentralController:
 
     def _level_setpoints(self, state, thrust_pair, tilt=(0.0, 0.0)) -> tuple[ModuleSetpoint, ModuleSetpoint]:
         """Both modules level at their current yaw (z up), with the given thrusts, N; `tilt` pitches a
-        module about its own y (the supervisor's yaw damping in a coordinated descent), rad."""
+        module about its own y (the supervisor's yaw damping in a coordinated descent), rad.
+        R_d = R_z(yaw) R_y(tilt) written out (plain floats: this runs every tick of a landing)."""
         sps = []
+        f_max = self.vehicle.rotor.max_thrust_n
         for i in range(2):
-            R_wi = (state.R_w1 if i == 0 else state.R_w2) if state is not None else np.eye(3)
-            yaw = math.atan2(R_wi[1, 0], R_wi[0, 0])
             if state is not None:
-                z_c = (state.R_wb if i == 0 else state.R_we @ rot_y(state.theta_rad[1])) @ E3
+                R_wi = state.R_w1 if i == 0 else state.R_w2
+                yaw = math.atan2(R_wi[1, 0], R_wi[0, 0])
+                if i == 0:                                   # z_b = R_wb e3
+                    z_c = state.R_wb[:, 2].copy()
+                else:                                        # C-frame z: R_we R_y(θ2) e3
+                    s2, c2 = math.sin(state.theta_rad[1]), math.cos(state.theta_rad[1])
+                    (e00, _, e02), (e10, _, e12), (e20, _, e22) = np.asarray(state.R_we, dtype=float).tolist()
+                    z_c = np.array((e00 * s2 + e02 * c2, e10 * s2 + e12 * c2, e20 * s2 + e22 * c2))
             else:
+                yaw = 0.0
                 z_c = E3.copy()
             f = float(thrust_pair[i])
-            R_d = rot_z(yaw) if not tilt[i] else rot_z(yaw) @ rot_y(float(tilt[i]))
+            cy, sy = math.cos(yaw), math.sin(yaw)
+            a = float(tilt[i])
+            if a:
+                ct, st = math.cos(a), math.sin(a)
+                R_d = np.array(((cy * ct, -sy, cy * st), (sy * ct, cy, sy * st), (-st, 0.0, ct)))
+            else:
+                R_d = np.array(((cy, -sy, 0.0), (sy, cy, 0.0), (0.0, 0.0, 1.0)))
             sps.append(ModuleSetpoint(R_wi_d=R_d, thrust_n=f,
-                                      thrust_norm=normalized_from_newtons(f, self.vehicle.rotor.max_thrust_n), z_c_w=z_c))
+                                      thrust_norm=normalized_from_newtons(f, f_max), z_c_w=z_c))
         return sps[0], sps[1]
 
     def _drive(self, t, out, state):
