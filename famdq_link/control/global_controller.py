@@ -221,11 +221,6 @@ def _seq(v):
     return v.tolist() if type(v) is np.ndarray else list(map(float, v))
 
 
-def _rows(R):
-    """A 3×3 matrix as row sequences (ndarray fast path); unpacking them checks the shape."""
-    return R.tolist() if type(R) is np.ndarray else R
-
-
 def _fast_inputs(state, ref):
     """All controller inputs as plain floats, or None when any is malformed, non-finite or a zero matrix.
 
@@ -234,17 +229,27 @@ def _fast_inputs(state, ref):
     (what `_finite_mat` demands). None → `_checked_inputs` finds and names the culprit.
     """
     try:
-        px, py, pz = p_w = _seq(state.p_w)
-        vx, vy, vz = v_w = _seq(state.v_w)
-        wx, wy, wz = omega_b = _seq(state.omega_b)
+        nd = np.ndarray                 # the ndarray fast path inlined (10 calls of _seq/_rows cost ≈ 0.6 µs)
+        v = state.p_w
+        px, py, pz = p_w = v.tolist() if type(v) is nd else _seq(v)
+        v = state.v_w
+        vx, vy, vz = v_w = v.tolist() if type(v) is nd else _seq(v)
+        v = state.omega_b
+        wx, wy, wz = omega_b = v.tolist() if type(v) is nd else _seq(v)
         ph1, ph2 = phi = _seq(state.phi_rad)
         th1, th2 = theta = _seq(state.theta_rad)
-        rx, ry, rz = p_ref = _seq(ref.p_w)
-        ux, uy, uz = v_ref = _seq(ref.v_w)
-        ax, ay, az = a_ref = _seq(ref.a_w)
-        (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = R_wb = _rows(state.R_wb)
-        (e00, e01, e02), (e10, e11, e12), (e20, e21, e22) = R_we = _rows(state.R_we)
-        (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = R_we_d = _rows(ref.R_we)
+        v = ref.p_w
+        rx, ry, rz = p_ref = v.tolist() if type(v) is nd else _seq(v)
+        v = ref.v_w
+        ux, uy, uz = v_ref = v.tolist() if type(v) is nd else _seq(v)
+        v = ref.a_w
+        ax, ay, az = a_ref = v.tolist() if type(v) is nd else _seq(v)
+        v = state.R_wb
+        (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = R_wb = v.tolist() if type(v) is nd else v
+        v = state.R_we
+        (e00, e01, e02), (e10, e11, e12), (e20, e21, e22) = R_we = v.tolist() if type(v) is nd else v
+        v = ref.R_we
+        (d00, d01, d02), (d10, d11, d12), (d20, d21, d22) = R_we_d = v.tolist() if type(v) is nd else v
         if not (hypot(px, py, pz, vx, vy, vz, wx, wy, wz, ph1, ph2, th1, th2, rx, ry, rz, ux, uy, uz, ax, ay, az)
                 < _INF and 1e-6 <= hypot(b00, b01, b02, b10, b11, b12, b20, b21, b22) < _INF
                 and 1e-6 <= hypot(e00, e01, e02, e10, e11, e12, e20, e21, e22) < _INF
