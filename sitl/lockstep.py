@@ -169,6 +169,20 @@ class LockstepSim:
         self._k_mocap = 0
         self.truth = self.plant.truth()
 
+    @property
+    def truth(self):
+        """The plant's truth as of the last controller tick (run_scenario's record sets it) — or, when it has
+        not been taken since the last mocap capture, the plant's truth now (built on demand: the capture
+        itself only reads the poses)."""
+        if self._truth is None:
+            self._truth = self.plant.truth()
+        return self._truth
+
+    @truth.setter
+    def truth(self, tr) -> None:
+        self._truth = tr
+        self._landed = tr.on_ground
+
     # ---- stepping --------------------------------------------------------------------------------
     def step(self) -> None:
         """Advance one physics step (1 ms by default)."""
@@ -197,8 +211,10 @@ class LockstepSim:
                     fn(self)
             if k >= self._k_mocap:
                 self.mocap_emu.due(t)                  # keep the emulator's own cadence state in step
-                self.truth = plant.truth()
-                frame = self.mocap_emu.sample(t, truth_poses(self.truth))
+                # The poses and the feet only (plain floats): the full truth is built when someone asks.
+                frame = self.mocap_emu.sample(t, plant.mocap_poses())
+                self._truth = None
+                self._landed = plant.on_ground()
                 if frame is not None:
                     self.mocap.schedule(frame)
                 self._k_mocap = self._next_capture_k(k)
@@ -207,7 +223,7 @@ class LockstepSim:
                 self.controller.step()
                 for fn in self.hooks.on_controller_tick:
                     fn(self)
-            landed = self.truth.on_ground
+            landed = self._landed
             for fc in fcs:
                 fc.set_landed(landed)
             # Next event on the physics grid: module tick, controller tick, mocap capture, or the end.

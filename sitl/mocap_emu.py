@@ -142,10 +142,15 @@ class MocapEmulator:
         noisy = self.noise_pos_m > 0 or self.noise_rot_rad > 0
         noise = self._noise(k, len(truth)).tolist() if noisy else None
         sp, sr = self.noise_pos_m, self.noise_rot_rad
+        if noisy and not self.faults and not self.body_dropouts:
+            return self._sample_plain(t_s, k, truth, noise, sp, sr)
         bodies = {}
         for j, name in enumerate(truth):
             p_w, rot = truth[name]
-            x, y, z = p_w.tolist() if isinstance(p_w, np.ndarray) else (float(v) for v in p_w)   # tolist: floats, cheaper
+            if type(p_w) is list:                                       # Plant.mocap_poses: floats already
+                x, y, z = p_w
+            else:
+                x, y, z = p_w.tolist() if isinstance(p_w, np.ndarray) else (float(v) for v in p_w)   # tolist: floats
             q = _as_quat(rot)
             if self.faults:
                 x, y, z, q = self._apply_jumps(t_s, name, x, y, z, q)
@@ -157,6 +162,36 @@ class MocapEmulator:
                 x, y, z, q = self._apply_freeze(t_s, name, x, y, z, q)
             valid = not (self.body_dropouts and _in_any(t_s, self.body_dropouts.get(name, ())))
             bodies[name] = RigidBodySample(name, np.array((x, y, z)), _unit_w_pos(q), valid)
+        return MocapFrame(t_capture_s=t_s, t_received_s=t_s + self.latency_s, frame_number=k, bodies=bodies)
+
+    def _sample_plain(self, t_s, k, truth, noise, sp, sr) -> MocapFrame:
+        """`sample` of a noisy mocap without faults or body dropouts (every lock-step run's case): the same
+        arithmetic in the same order, written out in one loop, and one array for every body's pose."""
+        rows = []
+        for j, (p_w, rot) in enumerate(truth.values()):
+            if type(p_w) is list:
+                x, y, z = p_w
+            else:
+                x, y, z = p_w.tolist() if isinstance(p_w, np.ndarray) else (float(v) for v in p_w)
+            bw, bx, by, bz = _as_quat(rot)
+            n0, n1, n2, n3, n4, n5 = noise[j]
+            rx, ry, rz = n3 * sr, n4 * sr, n5 * sr                      # _quat_of_rotvec, then _qmul (world δ)
+            angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+            if angle < 1e-12:
+                aw, ax, ay, az = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+            else:
+                sa = math.sin(0.5 * angle) / angle
+                aw, ax, ay, az = math.cos(0.5 * angle), rx * sa, ry * sa, rz * sa
+            qw = aw * bw - ax * bx - ay * by - az * bz
+            qx = aw * bx + ax * bw + ay * bz - az * by
+            qy = aw * by - ax * bz + ay * bw + az * bx
+            qz = aw * bz + ax * by - ay * bx + az * bw
+            nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)       # _unit_w_pos
+            if qw < 0:
+                nq = -nq
+            rows.append((x + n0 * sp, y + n1 * sp, z + n2 * sp, qw / nq, qx / nq, qy / nq, qz / nq))
+        a = np.array(rows)
+        bodies = {name: RigidBodySample(name, a[j, :3], a[j, 3:], True) for j, name in enumerate(truth)}
         return MocapFrame(t_capture_s=t_s, t_received_s=t_s + self.latency_s, frame_number=k, bodies=bodies)
 
     def _apply_jumps(self, t_s, name, x, y, z, q):
@@ -178,24 +213,31 @@ class MocapEmulator:
 # ---- plain-float quaternion helpers ([w, x, y, z]) ---------------------------------------------
 
 def _as_quat(rot) -> tuple[float, float, float, float]:
+    if type(rot) is list and len(rot) == 3 and type(rot[0]) is list:    # nested lists of floats (Plant.mocap_poses)
+        return _quat_of_rot(rot)
     a = np.asarray(rot, dtype=float)
     if a.shape == (4,):
         return tuple(a.tolist())
     if a.shape == (3, 3):
-        (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = a.tolist()
-        tr = m00 + m11 + m22
-        if tr > 0.0:  # Shepperd's method, the branch of the largest pivot (as frames.rot_to_quat)
-            s = math.sqrt(tr + 1.0) * 2.0
-            return (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
-        if m00 > m11 and m00 > m22:
-            s = math.sqrt(1.0 + m00 - m11 - m22) * 2.0
-            return ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
-        if m11 > m22:
-            s = math.sqrt(1.0 + m11 - m00 - m22) * 2.0
-            return ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
-        s = math.sqrt(1.0 + m22 - m00 - m11) * 2.0
-        return ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+        return _quat_of_rot(a.tolist())
     raise ValueError(f"truth orientation must be a 3×3 rotation or a quaternion [w, x, y, z], not shape {a.shape}")
+
+
+def _quat_of_rot(m) -> tuple[float, float, float, float]:
+    """Unit quaternion [w, x, y, z] of a rotation given as nested lists of floats."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = m
+    tr = m00 + m11 + m22
+    if tr > 0.0:  # Shepperd's method, the branch of the largest pivot (as frames.rot_to_quat)
+        s = math.sqrt(tr + 1.0) * 2.0
+        return (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    if m00 > m11 and m00 > m22:
+        s = math.sqrt(1.0 + m00 - m11 - m22) * 2.0
+        return ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    if m11 > m22:
+        s = math.sqrt(1.0 + m11 - m00 - m22) * 2.0
+        return ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
+    s = math.sqrt(1.0 + m22 - m00 - m11) * 2.0
+    return ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
 
 
 def _quat_of_rotvec(rx: float, ry: float, rz: float) -> tuple[float, float, float, float]:

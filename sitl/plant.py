@@ -186,6 +186,10 @@ class Plant:
         self.crash_reason = ""
         self.bad_command_count = 0   # non-finite rotor commands or servo targets (treated as 0 / ignored)
         self._kin_time = -1.0
+        self._n_steps = 0                 # physics steps taken (the truth cache's clock: MuJoCo may reset d.time)
+        self._n_edits = 0                 # state edits outside step (joint placement, motor settling)
+        self._truth_key: tuple[int, int] | None = None
+        self._truth: PlantTruth | None = None
         self._since_update = HOLD_STEPS   # forces an update before the first step
         self._last_update_t = 0.0
 
@@ -252,10 +256,12 @@ class Plant:
             self._servo_target = a
         mujoco.mj_forward(self.model, d)
         self._kin_time = d.time
+        self._n_edits += 1
 
     def settle_motors(self) -> None:
         """Set every rotor's actual thrust to its target at once (motors already spun up; for start-ups and tests)."""
         self.data.act[:8] = self.data.ctrl[:8]
+        self._n_edits += 1
 
     # ---- time --------------------------------------------------------------------------------
     @property
@@ -276,6 +282,7 @@ class Plant:
             d.ctrl[self._servo_ctrl] = vel if -self._servo_speed < vel < self._servo_speed else \
                 math.copysign(self._servo_speed, vel)
             mujoco.mj_step(m, d, nstep=k)
+            self._n_steps += k
             self._since_update += k
             left -= k
 
@@ -368,8 +375,12 @@ class Plant:
 
     # ---- truth -------------------------------------------------------------------------------
     def truth(self) -> PlantTruth:
-        """The plant's state now (copies; cheap: a few small arrays). Contact and fixture forces are those
-        of the last physics step."""
+        """The plant's state now (copies of MuJoCo's arrays). Contact and fixture forces are those of the
+        last physics step. Asked again before the plant steps, it returns the same snapshot (treat it as
+        read-only): the lock-step loop asks at the mocap capture and at the controller tick."""
+        key = (self._n_steps, self._n_edits)
+        if key == self._truth_key:
+            return self._truth
         self._refresh_kinematics()
         d = self.data
         bid = self._bid
@@ -389,7 +400,26 @@ class Plant:
             crashed=self.crashed, crash_reason=self.crash_reason)
         if self.fixture is not None:
             self.fixture.fill_truth(self, tr)
+        self._truth_key, self._truth = key, tr
         return tr
+
+    def on_ground(self) -> bool:
+        """A foot touches the floor (PlantTruth.on_ground, without building the whole truth)."""
+        return float(self.data.sensordata[:8].sum()) > 0.0
+
+    def mocap_poses(self) -> dict:
+        """The mocap rigid bodies now, as plain floats for the mocap emulator: name → (p_w [x, y, z] m,
+        R_w body → world as nested lists 3×3) for frame, module1, module2, end_effector (lockstep.truth_poses
+        of a PlantTruth, without building one)."""
+        self._refresh_kinematics()
+        d, bid = self.data, self._bid
+        p = d.xpos[bid].tolist()
+        r = d.xmat[bid].tolist()
+        out = {}
+        for name, i in (("frame", _FRAME), ("module1", _M1), ("module2", _M2), ("end_effector", _EE)):
+            m = r[i]
+            out[name] = (p[i], [m[0:3], m[3:6], m[6:9]])
+        return out
 
     def imu(self, module_index: int) -> tuple[np.ndarray, np.ndarray]:
         """True attitude R_wi (module FLU → world z up) and body rates ω_i in F_i (rad/s) of module i (0 or 1)."""
