@@ -248,3 +248,46 @@ def test_closed_loop_on_an_ideal_vehicle_reaches_position_and_ee_attitude():
     np.testing.assert_allclose(p, [0.3, -0.2, 1.2], atol=0.01)
     assert np.linalg.norm(v) < 0.01
     assert rotation_angle(R_we, R_d) < math.radians(0.5)   # rod direction and the angle about it
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0), min_size=3, max_size=3), st.lists(st.floats(-0.5, 0.5), min_size=3, max_size=3),
+       st.lists(st.floats(-0.6, 0.6), min_size=4, max_size=4), st.lists(st.floats(-2.0, 2.0), min_size=9, max_size=9))
+def test_float_hot_path_equals_the_numpy_reference_for_any_input_type(rv, rv_d, angles, vecs):
+    # The tick runs on plain floats (inputs converted once, setpoints written out): its setpoints must be the
+    # numpy forms R_we R_y(θi) R_x(φi), z_c = R_wb R_y(θ2 − θ1) e3, servo = twist of R_we,dᵀ R_wb — and the same
+    # command whether the inputs come as arrays, lists or tuples (fast path vs the field-by-field checks).
+    from famdq_link.control.linalg3 import twist_y
+    from famdq_link.frames import expm_so3
+    R_we, R_we_d = expm_so3(np.array(rv)), expm_so3(np.array(rv_d))
+    th, ph = (angles[0], angles[1]), (angles[2], angles[3])
+    p, v, w = np.array(vecs[:3]), np.array(vecs[3:6]), np.array(vecs[6:])
+    s = VehicleState(t_s=0.5, p_w=p + [0, 0, 1], v_w=v, R_wb=R_we @ rot_y(th[0]), omega_b=w, R_we=R_we, phi_rad=ph,
+                     theta_rad=th)
+    ref = Reference(p_w=np.array([0.1, -0.2, 1.0]), v_w=v * 0.5, a_w=w * 0.1, R_we=R_we_d, omega_we=w * 0.2)
+    as_lists = VehicleState(t_s=0.5, p_w=list(s.p_w), v_w=tuple(v), R_wb=s.R_wb.tolist(), omega_b=list(w),
+                            R_we=tuple(map(tuple, R_we.tolist())), phi_rad=list(ph), theta_rad=list(th))
+    ref_lists = Reference(p_w=[0.1, -0.2, 1.0], v_w=list(v * 0.5), a_w=tuple(w * 0.1), R_we=R_we_d.tolist(),
+                          omega_we=list(w * 0.2))
+    cmds = []
+    for st_, rf in ((s, ref), (as_lists, ref_lists)):
+        c = GlobalController(VEHICLE, GAINS)
+        cmd = c.update(st_, rf, 0.005)
+        a = c.last.allocation
+        for i, m in enumerate(cmd.modules):
+            assert isinstance(m.R_wi_d, np.ndarray) and isinstance(m.z_c_w, np.ndarray)
+            np.testing.assert_allclose(m.R_wi_d, R_we @ rot_y(a.theta_rad[i]) @ rot_x(a.phi_rad[i]), atol=1e-12)
+            assert m.thrust_norm == normalized_from_newtons(m.thrust_n, VEHICLE.rotor.max_thrust_n)
+        np.testing.assert_allclose(cmd.modules[0].z_c_w, s.R_wb[:, 2], atol=1e-12)
+        np.testing.assert_allclose(cmd.modules[1].z_c_w, (s.R_wb @ rot_y(th[1] - th[0]))[:, 2], atol=1e-12)
+        servo = max(-c.servo_range_rad, min(c.servo_range_rad, twist_y((R_we_d.T @ s.R_wb).tolist())))
+        assert cmd.servo_angle_rad == pytest.approx(servo, abs=1e-12)
+        cmds.append(cmd)
+    for m, n in zip(*(c.modules for c in cmds)):
+        np.testing.assert_allclose(m.R_wi_d, n.R_wi_d, atol=1e-15)
+        assert (m.thrust_n, m.tau_ff_nm) == pytest.approx((n.thrust_n, n.tau_ff_nm), abs=1e-12)
+    # The two input paths read the same numbers.
+    from famdq_link.control import global_controller as gc
+    flat = lambda x: [float(y) for y in np.asarray(x, float).ravel()] if x is not None else None   # noqa: E731
+    for st_, rf in ((s, ref), (as_lists, ref_lists)):
+        assert [flat(x) for x in gc._fast_inputs(st_, rf)] == [flat(x) for x in gc._checked_inputs(st_, rf)]
