@@ -50,7 +50,7 @@ import numpy as np
 
 from famdq_link.flight_config import EstimatorConfig, MocapConfig
 from famdq_link.control.linalg3 import mm, mtm
-from famdq_link.frames import logm_so3
+from famdq_link.frames import expm_so3_rows, logm_so3_rows, quat_to_rot_rows
 from famdq_link.state import VehicleState
 
 
@@ -90,40 +90,10 @@ def _joint_angles(E, M) -> tuple[float, float]:
     return math.atan2(-a12, a11), math.atan2(-a20, a00)
 
 
-def _quat_to_rot(w: float, x: float, y: float, z: float) -> tuple:
-    """As frames.quat_to_rot (any norm > 0), rows."""
-    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-    w, x, y, z = w * n, x * n, y * n, z * n
-    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
-
-
-def _expm(wx: float, wy: float, wz: float) -> tuple:
-    """Rodrigues, as frames.expm_so3, rows."""
-    a2 = wx * wx + wy * wy + wz * wz
-    if a2 < 1e-24:
-        return ((1.0, -wz, wy), (wz, 1.0, -wx), (-wy, wx, 1.0))
-    a = math.sqrt(a2)
-    s, c = math.sin(a) / a, (1.0 - math.cos(a)) / a2
-    return ((1 - c * (wy * wy + wz * wz), c * wx * wy - s * wz, c * wx * wz + s * wy),
-            (c * wx * wy + s * wz, 1 - c * (wx * wx + wz * wz), c * wy * wz - s * wx),
-            (c * wx * wz - s * wy, c * wy * wz + s * wx, 1 - c * (wx * wx + wy * wy)))
-
-
-def _logm(M) -> tuple[float, float, float]:
-    """Rotation vector of M, rows (small-angle fast path; frames.logm_so3 near π)."""
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = M
-    vx, vy, vz = 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01)
-    c = 0.5 * (m00 + m11 + m22 - 1.0)
-    if c > 1.0 - 1e-12:
-        return vx, vy, vz
-    if c < -0.999:
-        r = logm_so3(np.array(M, dtype=float))
-        return float(r[0]), float(r[1]), float(r[2])
-    angle = math.acos(max(-1.0, c))
-    k = angle / math.sin(angle)
-    return vx * k, vy * k, vz * k
+# As in famdq_link.frames (float versions, rows).
+_quat_to_rot = quat_to_rot_rows
+_expm = expm_so3_rows
+_logm = logm_so3_rows
 
 
 def _rows(R) -> tuple:

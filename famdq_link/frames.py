@@ -162,6 +162,54 @@ def quat_ned_frd_to_enu_flu(q_ned_frd) -> np.ndarray:
     return rot_to_quat(rot_ned_frd_to_enu_flu(quat_to_rot(q_ned_frd)))
 
 
+# ---- the same on plain floats, for hot paths (numpy's per-call overhead on 3×3 costs more than the
+# arithmetic: ≈ 20 µs vs 0.5 µs per op chain, `famdq bench --only vec3_numpy_vs_float`). Matrices are
+# tuples of 3 row tuples, vectors 3-tuples; results equal the numpy versions above to rounding. ---------
+
+def expm_so3_rows(wx: float, wy: float, wz: float) -> tuple:
+    """expm_so3 on floats: rotation by |ω| about ω/|ω| (Rodrigues), as rows."""
+    a2 = wx * wx + wy * wy + wz * wz
+    if a2 < 1e-24:
+        return ((1.0, -wz, wy), (wz, 1.0, -wx), (-wy, wx, 1.0))
+    a = math.sqrt(a2)
+    s, c = math.sin(a) / a, (1.0 - math.cos(a)) / a2
+    return ((1 - c * (wy * wy + wz * wz), c * wx * wy - s * wz, c * wx * wz + s * wy),
+            (c * wx * wy + s * wz, 1 - c * (wx * wx + wz * wz), c * wy * wz - s * wx),
+            (c * wx * wz - s * wy, c * wy * wz + s * wx, 1 - c * (wx * wx + wy * wy)))
+
+
+def logm_so3_rows(M) -> tuple[float, float, float]:
+    """logm_so3 on rows: rotation vector of M (angle in [0, π]); near π it hands over to logm_so3."""
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = M
+    vx, vy, vz = 0.5 * (m21 - m12), 0.5 * (m02 - m20), 0.5 * (m10 - m01)
+    c = 0.5 * (m00 + m11 + m22 - 1.0)
+    if c > 1.0 - 1e-12:                       # angle < 1.4e-6 rad: sin(angle)·axis = angle·axis to 1e-12
+        return vx, vy, vz
+    if c < -0.999:                            # near π the antisymmetric part vanishes: numpy's careful branch
+        r = logm_so3(np.array(M, dtype=float))
+        return float(r[0]), float(r[1]), float(r[2])
+    angle = math.acos(c)
+    k = angle / math.sin(angle)
+    return vx * k, vy * k, vz * k
+
+
+def quat_to_rot_rows(w: float, x: float, y: float, z: float) -> tuple:
+    """quat_to_rot on floats: [w, x, y, z] (any norm > 0) → rotation matrix rows."""
+    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w * n, x * n, y * n, z * n
+    return ((1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)))
+
+
+def rotation_angle_rows(A, B) -> float:
+    """rotation_angle on rows: geodesic angle between two rotations, rad in [0, π] (only tr(AᵀB) is formed)."""
+    tr = (A[0][0] * B[0][0] + A[1][0] * B[1][0] + A[2][0] * B[2][0]
+          + A[0][1] * B[0][1] + A[1][1] * B[1][1] + A[2][1] * B[2][1]
+          + A[0][2] * B[0][2] + A[1][2] * B[1][2] + A[2][2] * B[2][2])
+    return math.acos(min(1.0, max(-1.0, (tr - 1.0) * 0.5)))
+
+
 # ---- display only --------------------------------------------------------------------------
 
 def euler_zyx(R) -> tuple[float, float, float]:

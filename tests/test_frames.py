@@ -132,3 +132,32 @@ def test_conversion_grid_round_trips_including_antipodal_quaternions():
 @given(st.floats(-3.1, 3.1), st.floats(-1.5, 1.5), st.floats(-3.1, 3.1))
 def test_euler_display_round_trip(roll, pitch, yaw):
     assert F.euler_zyx(F.rot_from_euler_zyx(roll, pitch, yaw)) == pytest.approx((roll, pitch, yaw), abs=1e-9)
+
+
+# ---- the float versions (rows) against the numpy ones ------------------------------------------------
+
+_rvec = st.lists(st.floats(-3.2, 3.2), min_size=3, max_size=3)
+
+
+@settings(max_examples=300, deadline=None)
+@given(_rvec, _rvec, st.lists(st.floats(-2.0, 2.0), min_size=4, max_size=4).filter(lambda q: sum(c * c for c in q) > 1e-6))
+def test_row_versions_equal_the_numpy_versions(rv, rv2, q):
+    from famdq_link import frames as fr
+    np.testing.assert_allclose(fr.expm_so3_rows(*rv), fr.expm_so3(rv), atol=1e-12)
+    tiny = 1e-13 * np.array(rv)
+    np.testing.assert_allclose(fr.expm_so3_rows(*tiny), fr.expm_so3(tiny), atol=1e-15)
+    R, R2 = fr.expm_so3(rv), fr.expm_so3(rv2)
+    np.testing.assert_allclose(fr.logm_so3_rows(R.tolist()), fr.logm_so3(R), atol=1e-9)
+    np.testing.assert_allclose(fr.quat_to_rot_rows(*q), fr.quat_to_rot(np.array(q)), atol=1e-12)
+    assert fr.rotation_angle_rows(R.tolist(), R2.tolist()) == pytest.approx(fr.rotation_angle(R, R2), abs=1e-7)
+
+
+def test_row_logm_at_and_near_a_half_turn():
+    from famdq_link import frames as fr
+    for angle in (math.pi, math.pi - 1e-4, math.pi - 0.05, 1e-8, 0.0):
+        for axis in (np.array([1.0, 0, 0]), np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])):
+            R = fr.expm_so3(axis * angle)
+            r = np.array(fr.logm_so3_rows(R.tolist()))
+            np.testing.assert_allclose(r, fr.logm_so3(R), atol=1e-12)         # the numpy version's answer
+            np.testing.assert_allclose(fr.expm_so3(r), R, atol=1e-7)          # same rotation (numpy's near-π error 8e-9)
+            assert np.linalg.norm(r) == pytest.approx(angle, abs=1e-7)
