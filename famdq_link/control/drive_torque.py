@@ -21,12 +21,7 @@ from __future__ import annotations
 
 import math
 
-from famdq_link.control.linalg3 import clamp
 from famdq_link.gains import FramePitchGains
-
-
-def _wrap(a: float) -> float:
-    return math.atan2(math.sin(a), math.cos(a))
 
 
 class DriveTorque:
@@ -46,13 +41,19 @@ class DriveTorque:
     def update(self, theta1_d_rad: float, theta1_rad: float, phi1_rad: float, omega_b, dt_s: float) -> float:
         """τ_d1 about y_b, N·m. theta1_d: the allocation's θ1; theta1, phi1: measured; omega_b: frame rates in F_b."""
         g = self.g
+        # Scalar, with the wraps and clamps written out (every controller tick).
+        sin, cos, atan2 = math.sin, math.cos, math.atan2
         if self._phi1_prev is not None:
-            raw = _wrap(phi1_rad - self._phi1_prev) / dt_s
+            d = phi1_rad - self._phi1_prev
+            raw = atan2(sin(d), cos(d)) / dt_s
             self.phi1_rate_rad_s += dt_s / (g.phi_rate_filter_s + dt_s) * (raw - self.phi1_rate_rad_s)
         self._phi1_prev = phi1_rad
         ox, oy, oz = omega_b[0], omega_b[1], omega_b[2]
-        acc = clamp(g.kp_per_s2 * _wrap(theta1_d_rad - theta1_rad) - g.kd_per_s * oy,
-                    -g.max_accel_rad_s2, g.max_accel_rad_s2)
+        e = theta1_d_rad - theta1_rad
+        acc = g.kp_per_s2 * atan2(sin(e), cos(e)) - g.kd_per_s * oy
+        lim = g.max_accel_rad_s2
+        acc = -lim if acc < -lim else (lim if acc > lim else acc)
         Jx, Jy, Jz = self.J
         tau = Jy * (acc - oz * self.phi1_rate_rad_s) + oz * ox * (Jx - Jz)
-        return clamp(tau, -g.max_torque_nm, g.max_torque_nm)
+        lim = g.max_torque_nm
+        return -lim if tau < -lim else (lim if tau > lim else tau)
