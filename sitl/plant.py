@@ -178,6 +178,7 @@ class Plant:
         tree_masses = m.body_mass[self._tree0:self._tree0 + 5]
         assert set(range(self._tree0, self._tree0 + 5)) == set(int(b) for b in self._bid)
         self._lin_drag_tree = -(aero.drag_n_per_mps * self.overrides.drag_scale) * tree_masses / tree_masses.sum()
+        self._lin_drag_tree_l = self._lin_drag_tree.tolist()
         self._module_rows = ((int(self._bid[_M1]), 0), (int(self._bid[_M2]), 4))
         self._geom_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}" for g in range(m.ngeom)]
         self._vel6 = np.zeros(6)
@@ -328,29 +329,32 @@ class Plant:
         ax, ay, az = self._wind.velocity_w().tolist()
         mujoco.mj_subtreeVel(m, d)
         vx, vy, vz = d.subtree_linvel[self._frame_id].tolist()
-        xfrc = d.xfrc_applied[self._tree0:self._tree0 + 5]        # the vehicle's rows (a view)
-        xfrc[:, :3] = np.multiply.outer(self._lin_drag_tree, (vx - ax, vy - ay, vz - az))
-        xfrc[:, 3:] = 0.0
-        if self._rotor_drag <= 0.0:
-            return
-        act = d.act
-        v6 = self._vel6
-        for b, s in self._module_rows:
-            f_i = act[s] + act[s + 1] + act[s + 2] + act[s + 3]
-            if f_i <= 0.0:
-                continue
-            mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_XBODY, b, v6, 0)
-            _, _, zx, _, _, zy, _, _, zz = d.xmat[b].tolist()       # z_i = third column of R_wi
-            rx, ry, rz = v6[3] - ax, v6[4] - ay, v6[5] - az
-            dot = zx * rx + zy * ry + zz * rz
-            c = -self._rotor_drag * f_i
-            fx, fy, fz = c * (rx - zx * dot), c * (ry - zy * dot), c * (rz - zz * dot)
-            px, py, pz = (d.xpos[b] - d.xipos[b]).tolist()           # CoM → rotor plane centre
-            row = d.xfrc_applied[b]
-            row[0] += fx
-            row[1] += fy
-            row[2] += fz
-            row[3:] = (py * fz - pz * fy, pz * fx - px * fz, px * fy - py * fx)
+        rx, ry, rz = vx - ax, vy - ay, vz - az
+        # One row of 6 floats per vehicle body (force, torque), written to xfrc_applied in one assignment:
+        # numpy element reads and in-place element updates cost more than the arithmetic here.
+        rows = [[c * rx, c * ry, c * rz, 0.0, 0.0, 0.0] for c in self._lin_drag_tree_l]
+        if self._rotor_drag > 0.0:
+            act = d.act[:8].tolist()
+            v6 = self._vel6
+            for b, s in self._module_rows:
+                f_i = act[s] + act[s + 1] + act[s + 2] + act[s + 3]
+                if f_i <= 0.0:
+                    continue
+                mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_XBODY, b, v6, 0)
+                _, _, _, wx, wy, wz = v6.tolist()
+                _, _, zx, _, _, zy, _, _, zz = d.xmat[b].tolist()       # z_i = third column of R_wi
+                ux, uy, uz = wx - ax, wy - ay, wz - az
+                dot = zx * ux + zy * uy + zz * uz
+                c = -self._rotor_drag * f_i
+                fx, fy, fz = c * (ux - zx * dot), c * (uy - zy * dot), c * (uz - zz * dot)
+                (ox, oy, oz), (ix, iy, iz) = d.xpos[b].tolist(), d.xipos[b].tolist()
+                px, py, pz = ox - ix, oy - iy, oz - iz                   # CoM → rotor plane centre
+                row = rows[b - self._tree0]
+                row[0] += fx
+                row[1] += fy
+                row[2] += fz
+                row[3:] = (py * fz - pz * fy, pz * fx - px * fz, px * fy - py * fx)
+        d.xfrc_applied[self._tree0:self._tree0 + 5] = rows       # the vehicle's rows
 
     def _check_crash(self) -> None:
         d = self.data

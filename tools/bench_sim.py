@@ -63,27 +63,29 @@ class PlantFcsRig:
         self.hover_share_n = 0.5 * v.weight_n
         self.collective_n = 0.0         # ramped up after arming
         self.flying = False
+        self._eye, self._zero3, self._e3 = np.eye(3), np.zeros(3), np.array([0.0, 0.0, 1.0])   # read-only
 
     def _setpoints(self, tr):
         """The scripted stream from a PlantTruth: level modules, collective from an altitude PD, roll from a
-        frame-roll PD (the truth of the last module tick: the script itself should cost next to nothing)."""
+        frame-roll PD (the truth of the last module tick: the script itself should cost next to nothing —
+        shared constant arrays for the level attitude, zero rates and the vertical axis, plain floats)."""
         from famdq_link.state import ModuleSetpoint
         from famdq_link.thrust_curve import normalized_from_newtons
-        np = self.np
         f = self.collective_n
         diff = 0.0
         if self.flying:
-            z, vz = float(tr.p_w[0][2]), float(tr.v_w[0][2])
+            z, vz = tr.p_w[0].tolist()[2], tr.v_w[0].tolist()[2]
             f = self.hover_share_n * (1.0 + 1.5 * (HOVER_Z_M - z) - 0.8 * vz)
-            R = tr.R_w[0]
-            roll = math.atan2(float(R[2][1]), float(R[2][2]))
-            roll_rate = float(tr.omega_body[0][0])
+            _, (_, _, _), (_, r21, r22) = tr.R_w[0].tolist()
+            roll = math.atan2(r21, r22)
+            roll_rate = tr.omega_body[0].tolist()[0]
             diff = -(2.0 * roll + 0.6 * roll_rate) / self.vehicle.geometry.arm_length_m
         f_max = self.vehicle.rotor.max_thrust_n
         out = []
         for i, sign in ((0, -1.0), (1, 1.0)):     # module-1 at −y, module-2 at +y (sitl/mjcf.py)
             fi = max(0.0, f + sign * 0.5 * diff)
-            out.append(ModuleSetpoint(R_wi_d=np.eye(3), thrust_n=fi, thrust_norm=normalized_from_newtons(fi, f_max)))
+            out.append(ModuleSetpoint(R_wi_d=self._eye, thrust_n=fi, thrust_norm=normalized_from_newtons(fi, f_max),
+                                      omega_d_i=self._zero3, z_c_w=self._e3))
         return out
 
     def step_to(self, k_end: int) -> None:
