@@ -113,6 +113,7 @@ class CentralController:
         self._results: dict = {}
         self._reads = [None, None]
         self._params_cache = [None, None]          # (key, read, values copy, missing) per module
+        self._att_seen = [None, None]              # (attitude object, its t_s) last handed to the estimator
         self._finite, self._saturated = True, False
         self._trim = None
         self._last_f = None                # the last closed-loop thrust pair (None outside tracking)
@@ -182,7 +183,10 @@ class CentralController:
         for i, link in enumerate(self.links):
             att = getattr(link, "attitude", None)
             if att is not None:
-                self.estimator.set_module_attitude(i, att.R_wi, att.t_s, getattr(att, "omega_i", None))
+                seen = self._att_seen[i]        # telemetry at 50 Hz, ticks at 200: hand over only what is new
+                if seen is None or seen[0] is not att or seen[1] != att.t_s:
+                    self.estimator.set_module_attitude(i, att.R_wi, att.t_s, getattr(att, "omega_i", None))
+                    self._att_seen[i] = (att, att.t_s)
         self.estimator.set_servo_angle(self._servo_rad)
         state, health = self.estimator.estimate(t)
         self.last_state, self.last_health = state, health
