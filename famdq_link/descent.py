@@ -188,9 +188,25 @@ class DescentLaws:
         lo, hi = veh.module_min_thrust_n, veh.module_max_thrust_n
         f_n = min(hi, max(lo, f_n))
         if self._both_flown:                # both ours: the sum holds the speed, the difference the roll
+            # Roll before altitude: the mean gives way so that both f_n ± u/2 fit in [lo, hi] — a module
+            # clipped at full thrust would otherwise take the difference, and the rod rolls on (SITL).
+            h = min(0.5 * abs(u), 0.5 * (hi - lo))
+            f_n = min(hi - h, max(lo + h, f_n))
             return (min(hi, max(lo, f_n + 0.5 * u)), min(hi, max(lo, f_n - 0.5 * u)))
         f_r = min(hi, max(lo, f_n + (u if self._lost == 1 else -u)))
         return (f_r, f_n) if self._lost == 1 else (f_n, f_r)
+
+    def _roll_integral_from(self, pair) -> float:
+        """The roll PID's integral (rad·s) whose term gives f₂ − f₁ = pair's difference (N): the descent on
+        both modules starts where the closed loop left the thrust difference, not from zero — one module
+        short of thrust needed ≈ 1.3 N more, which the PI built up only after 20° of roll (SITL, module-2 × 0.6)."""
+        if pair is None or not all(math.isfinite(f) for f in pair):
+            return 0.0
+        veh, wn = self.vehicle, self.cfg.failsafe.roll_bandwidth_rad_s
+        L = veh.geometry.arm_length_m
+        I = veh.mass.frame_inertia_kgm2[0] + 2 * veh.mass.module_kg * L * L
+        # (f₁, f₂) = (f_n + u/2, f_n − u/2) with u ∋ (I/L)·0.3 ω_n³ ∫θ
+        return max(-0.5, min(0.5, -(float(pair[1]) - float(pair[0])) / ((I / L) * 0.3 * wn ** 3)))
 
     def _yaw_damping_tilt(self, inp, pair) -> tuple[float, float]:
         """Coordinated descent: damp the vehicle's yaw with the module we still fly.

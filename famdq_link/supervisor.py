@@ -53,9 +53,13 @@ Failsafes (each: an Event with the reason, a counter, a defined reaction):
                 setpoints; persisting for nonfinite_s → blind_land.
   saturation    allocation saturated continuously for saturation_s → land; or "cannot hold altitude"
                 (the estimate ALT_LOSS_M below the reference, sinking ALT_LOSS_MPS faster, for ALT_LOSS_S —
-                a thrust loss never saturates the allocation: the outer loop caps the demand) → `descent`
-                on both modules: level, the sum on the vertical-speed loop up to full thrust, the
-                difference keeping the rod level; touchdown → disarm.
+                a thrust loss never saturates the allocation: the outer loop caps the demand), or "cannot
+                hold the roll" (the rod's roll ROLL_LOSS_RAD off the reference's for ROLL_LOSS_S: one module
+                short of thrust — it rolls long before it sinks) → `descent` on both modules: level, the
+                difference keeping the rod level first (its PI started from the closed loop's last thrust
+                difference), the sum on the vertical-speed loop up to full thrust with what is left;
+                touchdown (the lower rod end at the floor) → disarm. A module that then leaves offboard or
+                goes silent hands the descent over to the other (offboard_lost / link_loss).
   geofence      the estimate outside the box → land.
 Operator: request_land() → land, request_hold() → hold at the current point, request_kill() →
 force-disarm both now (`killed`).
@@ -74,7 +78,7 @@ from famdq_link.frames import expm_so3, logm_so3, rot_z, rotation_angle
 from famdq_link.mission import Mission, Reference
 from famdq_link import trajectories as tj
 from famdq_link.vehicle import GRAVITY_MPS2
-from famdq_link.thrust_watch import ALT_LOSS_M, ALT_LOSS_MPS, ALT_LOSS_S, LIFTOFF_M, LIFTOFF_S, ThrustWatch  # noqa: F401
+from famdq_link.thrust_watch import ALT_LOSS_M, ALT_LOSS_MPS, ALT_LOSS_S, LIFTOFF_M, LIFTOFF_S, ROLL_LOSS_RAD, ThrustWatch  # noqa: F401
 from famdq_link.descent import ROLL_FIT_S, DescentLaws
 from famdq_link.preflight import PrearmSteps
 from famdq_link.supervisor_io import Event, Inputs, ModuleInputs, Output, _hold, _yaw_of  # noqa: F401 (re-exported)
@@ -224,9 +228,9 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch):
 
     def _watch(self, t, inp: Inputs):
         fs = self.cfg.failsafe
-        if self.phase == "descent":
-            return
-        for i, m in enumerate(inp.modules):
+        if self.phase == "descent" and not self._both_flown:
+            return                          # a module is out of our hands already: committed
+        for i, m in enumerate(inp.modules):  # (a descent on both modules still hands one over if it goes)
             if m.link_age_s > fs.link_loss_s:
                 self._failsafe(t, "link_loss", f"nothing heard from module{i + 1} for {m.link_age_s:.2f} s; "
                                                "coordinated level descent, module relies on COM_OF_LOSS_T → Land")
@@ -236,7 +240,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch):
                 self._failsafe(t, "offboard_lost", f"module{i + 1} {what} in flight; the other descends level")
                 self._cmds.append(("land", i))
                 return self._start_descent(t, inp, lost=i)
-        if self.phase == "blind_land" and self._blind_why != "mocap":
+        if self.phase == "descent" or (self.phase == "blind_land" and self._blind_why != "mocap"):
             return                          # committed: the controller is not trusted any more
         if not inp.command_finite:
             if self._nonfinite_since is None:
@@ -276,14 +280,20 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch):
                                             "above, the vehicle still on the ground; disarm in place")
             self._to_disarm(t, "cannot lift off")
             return
-        if self._altitude_lost(t, s):
+        roll_lost = self._roll_lost(t, s)
+        if roll_lost or self._altitude_lost(t, s):
             ref = self._ref
-            self._failsafe(t, "saturation", f"cannot hold altitude: {ref.p_w[2] - s.p_w[2]:.2f} m below the "
-                                            f"reference, sinking at {-s.v_w[2]:.2f} m/s; level descent at up to full thrust")
+            if roll_lost:
+                self._failsafe(t, "saturation", f"cannot hold the roll: {math.degrees(self.roll_error_rad(s)):.1f}° "
+                                                "off the reference (a module short of thrust); level descent, roll first")
+            else:
+                self._failsafe(t, "saturation", f"cannot hold altitude: {ref.p_w[2] - s.p_w[2]:.2f} m below the "
+                                                f"reference, sinking at {-s.v_w[2]:.2f} m/s; level descent at up to full thrust")
             # Not the closed-loop landing: its outer loop caps the thrust (≈ 6.6 of 7.84 N) below what a
             # weakened vehicle may still need — level modules on a vertical-speed loop use all of it.
             self._start_descent(t, inp, lost=1)
             self._both_flown = True
+            self._roll_i = self._roll_integral_from(self._last_thrust)   # bumpless: the closed loop's difference
             return
         if inp.saturated and self.phase != "interact":   # an interaction ramp saturates by design (its bound)
             self._saturated_since = t if self._saturated_since is None else self._saturated_since
@@ -429,7 +439,9 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch):
             if inp.fresh and inp.state is not None:
                 if self._touchdown(t, inp):
                     return self._to_disarm(t, "touchdown (coordinated descent)")
-                if inp.state.p_w[2] < self._ground[2] + DESCENT_CONTACT_M:
+                # the lower rod end (a rolled rod's feet touch that much earlier, thrust still on: SITL 76°)
+                if inp.state.p_w[2] - self.vehicle.geometry.arm_length_m * abs(float(inp.state.R_wb[2, 1])) \
+                        < self._ground[2] + DESCENT_CONTACT_M:
                     # Touchdown by height alone: this descent arrives at 0.7–1 m/s (the lost module's Land
                     # is open-loop) and bounces, and thrust on the floor (the yaw-damping tilt) pitched
                     # the vehicle over before it came to rest (SITL: 20° in 0.2 s).

@@ -7,17 +7,24 @@ estimate, the ground point and the phase, with their own timers. The supervisor 
 
 from __future__ import annotations
 
+import math
+
 # "Cannot hold altitude" (saturation failsafe): the estimate ALT_LOSS_M below the reference and sinking
 # ALT_LOSS_MPS faster than it, for ALT_LOSS_S. Chosen: the outer loop caps the climb acceleration, so a
 # thrust loss never saturates the allocation — it falls instead (SITL, rotors at 60 %: the floor in
 # 0.6 s from 0.5 m); nominal tracking stays within a few cm and cm/s of the reference.
 ALT_LOSS_M, ALT_LOSS_MPS, ALT_LOSS_S = 0.05, 0.3, 0.05
+# "Cannot hold the roll": the rod's roll (about x_b) ROLL_LOSS_RAD off the reference's for ROLL_LOSS_S. Chosen:
+# tracking keeps it within 0.7° (attitude mission, SITL); one module's thrust lost (module-2 × 0.6) rolled
+# the rod at up to 70°/s — past 6° in 0.25 s, 14° by the time it was 5 cm low ("cannot hold altitude").
+ROLL_LOSS_RAD, ROLL_LOSS_S = math.radians(6.0), 0.03
 LIFTOFF_M, LIFTOFF_S = 0.1, 0.2   # chosen: the reference this far above a vehicle still on the ground (within
                                   # touchdown_height_m), this long → cannot lift off (a normal climb lags ≈ 5 cm)
 
 
 class ThrustWatch:
-    """`_cannot_lift_off(t, state)` and `_altitude_lost(t, state)`, each True once its condition held long enough."""
+    """`_cannot_lift_off(t, state)`, `_altitude_lost(t, state)` and `_roll_lost(t, state)`, each True once its
+    condition held long enough."""
 
     def _cannot_lift_off(self, t, s) -> bool:
         """True once the last reference has been LIFTOFF_M above the estimate s (m, z up) while s stays
@@ -43,4 +50,25 @@ class ThrustWatch:
             self._alt_loss_since = t if self._alt_loss_since is None else self._alt_loss_since
             return t - self._alt_loss_since >= ALT_LOSS_S
         self._alt_loss_since = None
+        return False
+
+    def roll_error_rad(self, s) -> float:
+        """The rod's roll (asin of y_b's z component, rad; > 0: module-2's end higher) of the estimate s less
+        the last reference's (the EE's y axis is the rod's: R_we e2 = R_wb e2)."""
+        ref = self._ref
+        roll = math.asin(max(-1.0, min(1.0, float(s.R_wb[2, 1]))))
+        return roll - math.asin(max(-1.0, min(1.0, float(ref.R_we[2, 1]))))
+
+    def _roll_lost(self, t, s) -> bool:
+        """True once the rod's roll has been ROLL_LOSS_RAD off the reference's for ROLL_LOSS_S (s): a module's
+        thrust short of what the closed loop asks (a rotor or battery gone) — it rolls long before the
+        vehicle sinks, and the closed loop rolled on to 41° (SITL, module-2 × 0.6)."""
+        if self._ref is None or self.phase not in ("transfer", "track", "hold"):
+            self._roll_loss_since = None
+            return False
+        if abs(self.roll_error_rad(s)) > ROLL_LOSS_RAD:
+            since = getattr(self, "_roll_loss_since", None)
+            self._roll_loss_since = t if since is None else since
+            return t - self._roll_loss_since >= ROLL_LOSS_S
+        self._roll_loss_since = None
         return False

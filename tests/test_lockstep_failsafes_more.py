@@ -124,6 +124,24 @@ def test_thrust_loss_cannot_hold_altitude_descends_level_at_full_thrust(scale):
     assert "descent" in log.phase and not sim.controller.mission_completed
 
 
+@pytest.mark.parametrize("module", [0, 1])
+def test_one_module_short_of_thrust_descends_keeping_the_rod_level(module):
+    """One module's rotors at 60 % from T_FAULT (0.2 s ramp; the controller's model unchanged, nothing saturates:
+    the plant silently delivers less). S1: the rod rolled to −25° and tipped at the floor (module-2). Now: the
+    roll 6° off the reference → "cannot hold the roll" → the level descent on both modules, the roll first
+    (the PI starts from the closed loop's thrust difference, the mean gives way to the difference), touchdown
+    judged by the lower rod end → disarm, upright."""
+    sim, log, drop = fly(scenario(duration_s=8.0), lambda s: F.ThrustDrop(s, T_FAULT, 0.6, ramp_s=0.2, module=module))
+    events = assert_safe_end(sim, log, "saturation")
+    assert any("cannot hold the roll" in e for e in events), events
+    assert drop.scale_now == pytest.approx(0.6)
+    t_fs = next(e.t_s for e in sim.controller.events if e.kind == "failsafe")
+    assert t_fs - T_FAULT < 0.5, events                               # measured 0.31 s
+    assert "descent" in log.phase and not sim.controller.mission_completed
+    assert log.max_tilt_deg(T_FAULT) < 20.0, events                   # measured 14.1° (module-1), 12.9° (module-2)
+    assert log.tilt_deg[-1] < 10.0                                    # measured 0.1°, 1.8°
+
+
 def test_mocap_freeze_is_stale_and_lands_blind():
     """The mocap keeps streaming with the pose bit-identical from T_FAULT (a hung tracker; H10: never
     detected, crash 2.8 s later). Now stale after a few frames → hold → blind landing → disarm."""
