@@ -107,6 +107,39 @@ def test_out_of_range_values_fail_as_pymavlink_and_change_nothing(name, data):
         assert frames == [] and seq == 17 and packets == 0
 
 
+def _callback_view(m):
+    d = dict(vars(m))
+    return repr(list(d.pop("_header").__dict__.items())), repr(sorted((k, repr(v)) for k, v in d.items()))
+
+
+@pytest.mark.parametrize("name", ["SET_ATTITUDE_TARGET", "FAMDQ_MODULE_FF", "ODOMETRY", "HEARTBEAT", "COMMAND_LONG"])
+@settings(max_examples=20, deadline=None)
+@given(data=st.data())
+def test_send_callback_gets_the_object_pymavlink_passes(name, data):
+    """The .tlog recorder's hook: same bytes, and a message object with the same attributes."""
+    args = [data.draw(s) for s in _field_strategies(_cls(name))]
+    seen = {FamdqMAVLink: [], FastMAVLink: []}
+
+    def hook(cls):
+        return lambda mav: mav.set_send_callback(lambda m, tag: seen[cls].append((tag, m)), "tx")
+
+    slow = _run(FamdqMAVLink, FAST_SENDERS[name], args, 9, hook(FamdqMAVLink))
+    fast = _run(FastMAVLink, FAST_SENDERS[name], args, 9, hook(FastMAVLink))
+    assert fast == slow
+    (tag_a, a), = seen[FamdqMAVLink]
+    (tag_b, b), = seen[FastMAVLink]
+    assert tag_a == tag_b == "tx" and type(a) is type(b)
+    assert _callback_view(a) == _callback_view(b)
+    assert bytes(b.get_msgbuf()) == fast[0][0]
+
+
+def test_char_field_messages_stay_on_pymavlink_path():
+    assert not {"STATUSTEXT", "PARAM_VALUE", "PARAM_REQUEST_READ"} & set(FAST_SENDERS)
+    assert FastMAVLink.statustext_send is FamdqMAVLink.statustext_send
+    with pytest.raises(ValueError, match="char"):
+        fastpack._make_send(_cls("STATUSTEXT"), dialect.MAVLink.statustext_send)
+
+
 def test_trailing_zeros_are_trimmed_to_one_byte_and_seq_wraps():
     frames, err, seq, _, _ = _same("SET_ATTITUDE_TARGET", [0, 0, 0, 0, [0.0] * 4, 0.0, 0.0, 0.0, 0.0], 255)
     assert err is None and seq == 0
@@ -118,7 +151,7 @@ def test_default_arguments_are_pymavlink_defaults():
     assert frames[0][10 + 8] == 3
 
 
-def test_signing_send_callback_and_mavlink1_take_pymavlink_path():
+def test_signing_and_mavlink1_take_pymavlink_path():
     key = bytes(range(32))
 
     def signed(mav):
@@ -127,12 +160,8 @@ def test_signing_send_callback_and_mavlink1_take_pymavlink_path():
     args = [12, 1, 1, 0, [0.9, 0.1, -0.3, 0.2], 0.1, -0.2, 0.3, 0.55]
     frames, err, _, _, _ = _same("SET_ATTITUDE_TARGET", args, 5, signed)
     assert err is None and frames[0][2] & dialect.MAVLINK_IFLAG_SIGNED and len(frames[0]) > 13 + 13
-    seen = []
     mav = FastMAVLink(_Sink(), 245, 191)
-    mav.set_send_callback(lambda m: seen.append(m))
     mav.set_attitude_target_send(*args)
-    assert len(seen) == 1 and seen[0].get_type() == "SET_ATTITUDE_TARGET" and seen[0].thrust == pytest.approx(0.55)
-    assert bytes(seen[0].get_msgbuf()) == mav.file.frames[0]
     slow = FamdqMAVLink(_Sink(), 245, 191)
     slow.seq = mav.seq
     slow.set_attitude_target_send(*args, force_mavlink1=True)

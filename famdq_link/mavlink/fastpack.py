@@ -10,9 +10,11 @@ mod 256, `total_packets_sent` + 1, `total_bytes_sent` + len(frame). The bytes ar
 pymavlink's (tests/test_fastpack.py, random fields for every message here).
 
 pymavlink's own path is taken, unchanged, whenever the lean one could differ: signing on
-(`signing.sign_outgoing`), a send callback set (the .tlog recorder needs the message object),
-`force_mavlink1`, or no C CRC (fastcrc) installed. Out-of-range values fail in the same
-`struct.pack` call with the same values as pymavlink's (struct.error), before seq or counters move.
+(`signing.sign_outgoing`), `force_mavlink1`, or no C CRC (fastcrc) installed. With a send callback
+set (the .tlog recorder) the frame is still built here, and the callback gets the message object
+pymavlink's send would pass: the constructor's object with `_payload`, `_header`, `_msgbuf` and `_crc`
+as its `_pack` sets them. Out-of-range values fail in the same `struct.pack` call with the same values
+as pymavlink's (struct.error / OverflowError), before seq or counters move.
 
 Why: pymavlink's encode + pack + send is ≈ 10 µs a frame here, mostly Python object overhead
 (message object, header object, bytearray appends); this path is ≈ 2 µs (numbers in the commit).
@@ -33,9 +35,10 @@ from famdq_link.mavlink.signing import FamdqMAVLink
 HOT_MESSAGES = (
     "SET_ATTITUDE_TARGET", "FAMDQ_MODULE_FF", "ODOMETRY", "COMMAND_LONG", "COMMAND_ACK", "HEARTBEAT",
     "TIMESYNC", "ATTITUDE", "ATTITUDE_QUATERNION", "HIGHRES_IMU", "SERVO_OUTPUT_RAW", "SYS_STATUS",
-    "EXTENDED_SYS_STATE", "BATTERY_STATUS", "FAMDQ_LINK_STATS", "STATUSTEXT", "PARAM_VALUE",
-    "PARAM_REQUEST_READ", "MESSAGE_INTERVAL",
+    "EXTENDED_SYS_STATE", "BATTERY_STATUS", "FAMDQ_LINK_STATS", "MESSAGE_INTERVAL",
 )
+# Not here on purpose: messages with char[] fields (STATUSTEXT, PARAM_VALUE, …) — their constructors
+# decode the text and fail differently from struct.pack on a str, and none of them is sent at rate.
 
 _HAVE_CRC = getattr(dialect, "mcrf4xx", None) is not None
 _TOKEN = re.compile(r"(\d*)([xcbB?hHiIlLqQnNefdspP])")
@@ -58,14 +61,6 @@ def wire_items(cls) -> list[tuple[str, int]]:
     return out
 
 
-def frame_v2(payload: bytes, msg_id: int, crc_extra: int, seq: int, src_system: int, src_component: int) -> bytes:
-    """One unsigned MAVLink 2 frame of a packed payload (pymavlink's `MAVLink_message._pack`, v2)."""
-    p = payload.rstrip(b"\x00") or payload[:1]
-    body = _HEAD.pack(len(p), 0, 0, seq, src_system, src_component, msg_id & 0xFFFF, msg_id >> 16) + p
-    crc = _mcrf4xx(body + bytes((crc_extra,)), 0xFFFF)
-    return b"\xfd" + body + _CRC.pack(crc)
-
-
 _HEAD = struct.Struct("<BBBBBBHB")           # the v2 header after its 0xFD marker
 _CRC = struct.Struct("<H")
 _mcrf4xx = dialect.mcrf4xx
@@ -86,25 +81,36 @@ def _make_send(cls, slow):
         else:
             defaults[f"_d_{p.name}"] = p.default
             head.append(f"{p.name}=_d_{p.name}")
+    if "s" in cls.unpacker.format:
+        raise ValueError(f"{cls.msgname}: messages with char[] fields stay on pymavlink's path (HOT_MESSAGES)")
     items = []
     for name, k in wire_items(cls):
         items.extend([f"{name}[{j}]" for j in range(k)] if k else [name])
     mid = int(cls.id)
     src = (
         f"def {slow.__name__}(self, {', '.join(head)}, force_mavlink1=False):\n"
-        f"    if force_mavlink1 or self.signing.sign_outgoing or self.send_callback is not None:\n"
+        f"    if force_mavlink1 or self.signing.sign_outgoing:\n"
         f"        return _slow(self, {', '.join(names)}, force_mavlink1=force_mavlink1)\n"
         f"    p = _pack({', '.join(items)})\n"
         f"    p = p.rstrip(b'\\x00') or p[:1]\n"
         f"    seq = self.seq\n"
         f"    body = _head(len(p), 0, 0, seq, self.srcSystem, self.srcComponent, {mid & 0xFFFF}, {mid >> 16}) + p\n"
-        f"    frame = b'\\xfd' + body + _crc(_mcrf4xx(body + _extra, 0xFFFF))\n"
+        f"    crc = _mcrf4xx(body + _extra, 0xFFFF)\n"
+        f"    frame = b'\\xfd' + body + _crc(crc)\n"
         f"    self.file.write(frame)\n"
         f"    self.seq = (seq + 1) % 256\n"
         f"    self.total_packets_sent += 1\n"
         f"    self.total_bytes_sent += len(frame)\n"
+        f"    if self.send_callback is not None and self.send_callback_args is not None and self.send_callback_kwargs is not None:\n"
+        f"        m = _cls({', '.join(names)})\n"
+        f"        m._payload = p\n"
+        f"        m._header = _Header({mid}, 0, 0, len(p), seq, self.srcSystem, self.srcComponent)\n"
+        f"        m._msgbuf = bytearray(frame)\n"
+        f"        m._crc = crc\n"
+        f"        self.send_callback(m, *self.send_callback_args, **self.send_callback_kwargs)\n"
     )
-    namespace = {"_slow": slow, "_pack": cls.unpacker.pack, "_head": _HEAD.pack, "_crc": _CRC.pack,
+    namespace = {"_slow": slow, "_cls": cls, "_Header": dialect.MAVLink_header, "_pack": cls.unpacker.pack,
+                 "_head": _HEAD.pack, "_crc": _CRC.pack,
                  "_mcrf4xx": _mcrf4xx, "_extra": bytes((cls.crc_extra,)), **defaults}
     exec(compile(src, f"<famdq fastpack {cls.msgname}>", "exec"), namespace)
     fn = namespace[slow.__name__]
