@@ -28,14 +28,19 @@ import math
 import random
 import select
 import socket
+import struct
 import sys
 import threading
+import time
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
 from famdq_link.clock import Clock, WallClock
 from famdq_link.mavlink.transport import TransportMavfile
+
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)   # Linux; its SCM_TIMESTAMPNS has the same value
+_TIMESPEC = struct.Struct("@qq")                             # struct timespec (tv_sec, tv_nsec), 64-bit
 
 __all__ = ["LinkSpec", "LinkCounters", "Direction", "Endpoint", "MemoryLink", "UdpLinkProxy", "TransportMavfile"]
 
@@ -276,7 +281,7 @@ def _address(value: Any, what: str) -> tuple[str, int]:
 
 
 class UdpLinkProxy:
-    """A loopback UDP relay applying LinkSpecs in both directions, on its own thread.
+    """A loopback UDP relay applying LinkSpecs in both directions, on its own thread or polled.
 
     listen: address the proxy binds for the "near" side (port 0 = ephemeral; see
     `listen_address`); datagrams arriving there go to `forward` (the far side, e.g. the
@@ -284,6 +289,11 @@ class UdpLinkProxy:
     socket go back to the near side's most recent source address. spec: near → far;
     spec_back: far → near (default: spec). clock: WallClock unless given (it is real time).
     Use as a context manager, or start() / close().
+    Two ways to run it: start() runs it on a thread of its own (woken by arrivals and deliveries);
+    or the owner of a loop calls poll(now) in it and sleeps until the time poll returns (`famdq sitl
+    serve` does: one thread instead of three, as each thread wake-up costs ≈ 50 µs of CPU on a VM).
+    Arrival times come from the kernel's receive timestamps (SO_TIMESTAMPNS) when the clock is a
+    WallClock, so a datagram read late by a polling owner is still delayed from when it arrived.
     """
 
     def __init__(self, listen: Any, forward: Any, spec: LinkSpec | None = None, spec_back: LinkSpec | None = None,
@@ -304,8 +314,18 @@ class UdpLinkProxy:
             self._far.close()
             raise OSError(f"UdpLinkProxy cannot bind {listen_address[0]}:{listen_address[1]}: {exc}") from exc
         self.listen_address: tuple[str, int] = self._near.getsockname()
+        self._kernel_stamps = isinstance(self.clock, WallClock) and sys.platform.startswith("linux")
+        for sock in (self._near, self._far):
+            sock.setblocking(False)
+            if self._kernel_stamps:
+                try:
+                    sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                except OSError:
+                    self._kernel_stamps = False
         self._near_peer: tuple[str, int] | None = None
-        self._queue: list[tuple[float, int, bool, bytes]] = []  # (deliver_s, order, upward, data)
+        # (deliver_s, order, data) per direction: up = near → far, down = far → near
+        self._queue_up: list[tuple[float, int, bytes]] = []
+        self._queue_down: list[tuple[float, int, bytes]] = []
         self._order = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="UdpLinkProxy", daemon=True)
@@ -325,23 +345,56 @@ class UdpLinkProxy:
     def counters(self) -> dict[str, dict[str, int]]:
         return {"up": self.up.counters.as_dict(), "down": self.down.counters.as_dict()}
 
-    def _receive(self, sock: socket.socket, upward: bool) -> None:
-        try:
-            data, source = sock.recvfrom(65535)
-        except OSError:
-            return
+    def poll(self, now_s: float | None = None, *, deliver_down: bool = True) -> float:
+        """One pass without blocking: take every datagram waiting on both sockets, send what is due by
+        now_s (clock time, s; default clock.now_s()). deliver_down=False leaves far → near datagrams
+        queued: an owner that reads the near side only at its own ticks (serve's module FCs) delivers
+        them right before it reads, with the same result and no wake-up of its own for them.
+        Returns the clock time of the next delivery due among the directions delivered (inf: none)."""
+        self._drain(self._near, True)
+        self._drain(self._far, False)
+        now = self.clock.now_s() if now_s is None else now_s
+        self._flush(self._queue_up, True, now)
+        if deliver_down:
+            self._flush(self._queue_down, False, now)
+        nxt = self._queue_up[0][0] if self._queue_up else math.inf
+        if deliver_down and self._queue_down:
+            nxt = min(nxt, self._queue_down[0][0])
+        return nxt
+
+    def _drain(self, sock: socket.socket, upward: bool, max_datagrams: int = 256) -> None:
+        offset = None
+        for _ in range(max_datagrams):      # bounded: a flood must not starve the deliveries
+            try:
+                data, anc, _flags, source = sock.recvmsg(65535, 64)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return
+            t = None
+            if self._kernel_stamps and anc:
+                for level, kind, raw in anc:
+                    if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(raw) >= 16:
+                        if offset is None:   # realtime → this clock, sampled back to back (≈ 1 µs)
+                            offset = time.time() - self.clock.now_s()
+                        sec, nsec = _TIMESPEC.unpack_from(raw)
+                        t = sec + nsec * 1e-9 - offset
+            now = self.clock.now_s()
+            t = now if t is None or not (t <= now) else t
+            self._admit(upward, source, data, t)
+
+    def _admit(self, upward: bool, source, data: bytes, t_s: float) -> None:
         if upward:
             self._near_peer = source
         direction = self.up if upward else self.down
-        deliver_s = direction.admit(self.clock.now_s(), len(data))
+        deliver_s = direction.admit(t_s, len(data))
         if deliver_s is not None:
-            heapq.heappush(self._queue, (deliver_s, self._order, upward, data))
+            heapq.heappush(self._queue_up if upward else self._queue_down, (deliver_s, self._order, data))
             self._order += 1
 
-    def _flush(self) -> None:
-        now = self.clock.now_s()
-        while self._queue and self._queue[0][0] <= now:
-            _, _, upward, data = heapq.heappop(self._queue)
+    def _flush(self, queue: list, upward: bool, now: float) -> None:
+        while queue and queue[0][0] <= now:
+            _, _, data = heapq.heappop(queue)
             target = self.forward_address if upward else self._near_peer
             if target is None:
                 self.unroutable += 1  # a reply before the near side ever sent: nobody to give it to
@@ -355,16 +408,12 @@ class UdpLinkProxy:
     def _run(self) -> None:
         sockets = [self._near, self._far]
         while not self._stop.is_set():
-            timeout = 0.05
-            if self._queue:
-                timeout = min(timeout, max(self._queue[0][0] - self.clock.now_s(), 0.0))
+            nxt = self.poll()
+            timeout = min(0.05, max(nxt - self.clock.now_s(), 0.0))
             try:
-                ready, _, _ = select.select(sockets, [], [], timeout)
+                select.select(sockets, [], [], timeout)
             except (OSError, ValueError):
                 break
-            for sock in ready:
-                self._receive(sock, upward=sock is self._near)
-            self._flush()
 
     def close(self) -> None:
         self._stop.set()

@@ -19,7 +19,8 @@ noise, dropouts, freeze/jump faults; noiseless by default) and are sent in Motiv
 y-up axes (famdq_link.mocap.axes), so the flight side's axis conversion is exercised.
 
 Run `python -m famdq_sitl.natnet_cli --help` for a stand-alone server with demo scenes.
-Everything binds `bind_ip` (127.0.0.1 by default); one thread; bounded by a stop event.
+Everything binds `bind_ip` (127.0.0.1 by default). Either its own thread (start(); bounded by a stop
+event) or polled by the owner's loop (bind(), then poll(now) — `famdq sitl serve` does).
 
 Owner: H5 (mocap).
 """
@@ -36,7 +37,7 @@ from dataclasses import dataclass
 
 from famdq_link.clock import Clock, WallClock
 from famdq_link.mocap import axes as mocap_axes
-from famdq_link.mocap.source import DEFAULT_BODY_NAMES, sample_is_finite
+from famdq_link.mocap.source import DEFAULT_BODY_NAMES
 from famdq_sitl import natnet_packets as nn
 from famdq_sitl.mocap_emu import MocapEmulator
 
@@ -100,6 +101,7 @@ class NatNetServer:
         self._pending: deque[tuple[float, bytes]] = deque()  # (send at, packet), in time order
         self._last_frame: bytes | None = None
         self._ids: dict[str, int] = {}
+        self._next_k: int | None = None           # the next capture is at clock time _next_k / rate_hz
 
     # ---- life cycle ----------------------------------------------------------------------
     def bind(self) -> None:
@@ -150,34 +152,51 @@ class NatNetServer:
 
     # ---- the loop ------------------------------------------------------------------------
     def serve_forever(self, duration_s: float | None = None) -> None:
-        """Answer commands and stream frames until stop() (or duration_s of clock time)."""
+        """Answer commands and stream frames until stop() (or duration_s of clock time), on this thread."""
         self.bind()
         sock = self._sock
-        period = 1.0 / self.rate_hz
         t_start = self.clock.now_s()
         t_end = math.inf if duration_s is None else t_start + duration_s
-        next_capture = t_start
+        self._next_k = None
         while not self._stop.is_set():
             now = self.clock.now_s()
             if now >= t_end:
                 break
-            if now >= next_capture:
-                self._capture(now)
-                next_capture += period
-                if now - next_capture > period:  # fell behind: skip, don't burst
-                    skipped = int((now - next_capture) / period)
-                    self.stats.overruns += skipped
-                    next_capture += skipped * period
-            while self._pending and self._pending[0][0] <= now:
-                self._send_frame(self._pending.popleft()[1], now)
-            wake = min(next_capture, self._pending[0][0] if self._pending else math.inf, t_end)
+            wake = min(self.poll(now), t_end)
             timeout = min(0.05, max(0.0, wake - self.clock.now_s()))
             try:
-                readable, _, _ = select.select([sock], [], [], timeout)
+                select.select([sock], [], [], timeout)
             except (OSError, ValueError):
                 break  # socket closed under us by stop()
-            if readable:
-                self._drain(sock)
+
+    def poll(self, now_s: float | None = None, *, capture_until_s: float | None = None) -> float:
+        """One pass without blocking (bind() first): capture the frames due by now_s (clock time, s; default
+        clock.now_s()), send the packets due, then answer the commands waiting. Returns the clock time of the
+        next capture or send (the caller sleeps until then, or until a command arrives).
+
+        capture_until_s: also capture, now, the frames whose capture time is before it, each stamped and
+        sampled at its own capture time and queued for its own send time. An owner whose truth changes only
+        at its ticks (`famdq sitl serve`: get_bodies gives the poses of the last plant step) passes its next
+        tick: the frames are the same as captured on time, and no wake-up is spent on captures."""
+        if self._sock is None:
+            raise RuntimeError("NatNetServer.poll before bind()")
+        now = self.clock.now_s() if now_s is None else now_s
+        rate = self.rate_hz
+        # Captures on the emulator's instants k / rate (an integer k, no drift, one frame number each).
+        if self._next_k is None:
+            self._next_k = math.floor(now * rate + 1e-9)     # the first capture at once (the instant just passed)
+        behind = math.floor(now * rate + 1e-9) - self._next_k
+        if behind > 1:  # fell behind by more than a period: skip, don't burst
+            self.stats.overruns += behind - 1
+            self._next_k += behind - 1
+        horizon = now if capture_until_s is None else max(now, capture_until_s)
+        while self._next_k / rate <= now or self._next_k / rate < horizon:
+            self._capture(self._next_k / rate)
+            self._next_k += 1
+        while self._pending and self._pending[0][0] <= now:
+            self._send_frame(self._pending.popleft()[1], now)
+        self._drain(self._sock)         # commands after the frames due (a new client gets the next one)
+        return min(self._next_k / rate, self._pending[0][0] if self._pending else math.inf)
 
     def _drain(self, sock: socket.socket) -> None:
         for _ in range(64):  # bounded: frames must keep flowing under a command flood
@@ -188,9 +207,6 @@ class NatNetServer:
             except OSError:
                 return
             self._handle(data, addr)
-            r, _, _ = select.select([sock], [], [], 0)
-            if not r:
-                return
 
     def _reply(self, pkt: bytes, addr) -> None:
         try:
@@ -257,7 +273,7 @@ class NatNetServer:
             if pose is None:
                 continue
             p_w, q_wb = pose
-            if not sample_is_finite(p_w, q_wb):
+            if _pose_floats(p_w, q_wb) is None:
                 self.stats.get_bodies_errors += 1
                 continue
             out[name] = (p_w, q_wb)  # the emulator takes quaternions as they are
@@ -266,6 +282,21 @@ class NatNetServer:
     def _passthrough(self) -> bool:
         e = self.emulator
         return not (e.noise_pos_m or e.noise_rot_rad or e.dropouts or e.body_dropouts or e.faults)
+
+    def _wire(self, body_id: int, pose: tuple | None) -> nn.RigidBodyData:
+        """A body as Motive streams it: F_w pose (7 floats, or None = untracked) → the server's axes,
+        unit quaternion with w ≥ 0, in plain floats (numpy on 3-vectors costs ~0.3 ms a frame at 240 Hz)."""
+        if pose is None:
+            return nn.RigidBodyData(body_id, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), 0.0, False)
+        x, y, z, qw, qx, qy, qz = pose
+        (a, b, c), (d, e, f), (g, h, i) = self._At
+        n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz) * (1.0 if qw >= 0 else -1.0)
+        qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
+        return nn.RigidBodyData(
+            body_id,
+            (a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z),
+            (a * qx + b * qy + c * qz, d * qx + e * qy + f * qz, g * qx + h * qy + i * qz, qw),
+            0.0002, True)
 
     def _bodies_direct(self, t: float) -> list[nn.RigidBodyData]:
         """Noiseless, fault-free frames straight from get_bodies, in plain floats.
@@ -278,28 +309,13 @@ class NatNetServer:
         except Exception:
             self.stats.get_bodies_errors += 1
             raw = {}
-        (a, b, c), (d, e, f), (g, h, i) = self._At
         out = []
         for name in self.body_names:
             pose = raw.get(name)
-            try:
-                (x, y, z), (qw, qx, qy, qz) = ((float(v) for v in pose[0]), (float(v) for v in pose[1]))
-                n2 = qw * qw + qx * qx + qy * qy + qz * qz
-                ok = math.isfinite(x + y + z + n2) and n2 > 1e-12
-            except (TypeError, ValueError, IndexError):
-                ok = False
-            if not ok:
-                if pose is not None:
-                    self.stats.get_bodies_errors += 1
-                out.append(nn.RigidBodyData(self._ids[name], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), 0.0, False))
-                continue
-            n = math.sqrt(n2) * (1.0 if qw >= 0 else -1.0)
-            qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
-            out.append(nn.RigidBodyData(
-                self._ids[name],
-                (a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z),
-                (a * qx + b * qy + c * qz, d * qx + e * qy + f * qz, g * qx + h * qy + i * qz, qw),
-                0.0002, True))
+            floats = None if pose is None else _pose_floats(*pose) if len(pose) == 2 else None
+            if floats is None and pose is not None:
+                self.stats.get_bodies_errors += 1
+            out.append(self._wire(self._ids[name], floats))
         return out
 
     def _bodies_emulated(self, t: float) -> tuple[int, list[nn.RigidBodyData]] | None:
@@ -309,11 +325,8 @@ class NatNetServer:
         bodies = []
         for name in self.body_names:
             s = frame.bodies.get(name)
-            if s is None or not s.valid:
-                bodies.append(nn.RigidBodyData(self._ids[name], (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), 0.0, False))
-                continue
-            p_o, q_o = mocap_axes.pose_from_world(s.p_w, s.q_wb, self.axes)
-            bodies.append(nn.RigidBodyData(self._ids[name], tuple(p_o), (q_o[1], q_o[2], q_o[3], q_o[0]), 0.0002, True))
+            bodies.append(self._wire(self._ids[name], None if s is None or not s.valid else
+                                     _pose_floats(s.p_w, s.q_wb)))
         return frame.frame_number, bodies
 
     def _capture(self, t: float) -> None:
@@ -340,6 +353,19 @@ class NatNetServer:
                 self.stats.frames_sent += 1
             except OSError:
                 self.stats.send_errors += 1
+
+
+def _pose_floats(p_w, q_wb) -> tuple | None:
+    """(x, y, z, qw, qx, qy, qz) as floats of a usable pose (finite position, finite non-zero quaternion of
+    4 elements; arrays, lists or tuples), else None (as famdq_link.mocap.source.sample_is_finite)."""
+    try:
+        x, y, z = p_w.tolist() if hasattr(p_w, "tolist") else p_w
+        qw, qx, qy, qz = q_wb.tolist() if hasattr(q_wb, "tolist") else q_wb
+        x, y, z, qw, qx, qy, qz = float(x), float(y), float(z), float(qw), float(qx), float(qy), float(qz)
+    except (TypeError, ValueError):
+        return None
+    n2 = qw * qw + qx * qx + qy * qy + qz * qz
+    return (x, y, z, qw, qx, qy, qz) if math.isfinite(x + y + z + n2) and n2 > 1e-12 else None
 
 
 def free_udp_port(ip: str = "127.0.0.1") -> int:

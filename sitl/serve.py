@@ -14,6 +14,13 @@ Its link faults apply when a module's connection is `udpout:HOST:PORT`: a loopba
 The loop: every module tick (250 Hz) service both FCs, run their attitude loops on the plant's
 module attitudes, step the plant to the wall clock. Overruns are counted; the status line and the
 exit report give loop timing and CPU.
+
+One thread does it all: between ticks it sends the NatNet frames and the link relays' datagrams at
+their times (NatNetServer.poll, UdpLinkProxy.poll) and sleeps until the next one is due. A thread each
+(as before) cost 0.15 core more at 240 Hz mocap and 10 ms links: every wake-up of a thread costs
+≈ 50 µs of CPU on a VM, and the relays woke twice per datagram. Frames are captured at their own
+instants on the poses of the last plant step (as a thread reading them would), at the end of each tick;
+datagrams for a module FC are delivered right before it reads its socket (the same set it would read).
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from pathlib import Path
 
 from famdq_link.clock import WallClock
 from famdq_link.config import ConfigError
+from famdq_link.link import wire_math
 from famdq_link.vehicle import load_vehicle
 
 DEFAULT_CONNECTIONS = ("udpout:127.0.0.1:14541", "udpout:127.0.0.1:14542")
@@ -101,7 +109,6 @@ class RealtimeSitl:
         from famdq_sitl.lockstep import FIRMWARE_PARAMS_DIR, build_mocap_emulator, build_plant, link_spec, truth_poses
         from famdq_sitl.module_fc import ModuleFC
         from famdq_sitl.natnet_server import NatNetServer
-        from famdq_link.frames import rot_to_quat
 
         self.scenario = scenario
         self.vehicle = vehicle or load_vehicle()
@@ -121,11 +128,12 @@ class RealtimeSitl:
                                      params_path=FIRMWARE_PARAMS_DIR / f"module{i + 1}.params",
                                      state_dir=Path(state_dir) / f"module{i + 1}", signing_key=signing_key,
                                      seed=scenario.seed, imu_noise=scenario.imu.noise))
-        self._poses = {name: (p.copy(), rot_to_quat(R)) for name, (p, R) in truth_poses(self.plant.truth()).items()}
-        self._rot_to_quat, self._truth_poses = rot_to_quat, truth_poses
+        self._truth_poses = truth_poses
+        self._truth = self.plant.truth()
+        self._poses, self._poses_tick = None, -1
         emu = build_mocap_emulator(scenario)
         data_port = mocap_data_port if mocap_data_port is not None else (mocap_port + 1 if mocap_port else 0)
-        self.natnet = NatNetServer(bind_ip, mocap_port, data_port, None, lambda t: self._poses, emulator=emu,
+        self.natnet = NatNetServer(bind_ip, mocap_port, data_port, None, self._bodies, emulator=emu,
                                    clock=self.clock)
         self.ticks = self.overruns = 0
         self.max_lateness_s = 0.0
@@ -142,18 +150,30 @@ class RealtimeSitl:
         if kind != "udpout":
             print(f"famdq sitl serve: link faults need a udpout connection; {conn} runs without them", file=sys.stderr)
             return conn
-        proxy = UdpLinkProxy(("127.0.0.1", 0), (host, port), spec, spec, seed=seed)
-        proxy.start() if hasattr(proxy, "start") else None
-        self.proxies.append(proxy)
+        proxy = UdpLinkProxy(("127.0.0.1", 0), (host, port), spec, spec, clock=self.clock, seed=seed)
+        self.proxies.append(proxy)            # polled by run(), no thread of its own
         h, p = proxy.listen_address
         return f"udpout:{h}:{p}"
 
     def start(self) -> None:
-        self.natnet.start()
+        """Open the NatNet command socket (OSError if it cannot bind). run() serves it."""
+        self.natnet.bind()
+
+    def _bodies(self, t_s: float) -> dict:
+        """NatNet's truth: name → (p_w, q_wb [w, x, y, z]) of the last plant step (t_s is the capture time;
+        the poses are those of the step before it, as a server reading them on a thread would get).
+        Computed once per tick, on demand, in plain floats."""
+        if self._poses_tick != self.ticks:
+            q = wire_math.rot_to_quat
+            self._poses = {name: (tuple(p.tolist()), q(R.tolist()))
+                           for name, (p, R) in self._truth_poses(self._truth).items()}
+            self._poses_tick = self.ticks
+        return self._poses
 
     def run(self, stop: threading.Event, duration_s: float | None = None, status=None) -> None:
         """Step in real time until `stop` is set or duration_s passes."""
-        plant, fcs, clock = self.plant, self.fcs, self.clock
+        plant, fcs, clock, natnet, proxies = self.plant, self.fcs, self.clock, self.natnet, self.proxies
+        natnet.bind()
         steps_per_tick = max(1, int(round(self.module_dt_s / self.dt_s)))
         t_next = clock.now_s()
         t_end = t_next + duration_s if duration_s is not None else math.inf
@@ -166,24 +186,38 @@ class RealtimeSitl:
                 if lateness > 0.5:            # fell far behind (a stall): skip ahead, do not replay
                     t_next = now
             self.max_lateness_s = max(self.max_lateness_s, lateness)
+            for proxy in proxies:
+                proxy.poll(now)               # what is due for the FCs, before they read it
             for i, fc in enumerate(fcs):
                 fc.service()
                 R_wi, omega_i = plant.imu(i)
                 plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, self.module_dt_s))
             plant.set_servo_target(fcs[0].servo_target_rad)
             plant.step(steps_per_tick)
-            tr = plant.truth()
+            tr = self._truth = plant.truth()
             for fc in fcs:
                 fc.set_landed(tr.on_ground)
-            q = self._rot_to_quat
-            self._poses = {name: (p.copy(), q(R)) for name, (p, R) in self._truth_poses(tr).items()}
             self.ticks += 1
             if status is not None and now >= next_status:
                 next_status += 5.0
                 print(f"  t={now:7.1f} s  z={tr.p_w[0][2]:.2f} m  armed={[fc.armed for fc in fcs]}  "
                       f"modes={[fc.mode_name for fc in fcs]}  overruns={self.overruns}", file=status, flush=True)
             t_next += self.module_dt_s
+            self._between_ticks(t_next, stop)
             clock.sleep_until(t_next)
+
+    def _between_ticks(self, t_next: float, stop: threading.Event) -> None:
+        """Until the next tick: NatNet frames (captured now on this tick's poses, each sent at its time)
+        and the relays' deliveries towards the flier, sleeping until each is due."""
+        clock, natnet, proxies = self.clock, self.natnet, self.proxies
+        while True:
+            now = clock.now_s()
+            wake = natnet.poll(now, capture_until_s=t_next)
+            for proxy in proxies:
+                wake = min(wake, proxy.poll(now, deliver_down=False))
+            if wake >= t_next or stop.is_set():
+                return
+            clock.sleep_until(wake)
 
     def close(self) -> dict:
         wall = max(1e-9, time.monotonic() - self._wall0)

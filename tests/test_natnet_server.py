@@ -172,9 +172,11 @@ def test_a_failing_truth_callable_does_not_stop_the_server(server_and_data):
     c = RawClient(srv.command_port)
     try:
         c.ask(nn.NAT_CONNECT)
-        f = nn.decode_frame(data.recvfrom(65535)[0])
-        tracked = {b.id: b.tracked for b in f["bodies"]}
-        assert tracked == {1: False, 2: True}  # the NaN body goes out untracked
+        # Every other call raises (a frame of untracked bodies); which one comes first after the connect
+        # depends on the scheduler, so look at a few frames.
+        seen = [{b.id: b.tracked for b in nn.decode_frame(data.recvfrom(65535)[0])["bodies"]} for _ in range(4)]
+        assert {1: False, 2: True} in seen    # the NaN body goes out untracked, the other one tracked
+        assert {1: False, 2: False} in seen   # the raising calls: a frame with nothing tracked, still sent
         assert srv.stats.get_bodies_errors >= 2
     finally:
         c.close()
@@ -339,6 +341,40 @@ def test_data_port_zero_picks_and_reports_a_free_port():
         assert srv.data_port not in (0, srv.command_port)
         info = nn.decode_server_info(c.ask(nn.NAT_CONNECT))
         assert info["data_port"] == srv.data_port
+    finally:
+        c.close()
+        srv.stop()
+
+
+def test_polled_server_captures_on_the_emulator_instants_and_sends_at_their_latency(server_and_data):
+    """poll() as `famdq sitl serve` drives it (no thread): frames captured ahead up to capture_until_s are
+    stamped at their own instants k / rate and sent only when their latency has passed; poll returns when
+    the next send or capture is due."""
+    from famdq_link.clock import SimClock
+    _, data = server_and_data
+    clock = SimClock(1.0)
+    srv = NatNetServer("127.0.0.1", 0, data.getsockname()[1], None, demo_scene("static"), clock=clock,
+                       emulator=MocapEmulator(rate_hz=200.0, latency_s=0.003, noise_pos_m=0.0, noise_rot_rad=0.0,
+                                              dropouts=[(9.0, 9.5)]))
+    srv.bind()
+    c = RawClient(srv.command_port)
+    try:
+        c.cmd.sendto(struct.pack("<HH", nn.NAT_CONNECT, 0), ("127.0.0.1", srv.command_port))
+        time.sleep(0.05)                                         # loopback delivery of the command
+        srv.poll()                                               # answers it: a client now
+        assert nn.split(c.cmd.recvfrom(65535)[0])[0] == nn.NAT_SERVERINFO
+        clock.set(1.001)
+        wake = srv.poll(capture_until_s=1.012)                   # instants 1.005, 1.010 captured ahead
+        assert srv.stats.frames_captured == 3 and srv.stats.frames_sent == 0    # (1.000 at the first poll)
+        assert wake == pytest.approx(1.003)                      # 1.000's frame is due at +3 ms
+        clock.set(1.0085)
+        assert srv.poll() == pytest.approx(1.013)                # 1.000, 1.005 sent; next: 1.010 due at +3 ms
+        numbers = [nn.decode_frame(data.recvfrom(65535)[0])["frame_number"] for _ in range(2)]
+        assert numbers == [200, 201]
+        assert srv.stats.frames_sent == 2 and srv.stats.overruns == 0
+        clock.set(1.040)                                         # fell behind by several periods: skip
+        srv.poll()
+        assert srv.stats.overruns >= 4
     finally:
         c.close()
         srv.stop()

@@ -92,3 +92,88 @@ def test_serve_refuses_bad_flags_with_exit_2(env):
     r = subprocess.run(FAMDQ + ["sitl", "serve", "--config", "/nonexistent/scenario.toml"],
                        capture_output=True, text=True, timeout=30, env=env)
     assert r.returncode == 2 and "/nonexistent/scenario.toml" in r.stderr
+
+
+def test_link_relay_polled_delays_from_the_kernel_arrival_and_holds_the_fc_side():
+    """UdpLinkProxy.poll as serve drives it: a datagram read late is still delivered latency_s after it
+    arrived (kernel receive stamps), and deliver_down=False keeps far → near datagrams for the owner's tick."""
+    from famdq_link.clock import WallClock
+    from famdq_sitl.linkemu import LinkSpec, UdpLinkProxy
+    clock = WallClock()
+    far = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    far.bind(("127.0.0.1", 0))
+    far.settimeout(2.0)
+    near = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    near.bind(("127.0.0.1", 0))
+    near.settimeout(2.0)
+    proxy = UdpLinkProxy(("127.0.0.1", 0), far.getsockname(), LinkSpec(latency_s=0.2), clock=clock)
+    try:
+        t_sent = clock.now_s()
+        near.sendto(b"up", proxy.listen_address)
+        time.sleep(0.1)                                   # the owner reads late
+        due = proxy.poll()
+        assert t_sent <= due - 0.2 <= t_sent + 0.05       # from the arrival, not from the late read
+        while clock.now_s() < due:
+            time.sleep(max(0.0, due - clock.now_s()))
+        assert proxy.poll() == float("inf")
+        data, relay = far.recvfrom(100)
+        assert data == b"up"
+        far.sendto(b"down", relay)
+        time.sleep(0.25)                                  # past its latency, but held for the owner's tick
+        assert proxy.poll(deliver_down=False) == float("inf")
+        near.settimeout(0.05)
+        with pytest.raises(socket.timeout):
+            near.recvfrom(100)
+        proxy.poll()                                      # the owner's tick: delivered now
+        near.settimeout(2.0)
+        assert near.recvfrom(100)[0] == b"down"
+        assert proxy.counters()["up"]["delivered"] == 1 and proxy.counters()["down"]["delivered"] == 1
+    finally:
+        proxy.close()
+        far.close()
+        near.close()
+
+
+def test_realtime_sitl_runs_natnet_and_the_link_relays_on_its_one_thread(tmp_path):
+    """The default scenario has 10 ms links (two relays) and a 240 Hz mocap: all of it is served by run()'s
+    thread — no thread of their own — and both still work (NatNet frames reach a client; FC heartbeats
+    come through the relays)."""
+    import struct
+    import threading
+    from famdq_sitl.scenario import scenario_from_dict
+    from famdq_sitl.serve import RealtimeSitl
+    sink1, sink2 = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    for s in (sink1, sink2, data):
+        s.bind(("127.0.0.1", 0))
+        s.settimeout(3.0)
+    scenario = scenario_from_dict({"name": "serve", "duration_s": 3600.0, "window": {"start_s": 0.0, "end_s": 1.0}})
+    before = set(threading.enumerate())
+    sitl = RealtimeSitl(scenario, tuple(f"udpout:127.0.0.1:{s.getsockname()[1]}" for s in (sink1, sink2)),
+                        mocap_port=0, mocap_data_port=data.getsockname()[1], state_dir=tmp_path / "state")
+    stop = threading.Event()
+    runner = threading.Thread(target=sitl.run, args=(stop, 20.0), daemon=True)
+    try:
+        sitl.start()
+        assert len(sitl.proxies) == 2
+        runner.start()
+        time.sleep(0.2)
+        assert set(threading.enumerate()) - before == {runner}
+        cmd = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        cmd.bind(("127.0.0.1", 0))
+        cmd.sendto(struct.pack("<HH", 0, 0), ("127.0.0.1", sitl.natnet.command_port))   # NAT_CONNECT
+        frames = 0
+        deadline = time.monotonic() + 5.0
+        while frames < 20 and time.monotonic() < deadline:
+            frames += struct.unpack_from("<H", data.recvfrom(65535)[0])[0] == 7            # NAT_FRAMEOFDATA
+        cmd.close()
+        assert frames >= 20
+        for sink in (sink1, sink2):
+            assert sink.recvfrom(65535)[0][0] == 0xFD      # a MAVLink 2 frame came through the relay
+    finally:
+        stop.set()
+        runner.join(10.0)
+        report = sitl.close()
+        for s in (sink1, sink2, data):
+            s.close()
+    assert report["ticks"] > 20 and report["natnet_frames"] >= 20
