@@ -156,7 +156,7 @@ class Estimator:
         self._R_bi: list[tuple | None] = [None, None]   # modules relative to frame (mocap bodies), rows
         self._jump_run = 0
         self._jump_last: tuple | None = None      # (p, R rows) of the last jumped sample
-        self._telemetry: list[tuple | None] = [None, None]   # (R_wi rows, t_s, ω_i or None)
+        self._telemetry: list[tuple | None] = [None, None]   # (R_wi rows, t_s, ω_i or None, R_wi array)
         self._servo_rad = 0.0
         self._phi1: float | None = None          # module-1's hinge angle at the last fresh estimate
         self._last_key = None                     # the previous frame-body pose, exactly (freeze detection)
@@ -190,7 +190,7 @@ class Estimator:
                     w = (wx, wy, wz)
             except (TypeError, ValueError):
                 pass
-        self._telemetry[i] = (R, float(t_s), w)
+        self._telemetry[i] = (R, float(t_s), w, np.asarray(R_wi, dtype=float))   # the array, for the state as is
 
     def update(self, frame) -> bool:
         """Ingest a mocap frame (or None). Returns True when a new frame-body sample was accepted."""
@@ -357,23 +357,25 @@ class Estimator:
         else:
             c, s = math.cos(self._servo_rad), math.sin(self._servo_rad)
             R_we, h.ee_source = mm(R_wb, ((c, 0.0, -s), (0.0, 1.0, 0.0), (s, 0.0, c))), "servo"   # R_wb R_y(θ1)ᵀ
-        R_wi, sources = [], []
+        arr = np.array
+        R_wb_a = arr(R_wb)
+        R_wi, R_wi_a, sources = [], [], []
         for i in range(2):
             tel = self._telemetry[i]
             tel_fresh = tel is not None and now_s - tel[1] <= cfg.telemetry_stale_s
             use_tel = tel_fresh and (self.names.module_attitude == "telemetry" or self._R_bi[i] is None)
-            if use_tel:
-                R_wi.append(tel[0]); sources.append("telemetry")
+            if use_tel:                         # the telemetry's own array, as handed in (as before)
+                R_wi.append(tel[0]); R_wi_a.append(tel[3]); sources.append("telemetry")
             elif self._R_bi[i] is not None:
-                R_wi.append(mm(R_wb, self._R_bi[i])); sources.append("mocap")
+                R = mm(R_wb, self._R_bi[i])
+                R_wi.append(R); R_wi_a.append(arr(R)); sources.append("mocap")
             else:
-                R_wi.append(R_wb); sources.append("frame")
+                R_wi.append(R_wb); R_wi_a.append(R_wb_a.copy()); sources.append("frame")
         h.module_sources = (sources[0], sources[1])
         (phi1, th1), (phi2, th2) = _joint_angles(R_we, R_wi[0]), _joint_angles(R_we, R_wi[1])
         if h.fresh:
             self._phi1 = phi1
-        arr = np.array
-        state = VehicleState(t_s=now_s, p_w=arr(p_w), v_w=arr(v_w), R_wb=arr(R_wb), omega_b=arr(omega_b),
+        state = VehicleState(t_s=now_s, p_w=arr(p_w), v_w=arr(v_w), R_wb=R_wb_a, omega_b=arr(omega_b),
                              R_we=arr(R_we), phi_rad=(phi1, phi2), theta_rad=(th1, th2),
-                             R_w1=arr(R_wi[0]), R_w2=arr(R_wi[1]))
+                             R_w1=R_wi_a[0], R_w2=R_wi_a[1])
         return state, h
