@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from famdq_link.frames import expm_so3
+from famdq_link.frames import expm_so3_rows
 
 
 @dataclass(frozen=True)
@@ -46,6 +46,7 @@ class ImuModel:
         s = self.spec
         self.bias_rad_s = self._rng.normal(0.0, s.gyro_bias_rad_s, 3) if self.noise else np.zeros(3)
         self._sigma_att = np.array([s.tilt_error_rad, s.tilt_error_rad, s.heading_error_rad])
+        self._sigma_att_l = self._sigma_att.tolist()
         self.att_error_rad = self._rng.normal(0.0, 1.0, 3) * self._sigma_att if self.noise else np.zeros(3)
         self._since_update_s = 0.0
         self._noise: list = []
@@ -53,17 +54,21 @@ class ImuModel:
         self._rotate()
 
     def _rotate(self) -> None:
-        e = self.att_error_rad
-        self._E_w = expm_so3([0.0, 0.0, e[2]])          # heading error about the world vertical
-        self._E_b = expm_so3([e[0], e[1], 0.0])         # tilt error about the body axes
-        self._E_w_l, self._E_b_l = self._E_w.tolist(), self._E_b.tolist()
+        e0, e1, e2 = self.att_error_rad.tolist()
+        self._E_w_l = expm_so3_rows(0.0, 0.0, e2)          # heading error about the world vertical
+        self._E_b_l = expm_so3_rows(e0, e1, 0.0)           # tilt error about the body axes
         self._bias_l = self.bias_rad_s.tolist()
 
     def _advance_slow(self, dt: float) -> None:
+        # The same draws and the same elementwise arithmetic as on arrays, on floats (20 Hz, 3-vectors).
         s = self.spec
-        self.bias_rad_s = self.bias_rad_s + self._rng.normal(0.0, s.gyro_bias_walk_rad_s_sqrt_s * math.sqrt(dt), 3)
+        walk = self._rng.normal(0.0, s.gyro_bias_walk_rad_s_sqrt_s * math.sqrt(dt), 3).tolist()
+        self.bias_rad_s = np.array([b + w for b, w in zip(self.bias_rad_s.tolist(), walk)])
         a = math.exp(-dt / s.error_time_constant_s)
-        self.att_error_rad = a * self.att_error_rad + math.sqrt(1.0 - a * a) * self._sigma_att * self._rng.normal(size=3)
+        k = math.sqrt(1.0 - a * a)
+        n = self._rng.normal(size=3).tolist()
+        self.att_error_rad = np.array([a * e + k * sg * x
+                                       for e, sg, x in zip(self.att_error_rad.tolist(), self._sigma_att_l, n)])
         self._rotate()
 
     def sample(self, R_wi, omega_i, dt_s: float):

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from famdq_link.frames import logm_so3
+from famdq_link.frames import logm_so3, logm_so3_rows
 
 
 @dataclass
@@ -23,14 +23,36 @@ class ErrorStats:
     sum_sq: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def add(self, e) -> None:
-        e = np.abs(np.asarray(e, dtype=float))
+        e0, e1, e2 = (float(v) for v in e)
+        self.add3(e0, e1, e2)
+
+    def add3(self, e0: float, e1: float, e2: float) -> None:
+        """`add` of three floats (the lock-step path; the arrays are updated in place)."""
         self.n += 1
-        np.maximum(self.max_abs, e, out=self.max_abs)
-        self.sum_sq += e * e
+        a0, a1, a2 = abs(e0), abs(e1), abs(e2)
+        m, q = self.max_abs, self.sum_sq
+        m0, m1, m2 = m.tolist()
+        if a0 > m0 or a1 > m1 or a2 > m2 or a0 != a0 or a1 != a1 or a2 != a2:
+            m[:] = (_fmax(m0, a0), _fmax(m1, a1), _fmax(m2, a2))
+        q0, q1, q2 = q.tolist()
+        q[:] = (q0 + a0 * a0, q1 + a1 * a1, q2 + a2 * a2)
 
     @property
     def rms(self) -> np.ndarray:
         return np.sqrt(self.sum_sq / self.n) if self.n else np.zeros(3)
+
+
+def _fmax(m: float, a: float) -> float:
+    """np.maximum of two floats (NaN propagates)."""
+    return a if (a > m or a != a) else m
+
+
+def _floats(v) -> tuple:
+    return tuple(v.tolist()) if isinstance(v, np.ndarray) else tuple(float(x) for x in v)
+
+
+def _rows(R) -> list:
+    return R.tolist() if isinstance(R, np.ndarray) else np.asarray(R, dtype=float).tolist()
 
 
 def attitude_error_rad(R_ref, R_true) -> np.ndarray:
@@ -61,10 +83,20 @@ class RunMetrics:
         return self.window[0] <= t_s - self.window_offset_s <= self.window[1]
 
     def add_tracking(self, t_s: float, p_true_w, p_ref_w, R_true_we, R_ref_we) -> None:
+        """One sample (100 Hz in lock-step): EE position truth − reference (m, world) and the rotation vector
+        of R_refᵀ R_true (deg, F_e). Plain floats: numpy's small-array calls cost more than the arithmetic."""
         if not self.in_window(t_s):
             return
-        self.position.add(np.asarray(p_true_w) - np.asarray(p_ref_w))
-        self.attitude.add(np.degrees(attitude_error_rad(R_ref_we, R_true_we)))
+        (px, py, pz), (rx, ry, rz) = _floats(p_true_w), _floats(p_ref_w)
+        self.position.add3(px - rx, py - ry, pz - rz)
+        (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = _rows(R_ref_we)
+        (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = _rows(R_true_we)
+        M = ((a00 * b00 + a10 * b10 + a20 * b20, a00 * b01 + a10 * b11 + a20 * b21, a00 * b02 + a10 * b12 + a20 * b22),
+             (a01 * b00 + a11 * b10 + a21 * b20, a01 * b01 + a11 * b11 + a21 * b21, a01 * b02 + a11 * b12 + a21 * b22),
+             (a02 * b00 + a12 * b10 + a22 * b20, a02 * b01 + a12 * b11 + a22 * b21, a02 * b02 + a12 * b12 + a22 * b22))
+        ex, ey, ez = logm_so3_rows(M)
+        k = 180.0 / math.pi
+        self.attitude.add3(ex * k, ey * k, ez * k)
 
     def to_json(self) -> dict:
         rtf = self.sim_time_s / self.wall_time_s if self.wall_time_s > 0 else math.inf

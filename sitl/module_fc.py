@@ -194,8 +194,11 @@ class ModuleFC:
         return self.sp_thrust_n < MAYBE_LANDED_THRUST_FRACTION * 0.5 * self.vehicle.weight_n
 
     def set_landed(self, landed: bool) -> None:
-        """The land detector's verdict (from the simulator's contacts): drives EXTENDED_SYS_STATE and auto-disarm."""
-        self.commander.set_landed(landed, self.clock.now_s())
+        """The land detector's verdict (from the simulator's contacts): drives EXTENDED_SYS_STATE and auto-disarm.
+        The lock-step loop tells it at every event; only a change does anything (Commander.set_landed)."""
+        landed = bool(landed)
+        if landed is not self.commander.landed:
+            self.commander.set_landed(landed, self.clock.now_s())
 
     def time_boot_ms(self) -> int:
         return int((self.clock.now_s() - self._t0_s) * 1000) & 0xFFFFFFFF

@@ -180,6 +180,8 @@ class Plant:
         self._lin_drag_tree = -(aero.drag_n_per_mps * self.overrides.drag_scale) * tree_masses / tree_masses.sum()
         self._lin_drag_tree_l = self._lin_drag_tree.tolist()
         self._module_rows = ((int(self._bid[_M1]), 0), (int(self._bid[_M2]), 4))
+        self._mocap_rows = tuple((n, int(self._bid[i]) - self._tree0) for n, i in
+                                 (("frame", _FRAME), ("module1", _M1), ("module2", _M2), ("end_effector", _EE)))
         self._geom_names = [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, g) or f"geom{g}" for g in range(m.ngeom)]
         self._vel6 = np.zeros(6)
 
@@ -222,15 +224,17 @@ class Plant:
         # Plain floats: 4 numbers through numpy cost more than the arithmetic (called at 2 × 250 Hz).
         s = 4 * module_index
         f_max, fac = self._f_max, self._fac
-        ctrl, us = self.data.ctrl, self._u
-        for j in range(4):
-            u = float(u4[j])
+        clipped, thrust = [], []
+        for u in (u4.tolist() if isinstance(u4, np.ndarray) else u4):
+            u = float(u)
             if not math.isfinite(u):
                 self.bad_command_count += 1
                 u = 0.0
             u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
-            us[s + j] = u
-            ctrl[s + j] = f_max * (fac * u * u + (1.0 - fac) * u)     # thrust_curve.thrust_from_command
+            clipped.append(u)
+            thrust.append(f_max * (fac * u * u + (1.0 - fac) * u))     # thrust_curve.thrust_from_command
+        self._u[s:s + 4] = clipped
+        self.data.ctrl[s:s + 4] = thrust
 
     def set_servo_target(self, angle_rad: float) -> None:
         """Servo target θ1, rad (clipped to ±range). The setpoint slews toward it at the servo's speed.
@@ -416,13 +420,13 @@ class Plant:
         R_w body → world as nested lists 3×3) for frame, module1, module2, end_effector (lockstep.truth_poses
         of a PlantTruth, without building one)."""
         self._refresh_kinematics()
-        d, bid = self.data, self._bid
-        p = d.xpos[bid].tolist()
-        r = d.xmat[bid].tolist()
+        d, t0 = self.data, self._tree0
+        p = d.xpos[t0:t0 + 5].tolist()          # the vehicle's bodies are contiguous (a slice, not a gather)
+        r = d.xmat[t0:t0 + 5].tolist()
         out = {}
-        for name, i in (("frame", _FRAME), ("module1", _M1), ("module2", _M2), ("end_effector", _EE)):
-            m = r[i]
-            out[name] = (p[i], [m[0:3], m[3:6], m[6:9]])
+        for name, b in self._mocap_rows:
+            m = r[b]
+            out[name] = (p[b], [m[0:3], m[3:6], m[6:9]])
         return out
 
     def imu(self, module_index: int) -> tuple[np.ndarray, np.ndarray]:
