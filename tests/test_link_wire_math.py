@@ -44,3 +44,17 @@ def test_vectors_and_unnormalised_quaternion():
     assert wm.vec_flu_to_frd(v) == frames.vec_flu_to_frd(v).tolist()
     q = (2.0, 0.2, -0.4, 0.6)                 # any norm > 0, as frames.quat_to_rot
     assert np.allclose(wm.quat_to_rot(q), frames.quat_to_rot(q), atol=1e-15)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.tuples(finite, finite, finite), st.sampled_from([None, 0, 1, 2]))
+def test_fused_setpoint_quaternion_is_bit_identical(rv, flip):
+    """quat_ned_frd_of_enu_flu(R) == rot_to_quat(rot_enu_flu_to_ned_frd(R)) exactly, in every branch
+    (rotations by ≈ π about each axis reach the non-trace branches)."""
+    R = _rot(rv)
+    if flip is not None:
+        axis = np.zeros(3)
+        axis[flip] = math.pi
+        R = R @ _rot(axis)
+    rows = R.tolist()
+    assert wm.quat_ned_frd_of_enu_flu(rows) == wm.rot_to_quat(wm.rot_enu_flu_to_ned_frd(rows))

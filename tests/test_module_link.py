@@ -584,3 +584,57 @@ def test_module_fc_signed_link(tmp_path):
         assert r.link.counters["unsigned_dropped"] == 0 and r.fc.counters["rx_unsigned_dropped"] == 0
     finally:
         r.close()
+
+
+class _Capture:
+    """A byte transport that keeps every frame written (one write per frame)."""
+    name = "capture"
+
+    def __init__(self):
+        self.frames = []
+
+    def write(self, b):
+        self.frames.append(bytes(b))
+        return len(b)
+
+    def read(self, n=None):
+        return b""
+
+    def close(self):
+        pass
+
+
+def test_setpoint_bytes_equal_the_frames_maps_through_pymavlink():
+    """The scalar hot path (fused quaternion, clamp, lean encoder) writes exactly the bytes of the plain
+    recipe: frames' maps (wire_math = frames, tested) and pymavlink's own set_attitude_target_send /
+    famdq_module_ff_send — for random attitudes (all quaternion branches), thrust beyond [0, 1] and −0.0."""
+    from famdq_link.link import wire_math
+    from famdq_link.mavlink.signing import FamdqMAVLink
+
+    clock = SimClock()
+    cap = _Capture()
+    link = ModuleLink(cap, target_system=2, clock=clock, name="module2")
+    ref = _Capture()
+    mav = FamdqMAVLink(ref, link.source_system, link.source_component)
+    rng = np.random.default_rng(7)
+    for k in range(300):
+        clock.set(0.005 * k)
+        R = frames.expm_so3(rng.uniform(-3.3, 3.3, 3))
+        thrust = [-0.0, 0.0, -0.2, 1.3, 1.0][k % 5] if k % 3 == 0 else float(rng.uniform(0, 1))
+        sp = ModuleSetpoint(R_wi_d=R, thrust_n=1.0, thrust_norm=thrust, omega_d_i=rng.normal(0, 0.5, 3),
+                            tau_ff_nm=float(rng.normal(0, 0.05)), z_c_w=R[:, 2].copy())
+        mav.seq = link.mav.seq
+        assert link.send_setpoint(sp)
+        rows = R.tolist()
+        boot = int(clock.now_s() * 1000.0) & 0xFFFFFFFF
+        w = [float(x) for x in sp.omega_d_i]
+        mav.set_attitude_target_send(boot, 2, 1, 0, wire_math.rot_to_quat(wire_math.rot_enu_flu_to_ned_frd(rows)),
+                                     *wire_math.vec_flu_to_frd(w), min(1.0, max(0.0, thrust)))
+        z = R[:, 2]
+        axis = np.cross(z, R[:, 0])
+        axis /= math.sqrt(float(axis @ axis))
+        zc = z / math.sqrt(float(z @ z))
+        mav.famdq_module_ff_send(boot, 2, 1, sp.tau_ff_nm, wire_math.vec_enu_to_ned([float(v) for v in axis]),
+                                 wire_math.vec_enu_to_ned([float(v) for v in zc]))
+        assert cap.frames[-2:] == ref.frames[-2:], k
+    link.close()

@@ -60,12 +60,17 @@ class ModuleSender:
                 sum(rows[0]) + sum(rows[1]) + sum(rows[2]) + wx + wy + wz + zx + zy + zz + thrust + tau)):
             self.stats.count("setpoint_nonfinite")
             return False
-        q_ned = wire_math.rot_to_quat(wire_math.rot_enu_flu_to_ned_frd(rows))      # frames' maps, on floats
-        rx, ry, rz = wire_math.vec_flu_to_frd((wx, wy, wz))
+        q_ned = wire_math.quat_ned_frd_of_enu_flu(rows)      # frames' maps on floats (same bits)
+        thrust = thrust if thrust <= 1.0 else 1.0
+        thrust = thrust if thrust > 0.0 else 0.0             # = min(1, max(0, thrust)), −0.0 → 0.0 too
         boot_ms = self._boot_ms()
-        ok = self._send("setpoint", lambda: self.mav.set_attitude_target_send(
-            boot_ms, self.target_system, self.target_component, 0, q_ned,
-            rx, ry, rz, min(1.0, max(0.0, thrust))))
+        mav, ts, tc = self.mav, self.target_system, self.target_component
+        conn = self.conn
+        if getattr(conn, "udp_server", False) and not getattr(conn, "clients", True):
+            self.stats.count("send_no_peer")                # as _send: udpin without a peer yet
+            ok = False
+        else:
+            ok = self._write("setpoint", mav.set_attitude_target_send, boot_ms, ts, tc, 0, q_ned, wx, -wy, -wz, thrust)
         if not self._has_ff:
             self.stats.count("ff_no_dialect")
             return ok
@@ -80,11 +85,23 @@ class ModuleSender:
         if not (n_axis > 1e-9 and n_zc > 1e-9 and math.isfinite(n_axis)):
             self.stats.count("ff_degenerate_axis")
             return ok
-        axis_ned = wire_math.vec_enu_to_ned((ax / n_axis, ay / n_axis, az / n_axis))
-        z_c_ned = wire_math.vec_enu_to_ned((zx / n_zc, zy / n_zc, zz / n_zc))
-        ok &= self._send("feed-forward", lambda: self.mav.famdq_module_ff_send(
-            boot_ms, self.target_system, self.target_component, tau, axis_ned, z_c_ned))
-        return ok
+        # vec_enu_to_ned (frames' map: [y, x, −z]) written out on the normalised axes
+        axis_ned = (ay / n_axis, ax / n_axis, -(az / n_axis))
+        z_c_ned = (zy / n_zc, zx / n_zc, -(zz / n_zc))
+        if getattr(conn, "udp_server", False) and not getattr(conn, "clients", True):
+            self.stats.count("send_no_peer")
+            return False
+        return self._write("feed-forward", mav.famdq_module_ff_send, boot_ms, ts, tc, tau, axis_ned, z_c_ned) and ok
+
+    def _write(self, what: str, send, *args) -> bool:
+        """`send(*args)` as ModuleLink._send does it after its peer check: False + counter on failure."""
+        try:
+            send(*args)
+            return True
+        except Exception as exc:  # a full socket buffer or an unplugged radio: count, do not crash
+            self.stats.count("send_error")
+            self.last_error = f"send {what}: {exc!r}"
+            return False
 
     def send_servo(self, angle_rad: float) -> bool:
         """MAV_CMD_DO_SET_ACTUATOR, param1 = angle / servo_range_rad clipped to [−1, 1]; params 2–6 NaN =

@@ -44,6 +44,32 @@ def rot_to_quat(m) -> tuple:
     return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
+def quat_ned_frd_of_enu_flu(R) -> tuple:
+    """z-up world ← FLU body rotation (rows) → the NED ← FRD unit quaternion (w, x, y, z), w ≥ 0:
+    rot_to_quat(rot_enu_flu_to_ned_frd(R)) with the permutation and signs substituted, so the
+    same float operations in the same order give the same bits (a + (−b) is a − b exactly), without
+    building the intermediate matrix (the link's setpoint hot path, 2 × 200 Hz)."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = R
+    # m = [[a10, −a11, −a12], [a00, −a01, −a02], [−a20, a21, a22]]
+    tr = a10 - a01 + a22
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0) * 2.0
+        q = (0.25 * s, (a21 + a02) / s, (-a12 + a20) / s, (a00 + a11) / s)
+    elif a10 > -a01 and a10 > a22:
+        s = math.sqrt(1.0 + a10 + a01 - a22) * 2.0
+        q = ((a21 + a02) / s, 0.25 * s, (-a11 + a00) / s, (-a12 - a20) / s)
+    elif -a01 > a22:
+        s = math.sqrt(1.0 - a01 - a10 - a22) * 2.0
+        q = ((-a12 + a20) / s, (-a11 + a00) / s, 0.25 * s, (-a02 + a21) / s)
+    else:
+        s = math.sqrt(1.0 + a22 - a10 + a01) * 2.0
+        q = ((a00 + a11) / s, (-a12 - a20) / s, (-a02 + a21) / s, 0.25 * s)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if q[0] < 0:
+        n = -n
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
 def quat_to_rot(q) -> list:
     """[w, x, y, z] (any norm > 0) → rotation (nested lists) (frames.quat_to_rot)."""
     w, x, y, z = q
