@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from famdq_link.control.linalg3 import clamp, col, cross, mtv, twist_y, twist_y_tm
+from famdq_link.control.linalg3 import clamp, col, mtv, twist_y, twist_y_tm
 from famdq_link.gains import PointingGains
 
 
