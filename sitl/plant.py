@@ -211,6 +211,11 @@ class Plant:
             fixture.bind(self)
             mujoco.mj_forward(m, d)
         self._kin_time = d.time
+        # MjData's arrays are fixed buffers: keep the views (each attribute access builds a new wrapper).
+        self._act, self._ctrl, self._sens = d.act, d.ctrl, d.sensordata
+        self._xpos, self._xmat, self._xipos, self._cvel = d.xpos, d.xmat, d.xipos, d.cvel
+        self._xfrc, self._subtree_linvel = d.xfrc_applied, d.subtree_linvel
+        self._warn = (d.warning[_BADQACC], d.warning[_BADQVEL], d.warning[_BADQPOS])
 
     # ---- commands ------------------------------------------------------------------------------
     def set_rotor_commands(self, module_index: int, u4) -> None:
@@ -234,7 +239,7 @@ class Plant:
             clipped.append(u)
             thrust.append(f_max * (fac * u * u + (1.0 - fac) * u))     # thrust_curve.thrust_from_command
         self._u[s:s + 4] = clipped
-        self.data.ctrl[s:s + 4] = thrust
+        self._ctrl[s:s + 4] = thrust
 
     def set_servo_target(self, angle_rad: float) -> None:
         """Servo target θ1, rad (clipped to ±range). The setpoint slews toward it at the servo's speed.
@@ -277,15 +282,17 @@ class Plant:
         """Advance n physics steps (mujoco.mj_step with nstep in C between updates). Commands hold; drag,
         wind, fixture laws and the crash check update every HOLD_STEPS steps, the servo slew at every call."""
         m, d = self.model, self.data
+        act, ctrl, sa, speed = self._act, self._ctrl, self._servo_act, self._servo_speed
         left = int(n)
         while left > 0:
             if self._since_update >= HOLD_STEPS:
                 self._slow_update()
-            k = min(left, HOLD_STEPS - self._since_update)
+            k = HOLD_STEPS - self._since_update
+            if left < k:
+                k = left
             # Slew: a setpoint velocity that lands exactly on the target after k steps, or full speed.
-            vel = (self._servo_target - d.act[self._servo_act]) / (k * self.dt_s)
-            d.ctrl[self._servo_ctrl] = vel if -self._servo_speed < vel < self._servo_speed else \
-                math.copysign(self._servo_speed, vel)
+            vel = (self._servo_target - float(act[sa])) / (k * self.dt_s)
+            ctrl[self._servo_ctrl] = vel if -speed < vel < speed else math.copysign(speed, vel)
             mujoco.mj_step(m, d, nstep=k)
             self._n_steps += k
             self._since_update += k
@@ -293,19 +300,18 @@ class Plant:
 
     def _slow_update(self) -> None:
         """Every HOLD_STEPS steps: crash check, wind, aerodynamic forces, fixture law (zero-order hold)."""
-        d = self.data
+        t = self.data.time
         self._refresh_kinematics()
         if not self.crashed:
             self._check_crash()
-            w = d.warning
-            if (d.time < self._last_update_t or w[_BADQACC].number or w[_BADQVEL].number
-                    or w[_BADQPOS].number):
+            w_acc, w_vel, w_pos = self._warn
+            if t < self._last_update_t or w_acc.number or w_vel.number or w_pos.number:
                 # MuJoCo found NaN/huge qpos, qvel or qacc and reset the state (and its clock) to the defaults.
                 self.crashed = True
                 self.crash_reason = f"physics diverged after t={self._last_update_t:.3f} s (MuJoCo reset the state)"
-        if d.time > self._last_update_t:
-            self._wind.advance(d.time - self._last_update_t)
-        self._last_update_t = d.time
+        if t > self._last_update_t:
+            self._wind.advance(t - self._last_update_t)
+        self._last_update_t = t
         self._apply_aero()
         if self.fixture is not None:
             self.fixture.pre_chunk(self, HOLD_STEPS)
@@ -316,11 +322,13 @@ class Plant:
         """Bring positions and velocities (xpos, xmat, cvel, …) up to the current qpos, qvel (mj_step leaves
         them one step old). Pure function of the state: calling it never changes the simulation."""
         d = self.data
-        if self._kin_time != d.time:
-            mujoco.mj_kinematics(self.model, d)
-            mujoco.mj_comPos(self.model, d)
-            mujoco.mj_comVel(self.model, d)
-            self._kin_time = d.time
+        t = d.time
+        if self._kin_time != t:
+            m = self.model
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            mujoco.mj_comVel(m, d)
+            self._kin_time = t
 
     def _apply_aero(self) -> None:
         """Drag forces into xfrc_applied (world frame, at each body's CoM), held until the next update.
@@ -332,13 +340,14 @@ class Plant:
         m, d = self.model, self.data
         ax, ay, az = self._wind.velocity_w().tolist()
         mujoco.mj_subtreeVel(m, d)
-        vx, vy, vz = d.subtree_linvel[self._frame_id].tolist()
+        vx, vy, vz = self._subtree_linvel[self._frame_id].tolist()
         rx, ry, rz = vx - ax, vy - ay, vz - az
         # One row of 6 floats per vehicle body (force, torque), written to xfrc_applied in one assignment:
         # numpy element reads and in-place element updates cost more than the arithmetic here.
         rows = [[c * rx, c * ry, c * rz, 0.0, 0.0, 0.0] for c in self._lin_drag_tree_l]
         if self._rotor_drag > 0.0:
-            act = d.act[:8].tolist()
+            act = self._act[:8].tolist()
+            xmat, xpos, xipos = self._xmat, self._xpos, self._xipos
             v6 = self._vel6
             for b, s in self._module_rows:
                 f_i = act[s] + act[s + 1] + act[s + 2] + act[s + 3]
@@ -346,19 +355,19 @@ class Plant:
                     continue
                 mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_XBODY, b, v6, 0)
                 _, _, _, wx, wy, wz = v6.tolist()
-                _, _, zx, _, _, zy, _, _, zz = d.xmat[b].tolist()       # z_i = third column of R_wi
+                _, _, zx, _, _, zy, _, _, zz = xmat[b].tolist()         # z_i = third column of R_wi
                 ux, uy, uz = wx - ax, wy - ay, wz - az
                 dot = zx * ux + zy * uy + zz * uz
                 c = -self._rotor_drag * f_i
                 fx, fy, fz = c * (ux - zx * dot), c * (uy - zy * dot), c * (uz - zz * dot)
-                (ox, oy, oz), (ix, iy, iz) = d.xpos[b].tolist(), d.xipos[b].tolist()
+                (ox, oy, oz), (ix, iy, iz) = xpos[b].tolist(), xipos[b].tolist()
                 px, py, pz = ox - ix, oy - iy, oz - iz                   # CoM → rotor plane centre
                 row = rows[b - self._tree0]
                 row[0] += fx
                 row[1] += fy
                 row[2] += fz
                 row[3:] = (py * fz - pz * fy, pz * fx - px * fz, px * fy - py * fx)
-        d.xfrc_applied[self._tree0:self._tree0 + 5] = rows       # the vehicle's rows
+        self._xfrc[self._tree0:self._tree0 + 5] = rows       # the vehicle's rows
 
     def _check_crash(self) -> None:
         d = self.data
@@ -413,16 +422,16 @@ class Plant:
 
     def on_ground(self) -> bool:
         """A foot touches the floor (PlantTruth.on_ground, without building the whole truth)."""
-        return float(self.data.sensordata[:8].sum()) > 0.0
+        return max(self._sens[:8].tolist()) > 0.0     # touch forces are ≥ 0: some > 0 ⇔ their sum > 0
 
     def mocap_poses(self) -> dict:
         """The mocap rigid bodies now, as plain floats for the mocap emulator: name → (p_w [x, y, z] m,
         R_w body → world as nested lists 3×3) for frame, module1, module2, end_effector (lockstep.truth_poses
         of a PlantTruth, without building one)."""
         self._refresh_kinematics()
-        d, t0 = self.data, self._tree0
-        p = d.xpos[t0:t0 + 5].tolist()          # the vehicle's bodies are contiguous (a slice, not a gather)
-        r = d.xmat[t0:t0 + 5].tolist()
+        t0 = self._tree0
+        p = self._xpos[t0:t0 + 5].tolist()          # the vehicle's bodies are contiguous (a slice, not a gather)
+        r = self._xmat[t0:t0 + 5].tolist()
         out = {}
         for name, b in self._mocap_rows:
             m = r[b]
@@ -444,9 +453,8 @@ class Plant:
             raise IndexError(f"module_index must be 0 or 1, got {module_index!r}")
         self._refresh_kinematics()
         b = self._module_bids[module_index]
-        d = self.data
-        r00, r01, r02, r10, r11, r12, r20, r21, r22 = d.xmat[b].tolist()
-        wx, wy, wz = d.cvel[b, :3].tolist()        # angular velocity, world frame
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = self._xmat[b].tolist()
+        wx, wy, wz = self._cvel[b, :3].tolist()    # angular velocity, world frame
         return ([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]],
                 [r00 * wx + r10 * wy + r20 * wz, r01 * wx + r11 * wy + r21 * wz, r02 * wx + r12 * wy + r22 * wz])
 
