@@ -206,6 +206,52 @@ os._exit(0)   # skip interpreter teardown: rerun's gRPC thread for the dead view
     assert out["errors"] >= 1                         # the failed flush is counted
 
 
+def test_dead_viewer_exit_waits_for_reruns_shutdown_instead_of_aborting(tmp_path):
+    """`famdq fly --rerun connect` to a viewer that has died: close() returns in close_timeout_s while rerun's
+    gRPC client still tries for 5 s; a thread of ours returning from that native call after interpreter
+    finalisation began aborted the process (SIGABRT in 2 of 12 runs, 3 at a time). The sink tracks such
+    threads and joins them at exit: children exit normally (no os._exit), 3 at once to load the machine."""
+    import json
+    import subprocess
+    import sys
+    with socket.socket() as s:                        # a port nobody listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    script = f"""
+import json, sys, threading, time
+sys.path.insert(0, {str(__import__("pathlib").Path(__file__).parent)!r})
+from test_telemetry_sink import synthetic_frame
+from famdq_link.telemetry import rerun_sink as RS
+sink = RS.RerunSink("connect rerun+http://127.0.0.1:{port}/proxy", batch_period_s=0.02, close_timeout_s=0.5)
+for k in range(50):
+    sink.log(synthetic_frame(k))
+time.sleep(float(sys.argv[1]))
+sink.close()
+pending_after_close = sum(t.is_alive() for t in RS._pending)
+t0 = time.monotonic()
+done = RS.wait_for_network_shutdown()
+print(json.dumps({{"pending_after_close": pending_after_close, "done": done, "wait_s": time.monotonic() - t0,
+                  "rerun_threads": [t.name for t in threading.enumerate() if t.name.startswith("famdq-rerun")]}}),
+      flush=True)
+"""
+    env = dict(__import__("os").environ, HOME=str(tmp_path))
+    procs = [subprocess.Popen([sys.executable, "-c", script, str(delay)], stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True, env=env) for delay in (0.0, 0.5, 1.0)]
+    try:
+        results = [p.communicate(timeout=60) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.communicate(timeout=10)
+    for p, (out, err) in zip(procs, results):
+        assert p.returncode == 0, err[-2000:]
+        r = json.loads(out.strip().splitlines()[-1])
+        assert r["pending_after_close"] >= 1          # close() returned with rerun's disconnect still running …
+        assert r["done"] and r["rerun_threads"] == []  # … joined before exit (bounded: rerun gives up after 5 s)
+        assert r["wait_s"] < 8.0
+
+
 def test_two_sinks_coexist(tmp_path):
     a = RerunSink(tmp_path / "a.rrd", recording_id="a", threaded=False)
     b = RerunSink("memory", recording_id="b", threaded=False)

@@ -15,6 +15,13 @@ caller. `threaded=False` writes synchronously in `flush()`/`close()` and never d
 
 Entities: famdq_link.telemetry.entities. The recording is its own `rr.RecordingStream` (not the global
 one), so two sinks can coexist.
+
+A viewer that is gone (connect/spawn/serve): rerun's gRPC client keeps trying for 5 s at disconnect, longer
+than `close()` waits (close_timeout_s). A thread of ours still inside that native call when the interpreter
+finalises is killed on its way back and the process aborts (SIGABRT, "terminate called without an active
+exception": measured here, 1 run in 6 under load). So every such thread is tracked, and an atexit handler —
+registered after rerun's own, so it runs first — joins them (`wait_for_network_shutdown`, ≤ AT_EXIT_WAIT_S)
+while the interpreter is still whole: the exit waits up to ≈5 s for a dead viewer instead of aborting.
 """
 
 from __future__ import annotations
@@ -35,6 +42,37 @@ from famdq_link.telemetry.sinks import Target, parse_target, start_serve
 log = logging.getLogger(__name__)
 
 _XYZW = [1, 2, 3, 0]          # Rerun quaternions are [x, y, z, w]; ours are [w, x, y, z]
+AT_EXIT_WAIT_S = 8.0          # chosen: rerun gives an unreachable viewer 5 s at shutdown, plus margin
+
+_pending: list[threading.Thread] = []      # threads that may still be inside rerun's network shutdown
+_pending_lock = threading.Lock()
+_atexit_registered = False
+
+
+def _track(thread: threading.Thread) -> None:
+    """Remember a thread still inside (or about to enter) rerun's network calls, to be joined before exit."""
+    global _atexit_registered
+    import atexit
+
+    with _pending_lock:
+        _pending[:] = [t for t in _pending if t.is_alive()]
+        _pending.append(thread)
+        if not _atexit_registered:          # after `import rerun` (its atexit shutdown): LIFO, ours runs first
+            atexit.register(wait_for_network_shutdown)
+            _atexit_registered = True
+
+
+def wait_for_network_shutdown(timeout_s: float = AT_EXIT_WAIT_S) -> bool:
+    """Join the sinks' threads still in rerun's network shutdown (a viewer that is gone), at most timeout_s
+    in all. True when none is left. Called at interpreter exit (atexit); callers may call it earlier."""
+    deadline = time.monotonic() + max(0.0, float(timeout_s))
+    with _pending_lock:
+        threads = list(_pending)
+    for t in threads:
+        t.join(max(0.0, deadline - time.monotonic()))
+    with _pending_lock:
+        _pending[:] = [t for t in _pending if t.is_alive()]
+        return not _pending
 
 
 @dataclass
@@ -132,6 +170,8 @@ class RerunSink:
             self._wake.set()
             network = self.target.kind in ("spawn", "connect", "serve")
             self._thread.join(timeout=self._close_timeout_s if network else 30.0)
+            if self._thread.is_alive():
+                _track(self._thread)         # still connecting or writing: joined before the interpreter exits
         self._drain()
         # A viewer that is gone would hold a full flush for ever: bounded for network targets.
         timeout = 60.0 if self.target.kind in ("file", "memory") else self._close_timeout_s
@@ -140,7 +180,9 @@ class RerunSink:
             self._guard(lambda: self.rec.disconnect(), "disconnect")
         elif self.target.kind != "memory":
             # rerun waits up to 5 s for an unreachable viewer on disconnect: bounded here too.
-            done = threading.Thread(target=lambda: self._guard(self.rec.disconnect, "disconnect"), daemon=True)
+            done = threading.Thread(target=lambda: self._guard(self.rec.disconnect, "disconnect"),
+                                    name="famdq-rerun-disconnect", daemon=True)
+            _track(done)
             done.start()
             done.join(timeout=self._close_timeout_s)
         if self.serve is not None:
