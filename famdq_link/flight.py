@@ -280,7 +280,7 @@ class CentralController:
                 R_wi = state.R_w1 if i == 0 else state.R_w2
                 yaw = math.atan2(R_wi[1, 0], R_wi[0, 0])
                 if i == 0:                                   # z_b = R_wb e3
-                    z_c = state.R_wb[:, 2].copy()
+                    z_c = np.asarray(state.R_wb, dtype=float)[:, 2].copy()
                 else:                                        # C-frame z: R_we R_y(θ2) e3
                     s2, c2 = math.sin(state.theta_rad[1]), math.cos(state.theta_rad[1])
                     (e00, _, e02), (e10, _, e12), (e20, _, e22) = np.asarray(state.R_we, dtype=float).tolist()
