@@ -1,7 +1,9 @@
 """`famdq params upload|download|diff` — module parameters on and off the vehicles (issue 5).
 
 Owner: H6. CONTRACT.md: `famdq params upload|download|diff --connect CONN --file FILE [--dry-run]`;
-exit 0 success, 2 bad input (nothing written), 1 failure at run time.
+exit 0 success, 2 bad input (nothing written), 1 failure at run time — except `diff`, whose codes are
+diff(1)'s so that scripts can test for a difference: 0 same, 1 differ, 2 trouble (bad input or run time).
+Each action has its own parser (`famdq params upload --help` shows upload's options and sequence).
 
 Both modules in one call: repeat the pair, `--connect C1 --file F1 --connect C2 --file F2`
 (the i-th --file goes with the i-th --connect). `diff` with two --file and no --connect
@@ -26,21 +28,30 @@ from famdq_link.params_file import ParamEntry, read_params_file, write_qgc_param
 from famdq_tools import params_bench  # noqa: F401  (registers "params_upload" in famdq bench)
 
 EXIT_OK, EXIT_RUNTIME, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_DIFFER = 1                 # `diff` only, as diff(1): 0 same, 1 differ, 2 trouble (bad input or run time)
+
+UPLOAD_HELP = """Put a .params file on a module flight controller, every value read back.
+
+For every module before any write: connect → HEARTBEAT → fetch every parameter → validate the whole file;
+only when all validate: a backup of each module's current values (FILE.backup-<sysid>-<UTC>.params beside
+FILE, or --backup PATH) → write → report changed / already matched / failed. A lost link is exit 1 with
+what was and was not written; the backup stays and the same command finishes the job.
+Both modules: --connect C1 --file F1 --connect C2 --file F2.
+Exit: 0 written (or nothing to change), 2 bad input (nothing written), 1 failure at run time."""
+DOWNLOAD_HELP = """Fetch every parameter of a module into a QGroundControl .params file.
+Both modules: --connect C1 --file F1 --connect C2 --file F2.
+Exit: 0 written, 2 bad input, 1 failure at run time."""
+DIFF_HELP = """Compare a .params file with a module's values (--connect CONN --file FILE), or two files
+(--file A --file B, no --connect). Nothing is written.
+Exit codes as diff(1): 0 no difference, 1 the values differ (or a name is on one side only),
+2 trouble — bad input (a file, a value the module would refuse) or a failure at run time (no vehicle, link lost)."""
 
 
-def register(subparsers) -> None:
-    p = subparsers.add_parser(
-        "params", help="module parameters: upload, download, diff (QGroundControl .params)",
-        description="Put a .params file on a module flight controller, fetch one, or compare. "
-                    "Both modules at once: --connect C1 --file F1 --connect C2 --file F2.")
-    p.add_argument("action", choices=["upload", "download", "diff"])
+def _common(p) -> None:
     p.add_argument("--connect", action="append", default=[], metavar="CONN",
                    help="pymavlink connection string of a module (e.g. udpin:127.0.0.1:14541); repeat for module 2")
     p.add_argument("--file", action="append", default=[], metavar="FILE",
                    help="parameter file (QGC .params, or NAME VALUE / NAME,VALUE); repeat, paired with --connect")
-    p.add_argument("--dry-run", action="store_true", help="upload: print what would change, write nothing")
-    p.add_argument("--backup", action="append", default=[], metavar="PATH",
-                   help="upload: where to save the vehicle's current values (default FILE.backup-<sysid>-<UTC>.params)")
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing secret (64 hex digits)")
     p.add_argument("--system", type=int, action="append", default=[], metavar="SYSID",
                    help="expected system id per --connect (default: the file's sysid, else the first vehicle heard)")
@@ -52,9 +63,38 @@ def register(subparsers) -> None:
                    help="wait for one PARAM_VALUE echo before re-sending a PARAM_SET (default 0.5)")
     p.add_argument("--link-timeout", type=float, default=3.0, metavar="S",
                    help="silence from the vehicle that means the link is lost (default 3)")
-    p.add_argument("--verbose", "-v", action="store_true", help="also list values that already match")
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
-    p.set_defaults(handler=run)
+
+
+def register(subparsers) -> None:
+    import argparse
+
+    p = subparsers.add_parser(
+        "params", help="module parameters: upload, download, diff (QGroundControl .params)",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        description="Put a .params file on a module flight controller, fetch one, or compare.\n\n"
+                    "  famdq params upload|download|diff --connect CONN --file FILE [--dry-run] [--signing-key FILE]\n\n"
+                    "Both modules at once: --connect C1 --file F1 --connect C2 --file F2 (--dry-run: upload only).\n"
+                    "`famdq params ACTION --help` shows each action's options and exit codes "
+                    "(diff: 0 same, 1 differ, 2 trouble).")
+    actions = p.add_subparsers(dest="action", metavar="{upload,download,diff}", required=True)
+    fmt = argparse.RawDescriptionHelpFormatter
+    up = actions.add_parser("upload", help="write a .params file to module(s), read back, with a backup",
+                            description=UPLOAD_HELP, formatter_class=fmt)
+    _common(up)
+    up.add_argument("--dry-run", action="store_true", help="print what would change, write nothing")
+    up.add_argument("--backup", action="append", default=[], metavar="PATH",
+                    help="where to save the vehicle's current values (default FILE.backup-<sysid>-<UTC>.params)")
+    up.add_argument("--verbose", "-v", action="store_true", help="also list values that already match")
+    down = actions.add_parser("download", help="fetch module(s)' parameters into .params file(s)",
+                              description=DOWNLOAD_HELP, formatter_class=fmt)
+    _common(down)
+    diff = actions.add_parser("diff", help="compare a file with a module, or two files (exit 1 if they differ)",
+                              description=DIFF_HELP, formatter_class=fmt)
+    _common(diff)
+    diff.add_argument("--verbose", "-v", action="store_true", help="also list values that already match")
+    for q in (up, down, diff):
+        q.set_defaults(handler=run, dry_run=False, backup=[], verbose=False)
 
 
 @dataclass
@@ -121,8 +161,9 @@ def run(args) -> int:
         if len(args.file) != 2:
             raise ConfigError("command line", "--file", "diff without --connect compares two files: give --file A --file B")
         a, b = (read_params_file(f) for f in args.file)
-        print("\n".join(format_file_diff(diff_files(a, b), args.file[0], args.file[1])), file=out)
-        return EXIT_OK
+        d = diff_files(a, b)
+        print("\n".join(format_file_diff(d, args.file[0], args.file[1])), file=out)
+        return EXIT_DIFFER if d.differ or d.only_a or d.only_b else EXIT_OK
     if not args.connect:
         raise ConfigError("command line", "--connect", "give --connect CONN (one per module)")
     if len(args.file) != len(args.connect):
@@ -187,6 +228,8 @@ def run(args) -> int:
                     for err in job.plan.errors:
                         print(f"famdq: error: {err}", file=sys.stderr)
                 return EXIT_BAD_INPUT
+            if args.action == "diff" and any(job.plan.changes for job in jobs):
+                return EXIT_DIFFER
             return EXIT_OK
         # 3. backups, then the writes
         now = _dt.datetime.now(_dt.timezone.utc)
@@ -205,7 +248,7 @@ def run(args) -> int:
         return status
     except (LinkLost, OSError) as exc:
         print(f"famdq params: {exc}", file=sys.stderr)
-        return EXIT_RUNTIME
+        return EXIT_BAD_INPUT if args.action == "diff" else EXIT_RUNTIME   # diff: 1 means "differ"
     finally:
         for job in jobs:
             if job.mav is not None:
