@@ -183,6 +183,11 @@ class LockstepSim:
         self._truth = tr
         self._landed = tr.on_ground
 
+    def invalidate_truth(self) -> None:
+        """The plant moved on (or may have): `truth` is rebuilt when next asked; the feet are read now."""
+        self._truth = None
+        self._landed = self.plant.on_ground()
+
     # ---- stepping --------------------------------------------------------------------------------
     def step(self) -> None:
         """Advance one physics step (1 ms by default)."""
@@ -213,8 +218,7 @@ class LockstepSim:
                 self.mocap_emu.due(t)                  # keep the emulator's own cadence state in step
                 # The poses and the feet only (plain floats): the full truth is built when someone asks.
                 frame = self.mocap_emu.sample(t, plant.mocap_poses())
-                self._truth = None
-                self._landed = plant.on_ground()
+                self.invalidate_truth()
                 if frame is not None:
                     self.mocap.schedule(frame)
                 self._k_mocap = self._next_capture_k(k)
@@ -274,8 +278,17 @@ def run_scenario(scenario: Scenario, *, out_dir=None, telemetry=None, progress=N
                          window_offset_s=None if scenario.window.relative_to == "mission" else 0.0)
 
     def record(s: LockstepSim):
-        tr = s.plant.truth()
-        s.truth = tr
+        plant = s.plant
+        if plant.fixture is not None:           # the fixture's readings live in the PlantTruth
+            tr = plant.truth()
+            s.truth = tr
+            t_s, p_ee, R_ee, crashed = tr.t_s, tr.p_w[4], tr.R_w[4], tr.crashed
+            metrics.max_torque_nm = max(metrics.max_torque_nm, abs(tr.torque_x_nm))
+            metrics.screw_depth_m = max(metrics.screw_depth_m, tr.screw_depth_m)
+        else:                                   # the EE pose only (floats); sim.truth is built if a hook asks
+            s.invalidate_truth()
+            t_s, crashed = plant.t_s, plant.crashed
+            p_ee, R_ee = plant.mocap_poses()["end_effector"]
         out = s.controller.last_output
         ref = getattr(out, "reference", None) if out is not None else None
         if scenario.window.relative_to == "mission" and metrics.window_offset_s is None:
@@ -283,10 +296,8 @@ def run_scenario(scenario: Scenario, *, out_dir=None, telemetry=None, progress=N
             if t_mission is not None:
                 metrics.window_offset_s = t_mission
         if ref is not None:
-            metrics.add_tracking(tr.t_s, tr.p_w[4], ref.p_w, tr.R_w[4], ref.R_we)
-        metrics.max_torque_nm = max(metrics.max_torque_nm, abs(tr.torque_x_nm))
-        metrics.screw_depth_m = max(metrics.screw_depth_m, tr.screw_depth_m)
-        if tr.crashed:
+            metrics.add_tracking(t_s, p_ee, ref.p_w, R_ee, ref.R_we)
+        if crashed:
             metrics.crashed = True
         if on_tick is not None:
             on_tick(s)

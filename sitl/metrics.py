@@ -52,7 +52,11 @@ def _floats(v) -> tuple:
 
 
 def _rows(R) -> list:
-    return R.tolist() if isinstance(R, np.ndarray) else np.asarray(R, dtype=float).tolist()
+    if isinstance(R, np.ndarray):
+        return R.tolist()
+    if type(R) is list and len(R) == 3 and all(type(r) is list and len(r) == 3 for r in R):
+        return R                                     # nested lists of floats already (Plant.mocap_poses)
+    return np.asarray(R, dtype=float).tolist()
 
 
 def attitude_error_rad(R_ref, R_true) -> np.ndarray:
