@@ -171,9 +171,15 @@ def load_scenario(path: str | Path) -> Scenario:
     return scenario_from_dict(data, p)
 
 
+RESERVED_KEYS = ("path",)    # Scenario fields the loader fills in (where the file was read), never a file's key
+
+
 def scenario_from_dict(data: dict[str, Any], path: str | Path | None = None) -> Scenario:
-    if "path" in data:
-        raise ConfigError(path, "path", "unknown key", find_line(path, "path"))
+    import dataclasses
+    known = sorted(f.name for f in dataclasses.fields(Scenario) if f.init and f.name not in RESERVED_KEYS)
+    for k in data:                 # top-level keys here: the reserved ones are neither accepted nor offered
+        if k not in known:
+            raise ConfigError(path, k, f"unknown key (known: {', '.join(known)})", find_line(path, k))
     scenario = load_section(Scenario, data, path)
     return _with_path(scenario, str(path) if path is not None else "<memory>")
 

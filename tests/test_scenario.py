@@ -61,3 +61,20 @@ def test_not_toml_reports_line(tmp_path):
 def test_missing_file(tmp_path):
     with pytest.raises(ConfigError, match="cannot read"):
         load_scenario(tmp_path / "nope.toml")
+
+
+@pytest.mark.parametrize("line", ['bogus = 1', 'path = "/etc/x.toml"'])
+def test_unknown_top_level_key_lists_only_keys_a_file_may_have(tmp_path, line):
+    """`path` is filled in by the loader (where the file was read): a file may not set it, and the
+    "unknown key" message does not offer it."""
+    p = write(tmp_path, GOOD.replace('seed = 3', f'seed = 3\n{line}'))
+    with pytest.raises(ConfigError) as info:
+        load_scenario(p)
+    err = info.value
+    key = line.split(" ")[0]
+    assert err.key == key and err.line == 5 and str(p) in str(err)
+    known = err.reason.split("(known: ")[1].rstrip(")").split(", ")
+    assert "path" not in known
+    assert known == sorted(["duration_s", "fixture", "imu", "links", "mission", "mocap", "name", "plant",
+                            "rates", "seed", "wind", "window"])
+    assert load_scenario(write(tmp_path, GOOD)).path == str(p)       # the loader's own path still set
