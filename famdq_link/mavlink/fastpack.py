@@ -16,9 +16,10 @@ pymavlink's send would pass: the constructor's object with `_payload`, `_header`
 as its `_pack` sets them. Out-of-range values fail in the same `struct.pack` call with the same values
 as pymavlink's (struct.error / OverflowError), before seq or counters move.
 
-Why: pymavlink's encode + pack + send is ≈ 10 µs a frame here, mostly Python object overhead
-(message object, header object, bytearray appends); this path is ≈ 2 µs (numbers in the commit).
-The functions are generated once, at import, from each message class's metadata (no hand copies).
+Why: pymavlink's encode + pack + send is 4–7 µs of CPU a frame here, mostly Python object overhead
+(message object, header object, bytearray appends); this path is 1.0–1.7 µs (`famdq bench --only
+link_decode`, encode_* figures). The functions are generated once, at import, from each message
+class's metadata (no hand copies); generating all of them costs ≈ 5 ms.
 """
 
 from __future__ import annotations
