@@ -49,3 +49,16 @@ def test_attitude_error_is_small_correlated_and_of_the_stated_size():
     assert 0.5 * sigma_total < math.sqrt(np.mean(ang ** 2)) < 1.5 * sigma_total
     # correlated: consecutive samples differ far less than the error itself
     assert np.median(np.abs(np.diff(ang))) < 0.05 * sigma_total
+
+
+def test_float_path_draws_the_same_estimate_as_the_array_path():
+    """sample_lists (the FC's 250 Hz path) and sample give the same estimate for the same seed and inputs."""
+    a, b = ImuModel(seed=11), ImuModel(seed=11)
+    R, w = rot_z(0.3) @ rot_x(0.2), np.array([0.1, -0.2, 0.3])
+    for _ in range(600):                      # across a noise block and many slow-error updates
+        Ra, wa = a.sample(R, w, 0.004)
+        Rb, wb = b.sample_lists(R.tolist(), w.tolist(), 0.004)
+        assert type(Rb) is list and np.array_equal(Ra, np.array(Rb)) and np.array_equal(wa, np.array(wb))
+    off = ImuModel(noise=False)
+    Rl, wl = R.tolist(), w.tolist()
+    assert off.sample_lists(Rl, wl, 0.004) == (Rl, wl)

@@ -333,3 +333,19 @@ def test_proxy_command_bad_arguments():
     done = subprocess.run([sys.executable, "-m", "famdq_sitl.linkemu", "--listen", "127.0.0.1:0", "--forward", "bad"],
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 2 and "'bad'" in done.stderr
+
+
+def test_ready_says_whether_read_would_return_bytes():
+    clock = SimClock()
+    link = MemoryLink(clock, LinkSpec(latency_s=0.010))
+    assert not link.end_b.ready()
+    link.end_a.write(b"abc")
+    assert not link.end_b.ready()                       # in flight
+    clock.advance(0.010)
+    assert link.end_b.ready() and not link.end_a.ready()
+    assert link.end_b.read(2) == b"ab" and link.end_b.ready() and link.end_b.read() == b"c"
+    assert not link.end_b.ready() and link.end_b.read() == b""
+    link.end_a.write(b"x")
+    clock.advance(0.010)
+    link.end_b.close()
+    assert not link.end_b.ready()

@@ -98,3 +98,21 @@ def test_famdq_run_bad_scenario_exits_2_naming_the_key(tmp_path, text, where):
     assert r.returncode == 2, r.stdout + r.stderr
     assert where in r.stderr and str(scen) in r.stderr
     assert not out.exists()                                 # nothing written, nothing flown
+
+
+def test_sim_truth_is_the_plants_and_hooks_see_the_tick_instant():
+    """The mocap capture reads only poses: sim.truth is built when asked, at the instant it is asked for,
+    and a controller-tick hook sees the truth of its tick."""
+    sim = LockstepSim(hover_scenario(duration_s=1.0, window={"start_s": 0.0, "end_s": 1.0}))
+    seen = []
+    sim.hooks.on_controller_tick.append(lambda s: seen.append((s.k, s.truth.t_s, s.truth is s.plant.truth())))
+    try:
+        sim.run_until(300)
+        assert sim.truth is sim.plant.truth() and sim.truth.t_s == sim.plant.t_s
+        assert [k for k, _, _ in seen] == list(range(0, 300, sim.controller_every))
+        assert all(abs(t_s - k * sim.dt_s) < 1e-9 and same for k, t_s, same in seen)
+        sim.invalidate_truth()
+        tr = sim.truth
+        assert tr is sim.plant.truth() and tr.on_ground == sim.plant.on_ground()
+    finally:
+        sim.close()

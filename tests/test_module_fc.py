@@ -393,3 +393,28 @@ def test_telemetry_conversions_equal_frames():
         q = np.array(quat_from_rot_lists(R_ned))
         assert np.allclose(quat_to_rot(q), R_ned, atol=1e-12) and q[0] >= 0
         assert np.allclose(rot_to_quat(np.array(R_ned)), q, atol=1e-9) or abs(q[0]) < 1e-9
+
+
+def test_control_step_takes_lists_or_arrays_alike(tmp_path):
+    """Plant.imu_lists hands nested lists to control_step: the same motor commands as arrays, and a
+    non-finite list is refused as an array is."""
+    outs = []
+    for as_lists in (False, True):
+        r = Rig(tmp_path / str(as_lists), imu_noise=True)
+        try:
+            r.step(0.5, setpoint=lambda: r.setpoint(rot_x(0.1), thrust=0.05), every=5)
+            r.setpoint(thrust=0.05)
+            assert r.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
+            r.setpoint(thrust=0.05)
+            assert r.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+            r.setpoint(rot_x(0.1), thrust=0.4)
+            r.fc.service()
+            R, w = rot_x(0.05), np.array([0.1, -0.05, 0.02])
+            u = [r.fc.control_step(R.tolist() if as_lists else R, w.tolist() if as_lists else w, DT) for _ in range(5)]
+            bad = r.fc.control_step([[math.nan, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], [0.0, 0.0, 0.0], DT)
+            assert np.array_equal(bad, u[-1]) and r.fc.counters["imu_nonfinite"] == 1
+            assert isinstance(u[-1], np.ndarray) and r.fc.R_wi_est.shape == (3, 3) and r.fc.omega_i_est.shape == (3,)
+            outs.append(u)
+        finally:
+            r.close()
+    assert all(np.array_equal(a, b) for a, b in zip(*outs)) and outs[0][-1].max() > 0.0

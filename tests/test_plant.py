@@ -406,3 +406,37 @@ def test_mass_override_is_the_plants_own(vehicle):
     p = Plant(vehicle, overrides=PlantOverrides(mass_scale=1.2))
     p.step(500)
     assert math.isclose(p.truth().ground_force_n, 1.2 * vehicle.weight_n, rel_tol=2e-3)
+
+
+def test_float_readers_equal_the_array_ones_and_the_truth_is_cached_per_step(vehicle):
+    """imu_lists / mocap_poses / on_ground read the same numbers as imu / truth; truth() is one snapshot
+    until the plant steps or a joint is placed."""
+    from famdq_sitl.lockstep import truth_poses
+    p = Plant(vehicle, start_z_m=1.0)
+    p.data.qvel[:] = np.random.default_rng(3).normal(size=p.model.nv)
+    p.set_rotor_commands(1, np.array([0.6, 0.2, 0.4, 0.5]))
+    p.step(7)
+    for i in (0, 1):
+        R, w = p.imu(i)
+        Rl, wl = p.imu_lists(i)
+        assert type(Rl) is list and np.array_equal(np.array(Rl), R) and np.allclose(wl, w, rtol=0, atol=1e-15)
+    tr = p.truth()
+    poses, ref = p.mocap_poses(), truth_poses(tr)
+    assert list(poses) == list(ref)
+    for name, (p_w, R_w) in poses.items():
+        assert type(p_w) is list and np.array_equal(p_w, ref[name][0]) and np.array_equal(R_w, ref[name][1])
+    assert p.on_ground() is tr.on_ground is False
+    assert p.truth() is tr                                   # no step in between: the same snapshot
+    p.set_joint_angle("phi1", 0.1)
+    tr2 = p.truth()
+    assert tr2 is not tr and math.isclose(tr2.phi1, 0.1)
+    p.step(1)
+    assert p.truth() is not tr2 and p.truth().t_s > tr2.t_s
+    with pytest.raises(IndexError):
+        p.imu_lists(2)
+
+
+def test_on_ground_agrees_with_the_truth_at_rest(vehicle):
+    p = Plant(vehicle)
+    p.step(50)
+    assert p.on_ground() is True and p.truth().on_ground is True
