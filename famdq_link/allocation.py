@@ -326,16 +326,11 @@ def allocate(f_e, tau_x, tau_z, arm_length_m, current=None, *, thrust_limits_n=N
     else:
         parsed = _parse_limits(thrust_limits_n, phi_limit_rad, theta_limits_rad, cframe_limit_rad, limits)
     f_min, f_max, phi_lim, k_phi, th_lim, cf_lim = parsed
-    eps_f = _finite("zero_thrust_n", zero_thrust_n)
+    eps_f = zero_thrust_n if type(zero_thrust_n) is float and math.isfinite(zero_thrust_n) else \
+        _finite("zero_thrust_n", zero_thrust_n)
 
     # Each level's contribution to (t_1, t_2), F_e, N (module docstring).
     hx, hy, hz, ax, az = 0.5 * fx, 0.5 * fy, 0.5 * fz, 0.5 * tx_d / L, 0.5 * tz_d / L
-    contributions = (
-        ((0.0, 0.0, hz), (0.0, 0.0, hz)),       # vertical
-        ((hx, hy, 0.0), (hx, hy, 0.0)),         # lateral
-        ((0.0, 0.0, -ax), (0.0, 0.0, ax)),      # tau_x
-        ((az, 0.0, 0.0), (-az, 0.0, 0.0)),      # tau_z
-    )
     clipped: list[str] = []
     t = [[hx + az, hy, hz - ax], [hx - az, hy, hz + ax]]
     if f_max is None and k_phi is None and th_lim is None:
@@ -346,6 +341,12 @@ def allocate(f_e, tau_x, tau_z, arm_length_m, current=None, *, thrust_limits_n=N
     else:
         t = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
         kept = []
+        contributions = (
+            ((0.0, 0.0, hz), (0.0, 0.0, hz)),       # vertical
+            ((hx, hy, 0.0), (hx, hy, 0.0)),         # lateral
+            ((0.0, 0.0, -ax), (0.0, 0.0, ax)),      # tau_x
+            ((az, 0.0, 0.0), (-az, 0.0, 0.0)),      # tau_z
+        )
         for c1, c2 in contributions:
             s = min(_max_step(t[0], c1, f_max, k_phi), _max_step(t[1], c2, f_max, k_phi))
             if th_lim is not None:
@@ -376,8 +377,9 @@ def allocate(f_e, tau_x, tau_z, arm_length_m, current=None, *, thrust_limits_n=N
             if f_min is not None and f < f_min:
                 f = f_min                                   # same direction, a little more thrust
                 clipped.append(f"thrust_min[{i}]")
-            phi_a = math.atan2(-tiy, math.hypot(tix, tiz))             # = asin(−t_y/f), well conditioned near ±90°
-            if math.hypot(tix, tiz) <= eps_f:
+            h_xz = math.hypot(tix, tiz)
+            phi_a = math.atan2(-tiy, h_xz)             # = asin(−t_y/f), well conditioned near ±90°
+            if h_xz <= eps_f:
                 # φ = ±90°: θ undefined, the thrust vector does not depend on it → hold θ.
                 deg = "phi_90"
                 theta_a = theta_b = ctheta
@@ -386,16 +388,19 @@ def allocate(f_e, tau_x, tau_z, arm_length_m, current=None, *, thrust_limits_n=N
                 theta_a = math.atan2(tix, tiz)
                 theta_b = math.atan2(-tix, -tiz)
             phi_b = _wrap(math.pi - phi_a)
-            cand = [("A", phi_a, theta_a), ("B", phi_b, theta_b)]
+            ok_a = ok_b = True
             if phi_lim is not None:
-                ok = [c for c in cand if abs(c[1]) <= phi_lim + 1e-12]
-                cand = ok or cand[:1]
-            if have_current and len(cand) == 2:
-                ca = _closeness(cand[0][1], cand[0][2], cphi, ctheta)
-                cb = _closeness(cand[1][1], cand[1][2], cphi, ctheta)
-                br, phi, theta = cand[1] if cb > ca else cand[0]
+                ok_a, ok_b = abs(phi_a) <= phi_lim + 1e-12, abs(phi_b) <= phi_lim + 1e-12
+                if not ok_a and not ok_b:
+                    ok_a = True                              # neither fits: branch A (clipped below)
+            if ok_a and ok_b and have_current:
+                ca = _closeness(phi_a, theta_a, cphi, ctheta)
+                cb = _closeness(phi_b, theta_b, cphi, ctheta)
+                br, phi, theta = ("B", phi_b, theta_b) if cb > ca else ("A", phi_a, theta_a)
+            elif ok_a:
+                br, phi, theta = "A", phi_a, theta_a
             else:
-                br, phi, theta = cand[0]
+                br, phi, theta = "B", phi_b, theta_b
         thrust.append(f)
         phis.append(phi)
         thetas.append(theta)
@@ -416,9 +421,10 @@ def allocate(f_e, tau_x, tau_z, arm_length_m, current=None, *, thrust_limits_n=N
         if th_lim is not None:
             for i in range(2):
                 lo, hi = th_lim[i]
-                shifted = lo + math.fmod(new_theta[i] - lo, _TWO_PI) % _TWO_PI   # the same angle in [lo, lo + 2π)
-                if not lo <= new_theta[i] <= hi and shifted <= hi:
-                    thetas[i] = new_theta[i] = shifted                     # same attitude, in range
+                if not lo <= new_theta[i] <= hi:
+                    shifted = lo + math.fmod(new_theta[i] - lo, _TWO_PI) % _TWO_PI   # the same angle in [lo, lo + 2π)
+                    if shifted <= hi:
+                        thetas[i] = new_theta[i] = shifted                 # same attitude, in range
             new_theta[0] = min(max(new_theta[0], th_lim[0][0]), th_lim[0][1])
         lo2, hi2 = (th_lim[1] if th_lim is not None else (-math.inf, math.inf))
         if cf_lim is not None:
