@@ -100,7 +100,8 @@ def mix_scalar(f: float, tx: float, ty: float, tz: float, mixer: Mixer):
     if not math.isfinite(f + tx + ty + tz):
         # Never NaN out: a non-finite demand means idle on every rotor.
         return [lo] * 4, True, 0.0, 0.0
-    (a0, a1, a2, a3), (b0, b1, b2, b3), (p0, p1, p2, p3), (y0, y1, y2, y3) = mixer.columns
+    cols = mixer.__dict__.get("_columns") or mixer.columns
+    (a0, a1, a2, a3), (b0, b1, b2, b3), (p0, p1, p2, p3), (y0, y1, y2, y3) = cols
     # roll/pitch part (zero-sum), yaw part, collective: unrolled over the four rotors, and conditional
     # expressions instead of min()/max() calls (250 Hz path; same values)
     r0, r1, r2, r3 = b0 * tx + p0 * ty, b1 * tx + p1 * ty, b2 * tx + p2 * ty, b3 * tx + p3 * ty
@@ -123,25 +124,39 @@ def mix_scalar(f: float, tx: float, ty: float, tz: float, mixer: Mixer):
     if shift != 0.0:
         c0, c1, c2, c3 = c0 + shift * a0, c1 + shift * a1, c2 + shift * a2, c3 + shift * a3
         saturated = True
-    # Yaw: the largest k in [0, 1] with lo ≤ base + k·yaw ≤ hi.
-    yaw = (y0 * tz, y1 * tz, y2 * tz, y3 * tz)
+    # Yaw: the largest k in [0, 1] with lo ≤ base + k·yaw ≤ hi (written out per rotor).
+    w0, w1, w2, w3 = y0 * tz, y1 * tz, y2 * tz, y3 * tz
     k = 1.0
-    for b, y in ((c0, yaw[0]), (c1, yaw[1]), (c2, yaw[2]), (c3, yaw[3])):
-        if y > 1e-15:
-            q = (hi - b) / y
-            if q < k:
-                k = q
-        elif y < -1e-15:
-            q = (lo - b) / y
-            if q < k:
-                k = q
+    if w0 > 1e-15:
+        q = (hi - c0) / w0
+        k = q if q < k else k
+    elif w0 < -1e-15:
+        q = (lo - c0) / w0
+        k = q if q < k else k
+    if w1 > 1e-15:
+        q = (hi - c1) / w1
+        k = q if q < k else k
+    elif w1 < -1e-15:
+        q = (lo - c1) / w1
+        k = q if q < k else k
+    if w2 > 1e-15:
+        q = (hi - c2) / w2
+        k = q if q < k else k
+    elif w2 < -1e-15:
+        q = (lo - c2) / w2
+        k = q if q < k else k
+    if w3 > 1e-15:
+        q = (hi - c3) / w3
+        k = q if q < k else k
+    elif w3 < -1e-15:
+        q = (lo - c3) / w3
+        k = q if q < k else k
     if k < 1.0:
         k = 0.0 if k < 0.0 else k
         saturated = True
-    out = []
-    for b, y in ((c0, yaw[0]), (c1, yaw[1]), (c2, yaw[2]), (c3, yaw[3])):
-        v = b + k * y
-        out.append(hi if v > hi else (v if v > lo else lo))     # NaN → lo, as max/min did
+    v0, v1, v2, v3 = c0 + k * w0, c1 + k * w1, c2 + k * w2, c3 + k * w3
+    out = [hi if v0 > hi else (v0 if v0 > lo else lo), hi if v1 > hi else (v1 if v1 > lo else lo),   # NaN → lo,
+           hi if v2 > hi else (v2 if v2 > lo else lo), hi if v3 > hi else (v3 if v3 > lo else lo)]   # as max/min did
     return out, saturated, k, rp_scale
 
 
