@@ -8,9 +8,13 @@ pure functions of the tick's inputs and time, no I/O.
 * `_blind_thrust` / `_blind_pair`: the blind landing (no mocap): M(g − a) until the descent speed,
   then M g, fading to zero after the predicted touchdown; the rod's roll — unobservable from the
   modules, both hinges turn about x — flown on a model I θ̈ = L(f₂ − f₁) started from a fit of the
-  last fresh rolls (ROLL_FIT_S) plus the commands still in flight, braked to zero.
+  last fresh rolls (ROLL_FIT_S) plus the commands still in flight, braked to zero; less the drag at
+  the planned speed. `_blind_contact`: near the predicted touchdown, a ground-contact cue from the
+  modules' telemetry (module-1's gyro, a module off level) — the supervisor cuts the thrust on it.
 * `_descent_thrust`: the coordinated descent with one module out of our hands: a vertical-speed loop
-  for the module that may still hear us, a roll PID for the one we fly.
+  for the module that may still hear us, a roll PID for the one we fly; or, both ours (a thrust loss),
+  the difference on the roll PID first (`_roll_integral_from`: started from the closed loop's
+  difference) and the sum on the vertical-speed loop with what is left.
 * `_yaw_damping_tilt`: yaw damping by tilting the module we fly (τz = L(t₁ₓ − t₂ₓ), MODEL.md).
 """
 
@@ -25,8 +29,9 @@ from famdq_link.vehicle import GRAVITY_MPS2
 ROLL_FIT_S = 0.25       # chosen: window of the roll-rate fit at a mocap loss (noise ≈ 1 mrad → ≈ 0.5°/s)
 # Blind ground contact (no mocap): module-1's gyro (the frame's rates without mocap) or a module's attitude
 # off its level setpoint, once the predicted height is within the contact window. Chosen from the SITL: in the
-# blind descent the rates stay ≤ 30°/s and the modules within 4° of level; one end's feet touching kicks
-# module-1 past 60°/s within 25 ms, and with the thrust still on it pitched over (0.5 m dropout: 76°, crash).
+# glide the rates stay ≤ 30°/s (47°/s seen once, thrust fading above the floor) and the modules within 4° of
+# level; the feet touching kick module-1 to 50–90°/s within 20–40 ms, and with the thrust still on the frame
+# pitched over its feet (0.5 m dropout: 76°, a propeller on the floor).
 CONTACT_RATE_RAD_S = math.radians(50.0)
 CONTACT_TILT_RAD = math.radians(8.0)
 CONTACT_WINDOW_M, CONTACT_WINDOW_FRAC = 0.05, 0.15  # window: predicted height left < 5 cm + 15 % of the drop
