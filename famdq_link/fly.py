@@ -152,12 +152,13 @@ def run(args) -> int:
             return wait_frame(used["frame_number"], deadline_s - clock.now_s())
 
         def step():
+            t_start = clock.now_s()
             frame = mocap.latest()
             used["frame_number"] = frame.frame_number if frame is not None else None
             sent = controller.counters.get("setpoints_sent", 0) if hasattr(controller, "counters") else 0
             controller.step()
             if hasattr(controller, "counters") and controller.counters.get("setpoints_sent", 0) > sent:
-                latency.on_send(frame, clock.now_s())
+                latency.on_send(frame, clock.now_s(), t_start)
             if timing.skipped > skipped["n"] and clock.now_s() - skipped["t"] >= 1.0:
                 # Overruns into telemetry, at most one event a second.
                 _telemetry_event(telemetry, clock.now_s(), "warning", "loop",
@@ -255,7 +256,9 @@ def run(args) -> int:
         if mocap_latency.get("samples"):
             print(f"famdq fly: mocap frame received → setpoints written: median "
                   f"{mocap_latency['median_s'] * 1e6:.0f} µs, p99 {mocap_latency['p99_s'] * 1e6:.0f} µs "
-                  f"({mocap_latency['samples']} frames)", file=sys.stderr)
+                  f"({mocap_latency['samples']} frames; waiting for the tick: median "
+                  f"{mocap_latency['wait_median_s'] * 1e6:.0f} µs, p99 {mocap_latency['wait_p99_s'] * 1e6:.0f} µs)",
+                  file=sys.stderr)
         print(f"famdq fly: {outcome or 'stopped'}", file=sys.stderr)
         if telemetry is not None:
             _telemetry_event(telemetry, clock.now_s(), "info", "loop",

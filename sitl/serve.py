@@ -192,6 +192,7 @@ class RealtimeSitl:
                 fc.service()
                 R_wi, omega_i = plant.imu(i)
                 plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, self.module_dt_s))
+            natnet.poll()                     # a frame due mid-tick goes out now, not after the tick (jitter)
             plant.set_servo_target(fcs[0].servo_target_rad)
             plant.step(steps_per_tick)
             tr = self._truth = plant.truth()

@@ -459,6 +459,20 @@ def test_mocap_latency_counts_each_frame_once():
     r = lat.report()
     assert r["samples"] == 100
     assert r["median_s"] == pytest.approx(0.003) and r["max_s"] == pytest.approx(0.005)
+    assert "wait_median_s" not in r                             # no tick starts given: no split
+
+
+def test_mocap_latency_splits_the_wait_for_the_tick_from_the_tick_work():
+    from types import SimpleNamespace as NS
+    from famdq_link.fly import MocapLatency
+    lat = MocapLatency()
+    for k in range(100):
+        t = k * 0.01
+        lat.on_send(NS(frame_number=k, t_received_s=t), t + 0.0025 + 0.0005 * (k % 2), t_start_s=t + 0.002)
+    r = lat.report()
+    assert r["wait_median_s"] == pytest.approx(0.002) and r["wait_p99_s"] == pytest.approx(0.002)
+    assert r["work_median_s"] == pytest.approx(0.001) and r["work_p99_s"] == pytest.approx(0.001)
+    assert r["p99_s"] == pytest.approx(0.003)
 
 
 class _FakeController:
