@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test demo bench report clean
+.PHONY: install bytecode test demo bench report clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -17,14 +17,19 @@ $(STAMP): pyproject.toml | $(PY)
 
 install: $(STAMP)
 
+# Bytecode for the project's own sources: with PYTHONDONTWRITEBYTECODE set (as on this machine) every
+# process would otherwise recompile the 25,000-line MAVLink dialect at start (≈ 0.3 s each, measured).
+bytecode: $(STAMP)
+	$(PY) -m compileall -q famdq_link sitl tools
+
 # MAVSDK and the rerun binary write under HOME: tests point HOME at a temp dir themselves.
-test: $(STAMP)
+test: bytecode
 	$(PY) -m pytest
 
-demo: $(STAMP)
+demo: bytecode
 	$(VENV)/bin/famdq run sitl/scenarios/circle.toml --out out/demo
 
-bench: $(STAMP)
+bench: bytecode
 	$(VENV)/bin/famdq bench
 
 clean:
