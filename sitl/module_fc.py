@@ -397,7 +397,9 @@ class ModuleFC:
     # ---- servo ---------------------------------------------------------------------------------
     def set_servo_normalized(self, value: float) -> None:
         """AUX1 in [−1, 1] ↦ servo angle ±servo.range_rad (module-1's EE servo)."""
-        self.servo_target_rad = float(np.clip(value, -1.0, 1.0)) * self.vehicle.servo.range_rad
+        v = float(value)
+        v = 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)          # np.clip on a float (NaN stays NaN), no numpy call
+        self.servo_target_rad = v * self.vehicle.servo.range_rad
 
     def servo_pwm(self) -> float:
         lo, hi = self.params.get("PWM_AUX_MIN1", 1000), self.params.get("PWM_AUX_MAX1", 2000)

@@ -138,6 +138,11 @@ class Plant:
         self.data = mujoco.MjData(self.model)
         m, d = self.model, self.data
         self.dt_s = float(m.opt.timestep)
+        # MjData's arrays are fixed buffers: keep the views (each attribute access builds a new wrapper).
+        self._act, self._ctrl, self._sens = d.act, d.ctrl, d.sensordata
+        self._xpos, self._xmat, self._xipos, self._cvel = d.xpos, d.xmat, d.xipos, d.cvel
+        self._xfrc, self._subtree_linvel = d.xfrc_applied, d.subtree_linvel
+        self._warn = (d.warning[_BADQACC], d.warning[_BADQVEL], d.warning[_BADQPOS])
         self._wind = WindField(wind, seed)
 
         name = lambda kind, n: mujoco.mj_name2id(m, kind, n)  # noqa: E731
@@ -211,11 +216,6 @@ class Plant:
             fixture.bind(self)
             mujoco.mj_forward(m, d)
         self._kin_time = d.time
-        # MjData's arrays are fixed buffers: keep the views (each attribute access builds a new wrapper).
-        self._act, self._ctrl, self._sens = d.act, d.ctrl, d.sensordata
-        self._xpos, self._xmat, self._xipos, self._cvel = d.xpos, d.xmat, d.xipos, d.cvel
-        self._xfrc, self._subtree_linvel = d.xfrc_applied, d.subtree_linvel
-        self._warn = (d.warning[_BADQACC], d.warning[_BADQVEL], d.warning[_BADQPOS])
 
     # ---- commands ------------------------------------------------------------------------------
     def set_rotor_commands(self, module_index: int, u4) -> None:
@@ -387,7 +387,7 @@ class Plant:
 
     def _ground(self) -> tuple[bool, float]:
         """Feet touch sensors (sensordata[0:8], N): whether a foot carries load and the total normal force."""
-        f = float(self.data.sensordata[:8].sum())
+        f = float(self._sens[:8].sum())
         return f > 0.0, f
 
     # ---- truth -------------------------------------------------------------------------------
@@ -401,18 +401,19 @@ class Plant:
         self._refresh_kinematics()
         d = self.data
         bid = self._bid
-        p = d.xpos[bid]
-        R = d.xmat[bid].reshape(5, 3, 3)
+        p = self._xpos[bid]
+        R = self._xmat[bid].reshape(5, 3, 3)
         mujoco.mj_sensorVel(self.model, d)        # framelinvel / frameangvel sensors at the current state
-        vel = d.sensordata[8:38].reshape(2, 5, 3)  # (p and R above are copies: fancy indexing)
-        v, omega_b = vel[0].copy(), vel[1].copy()
+        vel = self._sens[8:38].reshape(2, 5, 3).copy()   # one copy; v and ω are its halves (p, R: fancy-index copies)
+        v, omega_b = vel[0], vel[1]
         phi1, th1, cf, phi2 = d.qpos[self._jqs].tolist()
         on_ground, f_ground = self._ground()
+        act = self._act
         tr = PlantTruth(
             t_s=float(d.time), p_w=p, R_w=R, v_w=v, omega_body=omega_b,
             phi1=phi1, theta1=th1, cframe=cf, phi2=phi2, theta2=th1 + cf,
-            servo_setpoint_rad=float(d.act[self._servo_act]),
-            rotor_thrust_n=d.act[:8].reshape(2, 4).copy(),
+            servo_setpoint_rad=float(act[self._servo_act]),
+            rotor_thrust_n=act[:8].reshape(2, 4).copy(),
             on_ground=on_ground, ground_force_n=f_ground,
             crashed=self.crashed, crash_reason=self.crash_reason)
         if self.fixture is not None:
