@@ -194,7 +194,7 @@ def test_dry_run_and_diff_print_the_changes_and_write_nothing(vehicle, tmp_path,
     assert famdq(["params", "upload", "--dry-run", "--connect", conn(vehicle), "--file", str(f)]) == 0
     out = capsys.readouterr().out
     assert "6 would change, 1 already match" in out and "COM_RC_IN_MODE" in out and "-> 4" in out
-    assert famdq(["params", "diff", "--connect", conn(vehicle), "--file", str(f)]) == 1   # differ (as diff(1))
+    assert famdq(["params", "diff", "--exit-code", "--connect", conn(vehicle), "--file", str(f)]) == 3   # differ
     assert "6 differ" in capsys.readouterr().out
     assert vehicle.values()["COM_RC_IN_MODE"] == 3
     assert not list(tmp_path.glob("*.backup-*"))
@@ -210,7 +210,8 @@ def test_download_then_diff_files(vehicle, tmp_path, capsys):
     assert got["XTRA_REAL"] == (to_float32(1.5e-3), "REAL32", 2)
     assert len(got) == len(BASE)
     f = write(tmp_path / "m2.params", GOOD)
-    assert famdq(["params", "diff", "--file", str(out_file), "--file", str(f)]) == 1      # differ (as diff(1))
+    assert famdq(["params", "diff", "--file", str(out_file), "--file", str(f)]) == 0      # compared: exit 0
+    assert famdq(["params", "diff", "--exit-code", "--file", str(out_file), "--file", str(f)]) == 3
     assert "6 differ, 1 same, 3 only in the first, 0 only in the second" in capsys.readouterr().out
 
 

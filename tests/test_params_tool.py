@@ -95,36 +95,38 @@ def test_bad_arguments_exit_2(argv, words, tmp_path, capsys, monkeypatch):
     assert words in capsys.readouterr().err
 
 
-def test_file_diff_exit_codes_are_diffs(tmp_path, capsys):
-    """0 same, 1 differ (a value, or a name on one side only), 2 trouble — as diff(1)."""
+def test_file_diff_exit_codes(tmp_path, capsys):
+    """CONTRACT's codes (0 compared, 2 bad input); --exit-code adds 3 when a value or a name differs."""
     a, b, c = tmp_path / "a.params", tmp_path / "b.params", tmp_path / "c.params"
     a.write_text("A 1\nB 2.5\n")
     b.write_text("1\t1\tA\t1\t6\n1\t1\tB\t2.5\t9\n")
     c.write_text("A 1\n")
     assert famdq(["params", "diff", "--file", str(a), "--file", str(b)]) == 0
     assert "0 differ, 2 same" in capsys.readouterr().out
+    assert famdq(["params", "diff", "--exit-code", "--file", str(a), "--file", str(b)]) == 0
     b.write_text("1\t1\tA\t1\t6\n1\t1\tB\t2.75\t9\n")
-    assert famdq(["params", "diff", "--file", str(a), "--file", str(b)]) == 1
+    assert famdq(["params", "diff", "--file", str(a), "--file", str(b)]) == 0
     assert "1 differ" in capsys.readouterr().out
-    assert famdq(["params", "diff", "--file", str(a), "--file", str(c)]) == 1      # B only in the first
-    assert famdq(["params", "diff", "--file", str(a), "--file", str(tmp_path / "missing.params")]) == 2
+    assert famdq(["params", "diff", "--exit-code", "--file", str(a), "--file", str(b)]) == 3
+    assert famdq(["params", "diff", "--exit-code", "--file", str(a), "--file", str(c)]) == 3   # B only in the first
+    assert famdq(["params", "diff", "--exit-code", "--file", str(a), "--file", str(tmp_path / "missing.params")]) == 2
     assert "cannot read" in capsys.readouterr().err
 
 
-def test_diff_without_a_vehicle_is_trouble_not_differ(tmp_path, capsys):
+def test_diff_without_a_vehicle_is_a_run_time_failure_not_a_difference(tmp_path, capsys):
     f = tmp_path / "m.params"
     f.write_text("MC_ROLL_P 5\n")
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:   # a port nobody answers on
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    assert famdq(["params", "diff", "--timeout", "0.3", "--connect", f"udpout:127.0.0.1:{port}", "--file", str(f)]) == 2
+    assert famdq(["params", "diff", "--timeout", "0.3", "--connect", f"udpout:127.0.0.1:{port}", "--file", str(f), "--exit-code"]) == 1
     assert "no HEARTBEAT" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("action, own, foreign", [
     ("upload", ["--dry-run", "--backup", "backup", "read back"], []),
     ("download", ["Fetch every parameter"], ["--dry-run", "--backup"]),
-    ("diff", ["diff(1)", "1 the values differ", "--verbose"], ["--dry-run", "--backup"]),
+    ("diff", ["--exit-code", "3 when the values differ", "--verbose"], ["--dry-run", "--backup"]),
 ])
 def test_each_action_has_its_own_help(action, own, foreign, capsys):
     with pytest.raises(SystemExit) as e:
@@ -176,7 +178,7 @@ def _copy(src, dst):
 
 def test_firmware_params_onto_a_fresh_module_then_everything_matches(rig, tmp_path, capsys):
     f = _copy(px4_params.firmware_params_path(1), tmp_path / "module1.params")
-    assert famdq(["params", "diff", "--connect", rig.conns[0], "--file", str(f)]) == 1      # differ, as diff(1)
+    assert famdq(["params", "diff", "--exit-code", "--connect", rig.conns[0], "--file", str(f)]) == 3   # differ
     n_diff = int(capsys.readouterr().out.split("system 1: ")[1].split(" differ")[0])
     assert n_diff > 30
     assert famdq(["params", "upload", "--dry-run", "--connect", rig.conns[0], "--file", str(f)]) == 0

@@ -1,8 +1,9 @@
 """`famdq params upload|download|diff` — module parameters on and off the vehicles (issue 5).
 
 Owner: H6. CONTRACT.md: `famdq params upload|download|diff --connect CONN --file FILE [--dry-run]`;
-exit 0 success, 2 bad input (nothing written), 1 failure at run time — except `diff`, whose codes are
-diff(1)'s so that scripts can test for a difference: 0 same, 1 differ, 2 trouble (bad input or run time).
+exit 0 success, 2 bad input (nothing written), 1 failure at run time — for `diff` too (a difference is a
+result, not a failure); `diff --exit-code` adds 3 = "the values differ", so a script can test for one
+without mistaking a lost link for it.
 Each action has its own parser (`famdq params upload --help` shows upload's options and sequence).
 
 Both modules in one call: repeat the pair, `--connect C1 --file F1 --connect C2 --file F2`
@@ -28,7 +29,7 @@ from famdq_link.params_file import ParamEntry, read_params_file, write_qgc_param
 from famdq_tools import params_bench  # noqa: F401  (registers "params_upload" in famdq bench)
 
 EXIT_OK, EXIT_RUNTIME, EXIT_BAD_INPUT = 0, 1, 2
-EXIT_DIFFER = 1                 # `diff` only, as diff(1): 0 same, 1 differ, 2 trouble (bad input or run time)
+EXIT_DIFFER = 3                 # `diff --exit-code` only: the values differ (0/1/2 keep CONTRACT.md's meaning)
 
 UPLOAD_HELP = """Put a .params file on a module flight controller, every value read back.
 
@@ -43,8 +44,8 @@ Both modules: --connect C1 --file F1 --connect C2 --file F2.
 Exit: 0 written, 2 bad input, 1 failure at run time."""
 DIFF_HELP = """Compare a .params file with a module's values (--connect CONN --file FILE), or two files
 (--file A --file B, no --connect). Nothing is written.
-Exit codes as diff(1): 0 no difference, 1 the values differ (or a name is on one side only),
-2 trouble — bad input (a file, a value the module would refuse) or a failure at run time (no vehicle, link lost)."""
+Exit: 0 compared (same or different), 2 bad input (a file, a value the module would refuse), 1 failure at
+run time (no vehicle, link lost). With --exit-code: 3 when the values differ (or a name is on one side only)."""
 
 
 def _common(p) -> None:
@@ -76,7 +77,7 @@ def register(subparsers) -> None:
                     "  famdq params upload|download|diff --connect CONN --file FILE [--dry-run] [--signing-key FILE]\n\n"
                     "Both modules at once: --connect C1 --file F1 --connect C2 --file F2 (--dry-run: upload only).\n"
                     "`famdq params ACTION --help` shows each action's options and exit codes "
-                    "(diff: 0 same, 1 differ, 2 trouble).")
+                    "(0 success, 2 bad input, 1 failure at run time; diff --exit-code: 3 when the values differ).")
     actions = p.add_subparsers(dest="action", metavar="{upload,download,diff}", required=True)
     fmt = argparse.RawDescriptionHelpFormatter
     up = actions.add_parser("upload", help="write a .params file to module(s), read back, with a backup",
@@ -89,12 +90,14 @@ def register(subparsers) -> None:
     down = actions.add_parser("download", help="fetch module(s)' parameters into .params file(s)",
                               description=DOWNLOAD_HELP, formatter_class=fmt)
     _common(down)
-    diff = actions.add_parser("diff", help="compare a file with a module, or two files (exit 1 if they differ)",
+    diff = actions.add_parser("diff", help="compare a file with a module, or two files (--exit-code: exit 3 if they differ)",
                               description=DIFF_HELP, formatter_class=fmt)
     _common(diff)
     diff.add_argument("--verbose", "-v", action="store_true", help="also list values that already match")
+    diff.add_argument("--exit-code", action="store_true",
+                      help="exit 3 when the values differ (default: 0 whenever the comparison ran)")
     for q in (up, down, diff):
-        q.set_defaults(handler=run, dry_run=False, backup=[], verbose=False)
+        q.set_defaults(handler=run, dry_run=False, backup=[], verbose=False, exit_code=False)
 
 
 @dataclass
@@ -163,7 +166,7 @@ def run(args) -> int:
         a, b = (read_params_file(f) for f in args.file)
         d = diff_files(a, b)
         print("\n".join(format_file_diff(d, args.file[0], args.file[1])), file=out)
-        return EXIT_DIFFER if d.differ or d.only_a or d.only_b else EXIT_OK
+        return EXIT_DIFFER if args.exit_code and (d.differ or d.only_a or d.only_b) else EXIT_OK
     if not args.connect:
         raise ConfigError("command line", "--connect", "give --connect CONN (one per module)")
     if len(args.file) != len(args.connect):
@@ -228,7 +231,7 @@ def run(args) -> int:
                     for err in job.plan.errors:
                         print(f"famdq: error: {err}", file=sys.stderr)
                 return EXIT_BAD_INPUT
-            if args.action == "diff" and any(job.plan.changes for job in jobs):
+            if args.action == "diff" and args.exit_code and any(job.plan.changes for job in jobs):
                 return EXIT_DIFFER
             return EXIT_OK
         # 3. backups, then the writes
@@ -248,7 +251,7 @@ def run(args) -> int:
         return status
     except (LinkLost, OSError) as exc:
         print(f"famdq params: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT if args.action == "diff" else EXIT_RUNTIME   # diff: 1 means "differ"
+        return EXIT_RUNTIME
     finally:
         for job in jobs:
             if job.mav is not None:
