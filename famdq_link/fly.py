@@ -2,7 +2,8 @@
 
     famdq fly [--config FILE] [--sitl] [--module1 CONN] [--module2 CONN] [--mocap SPEC]
               [--signing-key FILE] [--mission FILE] [--rate HZ] [--duration S] [--summary-json FILE]
-              [--rerun TARGET] [--tlog FILE] [--telemetry-hz HZ]
+              [--rerun TARGET] [--tlog FILE] [--telemetry-hz HZ] [--sync-mocap | --fixed-rate]
+              [--rt-priority PRIO]
 
 Builds both `ModuleLink`s, the mocap source and the `CentralController` (famdq_link.flight), then runs
 `controller.step()` at the controller rate on a `WallClock`, measuring loop rate, lateness (jitter) and
@@ -16,7 +17,10 @@ Flags override the flight config (`--config`, default famdq_link/data/flight.tom
   --rate HZ                  controller rate (rates.controller_hz; stream rates are capped to it)
   --mission FILE             mission TOML (famdq_link.mission); default: hover 5 s at the take-off altitude
   --duration S               wall-time limit: at S a landing is requested, as with Ctrl-C
-  --sync-mocap               tick on each new mocap frame instead of a fixed grid (lower latency)
+  --sync-mocap, --fixed-rate tick on each new mocap frame (lower latency) or on the --rate grid; default: on
+                             each frame when the mocap streams at ≥ 95 % of --rate (famdq_link.link.fly_setup.
+                             choose_loop_mode), else the grid
+  --rt-priority PRIO         SCHED_FIFO for the loop and its threads (the latency tail on a busy machine)
   --rerun TARGET, --tlog FILE  telemetry (famdq_link.telemetry): Rerun recording/viewer and the MAVLink log;
                              the loop report and overruns go in as "loop" events
 --sitl starts `famdq sitl serve` beside it as a child process (its module-i sends to our udpin ports, its
@@ -43,8 +47,9 @@ from pathlib import Path
 from famdq_link.config import ConfigError
 from famdq_link.link.fly_setup import (MOCAP_FORMS, FlagError, MocapLatency, MocapSpec,  # noqa: F401
                                        _telemetry_event, apply_flags, build_links, build_mocap, build_telemetry,
-                                       default_mission, link_summary, parse_mocap_spec, sitl_command, stop_child,
-                                       wait_heartbeats)
+                                       check_rt_priority, choose_loop_mode, default_mission, link_summary,
+                                       parse_mocap_spec,
+                                       set_realtime_priority, sitl_command, stop_child, wait_heartbeats)
 
 EXIT_OK, EXIT_RUNTIME, EXIT_BAD_INPUT = 0, 1, 2
 KILL_FLUSH_S = 2.0          # chosen: after a kill, tick at most this long for the disarms to be confirmed
@@ -98,9 +103,15 @@ def run(args) -> int:
                 raise FlagError("--rerun", str(exc)) from None
         if args.telemetry_hz is not None and not (math.isfinite(args.telemetry_hz) and args.telemetry_hz > 0):
             raise FlagError("--telemetry-hz", f"{args.telemetry_hz:g} must be a positive rate in Hz")
+        check_rt_priority("--rt-priority", args.rt_priority)
+        if args.sync_mocap and args.fixed_rate:
+            raise FlagError("--fixed-rate", "contradicts --sync-mocap: give one")
     except FlagError as exc:
         print(f"famdq fly: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    why = set_realtime_priority(args.rt_priority)   # before any thread starts: they inherit it (--sitl's child too)
+    if why:
+        print(f"famdq fly: warning: --rt-priority: {why}; flying at normal priority", file=sys.stderr)
 
     clock = WallClock()
     try:
@@ -116,6 +127,7 @@ def run(args) -> int:
     cpu = {}                     # CPU time of this process over the flight loop (issue 4: ≤ 25 % of a core at 200 Hz)
     timing = LoopTiming(cfg.rates.controller_hz)
     latency = MocapLatency()
+    loop_mode = {"mode": None, "why": ""}
     outcome, code = "", EXIT_RUNTIME
     try:
         if child_cmd is not None:
@@ -132,6 +144,10 @@ def run(args) -> int:
         controller = CentralController(vehicle, load_gains(args.gains), cfg, links, mocap, clock, mission,
                                        telemetry=telemetry)
         operator.install()
+        mode, why = choose_loop_mode(args.sync_mocap, args.fixed_rate, mocap, clock, cfg.rates.controller_hz)
+        loop_mode["mode"], loop_mode["why"] = mode, why
+        print(f"famdq fly: loop: {'ticking on each mocap frame' if mode == 'mocap' else 'fixed grid'} ({why})",
+              file=sys.stderr)
         state = {"land_sent": False, "kill_t": None, "land_t": None, "ever_armed": False}
         t0 = clock.now_s()
         cpu["t0_s"], cpu["cpu0_s"] = t0, time.process_time()
@@ -201,7 +217,7 @@ def run(args) -> int:
                 return True
             return False
 
-        if args.sync_mocap:
+        if mode == "mocap":
             run_data_synced(step, clock, timing, should_stop, is_new,
                             wait_new=wait_new if wait_frame is not None else None)
         else:
@@ -246,7 +262,7 @@ def run(args) -> int:
             cpu_fraction = (time.process_time() - cpu["cpu0_s"]) / wall_s if wall_s > 0 else math.nan
         mocap_latency = latency.report()
         summary = {"outcome": outcome, "exit_code": code, "loop": report.as_dict(), "cpu_fraction": cpu_fraction,
-                   "mocap_to_setpoint": mocap_latency,
+                   "mocap_to_setpoint": mocap_latency, "loop_mode": loop_mode,
                    "links": {link.name: link_summary(link) for link in links},
                    "phase": getattr(controller, "phase", None),
                    "events": [f"{e.t_s:.3f} {e.level} {e.kind}: {e.text}" for e in getattr(controller, "events", ())][-50:]}
@@ -301,7 +317,14 @@ def register(subparsers) -> None:
     p.add_argument("--sync-mocap", action="store_true",
                    help="tick on each new mocap frame (fallback tick after 1.5 periods without one) instead of "
                         "a fixed grid: the frame's age at the setpoints drops from up to a period to one tick's "
-                        "work. Give --rate at or above the mocap rate (e.g. --rate 250 for 240 Hz)")
+                        "work. The default when the mocap streams at ≥ 95 %% of --rate (measured over its first "
+                        "frames before the loop starts)")
+    p.add_argument("--fixed-rate", action="store_true",
+                   help="tick on the fixed --rate grid even when the mocap is fast enough to tick on")
+    p.add_argument("--rt-priority", type=int, metavar="PRIO",
+                   help="run the loop (and the mocap reader, and --sitl's child) at SCHED_FIFO priority PRIO "
+                        "(1..99; needs root or CAP_SYS_NICE, as `chrt -f PRIO` would): a busy machine's scheduler "
+                        "is otherwise the tail of the mocap→setpoint latency")
     p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
                    help="--sitl: wait this long for both modules' heartbeats (default 30)")
     p.add_argument("--summary-json", metavar="FILE", help="write loop and link statistics here at exit")

@@ -61,6 +61,9 @@ def register(subparsers) -> None:
                    "(default: a temporary folder, forgotten at exit)")
     s.add_argument("--duration", metavar="S", type=float, help="stop after S seconds (default: until Ctrl-C)")
     s.add_argument("--quiet", action="store_true", help="no periodic status line")
+    s.add_argument("--rt-priority", type=int, metavar="PRIO",
+                   help="run at SCHED_FIFO priority PRIO (1..99; root or CAP_SYS_NICE): frames and datagrams on "
+                        "time on a busy machine")
     s.set_defaults(handler=serve)
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
 
@@ -78,10 +81,18 @@ def serve(args) -> int:
             raise ConfigError(None, flag, str(exc)) from None
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(None, "--duration", f"must be a positive number of seconds, got {args.duration}")
+    from famdq_link.link.fly_setup import FlagError, check_rt_priority, set_realtime_priority
+    try:
+        check_rt_priority("--rt-priority", args.rt_priority)
+    except FlagError as exc:
+        raise ConfigError(None, "--rt-priority", exc.reason) from None
     key = load_signing_key(args.signing_key) if args.signing_key else None
     sitl = RealtimeSitl(scenario, (args.module1, args.module2), mocap_port=args.mocap_port,
                         mocap_data_port=args.mocap_data_port, bind_ip=args.bind, signing_key=key,
                         state_dir=args.state_dir)
+    why = set_realtime_priority(getattr(args, "rt_priority", None))
+    if why:
+        print(f"famdq sitl serve: warning: --rt-priority: {why}; running at normal priority", file=sys.stderr)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
     signal.signal(signal.SIGINT, lambda *a: stop.set())

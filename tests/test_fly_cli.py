@@ -36,6 +36,8 @@ def fly(argv, capsys):
     (["--signing-key", "/nonexistent/key.hex"], "--signing-key: no such file"),
     (["--sitl", "--module1", "tcp:127.0.0.1:5760"], "--sitl: module1 connection 'tcp:127.0.0.1:5760' must be udpin"),
     (["--sitl", "--mocap", "vrpn:127.0.0.1"], "--sitl: the SITL serves an OptiTrack NatNet stream"),
+    (["--sync-mocap", "--fixed-rate"], "--fixed-rate: contradicts --sync-mocap"),
+    (["--rt-priority", "0"], "--rt-priority: 0 must be a SCHED_FIFO priority 1..99"),
 ])
 def test_bad_flags_exit_2_naming_the_flag(argv, needle, capsys):
     code, err = fly(argv, capsys)
@@ -567,3 +569,68 @@ def test_data_synced_loop_waits_on_the_hand_off_instead_of_polling():
     assert state["polls"] <= len(starts) + 1      # one look per tick, no polling in between
     gaps = [b - a for a, b in zip(starts, starts[1:]) if a > frame_times[-1] + 0.001]
     assert gaps and all(g == pytest.approx(0.006, abs=1e-9) for g in gaps)
+
+
+class _ProbeMocap:
+    """A source whose reader thread 'streams' at rate_hz on a SteppedClock (frames counted from t0)."""
+
+    def __init__(self, clock, rate_hz, threaded=True):
+        from famdq_link.mocap.source import SourceStats
+        self.clock, self.rate_hz, self.stats, self.t0 = clock, rate_hz, SourceStats(), clock.now_s()
+        if threaded:
+            self.wait_frame = lambda after, timeout_s: True
+        self._n = 0
+
+    def tick(self):
+        if self.rate_hz <= 0:
+            return
+        while self.t0 + self._n / self.rate_hz <= self.clock.now_s():
+            self.stats.on_frame(self.t0 + self._n / self.rate_hz)
+            self._n += 1
+
+
+class _ProbeClock(SteppedClock):
+    def __init__(self):
+        super().__init__()
+        self.sources = []
+
+    def sleep_until(self, t_s):
+        super().sleep_until(t_s)
+        for src in self.sources:
+            src.tick()
+
+
+@pytest.mark.parametrize("rate_hz, threaded, mode, why", [
+    (240.0, True, "mocap", "mocap at 240 Hz ≥ the 200 Hz loop rate"),
+    (200.0, True, "mocap", "mocap at 200 Hz"),
+    (120.0, True, "fixed", "mocap at 120 Hz < the 200 Hz loop rate"),
+    (240.0, False, "fixed", "polled"),
+    (0.0, True, "fixed", "no mocap rate measured within 1 s"),
+])
+def test_default_loop_mode_ticks_on_the_mocap_when_it_is_as_fast_as_the_loop(rate_hz, threaded, mode, why):
+    from famdq_link.link.fly_setup import choose_loop_mode
+    clock = _ProbeClock()
+    src = _ProbeMocap(clock, rate_hz, threaded)
+    clock.sources.append(src)
+    got_mode, got_why = choose_loop_mode(False, False, src, clock, 200.0, probe_s=1.0)
+    assert (got_mode, why in got_why) == (mode, True), got_why
+    assert clock.now_s() <= 1.0 + 1e-9                     # bounded probe
+    assert choose_loop_mode(True, False, src, clock, 200.0)[0] == "mocap"      # the flags decide
+    assert choose_loop_mode(False, True, src, clock, 200.0)[0] == "fixed"
+
+
+def test_rt_priority_is_set_for_the_process_or_says_why_not():
+    """SCHED_FIFO in a child (this test process keeps its policy): either it took (root / CAP_SYS_NICE)
+    or the reason is given; None leaves the scheduling alone."""
+    import subprocess
+    from famdq_link.link.fly_setup import set_realtime_priority
+    assert set_realtime_priority(None) == ""
+    code = ("import os, threading; from famdq_link.link.fly_setup import set_realtime_priority as s; why = s(7); "
+            "out = []; t = threading.Thread(target=lambda: out.append(os.sched_getscheduler(0))); t.start(); t.join(); "
+            "print(repr(why), os.sched_getscheduler(0) == os.SCHED_FIFO, out[0] == os.SCHED_FIFO)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    why, main_fifo, thread_fifo = r.stdout.split()
+    if why == "''":
+        assert main_fifo == "True" and thread_fifo == "True"   # and a thread started afterwards inherits it
+    else:
+        assert "SCHED_FIFO 7" in why and main_fifo == "False"

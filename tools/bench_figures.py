@@ -266,10 +266,12 @@ def _load_1min() -> float:
 
 
 @benchmark("process_cpu")
-def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0, fly_args: tuple[str, ...] = ()) -> dict:
+def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0, fly_args: tuple[str, ...] = (),
+                      rt_priority: int | None = None) -> dict:
     """`famdq sitl serve` + `famdq fly` over loopback for ≈ duration_s; CPU of each over the steady part.
 
-    fly_args: extra `famdq fly` flags (e.g. ("--sync-mocap",)). Besides each process's CPU, the split
+    fly_args: extra `famdq fly` flags (e.g. ("--fixed-rate",); fly's default ticks on each frame of the
+    serve's 240 Hz NatNet stream). rt_priority: both processes at SCHED_FIFO (`--rt-priority`). Besides each process's CPU, the split
     between its main thread (the loop) and its other threads (NatNet server / mocap reader / relays),
     the 1-minute load average at the start (a shared machine: read the numbers with it), and fly's
     mocap-frame-received → setpoints-written latency from its --summary-json. fly's outcome line goes
@@ -281,7 +283,8 @@ def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0, fly_args:
     summary = Path(tmp) / "summary.json"
     cli = [sys.executable, "-m", "famdq_link.cli"]
     load0 = _load_1min()
-    serve = subprocess.Popen([*cli, "sitl", "serve", "--module1", f"udpout:127.0.0.1:{p1}", "--module2",
+    rt = ["--rt-priority", str(rt_priority)] if rt_priority is not None else []
+    serve = subprocess.Popen([*cli, "sitl", "serve", *rt, "--module1", f"udpout:127.0.0.1:{p1}", "--module2",
                               f"udpout:127.0.0.1:{p2}", "--mocap-port", str(natnet), "--duration",
                               str(duration_s + settle_s + 60.0), "--quiet"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=tmp)
@@ -291,7 +294,7 @@ def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0, fly_args:
         fly = subprocess.Popen([*cli, "fly", "--module1", f"udpin:127.0.0.1:{p1}", "--module2",
                                 f"udpin:127.0.0.1:{p2}", "--mocap", f"natnet:127.0.0.1:{natnet}",
                                 "--duration", str(duration_s + settle_s), "--summary-json", str(summary),
-                                *fly_args],
+                                *rt, *fly_args],
                                stdout=subprocess.DEVNULL, stderr=fly_err, env=env, cwd=tmp)
         time.sleep(settle_s)                           # imports, connect, arm: not the steady state
         a = (time.monotonic(), _proc_cpu_s(serve.pid), _proc_cpu_s(fly.pid))
@@ -342,6 +345,12 @@ def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0, fly_args:
     for key in ("median", "p99", "max"):           # the summary's seconds, shown in ms (3 decimals in the table)
         if isinstance(m2s.get(f"{key}_s"), (int, float)):
             figs[f"fly_mocap_to_setpoint_{key}_ms"] = (1000.0 * float(m2s[f"{key}_s"]), "ms")
+    for key in ("wait_median", "wait_p99"):
+        if isinstance(m2s.get(f"{key}_s"), (int, float)):
+            figs[f"fly_mocap_to_setpoint_{key}_ms"] = (1000.0 * float(m2s[f"{key}_s"]), "ms")
     if isinstance(m2s.get("samples"), int):
         figs["fly_mocap_to_setpoint_samples"] = (float(m2s["samples"]), "")
+    mode = (data.get("loop_mode") or {}).get("mode")
+    if mode in ("mocap", "fixed"):
+        figs["fly_ticks_on_mocap"] = (1.0 if mode == "mocap" else 0.0, "")
     return figs

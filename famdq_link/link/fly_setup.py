@@ -200,6 +200,63 @@ class MocapLatency:
         return out
 
 
+SYNC_MIN_RATIO = 0.95      # chosen: data-synced by default when the mocap streams at ≥ 95 % of the loop rate
+SYNC_PROBE_S = 1.0         # chosen: how long the default waits for the mocap's rate before the loop starts
+SYNC_PROBE_FRAMES = 20
+
+
+def choose_loop_mode(sync_flag: bool, fixed_flag: bool, mocap, clock, controller_hz: float,
+                     probe_s: float = SYNC_PROBE_S) -> tuple[str, str]:
+    """("mocap" | "fixed", why) — how `famdq fly` ticks.
+
+    --sync-mocap / --fixed-rate decide. Otherwise (the default): tick on each mocap frame when the source hands
+    frames over from a reader thread (`wait_frame`) and streams at ≥ SYNC_MIN_RATIO × the loop rate, measured
+    over its first SYNC_PROBE_FRAMES frames (waiting up to probe_s on `clock`, s). Why that default: a 240 Hz
+    stream against a 200 Hz grid leaves a frame waiting up to a period for its tick (measured median 2.7 ms,
+    data-synced 0.6-0.8 ms), for ≈ 20 % more ticks (CPU 0.16-0.20 core either way at 200-240 Hz). A slower
+    stream (e.g. 120 Hz) keeps the fixed grid: ticking on it would halve the controller's rate."""
+    if sync_flag:
+        return "mocap", "--sync-mocap"
+    if fixed_flag:
+        return "fixed", "--fixed-rate"
+    if not callable(getattr(mocap, "wait_frame", None)):
+        return "fixed", "the mocap source is polled (no reader thread to tick on)"
+    deadline = clock.now_s() + probe_s
+    while mocap.stats.frames < SYNC_PROBE_FRAMES and clock.now_s() < deadline:
+        clock.sleep_until(min(deadline, clock.now_s() + 0.02))
+    rate = float(mocap.stats.last_rate_hz)
+    if mocap.stats.frames < 2 or not math.isfinite(rate) or rate <= 0:
+        return "fixed", f"no mocap rate measured within {probe_s:g} s"
+    if rate >= SYNC_MIN_RATIO * controller_hz:
+        return "mocap", f"mocap at {rate:.0f} Hz ≥ the {controller_hz:g} Hz loop rate"
+    return "fixed", f"mocap at {rate:.0f} Hz < the {controller_hz:g} Hz loop rate"
+
+
+def set_realtime_priority(priority: int | None) -> str:
+    """SCHED_FIFO at `priority` (1..99) for the calling thread and the threads it starts afterwards (Linux:
+    call it before starting the mocap reader); None: leave the scheduling alone. Returns '' or why not
+    (e.g. no CAP_SYS_NICE: the caller warns and flies at normal priority). Why: on a shared or busy machine
+    the tail of mocap→setpoint latency is the scheduler (measured: p99 4-8 ms under load 3 on 2 cores,
+    1.3 ms with both processes at SCHED_FIFO); PX4 runs its loops the same way. Every loop here sleeps
+    between ticks, and the kernel's RT throttling keeps 5 % of each core for the rest."""
+    import os
+    if priority is None:
+        return ""
+    if not hasattr(os, "sched_setscheduler"):
+        return "this OS has no SCHED_FIFO"
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except OSError as exc:
+        return f"SCHED_FIFO {priority}: {exc.strerror or exc}"
+    return ""
+
+
+def check_rt_priority(flag: str, priority) -> None:
+    """FlagError unless priority is None or an integer 1..99 (SCHED_FIFO's range on Linux)."""
+    if priority is not None and not (isinstance(priority, int) and 1 <= priority <= 99):
+        raise FlagError(flag, f"{priority!r} must be a SCHED_FIFO priority 1..99")
+
+
 def link_summary(link) -> dict:
     snap = link.stats.snapshot(link.clock.now_s())
     return {"received": snap.received, "lost": snap.lost, "loss_fraction": snap.loss_fraction,
