@@ -264,7 +264,8 @@ class ModuleAttitudeController:
             lim, g = self.integral_limit_nm, self.k_I * dt_s
             tI = self.tau_I
             v0, v1, v2 = tI[0] - g * i0, tI[1] - g * i1, tI[2] - g * i2
-            self.tau_I = [lim if v0 > lim else (v0 if v0 > -lim else -lim), lim if v1 > lim else (v1 if v1 > -lim else -lim),
+            self.tau_I = [lim if v0 > lim else (v0 if v0 > -lim else -lim),
+                          lim if v1 > lim else (v1 if v1 > -lim else -lim),
                           lim if v2 > lim else (v2 if v2 > -lim else -lim)]
         J0, J1, J2 = self._J
         h0, h1, h2 = J0 * w0, J1 * w1, J2 * w2       # ω × Jω

@@ -147,7 +147,8 @@ def _battery_status(fc, mav, t_ms):
 
 
 def ned_frd_lists(R_wi, omega_i):
-    """z-up/FLU attitude and rates (arrays or nested lists) → R_ned_frd (nested lists) and FRD rates: frames' T R B written out
+    """z-up/FLU attitude and rates (arrays or nested lists) → R_ned_frd (nested lists) and FRD rates:
+    frames' T R B written out
     (rows 0↔1 swapped, row 2 negated; columns 1, 2 negated), cheap enough for 50 Hz streams."""
     (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = R_wi.tolist() if hasattr(R_wi, "tolist") else R_wi
     w0, w1, w2 = omega_i.tolist() if hasattr(omega_i, "tolist") else omega_i
