@@ -196,9 +196,14 @@ class CentralController:
         self._drive(t, out, state)
         if frame is not None and self._odo.due(t):
             self._send_odometry(frame, state)
-        new_events = list(out.events) + self._statustexts()
-        self.events += new_events
-        self._telemetry(new_events)
+        texts = self._statustexts()
+        if texts or out.events:                 # most ticks have none: no lists built
+            new_events = list(out.events) + texts
+            self.events += new_events
+        else:
+            new_events = ()
+        if self.telemetry is not None:
+            self._telemetry(new_events)
 
     # ---- pieces -----------------------------------------------------------------------------------
     def _timing(self, t):
@@ -319,7 +324,8 @@ class CentralController:
                 k = min(1.0, dt / 1.0)              # trim: 1 s average of the closed-loop thrusts
                 f = (cmd.modules[0].thrust_n, cmd.modules[1].thrust_n)
                 self._last_f = f
-                self._trim = f if self._trim is None else tuple(a + k * (b - a) for a, b in zip(self._trim, f))
+                trim = self._trim
+                self._trim = f if trim is None else (trim[0] + k * (f[0] - trim[0]), trim[1] + k * (f[1] - trim[1]))
             else:
                 self.counters["nonfinite_refused"] += 1
                 cmd = self._safe
@@ -341,19 +347,25 @@ class CentralController:
                 self._send(t, sps)
         self._control_prev = control
         if control != "none" and self._servo.due(t):
-            for i, link in enumerate(self.links):
-                if i == 0:                  # the servo hangs on module-1's flight controller (its actuator output)
-                    self._guard(lambda: link.send_servo(self._servo_rad), "servo_sent", i)
+            # the servo hangs on module-1's flight controller (its actuator output)
+            self._guard(self.links[0], "send_servo", "servo_sent", 0, self._servo_rad)
 
     def _send(self, t, setpoints):
         if not self._sp.due(t):
             return
+        counters = self.counters
         for i, link in enumerate(self.links):
-            self._guard(lambda sp=setpoints[i], l=link: l.send_setpoint(sp), "setpoints_sent", i)
+            try:                            # = _guard, written out (2 × every tick)
+                if link.send_setpoint(setpoints[i]) is not False:
+                    counters["setpoints_sent"] += 1
+            except Exception as exc:
+                self._count_error("link_errors", self.clock.now_s(), f"module{i + 1} send: {exc!r}")
 
-    def _guard(self, fn, counter, i):
+    def _guard(self, link, method, counter, i, *args):
+        """link.method(*args) on module i's link: counted in `counter` unless it returns False; an exception
+        (a missing method too) is a link error (counted, logged), never raised."""
         try:
-            if fn() is not False:
+            if getattr(link, method)(*args) is not False:
                 self.counters[counter] += 1
         except Exception as exc:
             self._count_error("link_errors", self.clock.now_s(), f"module{i + 1} send: {exc!r}")
@@ -365,7 +377,7 @@ class CentralController:
             body = frame.bodies.get(names[i])
             if body is None or not getattr(body, "valid", True):
                 continue
-            self._guard(lambda b=body, l=link: l.send_odometry(b.p_w, b.q_wb, v, frame.t_capture_s), "odometry_sent", i)
+            self._guard(link, "send_odometry", "odometry_sent", i, body.p_w, body.q_wb, v, frame.t_capture_s)
 
     def _statustexts(self) -> list[Event]:
         out = []

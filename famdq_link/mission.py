@@ -233,33 +233,37 @@ def _periodic(kind: str, s, path) -> Mission:
 
     def sample(t):
         ph, dph, ddph = tj.ramped_phase(t, rate, ramp, total)
-        p, dp, ddp = path(ph)
-        return p, dp * dph, ddp * dph * dph + dp * ddph, R.copy()
+        p, dp, ddp = path(ph)      # float triples: the arithmetic numpy would do, element by element (same bits)
+        return (np.array(p), np.array((dp[0] * dph, dp[1] * dph, dp[2] * dph)),
+                np.array((ddp[0] * dph * dph + dp[0] * ddph, ddp[1] * dph * dph + dp[1] * ddph,
+                          ddp[2] * dph * dph + dp[2] * ddph)), R.copy())
 
     return Mission(kind, tj.ramped_duration(rate, ramp, total), s, sample)
 
 
 def _circle(s: CircleSpec) -> Mission:
-    c = np.array(s.center_m, dtype=float)
-    r, a0 = s.radius_m, math.radians(s.start_angle_deg)
+    cx, cy, cz = (float(x) for x in s.center_m)
+    r, a0 = float(s.radius_m), math.radians(s.start_angle_deg)
     sign = -1.0 if s.clockwise else 1.0
+    sr, nr = sign * r, -r
 
     def path(ph):
+        """p, p′, p″ at phase ph as float triples (plain floats: every tick of a circle)."""
         a = a0 + sign * ph
         ca, sa = math.cos(a), math.sin(a)
-        return (c + r * np.array([ca, sa, 0.0]), sign * r * np.array([-sa, ca, 0.0]), -r * np.array([ca, sa, 0.0]))
+        return ((cx + r * ca, cy + r * sa, cz + r * 0.0), (sr * -sa, sr * ca, sr * 0.0), (nr * ca, nr * sa, nr * 0.0))
 
     return _periodic("circle", s, path)
 
 
 def _figure8(s: Figure8Spec) -> Mission:
-    c = np.array(s.center_m, dtype=float)
-    ax, by = s.size_m
+    cx, cy, cz = (float(x) for x in s.center_m)
+    ax, by = (float(x) for x in s.size_m)
 
     def path(ph):
+        """p, p′, p″ at phase ph as float triples."""
         s1, c1, s2, c2 = math.sin(ph), math.cos(ph), math.sin(2 * ph), math.cos(2 * ph)
-        return (c + np.array([ax * s1, by * s2, 0.0]), np.array([ax * c1, 2 * by * c2, 0.0]),
-                np.array([-ax * s1, -4 * by * s2, 0.0]))
+        return ((cx + ax * s1, cy + by * s2, cz + 0.0), (ax * c1, 2 * by * c2, 0.0), (-ax * s1, -4 * by * s2, 0.0))
 
     return _periodic("figure8", s, path)
 
@@ -356,6 +360,7 @@ def mission_from_dict(data: dict, path: str | Path | None = None, prefix: str = 
 
 _FREE_KINDS = ("hover", "circle", "attitude", "waypoints", "figure8")   # the docked kinds check their own poses
 _REACH_SAMPLES = 2000        # chosen: attitude sines ≥ 1 s period sampled ≥ 30×/period up to a minute
+_FIXED_ATTITUDE_KINDS = ("hover", "circle", "figure8")   # one EE attitude for the whole mission: one sample
 
 
 def servo_angle_upright_rad(R_we: np.ndarray) -> float:
@@ -381,7 +386,8 @@ def _check_servo_reach(mission: Mission, path, prefix: str, data: dict, range_ra
         from famdq_link.vehicle import load_vehicle
         range_rad = load_vehicle().servo.range_rad
     n = max(2, min(_REACH_SAMPLES, int(mission.duration_s * 100.0) + 1))
-    for t in np.linspace(0.0, mission.duration_s, n):
+    times = (0.0,) if mission.kind in _FIXED_ATTITUDE_KINDS else np.linspace(0.0, mission.duration_s, n)
+    for t in times:
         theta = servo_angle_upright_rad(mission.reference(float(t)).R_we)
         if abs(theta) > range_rad + 1e-9:
             name = "ee_attitude_deg" if mission.kind != "attitude" or "segments" not in data else "segments"

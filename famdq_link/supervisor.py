@@ -74,7 +74,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from famdq_link.flight_config import FlightConfig
-from famdq_link.frames import expm_so3, logm_so3, rot_z, rotation_angle
+from famdq_link.frames import expm_so3, expm_so3_rows, logm_so3, rot_z, rotation_angle  # noqa: F401
 from famdq_link.mission import Mission, Reference
 from famdq_link import trajectories as tj
 from famdq_link.vehicle import GRAVITY_MPS2
@@ -375,10 +375,11 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch):
                 d = float(np.linalg.norm(start.p_w - goal))
                 ang = rotation_angle(self._ground_R, start.R_we)
                 T = max(tj.quintic_duration(d, to.transfer_speed_mps), 1.875 * ang / 0.5, 0.5)
-                self._transfer = (t, goal, start, T, logm_so3(self._ground_R.T @ start.R_we))
-            t0, a, goal, T, w = self._transfer
+                self._transfer = (t, goal, start, T, logm_so3(self._ground_R.T @ start.R_we).tolist())
+            t0, a, goal, T, (wx, wy, wz) = self._transfer
             p, v, acc = tj.segment(a, goal.p_w, t - t0, T)
-            ref = Reference(p_w=p, v_w=v, a_w=acc, R_we=self._ground_R @ expm_so3(tj.quintic(t - t0, T)[0] * w))
+            sq = tj.quintic(t - t0, T)[0]             # Rodrigues on floats (every tick of the transfer)
+            ref = Reference(p_w=p, v_w=v, a_w=acc, R_we=self._ground_R @ np.array(expm_so3_rows(sq * wx, sq * wy, sq * wz)))
             if t - t0 >= T:
                 self._t_mission = t
                 self._enter(t, "track", f"mission {self.mission.kind} for {self.mission.duration_s:.1f} s")

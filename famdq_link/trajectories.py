@@ -109,8 +109,15 @@ def sine_with_envelope(t: float, amplitude: float, period_s: float, duration: fl
 
 
 def segment(p0, p1, t: float, T: float):
-    """Quintic straight-line move p0 → p1 over T: (p, v, a), world frame."""
+    """Quintic straight-line move p0 → p1 over T: (p, v, a), world frame (arrays of p0's shape)."""
     p0 = np.asarray(p0, dtype=float)
-    d = np.asarray(p1, dtype=float) - p0
+    p1 = np.asarray(p1, dtype=float)
     s, ds, dds = quintic(t, T)
+    if p0.shape == p1.shape == (3,):    # every tick of a take-off: the same arithmetic on floats (same bits)
+        a0, a1, a2 = p0.tolist()
+        b0, b1, b2 = p1.tolist()
+        d0, d1, d2 = b0 - a0, b1 - a1, b2 - a2
+        return (np.array((a0 + s * d0, a1 + s * d1, a2 + s * d2)), np.array((ds * d0, ds * d1, ds * d2)),
+                np.array((dds * d0, dds * d1, dds * d2)))
+    d = p1 - p0
     return p0 + s * d, ds * d, dds * d

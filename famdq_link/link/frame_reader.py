@@ -39,11 +39,23 @@ class FrameReader:
         self.max_frames = int(max_frames)
         self.datagrams = isinstance(conn, mavutil.mavudp)
         self.last_error = ""
+        # An in-memory byte transport that can say "nothing has arrived" cheaply (famdq_sitl.linkemu's
+        # Endpoint.ready): a tick without news then skips the parser and the transport read.
+        self._ready = getattr(getattr(conn, "transport", None), "ready", None)
 
     def read(self) -> list:
         return self._read_datagrams() if self.datagrams else self._read_stream()
 
     def _read_stream(self) -> list:
+        ready = self._ready
+        if ready is not None:           # nothing delivered, nothing buffered: no frame (most ticks)
+            mav = self.conn.mav
+            if len(mav.buf) == mav.buf_index and not getattr(self.conn, "_closed", False):
+                try:
+                    if not ready():
+                        return []
+                except Exception:       # the full read below reports a transport fault
+                    pass
         out = []
         for _ in range(self.max_frames):
             try:

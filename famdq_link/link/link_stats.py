@@ -66,7 +66,9 @@ class LinkStats:
     def on_message(self, t_s: float, msg_type: str, src_system: int, src_component: int, seq: int) -> int:
         """Record one accepted frame from the target; returns the number of frames lost just before it."""
         self.received += 1
-        self._tick_rates(t_s)
+        start = self._window_start_s
+        if start is None or t_s - start >= self.rate_window_s:     # = _tick_rates' own test (hot: every frame)
+            self._tick_rates(t_s)
         self._window_counts[msg_type] = self._window_counts.get(msg_type, 0) + 1
         key = (src_system, src_component)
         last = self._last_seq.get(key)

@@ -125,6 +125,7 @@ class ModuleLink(ModuleSender):
         self._streams_off = frozenset(int(i) for i in streams_off)
         self._stream_seen: dict[int, float] = {}      # unwanted stream id → last receive time
         self._stream_asked: dict[int, float] = {}     # … → when we last asked the FC to stop it
+        self._stream_due_s = math.inf                 # when _service must look at those again
         self._servo_value: float | None = None        # last DO_SET_ACTUATOR value written, its time, ACKed?
         self._servo_t_s = -math.inf
         self._servo_acked = False
@@ -186,11 +187,12 @@ class ModuleLink(ModuleSender):
         if mtype.startswith("UNKNOWN_"):
             self.stats.count("unknown_id")
             return
-        if msg.get_srcSystem() != self.target_system:
+        src = msg.get_srcSystem()
+        if src != self.target_system:
             self.stats.count("foreign")
             return
         src_comp = msg.get_srcComponent()
-        self.stats.on_message(t_s, mtype, msg.get_srcSystem(), src_comp, msg.get_seq())
+        self.stats.on_message(t_s, mtype, src, src_comp, msg.get_seq())
         if src_comp != self.target_component and mtype not in ("STATUSTEXT",):
             self.stats.count("other_component")
             return
@@ -199,6 +201,7 @@ class ModuleLink(ModuleSender):
             handler(self, msg, t_s)
         elif self._streams_off and msg.get_msgId() in self._streams_off:
             self._stream_seen[msg.get_msgId()] = t_s
+            self._stream_due_s = -math.inf      # judged at this poll's _service
 
     def _on_heartbeat(self, msg, t_s: float) -> None:
         if msg.type in (m.MAV_TYPE_GCS, m.MAV_TYPE_ONBOARD_CONTROLLER):
@@ -211,17 +214,18 @@ class ModuleLink(ModuleSender):
         self.stats.on_heartbeat(t_s)
 
     def _on_attitude_quaternion(self, msg, t_s: float) -> None:
-        q_ned = (msg.q1, msg.q2, msg.q3, msg.q4)
-        rates_frd = (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
-        if not _finite(*q_ned, *rates_frd):
+        q1, q2, q3, q4 = q_ned = (msg.q1, msg.q2, msg.q3, msg.q4)
+        r, p, y = msg.rollspeed, msg.pitchspeed, msg.yawspeed
+        # One sum first (NaN/inf propagate; hot: 2 × 50 Hz); only a non-finite sum needs the per-field look.
+        if not math.isfinite(q1 + q2 + q3 + q4 + r + p + y) and not _finite(q1, q2, q3, q4, r, p, y):
             self.stats.count("nonfinite")
             return
-        if not 0.5 < math.sqrt(sum(v * v for v in q_ned)) < 1.5:
+        if not 0.5 < math.sqrt(q1 * q1 + q2 * q2 + q3 * q3 + q4 * q4) < 1.5:
             self.stats.count("bad_value")
             return
-        q_wi = wire_math.quat_ned_frd_to_enu_flu(q_ned)          # frames' maps on floats (hot: 2 × 50 Hz)
+        q_wi = wire_math.quat_ned_frd_to_enu_flu(q_ned)          # frames' maps on floats
         self.attitude = ModuleAttitude(t_s, int(msg.time_boot_ms), np.array(q_wi), np.array(wire_math.quat_to_rot(q_wi)),
-                                       np.array(wire_math.vec_flu_to_frd(rates_frd), dtype=float))
+                                       np.array((float(r), -float(p), -float(y))))    # vec_flu_to_frd
 
     def _on_sys_status(self, msg, t_s: float) -> None:
         v = math.nan if msg.voltage_battery == 0xFFFF else msg.voltage_battery / 1000.0
@@ -308,23 +312,36 @@ class ModuleLink(ModuleSender):
                 self._timesync_sent.pop(next(iter(self._timesync_sent)))
             self._timesync_sent[ts1] = t_s
             self._send("timesync", lambda: self.mav.timesync_send(0, ts1))
-        for command_id, pending in list(self._commands.items()):
-            self._service_one(command_id, pending, t_s)
-        for mid, t_seen in self._stream_seen.items():
-            asked = self._stream_asked.get(mid, -math.inf)
-            if t_seen > asked + 0.1 * STREAM_OFF_RETRY_S and t_s - asked >= STREAM_OFF_RETRY_S:
-                self._stream_asked[mid] = t_s
-                self.stats.count("stream_off_requested")
-                self._send("stream interval", lambda: self.mav.command_long_send(
-                    self.target_system, self.target_component, m.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                    mid, -1, 0, 0, 0, 0, 0))
-        for read in self._param_reads:
-            for name in read.due(t_s):
-                self._send("param_request", lambda: self.mav.param_request_read_send(
-                    self.target_system, self.target_component, name.encode("ascii"), -1))
-        self._param_reads = [r for r in self._param_reads if not r.done]
+        if self._commands:
+            for command_id, pending in list(self._commands.items()):
+                self._service_one(command_id, pending, t_s)
+        if t_s >= self._stream_due_s:
+            self._service_streams(t_s)
+        if self._param_reads:
+            for read in self._param_reads:
+                for name in read.due(t_s):
+                    self._send("param_request", lambda: self.mav.param_request_read_send(
+                        self.target_system, self.target_component, name.encode("ascii"), -1))
+            self._param_reads = [r for r in self._param_reads if not r.done]
         if self._recently_refused:
             self._recently_refused = [p for p in self._recently_refused if t_s - p.result.t_done_s <= 0.5]
+
+    def _service_streams(self, t_s: float) -> None:
+        """Ask the FC to stop each unwanted stream still arriving; `_stream_due_s` becomes the next time
+        one may be due (a stream seen since its last request; inf when none is: a new frame resets it)."""
+        due = math.inf
+        for mid, t_seen in self._stream_seen.items():
+            asked = self._stream_asked.get(mid, -math.inf)
+            if t_seen > asked + 0.1 * STREAM_OFF_RETRY_S:
+                if t_s - asked >= STREAM_OFF_RETRY_S:
+                    self._stream_asked[mid] = asked = t_s
+                    self.stats.count("stream_off_requested")
+                    self._send("stream interval", lambda: self.mav.command_long_send(
+                        self.target_system, self.target_component, m.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                        mid, -1, 0, 0, 0, 0, 0))
+                    continue                # just asked: due again only once a frame arrives after this
+                due = min(due, asked + STREAM_OFF_RETRY_S)
+        self._stream_due_s = due
 
     def _retire(self, command_id: int, pending: PendingCommand) -> None:
         if self._commands.get(command_id) is pending:
