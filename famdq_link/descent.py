@@ -45,8 +45,14 @@ class DescentLaws:
     def _roll_of(s) -> tuple[float, float]:
         """The rod's roll about x_b (θ > 0: module-2's end higher) and its rate, from a state."""
         R, w = s.R_wb, s.omega_b
-        roll = math.asin(max(-1.0, min(1.0, float(R[2, 1]))))
-        return roll, float(-R[2, 0] * w[2] + R[2, 2] * w[0]) / max(0.2, math.cos(roll))
+        if isinstance(R, np.ndarray) and isinstance(w, np.ndarray):   # floats (every tick): the same arithmetic
+            r20, r21, r22 = R[2].tolist()
+            w0, _, w2 = w.tolist()
+        else:
+            r20, r21, r22 = float(R[2][0]), float(R[2][1]), float(R[2][2])
+            w0, w2 = float(w[0]), float(w[2])
+        roll = math.asin(max(-1.0, min(1.0, r21)))
+        return roll, (-r20 * w2 + r22 * w0) / max(0.2, math.cos(roll))
 
     def _start_roll_prediction(self, t):
         """The start of the roll model: roll and rate fitted (least squares) to the fresh rolls of the

@@ -249,11 +249,12 @@ class CentralController:
         read = self._reads[i]
         if read is None:
             return None, False, ()
-        key = (id(read), len(read.values), len(read.missing), read.done)
+        done = read.done
+        key = (id(read), len(read.values), len(read.missing), done)
         cached = self._params_cache[i]
         if cached is None or cached[0] != key:
             cached = self._params_cache[i] = (key, read, dict(read.values), tuple(read.missing))
-        return cached[2], read.done, cached[3]
+        return cached[2], done, cached[3]
 
     def _execute(self, commands):
         for name, i in commands:

@@ -175,7 +175,13 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch):
     def update(self, inp: Inputs) -> Output:
         t = inp.t_s
         self._events, self._cmds = [], []
-        self.motors_safe = all(not m.armed or m.link_age_s > self.cfg.failsafe.link_loss_s for m in inp.modules)
+        loss_s = self.cfg.failsafe.link_loss_s
+        safe = True
+        for m in inp.modules:               # (a loop, not all(genexpr): every tick)
+            if m.armed and not m.link_age_s > loss_s:
+                safe = False
+                break
+        self.motors_safe = safe
         if inp.last_thrust_n is not None and inp.command_finite:
             self._last_thrust, self._trim_seen = inp.last_thrust_n, inp.trim_thrust_n
         if inp.fresh and inp.state is not None:
@@ -224,7 +230,9 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch):
     # ---- before arming -------------------------------------------------------------------------
     def _inside(self, p) -> bool:
         g = self.cfg.geofence
-        return all(g.min_m[k] <= p[k] <= g.max_m[k] for k in range(3))
+        x, y, z = p.tolist() if isinstance(p, np.ndarray) else p      # floats: no numpy scalars (every tick)
+        lo, hi = g.min_m, g.max_m
+        return lo[0] <= x <= hi[0] and lo[1] <= y <= hi[1] and lo[2] <= z <= hi[2]
 
     def _watch(self, t, inp: Inputs):
         fs = self.cfg.failsafe
