@@ -293,7 +293,9 @@ class UdpLinkProxy:
     or the owner of a loop calls poll(now) in it and sleeps until the time poll returns (`famdq sitl
     serve` does: one thread instead of three, as each thread wake-up costs ≈ 50 µs of CPU on a VM).
     Arrival times come from the kernel's receive timestamps (SO_TIMESTAMPNS) when the clock is a
-    WallClock, so a datagram read late by a polling owner is still delayed from when it arrived.
+    WallClock, so a datagram read late by a polling owner is still delayed from when it arrived (Linux
+    enables the stamping with deferred work: in the first moments after the first such socket opens, a
+    datagram may carry its read time instead — the old behaviour, never a time in the future).
     """
 
     def __init__(self, listen: Any, forward: Any, spec: LinkSpec | None = None, spec_back: LinkSpec | None = None,
@@ -322,6 +324,10 @@ class UdpLinkProxy:
                     sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
                 except OSError:
                     self._kernel_stamps = False
+        # Readiness first: a recv on an empty non-blocking socket raises, ≈ 10 µs a time at 1000+ polls/s.
+        self._poller = select.poll()
+        for sock in (self._near, self._far):
+            self._poller.register(sock, select.POLLIN)
         self._near_peer: tuple[str, int] | None = None
         # (deliver_s, order, data) per direction: up = near → far, down = far → near
         self._queue_up: list[tuple[float, int, bytes]] = []
@@ -351,8 +357,15 @@ class UdpLinkProxy:
         queued: an owner that reads the near side only at its own ticks (serve's module FCs) delivers
         them right before it reads, with the same result and no wake-up of its own for them.
         Returns the clock time of the next delivery due among the directions delivered (inf: none)."""
-        self._drain(self._near, True)
-        self._drain(self._far, False)
+        try:
+            ready = self._poller.poll(0)
+        except (OSError, ValueError):
+            ready = ()
+        for fd, _ in ready:
+            if fd == self._near.fileno():
+                self._drain(self._near, True)
+            elif fd == self._far.fileno():
+                self._drain(self._far, False)
         now = self.clock.now_s() if now_s is None else now_s
         self._flush(self._queue_up, True, now)
         if deliver_down:

@@ -121,6 +121,8 @@ class NatNetServer:
             raise
         s.setblocking(False)
         self._sock = s
+        self._poller = select.poll()      # readiness first: an empty non-blocking recv raises (≈ 10 µs)
+        self._poller.register(s, select.POLLIN)
         self.command_port = s.getsockname()[1]
         if self.data_port == 0:
             # "0 = free": a port nobody used a moment ago, never the command port. The client
@@ -169,7 +171,8 @@ class NatNetServer:
             except (OSError, ValueError):
                 break  # socket closed under us by stop()
 
-    def poll(self, now_s: float | None = None, *, capture_until_s: float | None = None) -> float:
+    def poll(self, now_s: float | None = None, *, capture_until_s: float | None = None,
+             commands: bool = True) -> float:
         """One pass without blocking (bind() first): capture the frames due by now_s (clock time, s; default
         clock.now_s()), send the packets due, then answer the commands waiting. Returns the clock time of the
         next capture or send (the caller sleeps until then, or until a command arrives).
@@ -177,7 +180,8 @@ class NatNetServer:
         capture_until_s: also capture, now, the frames whose capture time is before it, each stamped and
         sampled at its own capture time and queued for its own send time. An owner whose truth changes only
         at its ticks (`famdq sitl serve`: get_bodies gives the poses of the last plant step) passes its next
-        tick: the frames are the same as captured on time, and no wake-up is spent on captures."""
+        tick: the frames are the same as captured on time, and no wake-up is spent on captures.
+        commands=False leaves the command socket for a later poll (an owner polling often reads it once a tick)."""
         if self._sock is None:
             raise RuntimeError("NatNetServer.poll before bind()")
         now = self.clock.now_s() if now_s is None else now_s
@@ -195,7 +199,13 @@ class NatNetServer:
             self._next_k += 1
         while self._pending and self._pending[0][0] <= now:
             self._send_frame(self._pending.popleft()[1], now)
-        self._drain(self._sock)         # commands after the frames due (a new client gets the next one)
+        if commands:
+            try:
+                waiting = self._poller.poll(0)
+            except (OSError, ValueError):
+                waiting = ()
+            if waiting:
+                self._drain(self._sock)     # commands after the frames due (a new client gets the next one)
         return min(self._next_k / rate, self._pending[0][0] if self._pending else math.inf)
 
     def _drain(self, sock: socket.socket) -> None:

@@ -203,7 +203,7 @@ class RealtimeSitl:
                 fc.service()
                 R_wi, omega_i = plant.imu(i)
                 plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, self.module_dt_s))
-            natnet.poll()                     # a frame due mid-tick goes out now, not after the tick (jitter)
+            natnet.poll(commands=False)       # a frame due mid-tick goes out now, not after the tick (jitter)
             plant.set_servo_target(fcs[0].servo_target_rad)
             plant.step(steps_per_tick)
             tr = self._truth = plant.truth()
@@ -220,16 +220,23 @@ class RealtimeSitl:
 
     def _between_ticks(self, t_next: float, stop: threading.Event) -> None:
         """Until the next tick: NatNet frames (captured now on this tick's poses, each sent at its time)
-        and the relays' deliveries towards the flier, sleeping until each is due."""
+        and the relays' deliveries towards the flier, sleeping until each is due. The relays are read once
+        after the tick (what the FCs just sent) and then only when a delivery is due: datagrams from the flier
+        wait in the socket with their kernel stamps until the next tick's poll delivers them to the FCs."""
         clock, natnet, proxies = self.clock, self.natnet, self.proxies
+        now = clock.now_s()
+        relay_due = min((proxy.poll(now, deliver_down=False) for proxy in proxies), default=math.inf)
+        commands = True                       # NatNet commands (connect, 1 Hz keep-alives): once a tick
         while True:
-            now = clock.now_s()
-            wake = natnet.poll(now, capture_until_s=t_next)
-            for proxy in proxies:
-                wake = min(wake, proxy.poll(now, deliver_down=False))
+            wake = natnet.poll(now, capture_until_s=t_next, commands=commands)
+            commands = False
+            if now >= relay_due:
+                relay_due = min(proxy.poll(now, deliver_down=False) for proxy in proxies)
+            wake = min(wake, relay_due)
             if wake >= t_next or stop.is_set():
                 return
             clock.sleep_until(wake)
+            now = clock.now_s()
 
     def close(self) -> dict:
         wall = max(1e-9, time.monotonic() - self._wall0)

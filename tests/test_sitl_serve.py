@@ -108,6 +108,9 @@ def test_link_relay_polled_delays_from_the_kernel_arrival_and_holds_the_fc_side(
     near.settimeout(2.0)
     proxy = UdpLinkProxy(("127.0.0.1", 0), far.getsockname(), LinkSpec(latency_s=0.2), clock=clock)
     try:
+        # Linux turns receive stamping on with deferred work when the first socket asks: a datagram in the
+        # first moments may be stamped when read instead (seen in ~1 of 15 runs). Give it that moment.
+        time.sleep(0.2)
         t_sent = clock.now_s()
         near.sendto(b"up", proxy.listen_address)
         time.sleep(0.1)                                   # the owner reads late
