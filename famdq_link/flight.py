@@ -21,6 +21,7 @@ Telemetry (H8): when given, `telemetry.on_tick(controller)` is called after each
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -68,12 +69,27 @@ def _finite_command(cmd) -> bool:
         return False
     try:
         total = float(cmd.servo_angle_rad)
+        nd = np.ndarray
         for sp in cmd.modules:
-            total += (float(sp.thrust_n) + float(sp.thrust_norm) + float(sp.tau_ff_nm) + _total(sp.R_wi_d)
-                      + _total(sp.omega_d_i) + _total(sp.z_c_w))
+            R, w, z = sp.R_wi_d, sp.omega_d_i, sp.z_c_w
+            total += (float(sp.thrust_n) + float(sp.thrust_norm) + float(sp.tau_ff_nm)
+                      + (sum(R.ravel().tolist()) if type(R) is nd else _total(R))      # = _total, inline (every tick)
+                      + (sum(w.tolist()) if type(w) is nd and w.ndim == 1 else _total(w))
+                      + (sum(z.tolist()) if type(z) is nd and z.ndim == 1 else _total(z)))
     except (TypeError, ValueError, AttributeError):
         return False
     return math.isfinite(total)
+
+
+# CentralController._inputs builds these positionally (≈ 0.5 µs less each than by keyword): the order it uses.
+_MODULE_INPUTS_FIELDS = ("link_age_s", "heartbeat_seen", "heartbeat_t_s", "armed", "offboard", "signing", "params",
+                         "params_done", "params_missing")
+_INPUTS_FIELDS = ("t_s", "modules", "state", "fresh", "results", "command_finite", "saturated", "module_yaw_rad",
+                  "trim_thrust_n", "last_thrust_n")
+if (tuple(f.name for f in dataclasses.fields(ModuleInputs)) != _MODULE_INPUTS_FIELDS
+        or tuple(f.name for f in dataclasses.fields(Inputs)) != _INPUTS_FIELDS):
+    raise ImportError("famdq_link.flight: supervisor_io's ModuleInputs/Inputs fields changed; update _inputs")
+_NO_YAW = (0.0, 0.0)
 
 
 class _Every:
@@ -223,25 +239,26 @@ class CentralController:
 
     def _inputs(self, t, state, health) -> Inputs:
         mods = []
+        inf = math.inf
         for i, link in enumerate(self.links):
             try:                       # link alive: the newest heartbeat or attitude message (50 Hz vs 1 Hz)
                 age = float(link.since_heartbeat_s())
                 att = getattr(link, "attitude", None)
                 if att is not None:
-                    age = min(age, max(0.0, t - att.t_s))
+                    since = t - att.t_s
+                    since = since if since > 0.0 else 0.0      # = max(0.0, since), NaN → 0.0 as max gives
+                    if since < age:                            # = min(age, since)
+                        age = since
             except Exception:
-                age = math.inf
+                age = inf
             hb = getattr(link, "heartbeat", None)
-            params, done, missing = self._params_view(i)
-            mods.append(ModuleInputs(link_age_s=age if not math.isnan(age) else math.inf,
-                                     heartbeat_seen=hb is not None,
-                                     heartbeat_t_s=hb.t_s if hb else -math.inf,
-                                     armed=bool(link.armed), offboard=bool(link.in_offboard),
-                                     signing=bool(getattr(link, "signing", False)),
-                                     params=params, params_done=done, params_missing=missing))
-        return Inputs(t, (mods[0], mods[1]), state=state, fresh=health.fresh, results=self._results,
-                      command_finite=self._finite, saturated=self._saturated, trim_thrust_n=self._trim,
-                      last_thrust_n=self._last_f)
+            params, done, missing = self._params_view(i) if self._reads[i] is not None else (None, False, ())
+            # positional, in _MODULE_INPUTS_FIELDS order (checked at import): every tick, twice
+            mods.append(ModuleInputs(age if age == age else inf, hb is not None, hb.t_s if hb else -inf,
+                                     bool(link.armed), bool(link.in_offboard), bool(getattr(link, "signing", False)),
+                                     params, done, missing))
+        return Inputs(t, (mods[0], mods[1]), state, health.fresh, self._results, self._finite, self._saturated,
+                      _NO_YAW, self._trim, self._last_f)
 
     def _params_view(self, i):
         """(params copy, done, missing) of module i's parameter read; the copy is made again only when the
