@@ -638,3 +638,38 @@ def test_setpoint_bytes_equal_the_frames_maps_through_pymavlink():
                                  wire_math.vec_enu_to_ned([float(v) for v in zc]))
         assert cap.frames[-2:] == ref.frames[-2:], k
     link.close()
+
+
+def test_memory_link_poll_skips_the_parser_only_when_nothing_arrived(monkeypatch):
+    """In-memory transport (linkemu): a poll with nothing delivered and nothing buffered does not touch the
+    parser; a frame split over two deliveries, and the frames behind a damaged one, are still all found."""
+    from famdq_sitl.linkemu import LinkSpec, MemoryLink
+    clock = SimClock(0.0)
+    a, b = MemoryLink(clock, LinkSpec(latency_s=0.001, jitter_s=0.0))
+    link = ModuleLink(a, target_system=1, clock=clock)
+    peer = open_connection(b, source_system=1, source_component=1)
+    seen = _attitude_spy(monkeypatch)
+    calls = []
+    recv_msg = link.conn.recv_msg
+    monkeypatch.setattr(link.conn, "recv_msg", lambda: calls.append(1) or recv_msg())
+    try:
+        assert link.poll() == 0 and calls == []                   # nothing on the way: no parser call
+        frame = peer.mav.attitude_quaternion_encode(1, 1, 0, 0, 0, 0, 0, 0).pack(peer.mav)
+        peer.write(frame[:9])                                     # first part now, the rest later
+        assert link.poll() == 0 and calls == []                   # in flight, not delivered yet
+        clock.advance(0.002)
+        assert link.poll() == 0 and calls                         # delivered: parsed, incomplete, buffered
+        n = len(calls)
+        peer.write(frame[9:])                                     # buffered bytes: the parser looks every poll
+        assert link.poll() == 0 and len(calls) > n and seen == []
+        clock.advance(0.002)
+        assert link.poll() == 1 and seen == [1]
+        peer.write(_damaged_stream(peer.mav))
+        clock.advance(0.002)
+        for _ in range(5):
+            link.poll()
+        assert seen == [1, 2, 3, 4, 5]
+        n = len(calls)
+        assert link.poll() == 0 and len(calls) == n               # all consumed: quiet again
+    finally:
+        link.close()
