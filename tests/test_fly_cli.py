@@ -634,3 +634,53 @@ def test_rt_priority_is_set_for_the_process_or_says_why_not():
         assert main_fifo == "True" and thread_fifo == "True"   # and a thread started afterwards inherits it
     else:
         assert "SCHED_FIFO 7" in why and main_fifo == "False"
+
+
+def _synced_run(frame_times, rate_hz, t_end_s):
+    from famdq_link.link.loop_timing import run_data_synced
+    clock = SteppedClock()
+    timing = LoopTiming(rate_hz)
+    used = {"n": 0}
+
+    def arrived():
+        return sum(1 for t in frame_times if t <= clock.now_s() + 1e-12)
+
+    def wait_new(deadline_s):
+        nxt = [t for t in frame_times if t > clock.now_s() + 1e-12]
+        if arrived() > used["n"]:
+            return True
+        if nxt and nxt[0] <= deadline_s:
+            clock.set(nxt[0])
+            return True
+        clock.set(max(clock.now_s(), deadline_s))
+        return False
+    starts = []
+
+    def step():
+        starts.append(clock.now_s())
+        used["n"] = arrived()
+        clock.advance(0.0002)
+    run_data_synced(step, clock, timing, lambda: clock.now_s() > t_end_s, lambda: arrived() > used["n"],
+                    wait_new=wait_new)
+    return starts
+
+
+def test_data_synced_loop_serves_bunched_frames_at_once():
+    """Frames in pairs 1.1 ms apart (a busy machine delivers them late, then together): the second of a pair
+    is served at its arrival, not half a period after the first tick (the old bound: +1 ms here)."""
+    pairs = [k * 0.0055 + d for k in range(1, 16) for d in (0.0, 0.0011)]     # 364 Hz on average
+    starts = _synced_run(pairs, 250.0, 0.1)
+    for f in pairs:
+        tick = min(t for t in starts if t >= f - 1e-12)
+        assert tick - f < 1e-6, (f, tick)
+
+
+def test_data_synced_loop_rate_stays_within_twice_the_loop_rate_on_a_fast_stream():
+    """A 2 kHz stream against a 200 Hz loop: ticks at most 2 × 200 Hz on average (token bucket), never
+    closer than a quarter period (1.25 ms)."""
+    frames = [k * 0.0005 for k in range(1, 2000)]
+    starts = _synced_run(frames, 200.0, 0.9)
+    window = [t for t in starts if 0.1 <= t <= 0.9]
+    assert len(window) / 0.8 <= 2 * 200.0 * 1.02
+    assert len(window) / 0.8 >= 200.0                 # but it does tick on the data
+    assert min(b - a for a, b in zip(starts, starts[1:])) >= 0.25 / 200.0 - 1e-9

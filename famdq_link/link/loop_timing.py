@@ -122,8 +122,13 @@ def run_data_synced(step: Callable[[], None], clock, timing: LoopTiming, should_
                     wait_new: Callable[[float], bool] | None = None) -> None:
     """Call `step()` as soon as `is_new()` reports fresh input (a new mocap frame), so the input's age at
     the output is one tick's work instead of up to a whole period; without input for 1.5 periods, tick
-    anyway (the supervisor's failsafes must keep running when the mocap stops). Never faster than half a
-    period.
+    anyway (the supervisor's failsafes must keep running when the mocap stops).
+
+    Rate bound: on average at most twice the loop rate (a token bucket: one tick costs a token, tokens come
+    at 2 × rate, at most two saved), and never closer than a quarter period. A frame that arrives soon after
+    the previous tick — frames bunch when the machine is busy — is served at once instead of waiting for half
+    a period (measured: the 3-4 % of frames that did were the mocap→setpoint p99), while a stream far faster
+    than the loop still cannot drive it beyond 2 × rate.
 
     Waiting: with `wait_new(deadline_s)` — a blocking wait that returns True as soon as fresh input is
     there, or False once `clock` reaches deadline_s (e.g. MotionCaptureSource.wait_frame on the reader
@@ -134,11 +139,15 @@ def run_data_synced(step: Callable[[], None], clock, timing: LoopTiming, should_
     Timing: a data-triggered tick is "scheduled" at its start (lateness 0 by construction: its real lateness
     is the input's age, measured by the caller); a fallback tick is scheduled at its deadline."""
     period = timing.period_s
+    token_s = 0.5 * period                # one token per half period: 2 × rate on average
     t_last = clock.now_s() - period
+    tokens = 2.0
     ticks = 0
     while not should_stop() and (max_ticks is None or ticks < max_ticks):
         deadline = t_last + 1.5 * period
-        earliest = t_last + 0.5 * period
+        earliest = t_last + 0.25 * period
+        if tokens < 1.0:
+            earliest = max(earliest, t_last + (1.0 - tokens) * token_s)
         scheduled = deadline
         while True:
             now = clock.now_s()
@@ -157,6 +166,7 @@ def run_data_synced(step: Callable[[], None], clock, timing: LoopTiming, should_
                 now = clock.now_s()       # a wait that gave up early (no reader thread): poll, never spin
             clock.sleep_until(min(deadline, now + poll_s))
         t_start = clock.now_s()
+        tokens = min(2.0, tokens + (t_start - t_last) / token_s) - 1.0
         step()
         t_end = clock.now_s()
         timing.on_tick(min(scheduled, t_start), t_start, t_end)
