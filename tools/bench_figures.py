@@ -12,8 +12,11 @@ and famdq_link/commands.py imports tools/report.py, so the entries exist wheneve
   lockstep_rtf — real-time factor of the full lock-step loop (plant 1 kHz, both FCs 250 Hz, controller
       100 Hz, MAVLink bytes through emulated links) over 10 s of the bundled circle scenario.
   process_cpu — `famdq sitl serve` and `famdq fly` as two processes over loopback UDP and NatNet with free
-      ports for ≈ 10 s; each one's CPU (from /proc/PID/stat) over a steady-state window, and fly's
-      --summary-json loop figures.
+      ports for ≈ 10 s; each one's CPU (from /proc/PID/stat) over a steady-state window, split into the main
+      thread and the others (/proc/PID/task), the 1-minute load at the start, and fly's --summary-json loop
+      figures: rate, tick, mocap-frame-received → setpoints-written median/p99/max and its wait part, whether
+      it ticked on the mocap frames (its default against the serve's 240 Hz stream). fly_args / rt_priority
+      (Python callers) measure --fixed-rate or SCHED_FIFO runs the same way.
 Telemetry overhead is H8's `telemetry_200hz` and `telemetry_lockstep_tick` (one measurement, not two:
 a run-length difference of whole lock-step runs was tried here and is too noisy on a shared machine).
 The parameter upload time is H6's `params_upload` (tools/params_bench.py).
