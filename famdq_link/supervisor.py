@@ -81,6 +81,7 @@ from famdq_link.vehicle import GRAVITY_MPS2
 from famdq_link.thrust_watch import ALT_LOSS_M, ALT_LOSS_MPS, ALT_LOSS_S, LIFTOFF_M, LIFTOFF_S, ROLL_LOSS_RAD, ThrustWatch  # noqa: F401
 from famdq_link.descent import ROLL_FIT_S, DescentLaws
 from famdq_link.preflight import PrearmSteps
+from famdq_link.disarming import DisarmPhase
 from famdq_link.supervisor_io import Event, Inputs, ModuleInputs, Output, _hold, _yaw_of  # noqa: F401 (re-exported)
 
 FLYING = ("takeoff", "transfer", "track", "hold", "land", "mocap_hold", "blind_land", "descent", "interact")
@@ -89,7 +90,7 @@ TERMINAL = ("done", "aborted", "killed")
 DESCENT_CONTACT_M = 0.015   # chosen: a descent at 0.7 m/s covers it in 20 ms — motors off at the feet's contact
 
 
-class Supervisor(PrearmSteps, DescentLaws, ThrustWatch):
+class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
     """The state machine. `expected_params[i]`: name → value the module must report (may be empty)."""
 
     def __init__(self, config: FlightConfig, vehicle, mission: Mission, expected_params=({}, {})):
@@ -466,38 +467,3 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch):
             return Output(self.phase, control="level", thrust_n=pair, tilt_rad=tilt)
         self._ref = ref
         return Output(self.phase, control="track", reference=ref)
-
-    # ---- after landing ---------------------------------------------------------------------------
-    def _disarming(self, t, inp: Inputs) -> Output:
-        # Disarmed only by heartbeats newer than the request: an older one may predate an arm in flight.
-        # A module whose link is lost cannot confirm: after the command timeout it is left to its own
-        # failsafe (COM_OF_LOSS_T → Land → auto-disarm), reported as an error.
-        lost = [i for i, m in enumerate(inp.modules) if m.link_age_s > self.cfg.failsafe.link_loss_s]
-        waited = t - self._t_disarm0 > self.cfg.preflight.command_timeout_s
-        if all((not m.armed and m.heartbeat_t_s >= self._t_disarm0) or (i in lost and waited)
-               for i, m in enumerate(inp.modules)):
-            for i in lost:
-                self._event(t, "error", "disarm", f"module{i + 1}: link lost, disarm not confirmed; "
-                                                  "it relies on its own failsafe (COM_OF_LOSS_T → Land → auto-disarm)")
-            if self._abort_reason:
-                self._enter(t, "aborted", self._abort_reason)
-            else:
-                self._enter(t, "done", "both disarmed")
-            return Output(self.phase)
-        for i, m in enumerate(inp.modules):   # a disarm judged done on a stale heartbeat: ask again
-            r = inp.results.get(("disarm", i))
-            # "refused": PX4 denies a disarm it judges in the air ("not landed": the last setpoint's thrust,
-            # a bounce at touchdown); at idle on the floor it accepts — ask again rather than wait to force.
-            status = getattr(r, "status", "")
-            if m.armed and (status == "refused" or (m.heartbeat_t_s >= self._t_disarm0 and status in ("done", "superseded"))) \
-                    and t - self._redisarm.get(i, -math.inf) > 0.5:
-                self._redisarm[i] = t
-                self._cmds.append(("disarm", i))
-        if self._since(t) > self.cfg.preflight.command_timeout_s:
-            still = [i for i, m in enumerate(inp.modules) if m.armed]
-            self.counters["force_disarm"] = self.counters.get("force_disarm", 0) + 1
-            self._event(t, "warning", "disarm", "disarm not confirmed by " +
-                        " and ".join(f"module{i + 1}" for i in still) + "; forcing")
-            self._cmds += [("force_disarm", i) for i in still]
-            self.t_phase = t
-        return Output(self.phase, control="idle")

@@ -1,0 +1,50 @@
+"""The supervisor's `disarm` phase: confirm both modules disarmed, ask again, force (issue 4, after landing).
+
+A mixin of `Supervisor` (supervisor.py), split out of it by concept (one phase's logic). It uses the
+supervisor's config, timers (`_t_disarm0`, `_redisarm`, `t_phase`), `_abort_reason`, and its `_enter`,
+`_event`, `_since`, `_cmds`, `counters`. Pure: no clock, no I/O.
+"""
+
+from __future__ import annotations
+
+import math
+
+from famdq_link.supervisor_io import Inputs, Output
+
+
+class DisarmPhase:
+    """`_disarming(t, inp) -> Output`: one tick of the disarm phase (done/aborted once confirmed)."""
+
+    def _disarming(self, t, inp: Inputs) -> Output:
+        # Disarmed only by heartbeats newer than the request: an older one may predate an arm in flight.
+        # A module whose link is lost cannot confirm: after the command timeout it is left to its own
+        # failsafe (COM_OF_LOSS_T → Land → auto-disarm), reported as an error.
+        lost = [i for i, m in enumerate(inp.modules) if m.link_age_s > self.cfg.failsafe.link_loss_s]
+        waited = t - self._t_disarm0 > self.cfg.preflight.command_timeout_s
+        if all((not m.armed and m.heartbeat_t_s >= self._t_disarm0) or (i in lost and waited)
+               for i, m in enumerate(inp.modules)):
+            for i in lost:
+                self._event(t, "error", "disarm", f"module{i + 1}: link lost, disarm not confirmed; "
+                                                  "it relies on its own failsafe (COM_OF_LOSS_T → Land → auto-disarm)")
+            if self._abort_reason:
+                self._enter(t, "aborted", self._abort_reason)
+            else:
+                self._enter(t, "done", "both disarmed")
+            return Output(self.phase)
+        for i, m in enumerate(inp.modules):   # a disarm judged done on a stale heartbeat: ask again
+            r = inp.results.get(("disarm", i))
+            # "refused": PX4 denies a disarm it judges in the air ("not landed": the last setpoint's thrust,
+            # a bounce at touchdown); at idle on the floor it accepts — ask again rather than wait to force.
+            status = getattr(r, "status", "")
+            if m.armed and (status == "refused" or (m.heartbeat_t_s >= self._t_disarm0 and status in ("done", "superseded"))) \
+                    and t - self._redisarm.get(i, -math.inf) > 0.5:
+                self._redisarm[i] = t
+                self._cmds.append(("disarm", i))
+        if self._since(t) > self.cfg.preflight.command_timeout_s:
+            still = [i for i, m in enumerate(inp.modules) if m.armed]
+            self.counters["force_disarm"] = self.counters.get("force_disarm", 0) + 1
+            self._event(t, "warning", "disarm", "disarm not confirmed by " +
+                        " and ".join(f"module{i + 1}" for i in still) + "; forcing")
+            self._cmds += [("force_disarm", i) for i in still]
+            self.t_phase = t
+        return Output(self.phase, control="idle")
