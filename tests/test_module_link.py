@@ -673,3 +673,33 @@ def test_memory_link_poll_skips_the_parser_only_when_nothing_arrived(monkeypatch
         assert link.poll() == 0 and len(calls) == n               # all consumed: quiet again
     finally:
         link.close()
+
+
+def test_udp_setpoint_is_one_datagram_with_both_frames_in_sequence():
+    """On UDP a setpoint's SET_ATTITUDE_TARGET + FAMDQ_MODULE_FF share one datagram (one sendto), each frame
+    encoded as alone: consecutive seq numbers, both decodable by pymavlink from the datagram as a stream."""
+    from famdq_link.mavlink import famdq as dialect
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rx:
+        rx.bind(("127.0.0.1", 0))
+        rx.settimeout(2.0)
+        link = ModuleLink(f"udpout:127.0.0.1:{rx.getsockname()[1]}", target_system=1, clock=SimClock(1.0),
+                          name="module1")
+        try:
+            sent_before = link.mav.total_packets_sent
+            sp = ModuleSetpoint(R_wi_d=np.eye(3), thrust_n=2.0, thrust_norm=0.4, tau_ff_nm=0.01, z_c_w=np.array([0, 0, 1.0]))
+            for _ in range(3):
+                assert link.send_setpoint(sp)
+            assert link.mav.total_packets_sent - sent_before == 6
+            decoder = dialect.MAVLink(None)
+            seqs = []
+            for _ in range(3):
+                data, _addr = rx.recvfrom(4096)
+                msgs = decoder.parse_buffer(data)
+                assert [x.get_type() for x in msgs] == ["SET_ATTITUDE_TARGET", "FAMDQ_MODULE_FF"]
+                seqs += [x.get_seq() for x in msgs]
+            assert seqs == [(seqs[0] + k) % 256 for k in range(6)]
+            rx.settimeout(0.05)
+            with pytest.raises(socket.timeout):
+                rx.recvfrom(4096)                       # nothing else was sent
+        finally:
+            link.close()

@@ -32,11 +32,60 @@ def _floats3(v) -> tuple[float, float, float]:
 
 
 
+class _FrameBatch:
+    """Stands in for the mavfile while a setpoint's two frames are encoded: collects what would be written."""
+
+    __slots__ = ("frames",)
+
+    def __init__(self):
+        self.frames = []
+
+    def write(self, buf) -> int:
+        self.frames.append(bytes(buf))
+        return len(buf)
+
+
+def _batches_datagrams(conn) -> bool:
+    """UDP links take a setpoint's SET_ATTITUDE_TARGET + FAMDQ_MODULE_FF in one datagram: a MAVLink receiver
+    parses a datagram as a byte stream (PX4's mavlink module, pymavlink, our FCs), and one sendto instead of
+    two halves the per-datagram cost on both ends (≈ 40 µs of CPU a loopback sendto on this VM, measured
+    in `famdq sitl serve` under cProfile) and the relays in between. Byte streams (serial, TCP) and the
+    lock-step memory links (one write = one emulated packet) keep one write per frame."""
+    return isinstance(conn, mavutil.mavudp)
+
+
 class ModuleSender:
     """send_setpoint / send_servo / send_odometry of ModuleLink."""
 
     def send_setpoint(self, sp) -> bool:
         """SET_ATTITUDE_TARGET + FAMDQ_MODULE_FF for this module (paper §IV-B inputs). Returns False if refused.
+        On a UDP link both frames go out in one datagram (`_batches_datagrams`); each is encoded exactly as alone
+        (own seq, counters, .tlog callback)."""
+        conn = self.conn
+        if self._batch_udp is None:
+            self._batch_udp = _batches_datagrams(conn)
+        if not self._batch_udp:
+            return self._send_setpoint_frames(sp)
+        mav = self.mav
+        batch = _FrameBatch()
+        real_file, mav.file = mav.file, batch
+        try:
+            ok = self._send_setpoint_frames(sp)
+        finally:
+            mav.file = real_file
+        if batch.frames:
+            try:
+                real_file.write(b"".join(batch.frames))
+            except Exception as exc:  # a full socket buffer or an unplugged link: count, do not crash
+                self.stats.count("send_error")
+                self.last_error = f"send setpoint: {exc!r}"
+                return False
+        return ok
+
+    _batch_udp = None          # decided on the first setpoint (the connection does not change)
+
+    def _send_setpoint_frames(self, sp) -> bool:
+        """send_setpoint's encoding: SET_ATTITUDE_TARGET + FAMDQ_MODULE_FF written to `self.mav.file`.
 
         `sp`: famdq_link.state.ModuleSetpoint — R_wi_d (z-up ← FLU) sent as the NED ← FRD quaternion,
         thrust_norm ∈ [0, 1] as thrust, omega_d_i (FLU, rad/s) sent as FRD body rates (type_mask 0: rates
