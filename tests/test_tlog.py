@@ -191,3 +191,52 @@ def test_reader_refuses_a_file_that_is_not_a_tlog(tmp_path):
     p.write_bytes(b"this is not a MAVLink telemetry log at all")
     with pytest.raises(ValueError, match="bad.tlog"):
         list(read_tlog(p))
+
+
+def test_outgoing_frames_are_logged_as_written_without_a_send_callback(tmp_path):
+    """The send side is hooked at the connection's write: no pymavlink send callback is installed (so the
+    lean encoder builds no message object), and the log holds exactly the bytes that went on the link,
+    stamped at the send time; detaching puts the class's write back."""
+    from famdq_sitl.linkemu import LinkSpec, MemoryLink
+    clock = SimClock(2.0)
+    a, b = MemoryLink(clock, LinkSpec(latency_s=0.0, jitter_s=0.0))
+    conn = open_connection(a, source_system=245, source_component=191)
+    w = TlogWriter(tmp_path / "tx.tlog", clock, threaded=False)
+    w.attach(conn)
+    assert conn.mav.send_callback is None
+    conn.mav.heartbeat_send(18, 8, 0, 0, 4)
+    clock.advance(0.25)
+    conn.mav.timesync_send(0, 123)
+    conn.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    wire = b.read()
+    w.close()
+    assert "write" not in vars(conn)                              # detached: the class's own write again
+    conn.mav.heartbeat_send(18, 8, 0, 0, 4)                       # not logged any more
+    raw = (tmp_path / "tx.tlog").read_bytes()
+    records, i = [], 0
+    while i < len(raw):
+        (t_us,) = struct.unpack_from(">Q", raw, i)
+        n = raw[i + 9] + 12                                       # MAVLink 2, unsigned: payload length + 12
+        records.append((t_us, raw[i + 8:i + 8 + n]))
+        i += 8 + n
+    assert b"".join(frame for _, frame in records) == wire and len(records) == 3
+    assert [t for t, _ in records] == [round((LOCKSTEP_EPOCH_UNIX_S + s) * 1e6) for s in (2.0, 2.25, 2.25)]
+    assert [m.get_type() for _, m in read_tlog(tmp_path / "tx.tlog")] == ["HEARTBEAT", "TIMESYNC", "COMMAND_LONG"]
+    assert w.stats.outgoing == 3 and w.stats.incoming == 0
+    conn.close()
+
+
+def test_a_datagram_of_two_frames_is_logged_as_two_records(tmp_path):
+    """A UDP link sends a setpoint's SET_ATTITUDE_TARGET and FAMDQ_MODULE_FF in one write: two .tlog records."""
+    from famdq_sitl.linkemu import MemoryLink
+    clock = SimClock(1.0)
+    a, _ = MemoryLink(clock)
+    conn = open_connection(a, source_system=245, source_component=191)
+    two = (conn.mav.heartbeat_encode(18, 8, 0, 0, 4).pack(conn.mav)
+           + conn.mav.timesync_encode(0, 7).pack(conn.mav))
+    with TlogWriter(tmp_path / "two.tlog", clock, threaded=False) as w:
+        w.attach(conn)
+        conn.write(two)
+    assert [m.get_type() for _, m in read_tlog(tmp_path / "two.tlog")] == ["HEARTBEAT", "TIMESYNC"]
+    assert w.stats.outgoing == 2
+    conn.close()

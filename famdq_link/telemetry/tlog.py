@@ -9,9 +9,11 @@ Time: the writer is handed a `Clock` (flight code never reads the wall clock) an
 In lock-step runs the default LOCKSTEP_EPOCH_UNIX_S (2026-01-01T00:00:00Z) + sim time makes the log
 repeatable byte for byte; a real-time caller passes `epoch_unix_s = time.time() − clock.now_s()` once at start.
 
-`attach(mavfile)` hooks pymavlink's receive callback (`mav.set_callback`) and send callback
-(`mav.set_send_callback`) of one connection, chaining any callbacks already there. Hook every link (both
-modules) into one writer. Off the hot path: a hook only queues the message with its time; a background
+`attach(mavfile)` hooks pymavlink's receive callback (`mav.set_callback`, chaining one already there) and
+the connection's `write` (every frame sent goes through it: pymavlink's `MAVLink.send` and
+famdq_link.mavlink.fastpack alike; a write of several frames — a UDP setpoint's datagram — is split into them). Outgoing frames are logged as the bytes written, not through pymavlink's
+send callback: with a send callback set, fastpack must build a message object per frame (≈ 2–3 µs) only for
+the log to ask it for those same bytes. Hook every link (both modules) into one writer. Off the hot path: a hook only queues the message with its time; a background
 thread formats and writes (buffered: one write() per BUFFER_BYTES). Thread-safe (one lock). A failing disk is counted in `stats` and logged once; it never raises into the caller.
 BAD_DATA (unparseable bytes) is not logged: there is no message to write (counted as `skipped`).
 
@@ -88,40 +90,68 @@ class TlogWriter:
         """Log every message received and sent on `mavfile` (a pymavlink mavfile, e.g. from open_connection)."""
         mav = mavfile.mav
         prev_rx = (mav.callback, mav.callback_args or (), mav.callback_kwargs or {})
-        prev_tx = (mav.send_callback, mav.send_callback_args or (), mav.send_callback_kwargs or {})
         write = self.write
+        queue_tx = self._queue_sent
 
         def on_rx(msg, *args, **kwargs):
             write(msg, incoming=True)
             if prev_rx[0] is not None:
                 prev_rx[0](msg, *prev_rx[1], **prev_rx[2])
 
-        def on_tx(msg, *args, **kwargs):
-            write(msg, incoming=False)
-            if prev_tx[0] is not None:
-                prev_tx[0](msg, *prev_tx[1], **prev_tx[2])
+        had_own = "write" in vars(mavfile)          # an instance attribute already (another hook): put it back
+        prev_write = mavfile.write
+
+        def write_and_log(buf):
+            n = prev_write(buf)
+            queue_tx(buf)                            # after the write, as pymavlink calls its send callback
+            return n
 
         mav.set_callback(on_rx)
-        mav.set_send_callback(on_tx)
-        self._attached.append((mav, prev_rx, prev_tx))
+        mavfile.write = write_and_log
+        self._attached.append((mav, prev_rx, mavfile, had_own, prev_write))
 
     def detach_all(self) -> None:
-        """Put back the callbacks each attached connection had before."""
-        for mav, rx, tx in self._attached:
+        """Put back the receive callback and the `write` each attached connection had before."""
+        for mav, rx, mavfile, had_own, prev_write in self._attached:
             if rx[0] is not None:
                 mav.set_callback(rx[0], *rx[1], **rx[2])
             else:
                 _clear(mav, "callback")
-            if tx[0] is not None:
-                mav.set_send_callback(tx[0], *tx[1], **tx[2])
+            if had_own:
+                mavfile.write = prev_write
             else:
-                _clear(mav, "send_callback")
+                vars(mavfile).pop("write", None)     # the class's own again
         self._attached = []
 
     # ---- writing -----------------------------------------------------------------------------------
     def timestamp_us(self, t_s: float | None = None) -> int:
         """UNIX µs of clock time t_s (default: now on the clock)."""
         return int(round((self.epoch_unix_s + (self.clock.now_s() if t_s is None else t_s)) * 1e6))
+
+    def _queue_sent(self, buf) -> None:
+        """Queue what was written to a connection, stamped now, one record per frame: a UDP link may send a
+        setpoint's two frames in one datagram (link/module_tx.py). Bytes that are no whole frame are queued as
+        they are. O(frames); never raises."""
+        try:
+            data = buf if type(buf) is bytes else bytes(buf)
+            t_s = self.clock.now_s()
+            n = _frame_length(data, 0)
+            if n == len(data) or n == 0:            # one frame (the usual write), or not a frame at all
+                self._queue_frame(t_s, data)
+                return
+            i = 0
+            while i < len(data):
+                n = _frame_length(data, i) or len(data) - i
+                self._queue_frame(t_s, data[i:i + n])
+                i += n
+        except Exception as exc:  # never into the flight loop
+            self._fail("queue", exc)
+
+    def _queue_frame(self, t_s: float, frame: bytes) -> None:
+        if self._closed or len(self._pending) >= self._max_pending:
+            self.stats.skipped += 1
+            return
+        self._pending.append((t_s, frame, False))
 
     def write(self, msg, *, incoming: bool = True) -> None:
         """Queue one pymavlink message, stamped with the clock's time now. O(1); never raises."""
@@ -187,10 +217,13 @@ class TlogWriter:
         for _ in range(len(pending)):
             t_s, msg, incoming = pending.popleft()
             try:
-                if msg.get_type() == "BAD_DATA":
+                if type(msg) is bytes:                   # a frame as written (outgoing)
+                    raw = msg
+                elif msg.get_type() == "BAD_DATA":
                     self.stats.skipped += 1
                     continue
-                raw = msg.get_msgbuf()
+                else:
+                    raw = msg.get_msgbuf()
                 if not raw:
                     self.stats.skipped += 1
                     continue
