@@ -53,8 +53,8 @@ class TlogStats:
 class TlogWriter:
     """See the module docstring. `path`: the .tlog file (parent folders are created); `clock`: a Clock.
 
-    The hooks only append (time, message, direction) to a list (≈1 µs: the message objects are new per
-    send/receive and never change); a background thread (`threaded=True`) formats and writes them every
+    The hooks only append (time, message or sent frame's bytes, direction) to a queue (≈1 µs: received message
+    objects are new per receive and never change); a background thread (`threaded=True`) formats and writes them every
     `flush_period_s`; `flush()` and `close()` do it on the caller's thread. More than `max_pending` unwritten
     messages (the disk stalls) → the newest are dropped and counted."""
 
