@@ -703,3 +703,28 @@ def test_udp_setpoint_is_one_datagram_with_both_frames_in_sequence():
                 rx.recvfrom(4096)                       # nothing else was sent
         finally:
             link.close()
+
+
+@pytest.mark.parametrize("signed", [False, True])
+def test_memory_link_frames_of_one_delivery_all_decoded_and_posted(monkeypatch, signed):
+    """Several frames delivered at once: one poll hands over all of them in order, each posted to the
+    mavfile as recv_msg posts it (per-type latest message, counts); a signed link (pymavlink's parser) too."""
+    from famdq_sitl.linkemu import LinkSpec, MemoryLink
+    key = bytes(range(32)) if signed else None
+    clock = SimClock(0.0)
+    a, b = MemoryLink(clock, LinkSpec(latency_s=0.0, jitter_s=0.0))
+    link = ModuleLink(a, target_system=1, clock=clock, signing_key=key)
+    peer = open_connection(b, source_system=1, source_component=1, signing_key=key)
+    seen = _attitude_spy(monkeypatch)
+    try:
+        peer.mav.heartbeat_send(m.MAV_TYPE_QUADROTOR, m.MAV_AUTOPILOT_PX4, 0, 0, m.MAV_STATE_ACTIVE)
+        assert link.poll() == 1                                   # the first delivery (MAVLink version)
+        count0 = link.conn.mav_count
+        for k in range(2, 6):
+            peer.mav.attitude_quaternion_send(k, 1, 0, 0, 0, 0, 0, 0)
+        assert link.poll() == 4 and seen == [2, 3, 4, 5]
+        assert link.conn.sysid_state[1].messages["ATTITUDE_QUATERNION"].time_boot_ms == 5
+        assert link.conn.mav_count == count0 + 4 and link.conn.mav_loss == 0
+        assert link.attitude.time_boot_ms == 5 and link.poll() == 0
+    finally:
+        link.close()

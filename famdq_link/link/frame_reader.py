@@ -47,17 +47,29 @@ class FrameReader:
         return self._read_datagrams() if self.datagrams else self._read_stream()
 
     def _read_stream(self) -> list:
-        ready = self._ready
-        if ready is not None:           # nothing delivered, nothing buffered: no frame (most ticks)
-            mav = self.conn.mav
-            if len(mav.buf) == mav.buf_index and not getattr(self.conn, "_closed", False):
-                try:
-                    if not ready():
-                        return []
-                except Exception:       # the full read below reports a transport fault
-                    pass
         out = []
-        for _ in range(self.max_frames):
+        ready = self._ready
+        if ready is not None and not getattr(self.conn, "_closed", False):
+            # An in-memory transport: nothing delivered and nothing buffered → no frame (most ticks); else one
+            # read of everything delivered and the clean frames at the front decoded in one go — the frames
+            # recv_msg() would return one by one (it reads the same bytes, only later), each posted as it
+            # posts them. What is left (a damaged or partial frame) goes through recv_msg() below.
+            conn = self.conn
+            mav = conn.mav
+            try:
+                if len(mav.buf) == mav.buf_index and not ready():
+                    return out
+                if not conn.first_byte:              # (the first bytes pick the MAVLink version: recv_msg)
+                    out = fastparse.parse_clean(mav, conn.recv(), self.max_frames)
+                    for msg in out:
+                        conn.post_message(msg)
+                    if len(mav.buf) == mav.buf_index and not ready():
+                        return out
+            except Exception as exc:  # a transport fault must not stop the controller
+                self.stats.count("recv_error")
+                self.last_error = f"recv: {exc!r}"
+                return out
+        for _ in range(self.max_frames - len(out)):
             try:
                 msg = self.conn.recv_msg()
             except Exception as exc:  # a transport fault must not stop the controller
