@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from famdq_link.cli import main
 from famdq_tools import bench
 
@@ -49,3 +51,10 @@ def test_a_failing_benchmark_is_reported_and_the_others_still_run(capsys, monkey
     assert main(["bench", "--only", "broken_one", "--only", "fine_one"]) == 1
     captured = capsys.readouterr()
     assert "fine_one" in captured.out and "broken_one failed: RuntimeError: no peer" in captured.err
+
+
+def test_machine_speed_yardstick_is_a_timing_of_real_work():
+    figs = bench.bench_machine_speed(reps=200)
+    assert 0.0 < figs["median_us"][0] <= figs["p99_us"][0] <= figs["max_us"][0]
+    assert figs["ticks"][0] == 200
+    assert figs["p99_over_median"][0] == pytest.approx(figs["p99_us"][0] / figs["median_us"][0])

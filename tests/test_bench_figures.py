@@ -50,7 +50,11 @@ def test_lockstep_rtf_counts_the_controller_ticks():
     assert figs["sim_s"][0] == pytest.approx(2.0, abs=0.002)
     assert figs["controller_ticks"][0] == pytest.approx(200, abs=1)       # 100 Hz × 2 s
     assert figs["real_time_factor"][0] == pytest.approx(figs["sim_s"][0] / figs["wall_s"][0])
-    _finite_positive(figs, ("real_time_factor", "cpu_real_time_factor", "cpu_per_controller_tick_us"))
+    _finite_positive(figs, ("real_time_factor", "cpu_real_time_factor", "cpu_per_controller_tick_us",
+                            "loop_cpu_real_time_factor", "loop_cpu_per_sim_s_ms"))
+    # the loop alone is part of the whole run: never slower than it
+    assert figs["loop_cpu_real_time_factor"][0] >= figs["cpu_real_time_factor"][0] * 0.98
+    assert figs["loop_cpu_per_sim_s_ms"][0] == pytest.approx(1000.0 / figs["loop_cpu_real_time_factor"][0])
 
 
 @pytest.mark.timeout(180)

@@ -186,6 +186,28 @@ def bench_vec3(reps: int = 20000) -> Figures:
     return {"numpy_us": ((t1 - t0) / reps / 1000.0, "µs"), "float_us": ((t2 - t1) / reps / 1000.0, "µs")}
 
 
+@benchmark("machine_speed")
+def bench_machine_speed(reps: int = 2000) -> Figures:
+    """A fixed pure-Python loop (2000 float additions), median and p99 of its wall time: the yardstick to
+    read the other figures against. On this VM it was seen anywhere from 78 to 134 µs median within minutes
+    (the host's load), and its p99/median ratio is the scheduler jitter every p99 figure here carries."""
+    def work():
+        s = 0.0
+        for i in range(2000):
+            s += i * 0.5
+        return s
+
+    clock = time.perf_counter_ns
+    times = []
+    for _ in range(reps):
+        t0 = clock()
+        work()
+        times.append(clock() - t0)
+    figs = _timing_figures(times)
+    figs["p99_over_median"] = (figs["p99_us"][0] / figs["median_us"][0], "×")
+    return figs
+
+
 # ---- the command ----------------------------------------------------------------------------
 
 def run(names: list[str] | None = None, errors: dict[str, str] | None = None) -> dict[str, Figures]:

@@ -208,23 +208,42 @@ def _short_circle(sim_s: float):
     return dataclasses.replace(s, duration_s=sim_s, window=window)
 
 
-def _timed_run(scenario, out_dir=None) -> tuple[float, float, float, int]:
-    """(sim_s, wall_s, process CPU s, controller ticks) of one lock-step run."""
+def _timed_run(scenario, out_dir=None, loop: dict | None = None) -> tuple[float, float, float, int]:
+    """(sim_s, wall_s, process CPU s, controller ticks) of one lock-step run, set-up included. With `loop`
+    (a dict) also the loop alone: CPU s and simulated s from the first controller tick to the last
+    (`loop["cpu_s"]`, `loop["sim_s"]`) — without building the plant, the lazy imports and the summary."""
     from famdq_sitl.lockstep import run_scenario
+    marks = []
+
+    def on_tick(s):
+        marks.append((time.process_time(), s.plant.t_s))
+        if len(marks) > 2:
+            del marks[1]                   # keep the first and the latest
+
     gc.collect()
     c0, w0 = time.process_time(), time.perf_counter()
-    metrics, sim = run_scenario(scenario, out_dir=out_dir)
+    metrics, sim = run_scenario(scenario, out_dir=out_dir, on_tick=on_tick if loop is not None else None)
     w1, c1 = time.perf_counter(), time.process_time()
     ticks = int(metrics.extra.get("counters", {}).get("controller", {}).get("ticks", 0))
+    if loop is not None and len(marks) == 2:
+        loop["cpu_s"], loop["sim_s"] = marks[1][0] - marks[0][0], marks[1][1] - marks[0][1]
     return metrics.sim_time_s, w1 - w0, c1 - c0, ticks
 
 
 @benchmark("lockstep_rtf")
 def bench_lockstep_rtf(sim_s: float = 10.0) -> dict:
-    sim, wall, cpu, ticks = _timed_run(_short_circle(sim_s))
-    return {"sim_s": (sim, "s"), "wall_s": (wall, "s"), "real_time_factor": (sim / wall, "×"),
+    """The whole loop (plant, both FCs, mocap emulation, central controller, every MAVLink frame encoded and
+    decoded) on the circle: real-time factors of the whole run (set-up included) and of the loop alone."""
+    loop: dict = {}
+    sim, wall, cpu, ticks = _timed_run(_short_circle(sim_s), loop=loop)
+    figs = {"sim_s": (sim, "s"), "wall_s": (wall, "s"), "real_time_factor": (sim / wall, "×"),
             "cpu_real_time_factor": (sim / cpu, "×"), "cpu_per_controller_tick_us": (cpu / max(1, ticks) * 1e6, "µs"),
             "controller_ticks": (float(ticks), "")}
+    if loop.get("cpu_s", 0.0) > 0.0:
+        figs["loop_cpu_real_time_factor"] = (loop["sim_s"] / loop["cpu_s"], "×")
+        figs["loop_cpu_per_sim_s_ms"] = (loop["cpu_s"] / loop["sim_s"] * 1000.0, "ms")
+    figs["target_rtf"] = (20.0, "×")
+    return figs
 
 
 # ---- process_cpu ---------------------------------------------------------------------------------
