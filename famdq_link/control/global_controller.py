@@ -178,14 +178,11 @@ class GlobalController:
         d = th2 - th1
         sd, cd = math.sin(d), math.cos(d)
         four_f_max = 4.0 * self.rotor_max_thrust_n      # = thrust_curve.normalized_from_newtons (f is finite)
-        m1 = ModuleSetpoint(R_wi_d=_array(_module_attitude(e00, e01, e02, e10, e11, e12, e20, e21, e22,
-                                                           a_th1, a_ph1)),
-                            thrust_n=f1, thrust_norm=min(1.0, max(0.0, f1 / four_f_max)), tau_ff_nm=tau_d1,
-                            z_c_w=_array((b02, b12, b22)))
-        m2 = ModuleSetpoint(R_wi_d=_array(_module_attitude(e00, e01, e02, e10, e11, e12, e20, e21, e22,
-                                                           a_th2, a_ph2)),
-                            thrust_n=f2, thrust_norm=min(1.0, max(0.0, f2 / four_f_max)), tau_ff_nm=0.0,
-                            z_c_w=_array((b00 * sd + b02 * cd, b10 * sd + b12 * cd, b20 * sd + b22 * cd)))
+        m1 = _setpoint(_module_attitude(e00, e01, e02, e10, e11, e12, e20, e21, e22, a_th1, a_ph1),
+                       f1, min(1.0, max(0.0, f1 / four_f_max)), tau_d1, (b02, b12, b22))
+        m2 = _setpoint(_module_attitude(e00, e01, e02, e10, e11, e12, e20, e21, e22, a_th2, a_ph2),
+                       f2, min(1.0, max(0.0, f2 / four_f_max)), 0.0,
+                       (b00 * sd + b02 * cd, b10 * sd + b12 * cd, b20 * sd + b22 * cd))
         # 6. Servo.
         servo, servo_limited = servo_command(R_wb, R_we_d, self.servo_range_rad)
         self.drive_axis_w = (b01, b11, b21)
@@ -204,7 +201,7 @@ class GlobalController:
         return GlobalCommand(t_s=t_s, modules=(m1, m2), servo_angle_rad=servo, saturated=gave_up)
 
 
-_array = np.array
+_setpoint = ModuleSetpoint.from_floats    # the ndarrays only when someone reads them
 
 
 def _module_attitude(e00, e01, e02, e10, e11, e12, e20, e21, e22, theta: float, phi: float) -> tuple:

@@ -96,10 +96,15 @@ class ModuleSender:
         # (cross, norm, isfinite) cost more than the MAVLink encoding (measured for both modules, 4 frames
         # with UDP writes: median 183 µs with numpy, 62 µs like this).
         try:
-            R = np.asarray(sp.R_wi_d, dtype=float)
-            (r00, _, _), (r10, _, _), (r20, _, _) = rows = R.tolist()     # plain floats: no numpy scalars
-            wx, wy, wz = _floats3(sp.omega_d_i)
-            zx, zy, zz = _floats3(sp.z_c_w)
+            # The controller's setpoints carry their values as floats (ModuleSetpoint.from_floats): no ndarray.
+            rows = getattr(sp, "R_wi_d_floats", None)
+            if rows is None:
+                rows = np.asarray(sp.R_wi_d, dtype=float).tolist()     # plain floats: no numpy scalars
+            (r00, _, _), (r10, _, _), (r20, _, _) = rows
+            w = getattr(sp, "omega_d_i_floats", None)
+            wx, wy, wz = _floats3(sp.omega_d_i) if w is None else w
+            z = getattr(sp, "z_c_w_floats", None)
+            zx, zy, zz = _floats3(sp.z_c_w) if z is None else z
             thrust = float(sp.thrust_norm)
             tau = float(sp.tau_ff_nm)
         except (TypeError, ValueError):
