@@ -38,6 +38,40 @@ CONTACT_WINDOW_M, CONTACT_WINDOW_FRAC = 0.05, 0.15  # window: predicted height l
                                                     # (SITL: contact 10–40 ms after the predicted touchdown)
 
 
+VZ_KI_PER_S2 = 4.0      # chosen: the weak module's speed-loop integral gain (with descent_gain_per_s = 2: ζ ≈ 0.5)
+VZ_I_MAX_MS = 1.0       # its integral's bound, m (≤ 0: it only takes thrust off the full command)
+# The strong module never below this fraction of its hover share: at idle its FC has no differential thrust
+# left for its own attitude, and module-1 (rigid to the frame in pitch) let the frame pitch to 15° by the
+# floor, which then rolled over module-1's feet after the cut (SITL, module-2 × 0.5, strong module at 0.08 N).
+STRONG_MIN_SHARE = 0.5
+ACCEL_TAU_S = 0.05      # chosen: low-pass of the differenced vertical speed (mocap-rate noise; the roll loop is ≈ 6 rad/s)
+
+
+def weak_module_pair(weak: int, share1: float, M_kg: float, a_z_mps2: float, e_mps: float, e_int_m: float,
+                     u_n: float, lo_n: float, hi_n: float, k_per_s: float, ki_per_s2: float) -> tuple[float, float]:
+    """Level descent with one module short of thrust (its rotors deliver an unknown fraction s of the command).
+
+    Inputs: `weak` module index (0/1); share1 = (m₁ + m₀/2)/M (the rod's statics, `_split`); total mass M (kg);
+    the measured vertical acceleration a_z (m/s², z up); the speed error e = −v_d − v_z (m/s, > 0: sinking too
+    fast) and its integral (m, ≤ 0); the roll PID's u (N, > 0: module-1 up — as in `_descent_thrust`); module
+    thrust bounds (N); speed-loop gains. Output (f₁, f₂) commanded, N.
+
+    The weak module makes all it can: its command is full thrust, lowered only by the speed loop when the
+    vehicle sinks slower than v_d: f_w = hi + s_w M (k·min(e, 0) + k_i ∫e). The strong one matches what the
+    weak one actually delivers, which the rod's statics give from the measured acceleration — every body
+    accelerating with a_z, f_s = s_s M (g + a_z) (its fixed point with M a_z = s f_w + f_s − M g is
+    f_s = (s_s/s_w)·s f_w: the rod level) — plus the roll PID's u, which takes the rest. The total lift is
+    then (1 + s_s/s_w)·s f_w: the descent is as slow as the weak module allows, the rod level.
+    """
+    shares = (share1, 1.0 - share1)
+    s_w, s_s = shares[weak], shares[1 - weak]
+    f_w = hi_n + s_w * M_kg * (k_per_s * min(e_mps, 0.0) + ki_per_s2 * e_int_m)
+    f_s = s_s * M_kg * (GRAVITY_MPS2 + a_z_mps2) + (u_n if weak == 1 else -u_n)
+    f_floor = max(lo_n, STRONG_MIN_SHARE * s_s * M_kg * GRAVITY_MPS2)
+    f_w, f_s = min(hi_n, max(lo_n, f_w)), min(hi_n, max(f_floor, f_s))
+    return (f_s, f_w) if weak == 1 else (f_w, f_s)
+
+
 class DescentLaws:
     """Mixin: the level-mode thrust laws (see the module docstring)."""
 
@@ -198,6 +232,16 @@ class DescentLaws:
         u = (I / L) * (wn * wn * roll + 1.6 * wn * roll_rate + 0.3 * wn ** 3 * self._roll_i)
         lo, hi = veh.module_min_thrust_n, veh.module_max_thrust_n
         f_n = min(hi, max(lo, f_n))
+        if self._both_flown and self._weak is not None:   # one module short of thrust: see weak_module_pair
+            v_z = float(s.v_w[2])
+            a_z = self._vertical_accel(t, v_z, dt)
+            e = -self.cfg.landing.descent_mps - v_z
+            self._vz_i = max(-VZ_I_MAX_MS, min(0.0, self._vz_i + e * dt))
+            m = veh.mass
+            centre = 0.5 * (m.frame_kg + m.end_effector_kg)
+            share1 = (m.module_kg + centre) / (2 * m.module_kg + m.cframe_kg + 2 * centre)
+            return weak_module_pair(self._weak, share1, M, a_z, e, self._vz_i, u, lo, hi,
+                                    fs.descent_gain_per_s, VZ_KI_PER_S2)
         if self._both_flown:                # both ours: the sum holds the speed, the difference the roll
             # Roll before altitude: the mean gives way so that both f_n ± u/2 fit in [lo, hi] — a module
             # clipped at full thrust would otherwise take the difference, and the rod rolls on (SITL).
@@ -206,6 +250,16 @@ class DescentLaws:
             return (min(hi, max(lo, f_n + 0.5 * u)), min(hi, max(lo, f_n - 0.5 * u)))
         f_r = min(hi, max(lo, f_n + (u if self._lost == 1 else -u)))
         return (f_r, f_n) if self._lost == 1 else (f_n, f_r)
+
+    def _vertical_accel(self, t, v_z, dt) -> float:
+        """The vertical acceleration (m/s², z up): the estimate's v_z differenced, low-passed over ACCEL_TAU_S."""
+        prev = self._az
+        if prev is None or dt <= 0.0:
+            self._az = [v_z, 0.0] if prev is None else prev
+            return self._az[1]
+        a = prev[1] + ((v_z - prev[0]) / dt - prev[1]) * min(1.0, dt / ACCEL_TAU_S)
+        self._az = [v_z, a]
+        return a
 
     def _roll_integral_from(self, pair) -> float:
         """The roll PID's integral (rad·s) whose term gives f₂ − f₁ = pair's difference (N): the descent on
@@ -232,7 +286,10 @@ class DescentLaws:
         I_z = veh.mass.frame_inertia_kgm2[2] + 2 * veh.mass.module_kg * L * L
         w_z = float((s.R_wb @ s.omega_b)[2])                 # yaw rate in the world
         tau = -I_z * 0.5 * self.cfg.failsafe.roll_bandwidth_rad_s * w_z
-        r = 1 - self._lost                                   # the module we still fly
+        # The module we still fly; both ours (a thrust loss): module-2, whose C-frame hinge lets it pitch
+        # alone — module-1 pitches with the frame, and tilted 15° at low thrust it pitched the frame to
+        # 28° by the floor and tipped it over its feet (SITL, module-2 × 0.5).
+        r = 1 if getattr(self, "_both_flown", False) and self.phase == "descent" else 1 - self._lost
         f = max(pair[r], 1e-3)
         sign = 1.0 if r == 0 else -1.0                       # τz = L t₁ₓ, or −L t₂ₓ
         tilt = math.asin(max(-0.26, min(0.26, sign * tau / (L * f))))

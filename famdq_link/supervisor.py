@@ -115,6 +115,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
         self._blind = None                  # (t0, z0) of a blind descent
         self._blind_why = ""                # "mocap" (may recover) | "nonfinite" | "" (descent)
         self._lost, self._roll_i, self._t_prev = 0, 0.0, 0.0   # coordinated descent: module out of our hands
+        self._weak, self._vz_i, self._az = None, 0.0, None   # descent on both: the module short of thrust, ∫ e, a_z
         self._last_thrust = self._trim_seen = None   # the closed loop's last thrust pair and its trim
         self._roll_hist = deque()           # (t, roll) of fresh states over ROLL_FIT_S (start of the blind roll model)
         self._roll_pred = None              # [roll, rate, t] of the blind roll model
@@ -303,6 +304,9 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
             self._start_descent(t, inp, lost=1)
             self._both_flown = True
             self._roll_i = self._roll_integral_from(self._last_thrust)   # bumpless: the closed loop's difference
+            if roll_lost:                   # the lower end's module is the weak one (θ > 0: module-2's end higher);
+                self._weak = 1 if self.roll_error_rad(s) < 0 else 0     # its delivered thrust is matched instead
+                self._roll_i = 0.0
             return
         if inp.saturated and self.phase != "interact":   # an interaction ramp saturates by design (its bound)
             self._saturated_since = t if self._saturated_since is None else self._saturated_since
@@ -342,6 +346,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
 
     def _start_descent(self, t, inp, lost: int):
         self._lost, self._roll_i, self._t_prev = lost, 0.0, t
+        self._weak, self._vz_i, self._az = None, 0.0, None   # one module short: its index, ∫ speed error, a_z filter
         self._both_flown = False            # True: no module lost, the thrust is short (cannot hold altitude)
         self._start_blind(t, inp, "descent")
 

@@ -131,7 +131,7 @@ def test_one_module_short_of_thrust_descends_keeping_the_rod_level(module):
     roll 6° off the reference → "cannot hold the roll" → the level descent on both modules, the roll first
     (the PI starts from the closed loop's thrust difference, the mean gives way to the difference), touchdown
     judged by the lower rod end → disarm, upright."""
-    sim, log, drop = fly(scenario(duration_s=8.0), lambda s: F.ThrustDrop(s, T_FAULT, 0.6, ramp_s=0.2, module=module))
+    sim, log, drop = fly(scenario(duration_s=9.0), lambda s: F.ThrustDrop(s, T_FAULT, 0.6, ramp_s=0.2, module=module))
     events = assert_safe_end(sim, log, "saturation")
     assert any("cannot hold the roll" in e for e in events), events
     assert drop.scale_now == pytest.approx(0.6)
