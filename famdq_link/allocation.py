@@ -54,6 +54,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+from famdq_link.allocation_scaling import _max_step, _theta_exit
+
 _TWO_PI = 2.0 * math.pi
 LEVELS = ("vertical", "lateral", "tau_x", "tau_z")
 
@@ -119,88 +121,6 @@ def _closeness(phi: float, theta: float, cur_phi: float, cur_theta: float) -> fl
     """tr(R_curᵀ R_d) for R = R_y(θ) R_x(φ): = cosΔθ + cosΔφ + cosΔθ cosΔφ (both R_x, R_y commute out)."""
     cp, ct = math.cos(phi - cur_phi), math.cos(theta - cur_theta)
     return ct + cp + ct * cp
-
-
-def _max_step(b: Sequence[float], c: Sequence[float], f_max: float | None, k_phi: float | None) -> float:
-    """Largest s ∈ [0, 1] with b + σc feasible for all σ ∈ [0, s] (b is assumed feasible).
-
-    Constraints are quadratics g(σ) = ασ² + βσ + γ ≤ 0 along the segment:
-      ball  |t|² − f_max² ≤ 0;   hinge cone (1 − k²) t_y² − k² (t_x² + t_z²) ≤ 0, k = sin φ_lim.
-    """
-    s = 1.0
-    bx, by, bz = b
-    cx, cy, cz = c
-    if f_max is not None:
-        s = min(s, _first_exit(cx * cx + cy * cy + cz * cz, 2.0 * (bx * cx + by * cy + bz * cz),
-                               bx * bx + by * by + bz * bz - f_max * f_max))
-    if k_phi is not None:
-        k2 = k_phi * k_phi
-        my = 1.0 - k2
-        s = min(s, _first_exit(my * cy * cy - k2 * (cx * cx + cz * cz),
-                               2.0 * (my * by * cy - k2 * (bx * cx + bz * cz)),
-                               my * by * by - k2 * (bx * bx + bz * bz)))
-    return max(0.0, s)
-
-
-def _first_exit(a: float, b: float, g0: float) -> float:
-    """First σ ≥ 0 where g(σ) = aσ² + bσ + g0 leaves g ≤ 0 (∞ if never); g0 ≤ 0 assumed (tolerant)."""
-    scale = abs(a) + abs(b) + abs(g0)
-    if scale == 0.0:
-        return math.inf
-    tol = 1e-12 * scale
-    g0 = min(g0, 0.0)
-    if abs(a) <= tol:
-        return -g0 / b if b > tol else math.inf
-    disc = b * b - 4.0 * a * g0
-    if a < 0.0 and g0 - b * b / (4.0 * a) <= 1e-12 * (abs(g0) - b * b / (4.0 * a)):
-        return math.inf                    # concave and its peak only touches 0 (a double root): no exit
-    if a > 0.0:
-        # Convex: g ≤ 0 between the roots, σ = 0 inside; exit at the larger root.
-        return (-b + math.sqrt(max(disc, 0.0))) / (2.0 * a)
-    # Concave: g ≤ 0 outside the roots (if any). Exit at the smaller root if it is ahead.
-    if disc <= 0.0:
-        return math.inf
-    sq = math.sqrt(disc)
-    r_lo, r_hi = sorted(((-b + sq) / (2.0 * a), (-b - sq) / (2.0 * a)))
-    if r_hi <= 0.0:
-        return math.inf
-    if r_lo >= 0.0:
-        return r_lo
-    # σ = 0 lies between the roots although g(0) ≤ 0: only possible at a (rounded) root.
-    return 0.0 if b > 0.0 else math.inf
-
-
-def _half_line_below(h0: float, h1: float) -> tuple[float, float]:
-    """{σ ≥ 0 : h0 + h1 σ < 0} as an interval (lo, hi); (inf, inf) when empty."""
-    tol = 1e-12 * (abs(h0) + abs(h1))
-    if abs(h1) <= tol:
-        return (0.0, math.inf) if h0 < -tol else (math.inf, math.inf)
-    r = -h0 / h1
-    if h1 > 0.0:
-        return (0.0, r) if r > 0.0 else (math.inf, math.inf)
-    return (max(r, 0.0), math.inf)
-
-
-def _theta_exit(b: Sequence[float], c: Sequence[float], lo: float, hi: float) -> float:
-    """First σ ≥ 0 where the pitch θ = atan2(t_x, t_z) of b + σc leaves the arc [lo, hi] (∞ if never).
-
-    s_β(v) = v_x cos β − v_z sin β has the sign of sin(ψ − β) for v at angle ψ. An arc of width
-    ≤ π is the intersection of two half-planes (leave it when either fails); a wider arc is
-    the complement of a convex wedge (leave it when both forbidden conditions hold). θ = 0/0
-    (thrust along ±y) counts as inside.
-    """
-    width = hi - lo
-    if width >= _TWO_PI:
-        return math.inf
-    cl, sl, ch, sh = math.cos(lo), math.sin(lo), math.cos(hi), math.sin(hi)
-    lo0, lo1 = b[0] * cl - b[2] * sl, c[0] * cl - c[2] * sl          # s_lo along the segment
-    hi0, hi1 = b[0] * ch - b[2] * sh, c[0] * ch - c[2] * sh          # s_hi along the segment
-    a_lo = _half_line_below(lo0, lo1)                                # where s_lo < 0
-    a_hi = _half_line_below(-hi0, -hi1)                              # where s_hi > 0
-    if width <= math.pi:
-        return min(a_lo[0], a_hi[0])
-    start, end = max(a_lo[0], a_hi[0]), min(a_lo[1], a_hi[1])
-    return start if start < end else math.inf
 
 
 def _feasible(t: Sequence[float], f_max: float | None, k_phi: float | None, th: tuple[float, float] | None) -> bool:
@@ -328,6 +248,10 @@ def allocate(f_e, tau_x, tau_z, arm_length_m, current=None, *, thrust_limits_n=N
     f_min, f_max, phi_lim, k_phi, th_lim, cf_lim = parsed
     eps_f = zero_thrust_n if type(zero_thrust_n) is float and math.isfinite(zero_thrust_n) else \
         _finite("zero_thrust_n", zero_thrust_n)
+    if have_current and f_max is not None and k_phi is not None and th_lim is not None and cf_lim is not None:
+        done = _within_limits(fx, fy, fz, tx_d, tz_d, L, cur, f_min, f_max, phi_lim, k_phi, th_lim, cf_lim, eps_f)
+        if done is not None:
+            return done
 
     # Each level's contribution to (t_1, t_2), F_e, N (module docstring).
     hx, hy, hz, ax, az = 0.5 * fx, 0.5 * fy, 0.5 * fz, 0.5 * tx_d / L, 0.5 * tz_d / L
@@ -448,6 +372,77 @@ def allocate(f_e, tau_x, tau_z, arm_length_m, current=None, *, thrust_limits_n=N
         branch=(branches[0], branches[1]), saturated=bool(clipped), scale=scale,
         achieved_f_e=ach_f, achieved_tau_e=ach_tau, wrench_error=err,
         degenerate=(degenerate[0], degenerate[1]), clipped=tuple(clipped))
+
+
+_NO_SCALE = (1.0, 1.0, 1.0, 1.0)
+_NONE_DEGENERATE = ("", "")
+
+
+def _within_limits(fx, fy, fz, tx_d, tz_d, L, cur, f_min, f_max, phi_lim, k_phi, th_lim, cf_lim, eps_f):
+    """`allocate`'s common case on plain floats — all four limits, `current` given, the whole demand
+    feasible, no hinge or θ-range clip, no degenerate module — or None (then `allocate` takes its
+    general path). The same float operations in the same order as the general path (same bits):
+    _feasible, the branch choice (_wrap, _closeness) and the forward map (_t) written out, the
+    feasibility's |t|² reused for f = |t|, its atan2(t_x, t_z) for θ^A."""
+    hx, hy, hz, ax, az = 0.5 * fx, 0.5 * fy, 0.5 * fz, 0.5 * tx_d / L, 0.5 * tz_d / L
+    f_max2, k2 = f_max * f_max, k_phi * k_phi
+    pi, two_pi, atan2, cos = math.pi, _TWO_PI, math.atan2, math.cos
+    clipped = None
+    out = []
+    for tix, tiy, tiz, (lo, hi), (cphi, ctheta) in ((hx + az, hy, hz - ax, th_lim[0], cur[0]),
+                                                    (hx - az, hy, hz + ax, th_lim[1], cur[1])):
+        n2 = tix * tix + tiy * tiy + tiz * tiz
+        if n2 > f_max2 or tiy * tiy > k2 * n2 or not (tix != 0.0 or tiz != 0.0):
+            return None                     # infeasible (priority scaling), or t along ±y
+        theta_a = atan2(tix, tiz)
+        if hi - lo < two_pi and not (lo <= theta_a <= hi or lo <= theta_a + two_pi <= hi
+                                     or lo <= theta_a - two_pi <= hi):
+            return None                     # an arc ≥ 2π constrains nothing (as in _feasible)
+        f = math.sqrt(n2)
+        if f <= eps_f:
+            return None
+        if f_min is not None and f < f_min:
+            f = f_min                                   # same direction, a little more thrust
+            clipped = [] if clipped is None else clipped
+            clipped.append(f"thrust_min[{len(out)}]")
+        h_xz = math.hypot(tix, tiz)
+        if h_xz <= eps_f:
+            return None
+        phi_a = atan2(-tiy, h_xz)
+        theta_b = atan2(-tix, -tiz)
+        phi_b = math.fmod(pi - phi_a + pi, two_pi)   # _wrap(π − φ^A)
+        if phi_b <= 0.0:
+            phi_b += two_pi
+        phi_b = phi_b - pi
+        ok_a, ok_b = abs(phi_a) <= phi_lim + 1e-12, abs(phi_b) <= phi_lim + 1e-12
+        if not ok_a and not ok_b:
+            ok_a = True
+        if ok_a and ok_b:
+            cp, ct = cos(phi_a - cphi), cos(theta_a - ctheta)
+            ca = ct + cp + ct * cp
+            cp, ct = cos(phi_b - cphi), cos(theta_b - ctheta)
+            cb = ct + cp + ct * cp
+            br, phi, theta = ("B", phi_b, theta_b) if cb > ca else ("A", phi_a, theta_a)
+        elif ok_a:
+            br, phi, theta = "A", phi_a, theta_a
+        else:
+            br, phi, theta = "B", phi_b, theta_b
+        if abs(phi) > phi_lim or not lo <= theta <= hi:
+            return None                     # a clip (or a 2π shift) of the general path
+        out.append((f, phi, theta, br))
+    (f1, p1, q1, b1), (f2, p2, q2, b2) = out
+    lo2, hi2 = max(th_lim[1][0], q1 - cf_lim), min(th_lim[1][1], q1 + cf_lim)
+    if lo2 <= hi2 and not lo2 <= q2 <= hi2:
+        return None                         # the C-frame hinge clips θ2
+    sin = math.sin
+    c1, c2 = cos(p1), cos(p2)
+    a1x, a1y, a1z = f1 * c1 * sin(q1), -f1 * sin(p1), f1 * c1 * cos(q1)
+    a2x, a2y, a2z = f2 * c2 * sin(q2), -f2 * sin(p2), f2 * c2 * cos(q2)
+    ach_f = (a1x + a2x, a1y + a2y, a1z + a2z)
+    ach_tau = (L * (a2z - a1z), 0.0, L * (a1x - a2x))
+    err = (fx - ach_f[0], fy - ach_f[1], fz - ach_f[2], tx_d - ach_tau[0], tz_d - ach_tau[2])
+    return Allocation((f1, f2), (p1, p2), (q1, q2), (b1, b2), clipped is not None, _NO_SCALE, ach_f, ach_tau, err,
+                      _NONE_DEGENERATE, () if clipped is None else tuple(clipped))
 
 
 def _along(t: Sequence[float], phi: float, theta: float, f_min: float | None, f_max: float | None) -> float:

@@ -281,3 +281,27 @@ def test_the_attainable_torque_bound_of_the_vehicle_file():
     w = VEHICLE.weight_n
     c = allocate([0.0, 0.0, w], 2.0, 0.0, L, limits=LIMITS)
     assert c.achieved_tau_e[0] == pytest.approx(2 * L * (F_MAX - w / 2), abs=1e-9)
+
+
+def test_common_case_fast_path_is_bit_identical_to_the_general_path(monkeypatch):
+    """allocate's written-out common case (all limits, `current` given, feasible, nothing clipped) gives
+    the same bits as the general path it short-cuts, and hands every other case to it."""
+    import famdq_link.allocation as allocation
+
+    rng = np.random.default_rng(11)
+    limit_sets = [LIMITS, AllocationLimits(thrust_limits_n=(0.5, 12.0), phi_limit_rad=0.6,
+                                           theta_limits_rad=((-1.0, 1.0), (-1.5, 1.5)), cframe_limit_rad=0.5)]
+    cases = []
+    for k in range(3000):
+        scale = (0.15, 1.0, 4.0)[k % 3]
+        f = (rng.normal(0, scale), rng.normal(0, scale), abs(rng.normal(0, scale)) + scale * rng.uniform(0, 8))
+        cur = ((rng.normal(0, 1), rng.normal(0, 1)), (rng.normal(0, 1), rng.normal(0, 1)))
+        cases.append((f, rng.normal(0, scale / 5), rng.normal(0, scale / 5), cur, limit_sets[k % 2]))
+    fast = [allocate(f, tx, tz, L, cur, limits=lim) for f, tx, tz, cur, lim in cases]
+    calls = []
+    real = allocation._within_limits
+    monkeypatch.setattr(allocation, "_within_limits", lambda *a: calls.append(real(*a) is not None))
+    general = [allocate(f, tx, tz, L, cur, limits=lim) for f, tx, tz, cur, lim in cases]
+    assert 300 < sum(calls) < len(cases)                 # both paths exercised
+    for a, b in zip(fast, general):
+        assert repr(a) == repr(b)                        # repr: every field, floats to the last bit
