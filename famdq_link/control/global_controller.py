@@ -29,7 +29,8 @@ import numpy as np
 
 from famdq_link.allocation import Allocation, AllocationLimits, allocate
 from famdq_link.control.drive_torque import DriveTorque
-from famdq_link.control.pointing import PointingController, PointingOutput, servo_command
+from famdq_link.control.linalg3 import twist_y_tm
+from famdq_link.control.pointing import PointingController, PointingOutput
 from famdq_link.control.position import PositionController, PositionOutput
 from famdq_link.control.reference import Reference
 from famdq_link.gains import Gains
@@ -118,7 +119,7 @@ class GlobalController:
         self.drive = DriveTorque(gains.frame_pitch, self.inertia_frame_ee_b_kgm2)
         self.servo_range_rad = max(0.0, vehicle.servo.range_rad - gains.servo.range_margin_rad)
         self.rotor_max_thrust_n = vehicle.rotor.max_thrust_n
-        self.last: TickDebug | None = None
+        self._last_raw: tuple | TickDebug | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -183,12 +184,14 @@ class GlobalController:
         m2 = _setpoint(_module_attitude(e00, e01, e02, e10, e11, e12, e20, e21, e22, a_th2, a_ph2),
                        f2, min(1.0, max(0.0, f2 / four_f_max)), 0.0,
                        (b00 * sd + b02 * cd, b10 * sd + b12 * cd, b20 * sd + b22 * cd))
-        # 6. Servo.
-        servo, servo_limited = servo_command(R_wb, R_we_d, self.servo_range_rad)
+        # 6. Servo: servo_command written out (twist_y(R_we,dᵀ R_wb) within ±range).
+        servo = twist_y_tm(R_we_d, R_wb)
+        lim = self.servo_range_rad
+        servo_limited = servo < -lim or servo > lim
+        if servo_limited:
+            servo = -lim if servo < -lim else lim
         self.drive_axis_w = (b01, b11, b21)
-        self.last = TickDebug(position=pos, pointing=pt, f_e=f_e, tau_e=(tau_x, 0.0, tau_z), allocation=alloc,
-                              tau_d1_nm=tau_d1,
-                              servo_limited=servo_limited)
+        self._last_raw = (pos, pt, f_e, tau_x, tau_z, alloc, tau_d1, servo_limited)   # `last` on demand
         # `saturated` means what state.py says: the allocation gave up part of the wrench this tick
         # (the supervisor lands after saturation_s of it). The outer loops' own speed/rate limits are
         # normal operation (a long transfer runs at max_speed) and stay in `last.position/pointing`;
@@ -198,8 +201,23 @@ class GlobalController:
             if not c.startswith("thrust_min"):
                 gave_up = True
                 break
-        return GlobalCommand(t_s=t_s, modules=(m1, m2), servo_angle_rad=servo, saturated=gave_up)
+        return GlobalCommand(t_s, (m1, m2), servo, gave_up)
 
+    @property
+    def last(self) -> TickDebug | None:
+        """The last tick's intermediate values (None before the first tick and after `reset`), built when read."""
+        raw = self._last_raw
+        if raw is None:
+            return None
+        if type(raw) is tuple:
+            pos, pt, f_e, tau_x, tau_z, alloc, tau_d1, servo_limited = raw
+            raw = self._last_raw = TickDebug(position=pos, pointing=pt, f_e=f_e, tau_e=(tau_x, 0.0, tau_z),
+                                             allocation=alloc, tau_d1_nm=tau_d1, servo_limited=servo_limited)
+        return raw
+
+    @last.setter
+    def last(self, value: TickDebug | None) -> None:
+        self._last_raw = value
 
 _setpoint = ModuleSetpoint.from_floats    # the ndarrays only when someone reads them
 
