@@ -156,6 +156,29 @@ def test_nonfinite_setpoint_is_refused_and_counted(rig):
     assert not peer.of_type("SET_ATTITUDE_TARGET")
 
 
+
+def test_setpoint_from_floats_is_sent_as_the_same_frames_as_from_arrays(rig):
+    """The controller's setpoints carry floats (ModuleSetpoint.from_floats): the link encodes those
+    without the ndarray and sends exactly what the array form sends; non-finite floats are refused."""
+    _, link, peer, _ = rig
+    R = frames.rot_z(0.4) @ frames.rot_y(0.3) @ frames.rot_x(-0.2)
+    z_c = R[:, 2] * 1.01
+    sp_a = ModuleSetpoint(R_wi_d=R, thrust_n=2.0, thrust_norm=0.4, omega_d_i=np.array([0.1, 0.2, 0.3]),
+                          tau_ff_nm=0.05, z_c_w=z_c)
+    sp_f = ModuleSetpoint.from_floats(tuple(tuple(r) for r in R.tolist()), 2.0, 0.4, 0.05, tuple(z_c.tolist()),
+                                      (0.1, 0.2, 0.3))
+    assert link.send_setpoint(sp_a) and link.send_setpoint(sp_f)
+    assert pump(link, [peer], lambda: len(peer.of_type("SET_ATTITUDE_TARGET")) == 2
+                and len(peer.of_type("FAMDQ_MODULE_FF")) == 2)
+    for mtype in ("SET_ATTITUDE_TARGET", "FAMDQ_MODULE_FF"):
+        a, f = (x.to_dict() for x in peer.of_type(mtype))
+        a.pop("time_boot_ms", None), f.pop("time_boot_ms", None)
+        assert a == f
+    bad = ModuleSetpoint.from_floats(((1.0, 0.0, 0.0), (0.0, math.nan, 0.0), (0.0, 0.0, 1.0)), 2.0, 0.4, 0.0,
+                                     (0.0, 0.0, 1.0))
+    assert not link.send_setpoint(bad)
+    assert link.counters["setpoint_nonfinite"] == 1
+
 def test_servo_and_odometry_encoding(rig):
     _, link, peer, _ = rig
     assert link.send_servo(-1.047)                              # half of the ±2.094 rad range
