@@ -251,8 +251,12 @@ def _fast_inputs(state, ref):
         vx, vy, vz = v_w = v.tolist() if type(v) is nd else _seq(v)
         v = state.omega_b
         wx, wy, wz = omega_b = v.tolist() if type(v) is nd else _seq(v)
-        ph1, ph2 = phi = _seq(state.phi_rad)
-        th1, th2 = theta = _seq(state.theta_rad)
+        v = state.phi_rad                # usually a tuple of two floats: taken as it is (float(x) is x)
+        ph1, ph2 = phi = v if type(v) is tuple and len(v) == 2 and type(v[0]) is float and type(v[1]) is float \
+            else _seq(v)
+        v = state.theta_rad
+        th1, th2 = theta = v if type(v) is tuple and len(v) == 2 and type(v[0]) is float and type(v[1]) is float \
+            else _seq(v)
         v = ref.p_w
         rx, ry, rz = p_ref = v.tolist() if type(v) is nd else _seq(v)
         v = ref.v_w
@@ -270,17 +274,17 @@ def _fast_inputs(state, ref):
                 and 1e-6 <= hypot(e00, e01, e02, e10, e11, e12, e20, e21, e22) < _INF
                 and 1e-6 <= hypot(d00, d01, d02, d10, d11, d12, d20, d21, d22) < _INF):
             return None
-        omega_ff = getattr(ref, "omega_we", None)
+        omega_ff = ref.omega_we          # a Reference's fields (an object without them: AttributeError → None)
         if omega_ff is not None:
             fx_, fy_, fz_ = omega_ff = _seq(omega_ff)
             if not hypot(fx_, fy_, fz_) < _INF:
                 return None
-        f_ff = getattr(ref, "f_ff_e", None)
+        f_ff = ref.f_ff_e
         if f_ff is not None:
             fx_, fy_, fz_ = f_ff = _seq(f_ff)
             if not hypot(fx_, fy_, fz_) < _INF:
                 return None
-        tau_ff = getattr(ref, "tau_ff_e", None)
+        tau_ff = ref.tau_ff_e
         if tau_ff is not None:
             fx_, fy_, fz_ = tau_ff = _seq(tau_ff)
             if not hypot(fx_, fy_, fz_) < _INF:

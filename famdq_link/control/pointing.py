@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from famdq_link.control.linalg3 import clamp, col, mtv, twist_y, twist_y_tm
+from famdq_link.control.linalg3 import clamp, col, twist_y, twist_y_tm
 from famdq_link.gains import PointingGains
 
 
@@ -133,11 +133,15 @@ class PointingController:
         afx = afz = 0.0
         if w_ff is not None:
             # Only the part ⟂ q moves the rod; F_w → F_b.
-            along = w_ff[0] * b01 + w_ff[1] * b11 + w_ff[2] * b21
-            fx, _, fz = mtv(R_wb, (w_ff[0] - along * b01, w_ff[1] - along * b11, w_ff[2] - along * b21))
-            wx, wz = wx + fx, wz + fz
-            along = a_ff[0] * b01 + a_ff[1] * b11 + a_ff[2] * b21
-            afx, _, afz = mtv(R_wb, (a_ff[0] - along * b01, a_ff[1] - along * b11, a_ff[2] - along * b21))
+            # R_wbᵀ v, x and z rows (= linalg3.mtv, the same operations), of v = w_ff − (w_ff·q) q.
+            w0, w1, w2 = w_ff
+            along = w0 * b01 + w1 * b11 + w2 * b21
+            vx, vy, vz = w0 - along * b01, w1 - along * b11, w2 - along * b21
+            wx, wz = wx + (b00 * vx + b10 * vy + b20 * vz), wz + (b02 * vx + b12 * vy + b22 * vz)
+            w0, w1, w2 = a_ff
+            along = w0 * b01 + w1 * b11 + w2 * b21
+            vx, vy, vz = w0 - along * b01, w1 - along * b11, w2 - along * b21
+            afx, afz = b00 * vx + b10 * vy + b20 * vz, b02 * vx + b12 * vy + b22 * vz
         rate = math.hypot(wx, wz)
         saturated = False
         if rate > g.max_rate_rad_s:
@@ -180,5 +184,4 @@ class PointingController:
 
         c, s = math.cos(theta1_rad), math.sin(theta1_rad)
         # τ^e = R_y(θ1) τ^b with τ^b_y = 0.
-        return PointingOutput(omega_d_b=(wx, 0.0, wz), tau_b=(tx, 0.0, tz), tau_x_e=c * tx + s * tz,
-                              tau_z_e=-s * tx + c * tz, q_w=q, q_d_w=q_d, saturated=saturated)
+        return PointingOutput((wx, 0.0, wz), (tx, 0.0, tz), c * tx + s * tz, -s * tx + c * tz, q, q_d, saturated)

@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from famdq_link.control.linalg3 import clamp
 from famdq_link.gains import PositionGains, VelocityGains
 from famdq_link.vehicle import GRAVITY_MPS2
 
@@ -91,7 +90,8 @@ class PositionController:
             ax *= k
             ay *= k
             sat_xy = True
-        az_c = clamp(az, -vg.max_descent_accel_mps2, vg.max_climb_accel_mps2)
+        lo, hi = -vg.max_descent_accel_mps2, vg.max_climb_accel_mps2
+        az_c = lo if az < lo else (hi if az > hi else az)               # clamp, inlined
         if az_c != az:
             sat_z = True
             pushed_z = (az > az_c) == (ez > 0.0)
@@ -103,12 +103,14 @@ class PositionController:
         ki = vg.ki_per_s2
         if ki > 0.0 and not self.hold_integrator:
             lim = vg.integrator_limit_mps2
+            lo = -lim
             if not (sat_xy and (ex * ax + ey * ay) > 0.0):
-                I[0] = clamp(I[0] + ki * ex * dt_s, -lim, lim)
-                I[1] = clamp(I[1] + ki * ey * dt_s, -lim, lim)
+                i0, i1 = I[0] + ki * ex * dt_s, I[1] + ki * ey * dt_s
+                I[0] = lo if i0 < lo else (lim if i0 > lim else i0)     # clamp, inlined
+                I[1] = lo if i1 < lo else (lim if i1 > lim else i1)
             if not (sat_z and pushed_z):
-                I[2] = clamp(I[2] + ki * ez * dt_s, -lim, lim)
+                i2 = I[2] + ki * ez * dt_s
+                I[2] = lo if i2 < lo else (lim if i2 > lim else i2)
 
         m = self.mass_kg
-        return PositionOutput(a_w=(ax, ay, az), f_w=(m * ax, m * ay, m * (az + self.g)), v_sp_w=(vx, vy, vz),
-                              saturated=saturated)
+        return PositionOutput((ax, ay, az), (m * ax, m * ay, m * (az + self.g)), (vx, vy, vz), saturated)
