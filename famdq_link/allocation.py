@@ -409,7 +409,6 @@ def _within_limits(fx, fy, fz, tx_d, tz_d, L, cur, f_min, f_max, phi_lim, k_phi,
         if h_xz <= eps_f:
             return None
         phi_a = atan2(-tiy, h_xz)
-        theta_b = atan2(-tix, -tiz)
         phi_b = math.fmod(pi - phi_a + pi, two_pi)   # _wrap(π − φ^A)
         if phi_b <= 0.0:
             phi_b += two_pi
@@ -418,15 +417,16 @@ def _within_limits(fx, fy, fz, tx_d, tz_d, L, cur, f_min, f_max, phi_lim, k_phi,
         if not ok_a and not ok_b:
             ok_a = True
         if ok_a and ok_b:
+            theta_b = atan2(-tix, -tiz)
             cp, ct = cos(phi_a - cphi), cos(theta_a - ctheta)
             ca = ct + cp + ct * cp
             cp, ct = cos(phi_b - cphi), cos(theta_b - ctheta)
             cb = ct + cp + ct * cp
             br, phi, theta = ("B", phi_b, theta_b) if cb > ca else ("A", phi_a, theta_a)
-        elif ok_a:
+        elif ok_a:                          # (with φ_lim < 90° only one branch fits: θ^B is not needed)
             br, phi, theta = "A", phi_a, theta_a
         else:
-            br, phi, theta = "B", phi_b, theta_b
+            br, phi, theta = "B", phi_b, atan2(-tix, -tiz)
         if abs(phi) > phi_lim or not lo <= theta <= hi:
             return None                     # a clip (or a 2π shift) of the general path
         out.append((f, phi, theta, br))

@@ -179,10 +179,9 @@ class GlobalController:
         d = th2 - th1
         sd, cd = math.sin(d), math.cos(d)
         four_f_max = 4.0 * self.rotor_max_thrust_n      # = thrust_curve.normalized_from_newtons (f is finite)
-        m1 = _setpoint(_module_attitude(e00, e01, e02, e10, e11, e12, e20, e21, e22, a_th1, a_ph1),
-                       f1, min(1.0, max(0.0, f1 / four_f_max)), tau_d1, (b02, b12, b22))
-        m2 = _setpoint(_module_attitude(e00, e01, e02, e10, e11, e12, e20, e21, e22, a_th2, a_ph2),
-                       f2, min(1.0, max(0.0, f2 / four_f_max)), 0.0,
+        R_w1d, R_w2d = _module_attitudes(R_we, a_th1, a_ph1, a_th2, a_ph2)
+        m1 = _setpoint(R_w1d, f1, min(1.0, max(0.0, f1 / four_f_max)), tau_d1, (b02, b12, b22))
+        m2 = _setpoint(R_w2d, f2, min(1.0, max(0.0, f2 / four_f_max)), 0.0,
                        (b00 * sd + b02 * cd, b10 * sd + b12 * cd, b20 * sd + b22 * cd))
         # 6. Servo: servo_command written out (twist_y(R_we,dᵀ R_wb) within ±range).
         servo = twist_y_tm(R_we_d, R_wb)
@@ -222,13 +221,18 @@ class GlobalController:
 _setpoint = ModuleSetpoint.from_floats    # the ndarrays only when someone reads them
 
 
-def _module_attitude(e00, e01, e02, e10, e11, e12, e20, e21, e22, theta: float, phi: float) -> tuple:
-    """R_we R_y(θ) R_x(φ) as rows, R_we given by its nine entries (MODEL.md: R_i^w = R_e^w R_y(θi) R_x(φi))."""
-    cp, sp, ct, st = math.cos(phi), math.sin(phi), math.cos(theta), math.sin(theta)
-    ss, sc, cs, cc = st * sp, st * cp, ct * sp, ct * cp       # R_y R_x = [[ct, ss, sc], [0, cp, −sp], [−st, cs, cc]]
-    return ((e00 * ct - e02 * st, e00 * ss + e01 * cp + e02 * cs, e00 * sc - e01 * sp + e02 * cc),
-            (e10 * ct - e12 * st, e10 * ss + e11 * cp + e12 * cs, e10 * sc - e11 * sp + e12 * cc),
-            (e20 * ct - e22 * st, e20 * ss + e21 * cp + e22 * cs, e20 * sc - e21 * sp + e22 * cc))
+def _module_attitudes(R_we, theta1: float, phi1: float, theta2: float, phi2: float) -> tuple:
+    """(R_w1,d, R_w2,d) as row tuples: R_we R_y(θi) R_x(φi) (MODEL.md: R_i^w = R_e^w R_y(θi) R_x(φi)), R_we as rows."""
+    (e00, e01, e02), (e10, e11, e12), (e20, e21, e22) = R_we
+    cos, sin = math.cos, math.sin
+    out = []
+    for theta, phi in ((theta1, phi1), (theta2, phi2)):
+        cp, sp, ct, st = cos(phi), sin(phi), cos(theta), sin(theta)
+        ss, sc, cs, cc = st * sp, st * cp, ct * sp, ct * cp   # R_y R_x = [[ct, ss, sc], [0, cp, −sp], [−st, cs, cc]]
+        out.append(((e00 * ct - e02 * st, e00 * ss + e01 * cp + e02 * cs, e00 * sc - e01 * sp + e02 * cc),
+                    (e10 * ct - e12 * st, e10 * ss + e11 * cp + e12 * cs, e10 * sc - e11 * sp + e12 * cc),
+                    (e20 * ct - e22 * st, e20 * ss + e21 * cp + e22 * cs, e20 * sc - e21 * sp + e22 * cc)))
+    return out
 
 
 def _seq(v):
