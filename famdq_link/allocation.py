@@ -374,6 +374,24 @@ def allocate(f_e, tau_x, tau_z, arm_length_m, current=None, *, thrust_limits_n=N
         degenerate=(degenerate[0], degenerate[1]), clipped=tuple(clipped))
 
 
+def allocate_floats(fx: float, fy: float, fz: float, tau_x: float, tau_z: float, arm_length_m: float,
+                    phi1: float, theta1: float, phi2: float, theta2: float, limits: AllocationLimits) -> Allocation:
+    """`allocate((fx, fy, fz), tau_x, tau_z, arm_length_m, ((phi1, theta1), (phi2, theta2)), limits=limits)`,
+    the same result, for a caller on the hot path that holds Python floats (the controller tick): the
+    common case goes straight to the written-out solution, without re-checking and re-packing the
+    arguments; anything else (a non-finite value, limits missing, a limit acting) is handed to `allocate`."""
+    parsed = limits.__dict__.get("_parsed") if type(limits) is AllocationLimits else None
+    if (parsed is not None and math.isfinite(fx + fy + fz + tau_x + tau_z + phi1 + theta1 + phi2 + theta2)
+            and arm_length_m > 0.0 and math.isfinite(arm_length_m)):
+        f_min, f_max, phi_lim, k_phi, th_lim, cf_lim = parsed   # (a sum is finite only if every term is)
+        if f_max is not None and k_phi is not None and th_lim is not None and cf_lim is not None:
+            done = _within_limits(fx, fy, fz, tau_x, tau_z, arm_length_m, ((phi1, theta1), (phi2, theta2)),
+                                  f_min, f_max, phi_lim, k_phi, th_lim, cf_lim, 1e-9)
+            if done is not None:
+                return done
+    return allocate((fx, fy, fz), tau_x, tau_z, arm_length_m, ((phi1, theta1), (phi2, theta2)), limits=limits)
+
+
 _NO_SCALE = (1.0, 1.0, 1.0, 1.0)
 _NONE_DEGENERATE = ("", "")
 

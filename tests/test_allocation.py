@@ -305,3 +305,26 @@ def test_common_case_fast_path_is_bit_identical_to_the_general_path(monkeypatch)
     assert 300 < sum(calls) < len(cases)                 # both paths exercised
     for a, b in zip(fast, general):
         assert repr(a) == repr(b)                        # repr: every field, floats to the last bit
+
+
+def test_allocate_floats_is_allocate():
+    """The controller's entry (plain floats, current as four angles) returns what allocate returns, bit for
+    bit, in the common case and in the cases it hands over (saturated, no limits cached yet), and refuses
+    non-finite input as allocate does."""
+    from famdq_link.allocation import allocate_floats
+
+    rng = np.random.default_rng(5)
+    for k in range(2000):
+        lim = AllocationLimits.from_vehicle(VEHICLE) if k % 500 == 0 else LIMITS    # a fresh object: nothing cached
+        scale = (0.15, 1.0, 4.0)[k % 3]
+        f = [float(rng.normal(0, scale)), float(rng.normal(0, scale)), float(abs(rng.normal(0, 3 * scale)))]
+        tx, tz = float(rng.normal(0, scale / 5)), float(rng.normal(0, scale / 5))
+        p1, q1, p2, q2 = (float(x) for x in rng.normal(0, 1, 4))
+        a = allocate_floats(*f, tx, tz, L, p1, q1, p2, q2, lim)
+        assert repr(a) == repr(allocate(f, tx, tz, L, ((p1, q1), (p2, q2)), limits=lim))
+    with pytest.raises(ValueError, match="f_e"):
+        allocate_floats(math.nan, 0.0, 4.0, 0.0, 0.0, L, 0.0, 0.0, 0.0, 0.0, LIMITS)
+    with pytest.raises(ValueError, match="current"):
+        allocate_floats(0.0, 0.0, 4.0, 0.0, 0.0, L, math.inf, 0.0, 0.0, 0.0, LIMITS)
+    with pytest.raises(ValueError, match="arm_length_m"):
+        allocate_floats(0.0, 0.0, 4.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, LIMITS)

@@ -27,7 +27,7 @@ from math import hypot
 
 import numpy as np
 
-from famdq_link.allocation import Allocation, AllocationLimits, allocate
+from famdq_link.allocation import Allocation, AllocationLimits, allocate_floats
 from famdq_link.control.drive_torque import DriveTorque
 from famdq_link.control.linalg3 import twist_y_tm
 from famdq_link.control.pointing import PointingController, PointingOutput
@@ -163,8 +163,8 @@ class GlobalController:
         if tau_ff is not None:
             tau_x, tau_z = tau_x + tau_ff[0], tau_z + tau_ff[2]
         # 3. Allocation, branch closest to the measured joint angles.
-        alloc = allocate(f_e, tau_x, tau_z, self.arm_length_m,
-                         ((phi[0], th1), (phi[1], th2)), limits=self.limits)
+        alloc = allocate_floats(f_e[0], f_e[1], f_e[2], tau_x, tau_z, self.arm_length_m, phi[0], th1, phi[1], th2,
+                                self.limits)
         s_vert, s_lat, s_tx, s_tz = alloc.scale
         self.position.hold_integrator = s_vert < 1.0 or s_lat < 1.0
         self.pointing.hold_integrator = s_tx < 1.0 or s_tz < 1.0
