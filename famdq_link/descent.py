@@ -39,25 +39,34 @@ CONTACT_WINDOW_M, CONTACT_WINDOW_FRAC = 0.05, 0.15  # window: predicted height l
 
 
 VZ_KI_PER_S2 = 4.0      # chosen: the weak module's speed-loop integral gain (with descent_gain_per_s = 2: ζ ≈ 0.5)
-VZ_I_MAX_MS = 1.0       # its integral's bound, m (≤ 0: it only takes thrust off the full command)
+VZ_I_MAX_MS = 5.0       # its integral's bound, m (≤ 0: it only takes thrust off the full command; k_i × 5 m ≈ g)
 # The strong module never below this fraction of its hover share: at idle its FC has no differential thrust
 # left for its own attitude, and module-1 (rigid to the frame in pitch) let the frame pitch to 15° by the
 # floor, which then rolled over module-1's feet after the cut (SITL, module-2 × 0.5, strong module at 0.08 N).
-STRONG_MIN_SHARE = 0.5
+# Module-2 pitches freely on its C-frame: its floor only keeps some attitude authority (module-1 × 0.5:
+# 0.5 let the rod roll on to 18° by the floor, SITL).
+STRONG_MIN_SHARE = (0.5, 0.35)
+# The weak module's top command, × its full thrust. Module-1 carries the frame's pitch: at its FC's thrust
+# ceiling (≈ 0.85 × full here) it kept no differential thrust for it, its thrust tilted, the frame drifted to
+# 12° in pitch by the floor and tipped after the cut (SITL, module-1 × 0.6 at 0.84; 0.75: 0.2°). Module-2
+# pitches freely on its C-frame.
+WEAK_MAX_FRAC = (0.75, 1.0)
 ACCEL_TAU_S = 0.05      # chosen: low-pass of the differenced vertical speed (mocap-rate noise; the roll loop is ≈ 6 rad/s)
 
 
 def weak_module_pair(weak: int, share1: float, M_kg: float, a_z_mps2: float, e_mps: float, e_int_m: float,
-                     u_n: float, lo_n: float, hi_n: float, k_per_s: float, ki_per_s2: float) -> tuple[float, float]:
+                     u_n: float, lo_n: float, hi_n: float, k_per_s: float, ki_per_s2: float,
+                     weak_top_n: float | None = None) -> tuple[float, float]:
     """Level descent with one module short of thrust (its rotors deliver an unknown fraction s of the command).
 
     Inputs: `weak` module index (0/1); share1 = (m₁ + m₀/2)/M (the rod's statics, `_split`); total mass M (kg);
     the measured vertical acceleration a_z (m/s², z up); the speed error e = −v_d − v_z (m/s, > 0: sinking too
     fast) and its integral (m, ≤ 0); the roll PID's u (N, > 0: module-1 up — as in `_descent_thrust`); module
-    thrust bounds (N); speed-loop gains. Output (f₁, f₂) commanded, N.
+    thrust bounds (N); speed-loop gains; the weak module's top command (N; default WEAK_MAX_FRAC × hi).
+    Output (f₁, f₂) commanded, N.
 
     The weak module makes all it can: its command is full thrust, lowered only by the speed loop when the
-    vehicle sinks slower than v_d: f_w = hi + s_w M (k·min(e, 0) + k_i ∫e). The strong one matches what the
+    vehicle sinks slower than v_d: f_w = hi + s_w M (k e + k_i ∫e), ∫e ≤ 0 (clipped to [lo, hi]). The strong one matches what the
     weak one actually delivers, which the rod's statics give from the measured acceleration — every body
     accelerating with a_z, f_s = s_s M (g + a_z) (its fixed point with M a_z = s f_w + f_s − M g is
     f_s = (s_s/s_w)·s f_w: the rod level) — plus the roll PID's u, which takes the rest. The total lift is
@@ -65,11 +74,37 @@ def weak_module_pair(weak: int, share1: float, M_kg: float, a_z_mps2: float, e_m
     """
     shares = (share1, 1.0 - share1)
     s_w, s_s = shares[weak], shares[1 - weak]
-    f_w = hi_n + s_w * M_kg * (k_per_s * min(e_mps, 0.0) + ki_per_s2 * e_int_m)
+    top = WEAK_MAX_FRAC[weak] * hi_n if weak_top_n is None else weak_top_n
+    f_w = top + s_w * M_kg * (k_per_s * e_mps + ki_per_s2 * e_int_m)
     f_s = s_s * M_kg * (GRAVITY_MPS2 + a_z_mps2) + (u_n if weak == 1 else -u_n)
-    f_floor = max(lo_n, STRONG_MIN_SHARE * s_s * M_kg * GRAVITY_MPS2)
-    f_w, f_s = min(hi_n, max(lo_n, f_w)), min(hi_n, max(f_floor, f_s))
+    f_floor = max(lo_n, STRONG_MIN_SHARE[1 - weak] * s_s * M_kg * GRAVITY_MPS2)
+    f_w, f_s = min(top, max(lo_n, f_w)), min(hi_n, max(f_floor, f_s))
     return (f_s, f_w) if weak == 1 else (f_w, f_s)
+
+
+def level_share(vehicle, module: int) -> float:
+    """The fraction of the total thrust module `module` (0/1) carries with the rod level (`_split`): the rod's
+    statics, (m_i + m₀/2)/M — module-2's m_i includes its C-frame, m₀ = frame + end-effector."""
+    m = vehicle.mass
+    centre = 0.5 * (m.frame_kg + m.end_effector_kg)
+    own = m.module_kg + (m.cframe_kg if module == 1 else 0.0)
+    return (own + centre) / (2 * m.module_kg + m.cframe_kg + 2 * centre)
+
+
+def level_hover_fraction(vehicle, module: int) -> float:
+    """The physical limit of a one-module thrust loss: the fraction s* of its thrust below which no strategy
+    holds the vehicle level and stops its fall. Level needs f_s = (share_s/share_w) f_w, so the total lift is at
+    most s f_max / share_w; it carries the weight M g only if s ≥ s* = share_w M g / f_max = (m_w + m₀/2) g / f_max
+    (f_max: the module's four rotors). Default vehicle: module-1 0.554, module-2 0.564."""
+    return level_share(vehicle, module) * vehicle.total_mass_kg * GRAVITY_MPS2 / vehicle.module_max_thrust_n
+
+
+def level_impact_speed_mps(vehicle, module: int, fraction: float, drop_m: float, v0_mps: float = 0.0) -> float:
+    """Below s*: the best level descent (the weak module at full thrust, the strong one matched) sinks at
+    a = g − s f_max/(share_w M) (drag neglected), reaching the floor drop_m (m) lower at √(v₀² + 2 a h), m/s
+    (v₀: sinking speed at the start, m/s); above s* (a ≤ 0) it can land at any chosen speed: returns v₀."""
+    a = GRAVITY_MPS2 - fraction * vehicle.module_max_thrust_n / (level_share(vehicle, module) * vehicle.total_mass_kg)
+    return math.sqrt(v0_mps * v0_mps + 2.0 * a * drop_m) if a > 0.0 else abs(v0_mps)
 
 
 class DescentLaws:
@@ -237,10 +272,7 @@ class DescentLaws:
             a_z = self._vertical_accel(t, v_z, dt)
             e = -self.cfg.landing.descent_mps - v_z
             self._vz_i = max(-VZ_I_MAX_MS, min(0.0, self._vz_i + e * dt))
-            m = veh.mass
-            centre = 0.5 * (m.frame_kg + m.end_effector_kg)
-            share1 = (m.module_kg + centre) / (2 * m.module_kg + m.cframe_kg + 2 * centre)
-            return weak_module_pair(self._weak, share1, M, a_z, e, self._vz_i, u, lo, hi,
+            return weak_module_pair(self._weak, level_share(veh, 0), M, a_z, e, self._vz_i, u, lo, hi,
                                     fs.descent_gain_per_s, VZ_KI_PER_S2)
         if self._both_flown:                # both ours: the sum holds the speed, the difference the roll
             # Roll before altitude: the mean gives way so that both f_n ± u/2 fit in [lo, hi] — a module

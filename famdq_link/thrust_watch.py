@@ -17,7 +17,9 @@ ALT_LOSS_M, ALT_LOSS_MPS, ALT_LOSS_S = 0.05, 0.3, 0.05
 # "Cannot hold the roll": the rod's roll (about x_b) ROLL_LOSS_RAD off the reference's for ROLL_LOSS_S. Chosen:
 # tracking keeps it within 0.7° (attitude mission, SITL); one module's thrust lost (module-2 × 0.6) rolled
 # the rod at up to 70°/s — past 6° in 0.25 s, 14° by the time it was 5 cm low ("cannot hold altitude").
-ROLL_LOSS_RAD, ROLL_LOSS_S = math.radians(6.0), 0.03
+# 4°, not 6°: 20 ms earlier, the rod's roll rate then ≈ 50 instead of 70°/s (module-2 × 0.5: level at the
+# floor instead of −14°, SITL).
+ROLL_LOSS_RAD, ROLL_LOSS_S = math.radians(4.0), 0.03
 LIFTOFF_M, LIFTOFF_S = 0.1, 0.2   # chosen: the reference this far above a vehicle still on the ground (within
                                   # touchdown_height_m), this long → cannot lift off (a normal climb lags ≈ 5 cm)
 

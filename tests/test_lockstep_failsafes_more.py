@@ -220,3 +220,34 @@ def test_too_heavy_to_lift_off_disarms_in_place():
     assert log.max_z_m() < 0.125 and log.max_tilt_deg() < 5.0          # never left the floor, never tipped
     t_fs = next(e.t_s for e in c.events if e.kind == "failsafe")
     assert t_fs - next(e.t_s for e in c.events if "→ takeoff" in e.text) < 2.5, events   # measured 1.34 s
+
+
+@pytest.mark.parametrize("scale", [0.5, 0.55])
+def test_module2_below_the_hover_fraction_lands_level_at_the_physical_sink_rate(scale):
+    """Module-2's rotors at 50 / 55 % (0.2 s ramp) — below s* = (m₂ + m_c + m₀/2) g / f_max = 0.564, the fraction
+    under which no strategy both keeps the rod level and stops the fall (descent.level_hover_fraction). S2 before:
+    impact at 1.3 m/s with the rod rolled 13° and the frame pitched 31° (module-1 tilted for yaw damping at low
+    thrust), over on a propeller. Now: the weak module at full command, the strong one matched to what it delivers
+    (descent.weak_module_pair) → the rod level at the floor, cut there → down, upright, disarmed; the vehicle
+    reaches the floor at the closed-form level descent's speed from where the failsafe began plus what the roll's
+    recovery cost."""
+    from famdq_link.descent import level_impact_speed_mps
+    sim, log, _ = fly(scenario(duration_s=8.5), lambda s: F.ThrustDrop(s, T_FAULT, scale, ramp_s=0.2, module=1))
+    events = assert_safe_end(sim, log, "saturation")
+    assert any("cannot hold the roll" in e for e in events), events
+    c = sim.controller
+    t_fs = next(e.t_s for e in c.events if e.kind == "failsafe")
+    cut = next(e for e in c.events if e.kind == "landed")
+    assert "at the floor" in cut.text and "descent" in log.phase, events
+    i_fs = min(range(len(log.t_s)), key=lambda k: abs(log.t_s[k] - t_fs))
+    i_cut = min(range(len(log.t_s)), key=lambda k: abs(log.t_s[k] - cut.t_s))
+    def sink(i):                                            # truth, m/s down, over the last 2 ticks
+        return (log.z_m[i - 2] - log.z_m[i]) / (log.t_s[i] - log.t_s[i - 2])
+    v0, v_cut = sink(i_fs), sink(i_cut)
+    v_bound = level_impact_speed_mps(sim.vehicle, 1, scale, log.z_m[i_fs] - log.z_m[-1], v0)
+    # No law beats the level bound (drag aside); this one gives ≈ 0.4 m/s to the roll's recovery first (the
+    # strong module at its floor): measured 1.32 vs 0.93 m/s (× 0.5), 0.88 vs 0.50 (× 0.55).
+    assert v_bound - 0.05 < v_cut < v_bound + 0.5, (v_cut, v_bound)
+    assert log.tilt_deg[i_cut] < 8.0, events                 # level at the floor: measured 0.5°, 3.7°
+    assert log.max_tilt_deg(T_FAULT) < 20.0                  # measured 14.5°, 13.1°
+    assert log.tilt_deg[-1] < 10.0                           # measured 4.2°, 4.1°
