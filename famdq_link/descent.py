@@ -14,8 +14,13 @@ pure functions of the tick's inputs and time, no I/O.
 * `_descent_thrust`: the coordinated descent with one module out of our hands: a vertical-speed loop
   for the module that may still hear us, a roll PID for the one we fly; or, both ours (a thrust loss),
   the difference on the roll PID first (`_roll_integral_from`: started from the closed loop's
-  difference) and the sum on the vertical-speed loop with what is left.
-* `_yaw_damping_tilt`: yaw damping by tilting the module we fly (τz = L(t₁ₓ − t₂ₓ), MODEL.md).
+  difference) and the sum on the vertical-speed loop with what is left; one module short of thrust
+  ("cannot hold the roll"), `weak_module_pair`: the weak one at its top command (lowered only by the speed
+  loop), the strong one matched to what the weak delivers, s_s M (g + a_z), plus the roll PID.
+* `level_share`, `level_hover_fraction`, `level_impact_speed_mps`: the rod's statics and the physical limit of
+  a one-module loss (below s* = (m_w + m₀/2) g / f_max no strategy holds it level and stops the fall).
+* `_yaw_damping_tilt`: yaw damping by tilting the module we fly (τz = L(t₁ₓ − t₂ₓ), MODEL.md); both ours:
+  module-2 (free in pitch on its C-frame; module-1 tilted pitches the frame).
 """
 
 from __future__ import annotations

@@ -55,10 +55,13 @@ Failsafes (each: an Event with the reason, a counter, a defined reaction):
                 (the estimate ALT_LOSS_M below the reference, sinking ALT_LOSS_MPS faster, for ALT_LOSS_S —
                 a thrust loss never saturates the allocation: the outer loop caps the demand), or "cannot
                 hold the roll" (the rod's roll ROLL_LOSS_RAD off the reference's for ROLL_LOSS_S: one module
-                short of thrust — it rolls long before it sinks) → `descent` on both modules: level, the
-                difference keeping the rod level first (its PI started from the closed loop's last thrust
-                difference), the sum on the vertical-speed loop up to full thrust with what is left;
-                touchdown (the lower rod end at the floor) → disarm. A module that then leaves offboard or
+                short of thrust — it rolls long before it sinks) → `descent` on both modules: level;
+                altitude: the difference keeping the rod level first (its PI started from the closed loop's
+                last thrust difference), the sum on the vertical-speed loop up to full thrust with what is
+                left; roll: the lower end's module (the weak one) at its top command, lowered only by the
+                speed loop, the other matched to what it delivers (descent.weak_module_pair; below
+                descent.level_hover_fraction it sinks as fast as physics says, level); yaw damped with
+                module-2; touchdown (the lower rod end at the floor) → disarm. A module that then leaves offboard or
                 goes silent hands the descent over to the other (offboard_lost / link_loss).
   geofence      the estimate outside the box → land.
 Operator: request_land() → land, request_hold() → hold at the current point, request_kill() →
