@@ -141,7 +141,9 @@ class GlobalController:
             dt = math.nan
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"dt_s: must be finite and > 0 s, got {dt_s!r}")
-        dt = min(dt, self.gains.timing.max_dt_s)
+        max_dt = self.gains.timing.max_dt_s
+        if dt > max_dt:
+            dt = max_dt
         inputs = _fast_inputs(state, ref)
         if inputs is None:                     # something is off: the per-field checks name it
             inputs = _checked_inputs(state, ref)
@@ -180,9 +182,11 @@ class GlobalController:
         sd, cd = math.sin(d), math.cos(d)
         four_f_max = 4.0 * self.rotor_max_thrust_n      # = thrust_curve.normalized_from_newtons (f is finite)
         R_w1d, R_w2d = _module_attitudes(R_we, a_th1, a_ph1, a_th2, a_ph2)
-        m1 = _setpoint(R_w1d, f1, min(1.0, max(0.0, f1 / four_f_max)), tau_d1, (b02, b12, b22))
-        m2 = _setpoint(R_w2d, f2, min(1.0, max(0.0, f2 / four_f_max)), 0.0,
-                       (b00 * sd + b02 * cd, b10 * sd + b12 * cd, b20 * sd + b22 * cd))
+        n1, n2 = f1 / four_f_max, f2 / four_f_max                  # within [0, 1] (= min(1, max(0, ·)))
+        n1 = (n1 if n1 < 1.0 else 1.0) if n1 > 0.0 else 0.0
+        n2 = (n2 if n2 < 1.0 else 1.0) if n2 > 0.0 else 0.0
+        m1 = _setpoint(R_w1d, f1, n1, tau_d1, (b02, b12, b22))
+        m2 = _setpoint(R_w2d, f2, n2, 0.0, (b00 * sd + b02 * cd, b10 * sd + b12 * cd, b20 * sd + b22 * cd))
         # 6. Servo: servo_command written out (twist_y(R_we,dᵀ R_wb) within ±range).
         servo = twist_y_tm(R_we_d, R_wb)
         lim = self.servo_range_rad
