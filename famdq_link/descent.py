@@ -53,8 +53,9 @@ VZ_I_MAX_MS = 5.0       # its integral's bound, m (≤ 0: it only takes thrust o
 STRONG_MIN_SHARE = (0.5, 0.35)
 # The weak module's top command, × its full thrust. Module-1 carries the frame's pitch: at its FC's thrust
 # ceiling (≈ 0.85 × full here) it kept no differential thrust for it, its thrust tilted, the frame drifted to
-# 12° in pitch by the floor and tipped after the cut (SITL, module-1 × 0.6 at 0.84; 0.75: 0.2°). Module-2
-# pitches freely on its C-frame.
+# 12° in pitch by the floor and tipped after the cut (SITL, module-1 × 0.6 at 0.84; 0.75: 0.2°) — and at 0.75
+# × 0.5 it fell too fast: the supervisor flies module-1 weak on the sum/difference law instead (supervisor.py),
+# the module-1 entry is for the law's own use. Module-2 pitches freely on its C-frame.
 WEAK_MAX_FRAC = (0.75, 1.0)
 ACCEL_TAU_S = 0.05      # chosen: low-pass of the differenced vertical speed (mocap-rate noise; the roll loop is ≈ 6 rad/s)
 

@@ -307,9 +307,10 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
             self._start_descent(t, inp, lost=1)
             self._both_flown = True
             self._roll_i = self._roll_integral_from(self._last_thrust)   # bumpless: the closed loop's difference
-            if roll_lost:                   # the lower end's module is the weak one (θ > 0: module-2's end higher);
-                self._weak = 1 if self.roll_error_rad(s) < 0 else 0     # its delivered thrust is matched instead
-                self._roll_i = 0.0
+            if roll_lost and self.roll_error_rad(s) < 0:   # module-2's end lower (θ < 0): module-2 is weak — it
+                self._weak, self._roll_i = 1, 0.0           # gives all it has, module-1 is matched to it. Module-1
+                # weak keeps the sum/difference law: pinned at its ceiling it has no thrust left for the frame's
+                # pitch it carries (SITL, module-1 × 0.45–0.65: tipped at 0.5 and 0.55; this way all down, ≤ 1.7°).
             return
         if inp.saturated and self.phase != "interact":   # an interaction ramp saturates by design (its bound)
             self._saturated_since = t if self._saturated_since is None else self._saturated_since

@@ -138,8 +138,8 @@ def test_one_module_short_of_thrust_descends_keeping_the_rod_level(module):
     t_fs = next(e.t_s for e in sim.controller.events if e.kind == "failsafe")
     assert t_fs - T_FAULT < 0.5, events                               # measured 0.31 s
     assert "descent" in log.phase and not sim.controller.mission_completed
-    assert log.max_tilt_deg(T_FAULT) < 20.0, events                   # measured 14.1° (module-1), 12.9° (module-2)
-    assert log.tilt_deg[-1] < 10.0                                    # measured 0.1°, 1.8°
+    assert log.max_tilt_deg(T_FAULT) < 20.0, events                   # measured 11.4° (module-1), 10.4° (module-2)
+    assert log.tilt_deg[-1] < 10.0                                    # measured 1.7°, 0.0° (S2 before: 0.1°, 1.8°)
 
 
 def test_mocap_freeze_is_stale_and_lands_blind():
@@ -251,3 +251,17 @@ def test_module2_below_the_hover_fraction_lands_level_at_the_physical_sink_rate(
     assert log.tilt_deg[i_cut] < 8.0, events                 # level at the floor: measured 0.5°, 3.7°
     assert log.max_tilt_deg(T_FAULT) < 20.0                  # measured 14.5°, 13.1°
     assert log.tilt_deg[-1] < 10.0                           # measured 4.2°, 4.1°
+
+
+@pytest.mark.parametrize("scale", [0.5, 0.55])
+def test_module1_below_the_hover_fraction_lands_down_upright(scale):
+    """Module-1's rotors at 50 / 55 % (below s* = 0.554): before S2-H, × 0.5 tipped over (the rod 15° rolled at
+    the floor at 1 m/s, a propeller down). Module-1 weak keeps the sum/difference law (pinned at its ceiling it
+    has no thrust left for the frame's pitch it carries); "cannot hold the roll" at 4° and the yaw damped with
+    module-2 (module-1 tilted pitched the frame) → down, upright, disarmed."""
+    sim, log, _ = fly(scenario(duration_s=8.5), lambda s: F.ThrustDrop(s, T_FAULT, scale, ramp_s=0.2, module=0))
+    events = assert_safe_end(sim, log, "saturation")
+    assert any("cannot hold the roll" in e for e in events), events
+    assert sim.controller.supervisor._weak is None           # module-1 weak: not the matched law
+    assert log.max_tilt_deg(T_FAULT) < 20.0                  # measured 16.2°, 14.2°
+    assert log.tilt_deg[-1] < 10.0                           # measured 0.5°, 0.7°
