@@ -71,9 +71,16 @@ def _finite_command(cmd) -> bool:
         total = float(cmd.servo_angle_rad)
         nd = np.ndarray
         for sp in cmd.modules:
+            total += float(sp.thrust_n) + float(sp.thrust_norm) + float(sp.tau_ff_nm)
+            Rf, wf, zf = (getattr(sp, "R_wi_d_floats", None), getattr(sp, "omega_d_i_floats", None),
+                          getattr(sp, "z_c_w_floats", None))
+            if Rf is not None and wf is not None and zf is not None:
+                # the controller's float twins (reading R_wi_d etc. would build their arrays): rows and triples
+                total += (float(sum(Rf[0])) + float(sum(Rf[1])) + float(sum(Rf[2])) + float(sum(wf))
+                          + float(sum(zf)))
+                continue
             R, w, z = sp.R_wi_d, sp.omega_d_i, sp.z_c_w
-            total += (float(sp.thrust_n) + float(sp.thrust_norm) + float(sp.tau_ff_nm)
-                      + (sum(R.ravel().tolist()) if type(R) is nd else _total(R))      # = _total, inline (every tick)
+            total += ((sum(R.ravel().tolist()) if type(R) is nd else _total(R))      # = _total, inline (every tick)
                       + (sum(w.tolist()) if type(w) is nd and w.ndim == 1 else _total(w))
                       + (sum(z.tolist()) if type(z) is nd and z.ndim == 1 else _total(z)))
     except (TypeError, ValueError, AttributeError):

@@ -278,3 +278,31 @@ def test_expected_params_from_the_firmware_files(tmp_path):
     bad = replace(cfg, preflight=replace(cfg.preflight, params=["NO_SUCH_PARAM"]))
     with pytest.raises(ConfigError, match="NO_SUCH_PARAM"):
         expected_params(bad)
+
+
+@pytest.mark.parametrize("where", ["R", "omega", "z_c", "thrust", "servo"])
+def test_finite_command_checks_the_float_twins_and_the_arrays_alike(where):
+    """A setpoint built from floats (the controller's) and the same one from arrays give the same verdict."""
+    from famdq_link.control.global_controller import GlobalCommand
+    from famdq_link.flight import _finite_command
+    from famdq_link.state import ModuleSetpoint
+    R = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+    w, z, f, servo = [0.1, 0.0, 0.0], [0.0, 0.0, 1.0], 2.0, 0.0
+    assert _finite_command(GlobalCommand(0.0, (ModuleSetpoint.from_floats(tuple(map(tuple, R)), f, 0.3, 0.0, tuple(z),
+                                                                          tuple(w)),) * 2, servo, False))
+    if where == "R":
+        R[1][2] = math.nan
+    elif where == "omega":
+        w[2] = math.inf
+    elif where == "z_c":
+        z[0] = -math.inf
+    elif where == "thrust":
+        f = math.nan
+    else:
+        servo = math.nan
+    from_floats = ModuleSetpoint.from_floats(tuple(map(tuple, R)), f, 0.3, 0.0, tuple(z), tuple(w))
+    from_arrays = ModuleSetpoint(R_wi_d=np.array(R), thrust_n=f, thrust_norm=0.3, omega_d_i=np.array(w),
+                                 tau_ff_nm=0.0, z_c_w=np.array(z))
+    ok = ModuleSetpoint.from_floats(((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), 2.0, 0.3, 0.0, (0.0, 0.0, 1.0))
+    for sp in (from_floats, from_arrays):
+        assert not _finite_command(GlobalCommand(0.0, (ok, sp), servo, False))
