@@ -43,8 +43,10 @@ CONTACT_WINDOW_M, CONTACT_WINDOW_FRAC = 0.05, 0.15  # window: predicted height l
                                                     # (SITL: contact 10–40 ms after the predicted touchdown)
 
 
-VZ_KI_PER_S2 = 4.0      # chosen: the weak module's speed-loop integral gain (with descent_gain_per_s = 2: ζ ≈ 0.5)
-VZ_I_MAX_MS = 5.0       # its integral's bound, m (≤ 0: it only takes thrust off the full command; k_i × 5 m ≈ g)
+# chosen: the weak module's speed loop; the loop's gains are ≈ s × these (the total lift ≈ 2 s f_w): ω_n ≈ 2.9 rad/s,
+# ζ ≈ 0.7 at s = 0.7 (k = descent_gain_per_s = 2, k_i = 4: the vehicle climbed 0.54 m before it turned, SITL × 0.7).
+VZ_KP_PER_S, VZ_KI_PER_S2 = 6.0, 12.0
+VZ_I_MAX_MS = 2.0       # its integral's bound, m (≤ 0: it only takes thrust off the top command; k_i × 2 m ≈ 2.4 g)
 # The strong module never below this fraction of its hover share: at idle its FC has no differential thrust
 # left for its own attitude, and module-1 (rigid to the frame in pitch) let the frame pitch to 15° by the
 # floor, which then rolled over module-1's feet after the cut (SITL, module-2 × 0.5, strong module at 0.08 N).
@@ -279,7 +281,7 @@ class DescentLaws:
             e = -self.cfg.landing.descent_mps - v_z
             self._vz_i = max(-VZ_I_MAX_MS, min(0.0, self._vz_i + e * dt))
             return weak_module_pair(self._weak, level_share(veh, 0), M, a_z, e, self._vz_i, u, lo, hi,
-                                    fs.descent_gain_per_s, VZ_KI_PER_S2)
+                                    VZ_KP_PER_S, VZ_KI_PER_S2)
         if self._both_flown:                # both ours: the sum holds the speed, the difference the roll
             # Roll before altitude: the mean gives way so that both f_n ± u/2 fit in [lo, hi] — a module
             # clipped at full thrust would otherwise take the difference, and the rod rolls on (SITL).

@@ -11,7 +11,7 @@ from famdq_link.vehicle import GRAVITY_MPS2, load_vehicle
 VEH = load_vehicle()
 M = VEH.total_mass_kg
 HI, LO = VEH.module_max_thrust_n, VEH.module_min_thrust_n
-K, KI = 2.0, D.VZ_KI_PER_S2
+K, KI = D.VZ_KP_PER_S, D.VZ_KI_PER_S2
 
 
 def test_level_shares_are_the_rod_statics_and_add_to_one():

@@ -137,6 +137,9 @@ def test_one_module_short_of_thrust_descends_keeping_the_rod_level(module):
     assert drop.scale_now == pytest.approx(0.6)
     t_fs = next(e.t_s for e in sim.controller.events if e.kind == "failsafe")
     assert t_fs - T_FAULT < 0.5, events                               # measured 0.31 s
+    i_fs = min(range(len(log.t_s)), key=lambda k: abs(log.t_s[k] - t_fs))
+    assert log.max_z_m(t_fs) < log.z_m[i_fs] + 0.02, events          # a failsafe descent never climbs (× 0.7 on
+                                                                      # a slow speed loop: +0.54 m, SITL)
     assert "descent" in log.phase and not sim.controller.mission_completed
     assert log.max_tilt_deg(T_FAULT) < 20.0, events                   # measured 11.4° (module-1), 10.4° (module-2)
     assert log.tilt_deg[-1] < 10.0                                    # measured 1.7°, 0.0° (S2 before: 0.1°, 1.8°)
