@@ -4,12 +4,12 @@ Not a timing test: only that the figures exist, are positive and the decode coun
 import pytest
 
 from famdq_tools import bench
-from famdq_tools.link_bench import bench_link_decode, bench_link_setpoints
+from famdq_tools.link_bench import bench_link_decode, bench_link_setpoints, bench_tick_and_send
 
 
 def test_entries_are_registered():
     bench.load_all()
-    assert {"link_setpoints", "link_decode"} <= set(bench.BENCHMARKS)
+    assert {"link_setpoints", "link_decode", "tick_and_send"} <= set(bench.BENCHMARKS)
 
 
 def test_link_decode_figures():
@@ -25,3 +25,10 @@ def test_link_setpoints_reports_the_null_transport_share():
     figs = bench_link_setpoints(ticks=40, warmup=4)
     assert figs["ticks"] == (40.0, "")
     assert 0 < figs["null_cpu_median_us"][0] <= figs["null_cpu_p99_us"][0]
+
+
+def test_tick_and_send_times_the_controller_and_both_sends_and_none_fails():
+    figs = bench_tick_and_send(ticks=40, warmup=4)
+    assert figs["ticks"] == (40.0, "")
+    assert 0 < figs["median_us"][0] <= figs["p99_us"][0] <= figs["max_us"][0]
+    assert figs["send_errors"][0] == 0.0 and figs["target_p99_us"] == (250.0, "µs")

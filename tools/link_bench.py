@@ -1,6 +1,6 @@
 """Benchmarks: the central controller's MAVLink output for both modules, per tick (issue 4), and the codec.
 
-Owner: H7a, S2-A. Registered in `famdq bench` as "link_setpoints" and "link_decode" (famdq_tools.bench
+Owner: H7a, S2-A. Registered in `famdq bench` as "link_setpoints", "tick_and_send" and "link_decode" (famdq_tools.bench
 registry, through bench.PLUGIN_MODULES).
 
 What one timed sample is: `ModuleLink.send_setpoint` for module-1 and module-2 (each SET_ATTITUDE_TARGET +
@@ -96,6 +96,72 @@ def bench_link_setpoints(ticks: int = 5000, warmup: int = 500) -> dict:
         null_cpu.sort()
         figs["null_cpu_median_us"] = (null_cpu[len(null_cpu) // 2] / 1000.0, "µs")
         figs["null_cpu_p99_us"] = (null_cpu[int(0.99 * len(null_cpu))] / 1000.0, "µs")
+        return figs
+    finally:
+        for link in links:
+            link.close()
+        for sink in sinks:
+            sink.close()
+
+
+@benchmark("tick_and_send")
+def bench_tick_and_send(ticks: int = 5000, warmup: int = 500) -> dict:
+    """Issue 4's figure: one controller tick *including* the MAVLink encoding for both modules, in one timed
+    region — GlobalController.update on a pose sample (the controller_tick samples), then
+    ModuleLink.send_setpoint for module-1 and module-2 over UDP to loopback sinks. Target p99 ≤ 250 µs."""
+    from famdq_link.clock import WallClock
+    from famdq_link.control import GlobalController
+    from famdq_link.gains import load_gains
+    from famdq_link.link import ModuleLink
+    from famdq_link.vehicle import load_vehicle
+    from famdq_tools.bench import _pose_samples
+
+    ctrl = GlobalController(load_vehicle(), load_gains())
+    samples = _pose_samples(1000)
+    clock = WallClock()
+    sinks, links = [], []
+    try:
+        for sysid in (1, 2):
+            sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sink.bind(("127.0.0.1", 0))
+            sink.setblocking(False)
+            sinks.append(sink)
+            links.append(ModuleLink(f"udpout:127.0.0.1:{sink.getsockname()[1]}", target_system=sysid,
+                                    clock=clock, name=f"module{sysid}"))
+
+        def drain():
+            for sink in sinks:
+                try:
+                    while sink.recv(4096):
+                        pass
+                except BlockingIOError:
+                    pass
+
+        def tick(k):
+            s, r = samples[k % len(samples)]
+            cmd = ctrl.update(s, r, 0.005)
+            links[0].send_setpoint(cmd.modules[0])
+            links[1].send_setpoint(cmd.modules[1])
+
+        for k in range(warmup):
+            tick(k)
+        drain()
+        gc.collect()
+        wall, cpu_clock = time.perf_counter_ns, time.thread_time_ns
+        times, cpu = [], []
+        for k in range(ticks):
+            c0 = cpu_clock()
+            t0 = wall()
+            tick(k)
+            t1 = wall()
+            cpu.append(cpu_clock() - c0)
+            times.append(t1 - t0)
+            if k % 64 == 0:
+                drain()
+        sent = sum(link.stats.counters.get("send_error", 0) for link in links)
+        figs = _timing_figures(times, cpu)
+        figs["send_errors"] = (float(sent), "")
+        figs["target_p99_us"] = (250.0, "µs")
         return figs
     finally:
         for link in links:
