@@ -22,6 +22,30 @@ import time
 from famdq_tools.bench import _timing_figures, benchmark
 
 
+def _udp_links(clock):
+    """Two ModuleLinks (system ids 1, 2) writing to loopback sinks nobody answers from: (sinks, links)."""
+    from famdq_link.link import ModuleLink
+    sinks, links = [], []
+    for sysid in (1, 2):
+        sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sink.bind(("127.0.0.1", 0))
+        sink.setblocking(False)
+        sinks.append(sink)
+        links.append(ModuleLink(f"udpout:127.0.0.1:{sink.getsockname()[1]}", target_system=sysid,
+                                clock=clock, name=f"module{sysid}"))
+    return sinks, links
+
+
+def _drain(sinks) -> None:
+    """Empty the sinks (so the socket buffers never fill during a long run)."""
+    for sink in sinks:
+        try:
+            while sink.recv(4096):
+                pass
+        except BlockingIOError:
+            pass
+
+
 def bench_link_setpoints(ticks: int = 5000, warmup: int = 500) -> dict:
     import numpy as np
 
@@ -31,15 +55,8 @@ def bench_link_setpoints(ticks: int = 5000, warmup: int = 500) -> dict:
     from famdq_link.state import ModuleSetpoint
 
     clock = WallClock()
-    sinks, links = [], []
+    sinks, links = _udp_links(clock)
     try:
-        for sysid in (1, 2):
-            sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            sink.bind(("127.0.0.1", 0))
-            sink.setblocking(False)
-            sinks.append(sink)
-            links.append(ModuleLink(f"udpout:127.0.0.1:{sink.getsockname()[1]}", target_system=sysid,
-                                    clock=clock, name=f"module{sysid}"))
         rng = np.random.default_rng(0)
         setpoints = []
         for _ in range(64):
@@ -48,18 +65,10 @@ def bench_link_setpoints(ticks: int = 5000, warmup: int = 500) -> dict:
                                             omega_d_i=rng.normal(0.0, 0.3, 3), tau_ff_nm=float(rng.normal(0, 0.05)),
                                             z_c_w=R[:, 2].copy()))
 
-        def drain():
-            for sink in sinks:
-                try:
-                    while sink.recv(4096):
-                        pass
-                except BlockingIOError:
-                    pass
-
         for k in range(warmup):
             links[0].send_setpoint(setpoints[k % 64])
             links[1].send_setpoint(setpoints[(k + 7) % 64])
-        drain()
+        _drain(sinks)
         gc.collect()
         wall, cpu_clock = time.perf_counter_ns, time.thread_time_ns
         times, cpu = [], []
@@ -73,7 +82,7 @@ def bench_link_setpoints(ticks: int = 5000, warmup: int = 500) -> dict:
             cpu.append(cpu_clock() - c0)
             times.append(t1 - t0)
             if k % 64 == 0:
-                drain()
+                _drain(sinks)
         figs = _timing_figures(times, cpu)
         polls = []
         for _ in range(2000):
@@ -112,31 +121,14 @@ def bench_tick_and_send(ticks: int = 5000, warmup: int = 500) -> dict:
     from famdq_link.clock import WallClock
     from famdq_link.control import GlobalController
     from famdq_link.gains import load_gains
-    from famdq_link.link import ModuleLink
     from famdq_link.vehicle import load_vehicle
     from famdq_tools.bench import _pose_samples
 
     ctrl = GlobalController(load_vehicle(), load_gains())
     samples = _pose_samples(1000)
     clock = WallClock()
-    sinks, links = [], []
+    sinks, links = _udp_links(clock)
     try:
-        for sysid in (1, 2):
-            sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            sink.bind(("127.0.0.1", 0))
-            sink.setblocking(False)
-            sinks.append(sink)
-            links.append(ModuleLink(f"udpout:127.0.0.1:{sink.getsockname()[1]}", target_system=sysid,
-                                    clock=clock, name=f"module{sysid}"))
-
-        def drain():
-            for sink in sinks:
-                try:
-                    while sink.recv(4096):
-                        pass
-                except BlockingIOError:
-                    pass
-
         def tick(k):
             s, r = samples[k % len(samples)]
             cmd = ctrl.update(s, r, 0.005)
@@ -145,7 +137,7 @@ def bench_tick_and_send(ticks: int = 5000, warmup: int = 500) -> dict:
 
         for k in range(warmup):
             tick(k)
-        drain()
+        _drain(sinks)
         gc.collect()
         wall, cpu_clock = time.perf_counter_ns, time.thread_time_ns
         times, cpu = [], []
@@ -157,7 +149,7 @@ def bench_tick_and_send(ticks: int = 5000, warmup: int = 500) -> dict:
             cpu.append(cpu_clock() - c0)
             times.append(t1 - t0)
             if k % 64 == 0:
-                drain()
+                _drain(sinks)
         sent = sum(link.stats.counters.get("send_error", 0) for link in links)
         figs = _timing_figures(times, cpu)
         figs["send_errors"] = (float(sent), "")
