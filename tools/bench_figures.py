@@ -337,13 +337,8 @@ def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0, fly_args:
                   file=sys.stderr)
     finally:
         for p in (fly, serve):
-            if p is not None and p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(timeout=10.0)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait(timeout=5.0)
+            if p is not None:
+                _stop(p)
         fly_err.close()
         shutil.rmtree(tmp, ignore_errors=True)
     if None in a or None in b:

@@ -104,6 +104,11 @@ def twist_y(M) -> float:
     else:
         s = 2.0 * math.sqrt(max(1.0 + m22 - m00 - m11, 1e-300))
         w, y = (m10 - m01) / s, (m12 + m21) / s
+    return _twist_angle(y, w)
+
+
+def _twist_angle(y: float, w: float) -> float:
+    """2·atan2(y, w) wrapped to (−π, π]: the twist angle of the quaternion part (w, y)."""
     a = 2.0 * math.atan2(y, w)
     if a > math.pi:
         a -= 2.0 * math.pi
@@ -127,13 +132,7 @@ def twist_y_tm(A, B) -> float:
         s = 2.0 * math.sqrt(tr + 1.0)
         m02 = a00 * b02 + a10 * b12 + a20 * b22
         m20 = a02 * b00 + a12 * b10 + a22 * b20
-        w, y = 0.25 * s, (m02 - m20) / s
-        a = 2.0 * math.atan2(y, w)
-        if a > math.pi:
-            a -= 2.0 * math.pi
-        elif a <= -math.pi:
-            a += 2.0 * math.pi
-        return a
+        return _twist_angle((m02 - m20) / s, 0.25 * s)
     return twist_y(mtm(A, B))
 
 
