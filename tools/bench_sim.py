@@ -12,6 +12,10 @@ message encoded and decoded as in flight. The script: offboard, arm, then a hove
 PD on the plant's truth (altitude → collective, frame roll → differential thrust), so the plant
 integrates a flying vehicle, not one resting on its feet.
 
+The floor figures (`floor_*`, `ceiling_rtf_floor_only`): the parts the run cannot do without (MuJoCo,
+the module controller, the lean MAVLink codec), each timed alone
+(see floor_figures) — what 50× would leave for everything else.
+
 Figures use this process's CPU time (`time.process_time`), which a shared machine disturbs far less
 than wall time: `cpu_real_time_factor` = simulated s / CPU s. Target ≥ 50× (bare MuJoCo at 1 kHz
 caps near 65× here). Also the final altitude and tilt, to show the run flew.
@@ -162,9 +166,100 @@ def run_plant_fcs(sim_s: float = 10.0, settle_s: float = 2.0) -> dict:
                     "fc_rx_msgs_per_s": (rx_fc / sim, "1/s"),
                     "fc_tx_msgs_per_s": ((sum(fc.tx_count for fc in rig.fcs) - sum(tx0)) / sim, "1/s"),
                     "final_altitude_m": (float(tr.p_w[0][2]), "m"), "final_tilt_deg": (tilt, "°"),
-                    "crashed": (float(tr.crashed), ""), "target_rtf": (50.0, "×")}
+                    "crashed": (float(tr.crashed), ""), "target_rtf": (50.0, "×"),
+                    **floor_figures(rig, rx_fc / sim, (sum(fc.tx_count for fc in rig.fcs) - sum(tx0)) / sim)}
         finally:
             rig.close()
+
+
+# ---- the floor: what the irreducible parts alone cost ---------------------------------------
+
+def _cpu_of(fn, reps: int) -> float:
+    """CPU seconds of `reps` calls of fn() (this process, garbage collector settled first)."""
+    gc.collect()
+    c0 = time.process_time()
+    for _ in range(reps):
+        fn()
+    return time.process_time() - c0
+
+
+def floor_figures(rig: PlantFcsRig, rx_frames_per_s: float, tx_frames_per_s: float) -> dict:
+    """CPU per simulated second of the three parts a run cannot do without, each timed alone on the rig's
+    own objects, and the real-time factor they allow even if everything else cost nothing:
+
+    * MuJoCo: `mj_step` alone at PHYSICS_HZ on a copy of the flying state, in the run's nstep chunks
+      (the plant's own Python — drag, wind, slew, truth — excluded); the copy is put back every 0.2 s
+      so it stays a flight, not a fall;
+    * the paper's module controller as the FC runs it (ModuleAttitudeController.torque, mix_scalar,
+      rotor_commands_scalar on the FC's last inputs), 2 FCs × MODULE_HZ;
+    * the MAVLink codec: the lean encoder and decoder of this project (fastpack, fastparse) per frame
+      (SET_ATTITUDE_TARGET + FAMDQ_MODULE_FF pairs), times the frames the run moved each way (each
+      frame encoded once and decoded once).
+    """
+    import mujoco
+
+    from famdq_link.mavlink.fastpack import FastMAVLink
+    from famdq_link.mavlink.fastparse import parse_clean
+    from famdq_link.mavlink.signing import FamdqMAVLink
+    from famdq_link.module_control import mix_scalar, rotor_commands_scalar
+
+    m, d0 = rig.plant.model, rig.plant.data
+    scratch = mujoco.MjData(m)
+    mujoco.mj_copyData(scratch, m, d0)
+    chunk = PHYSICS_HZ // MODULE_HZ
+    per_restore = int(0.2 * PHYSICS_HZ) // chunk
+    restores = 5                                        # 1 simulated second
+    mj_s = 0.0
+    for _ in range(restores):
+        mujoco.mj_copyData(scratch, m, d0)
+        mj_s += _cpu_of(lambda: mujoco.mj_step(m, scratch, nstep=chunk), per_restore)
+    mujoco_ms = mj_s / (restores * per_restore * chunk / PHYSICS_HZ) * 1000.0
+
+    ctrl_calls = 2000
+    fc = rig.fcs[0]
+    Rl, wl = fc._R_est_l, fc._w_est_l
+    Rd = fc._sp_R_list if fc._sp_R_list is not None else Rl
+    thrust_n, ctl, mixer = fc.sp_thrust_n, fc.ctrl, fc.mixer
+    f_max, fac = fc._rotor_max_n, fc._thr_mdl_fac
+
+    def control():
+        tau = ctl.torque(Rl, wl, Rd, None, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), 1.0 / MODULE_HZ)
+        thrusts, _, _, _ = mix_scalar(thrust_n, tau[0], tau[1], tau[2], mixer)
+        rotor_commands_scalar(thrusts, f_max, fac)
+    ctl_ms = _cpu_of(control, ctrl_calls) / ctrl_calls * 2 * MODULE_HZ * 1000.0
+
+    class _Capture:
+        def __init__(self):
+            self.frames = []
+
+        def write(self, data):
+            self.frames.append(bytes(data))
+            return len(data)
+
+    pairs = 2000
+    cap = _Capture()
+    tx = FastMAVLink(cap, 245, 191)
+
+    def encode(k=[0]):
+        k[0] += 1
+        a = 0.001 * k[0]
+        tx.set_attitude_target_send(k[0], 1, 1, 0, (math.cos(a), 0.0, 0.0, math.sin(a)), 0.1 * a, -0.2, 0.3, 0.5)
+        tx.famdq_module_ff_send(k[0], 1, 1, 0.02, (0.0, 1.0, 0.0), (0.0, 0.0, -1.0))
+    enc_us = _cpu_of(encode, pairs) / (2 * pairs) * 1e6
+    frames = iter(cap.frames)
+    rx = FamdqMAVLink(None, 1, 1)
+    dec_s = _cpu_of(lambda: parse_clean(rx, next(frames)), len(cap.frames))
+    if rx.total_packets_received != len(cap.frames) or rx.total_receive_errors:
+        raise RuntimeError(f"floor: decoded {rx.total_packets_received} of {len(cap.frames)} frames")
+    dec_us = dec_s / len(cap.frames) * 1e6
+    codec_ms = (enc_us + dec_us) * (rx_frames_per_s + tx_frames_per_s) / 1000.0
+    total = mujoco_ms + ctl_ms + codec_ms
+    return {"floor_mujoco_ms_per_sim_s": (mujoco_ms, "ms"),
+            "floor_module_controller_ms_per_sim_s": (ctl_ms, "ms"),
+            "floor_codec_ms_per_sim_s": (codec_ms, "ms"),
+            "floor_codec_us_per_frame": (enc_us + dec_us, "µs"),
+            "floor_total_ms_per_sim_s": (total, "ms"),
+            "ceiling_rtf_floor_only": (1000.0 / total, "×")}
 
 
 @benchmark("lockstep_plant_fcs_rtf")
