@@ -202,6 +202,7 @@ def floor_figures(rig: PlantFcsRig, rx_frames_per_s: float, tx_frames_per_s: flo
     from famdq_link.mavlink.fastparse import parse_clean
     from famdq_link.mavlink.signing import FamdqMAVLink
     from famdq_link.module_control import mix_scalar, rotor_commands_scalar
+    from famdq_tools.link_bench import _Capture, _setpoint_stream
 
     m, d0 = rig.plant.model, rig.plant.data
     scratch = mujoco.MjData(m)
@@ -228,24 +229,10 @@ def floor_figures(rig: PlantFcsRig, rx_frames_per_s: float, tx_frames_per_s: flo
         rotor_commands_scalar(thrusts, f_max, fac)
     ctl_ms = _cpu_of(control, ctrl_calls) / ctrl_calls * 2 * MODULE_HZ * 1000.0
 
-    class _Capture:
-        def __init__(self):
-            self.frames = []
-
-        def write(self, data):
-            self.frames.append(bytes(data))
-            return len(data)
-
     pairs = 2000
     cap = _Capture()
     tx = FastMAVLink(cap, 245, 191)
-
-    def encode(k=[0]):
-        k[0] += 1
-        a = 0.001 * k[0]
-        tx.set_attitude_target_send(k[0], 1, 1, 0, (math.cos(a), 0.0, 0.0, math.sin(a)), 0.1 * a, -0.2, 0.3, 0.5)
-        tx.famdq_module_ff_send(k[0], 1, 1, 0.02, (0.0, 1.0, 0.0), (0.0, 0.0, -1.0))
-    enc_us = _cpu_of(encode, pairs) / (2 * pairs) * 1e6
+    enc_us = _cpu_of(lambda: _setpoint_stream(tx, pairs), 1) / (2 * pairs) * 1e6
     frames = iter(cap.frames)
     rx = FamdqMAVLink(None, 1, 1)
     dec_s = _cpu_of(lambda: parse_clean(rx, next(frames)), len(cap.frames))
