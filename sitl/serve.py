@@ -8,19 +8,22 @@ NatNet server streams the rigid bodies `frame`, `module1`, `module2`, `end_effec
 
 --config takes a scenario file (sitl/scenario.py): its plant overrides, mocap rate/noise/latency/
 dropouts, wind, fixture and seed apply; its mission and window are ignored (the flier decides).
-Its link faults apply when a module's connection is `udpout:HOST:PORT`: a loopback relay
-(famdq_sitl.linkemu.UdpLinkProxy) adds the latency, jitter, loss and outages in both directions.
+Its link faults apply when a module's connection is UDP (`udpout:`, `udpin:`, `udp:`): the FC's own
+socket becomes a delay line (famdq_sitl.udp_delay) adding the latency, jitter, loss and outages in both
+directions, with the seeds the relay (linkemu.UdpLinkProxy) had; tcp and serial run without them (a
+warning says so). A connection without faults is opened as it is: it pays nothing for the emulation.
 
 The loop: every module tick (250 Hz) service both FCs, run their attitude loops on the plant's
 module attitudes, step the plant to the wall clock. Overruns are counted; the status line and the
 exit report give loop timing and CPU.
 
-One thread does it all: between ticks it sends the NatNet frames and the link relays' datagrams at
-their times (NatNetServer.poll, UdpLinkProxy.poll) and sleeps until the next one is due. A thread each
-(as before) cost 0.15 core more at 240 Hz mocap and 10 ms links: every wake-up of a thread costs
-≈ 50 µs of CPU on a VM, and the relays woke twice per datagram. Frames are captured at their own
-instants on the poses of the last plant step (as a thread reading them would), at the end of each tick;
-datagrams for a module FC are delivered right before it reads its socket (the same set it would read).
+One thread does it all: between ticks it sends the NatNet frames and the delay lines' datagrams at
+their times (NatNetServer.poll, DelayLineSocket.poll) and sleeps until the next one is due. A thread each
+(as in session 1) cost 0.15 core more at 240 Hz mocap and 10 ms links: every wake-up of a thread costs
+≈ 50 µs of CPU on a VM. Frames are captured at their own instants on the poses of the last plant step
+(as a thread reading them would), at the end of each tick; datagrams for a module FC are taken in when
+it reads its socket, each once due from its kernel arrival stamp.
+FAMDQ_SERVE_PROFILE=FILE (a developer's switch) writes a cProfile (CPU time) of the loop to FILE at exit.
 """
 
 from __future__ import annotations
@@ -104,9 +107,19 @@ def serve(args) -> int:
         return 1
     print(f"famdq sitl serve: module1 → {args.module1}, module2 → {args.module2}, NatNet {args.bind}:"
           f"{sitl.natnet.command_port} (data {sitl.natnet.data_port}); Ctrl-C stops", flush=True)
+    profile_path = os.environ.get("FAMDQ_SERVE_PROFILE")   # a developer's cProfile of the loop (pstats file)
+    profiler = None
+    if profile_path:
+        import cProfile
+        profiler = cProfile.Profile(time.process_time)
     try:
+        if profiler is not None:
+            profiler.enable()
         sitl.run(stop, duration_s=args.duration, status=None if args.quiet else sys.stdout)
     finally:
+        if profiler is not None:
+            profiler.disable()
+            profiler.dump_stats(profile_path)
         report = sitl.close()
     print("famdq sitl serve: " + ", ".join(f"{k}={v}" for k, v in report.items()), flush=True)
     return 0
@@ -131,10 +144,10 @@ class RealtimeSitl:
         if state_dir is None:
             self._tmp = tempfile.TemporaryDirectory(prefix="famdq-sitl-")
             state_dir = self._tmp.name
-        self.proxies = []
+        self.delay_lines = []
         self.fcs = []
         for i, (conn, faults) in enumerate(zip(connections, (scenario.links.module1, scenario.links.module2))):
-            conn = self._with_link_emulation(conn, link_spec(faults), scenario.seed * 31 + i)
+            conn = self._with_link_emulation(i + 1, conn, link_spec(faults), scenario.seed * 31 + i)
             self.fcs.append(ModuleFC(i + 1, self.vehicle, conn, self.clock,
                                      params_path=FIRMWARE_PARAMS_DIR / f"module{i + 1}.params",
                                      state_dir=Path(state_dir) / f"module{i + 1}", signing_key=signing_key,
@@ -151,20 +164,24 @@ class RealtimeSitl:
         self._cpu0 = time.process_time()
         self._wall0 = time.monotonic()
 
-    def _with_link_emulation(self, conn: str, spec, seed: int) -> str:
-        """udpout:HOST:PORT with link faults → a loopback relay in between; anything else unchanged."""
-        from famdq_link.mavlink import parse_connection
-        from famdq_sitl.linkemu import UdpLinkProxy
+    def _with_link_emulation(self, sysid: int, conn: str, spec, seed: int):
+        """A UDP connection with link faults → the FC's connection opened here, its socket a delay line
+        (famdq_sitl.udp_delay); without faults, or not UDP, the string unchanged (no emulation to pay for)."""
+        from famdq_link.mavlink import open_connection, parse_connection
+        from famdq_sitl.udp_delay import emulate_link
         if spec.latency_s == 0 and spec.jitter_s == 0 and spec.loss == 0 and not spec.outages:
             return conn
-        kind, host, port = parse_connection(conn)
-        if kind != "udpout":
-            print(f"famdq sitl serve: link faults need a udpout connection; {conn} runs without them", file=sys.stderr)
+        kind = parse_connection(conn)[0]
+        if not kind.startswith("udp"):
+            print(f"famdq sitl serve: link faults need a UDP connection; {conn} runs without them", file=sys.stderr)
             return conn
-        proxy = UdpLinkProxy(("127.0.0.1", 0), (host, port), spec, spec, clock=self.clock, seed=seed)
-        self.proxies.append(proxy)            # polled by run(), no thread of its own
-        h, p = proxy.listen_address
-        return f"udpout:{h}:{p}"
+        link = open_connection(conn, source_system=sysid, source_component=1)   # signed by ModuleFC if keyed
+        try:
+            self.delay_lines.append(emulate_link(link, spec, spec, clock=self.clock, seed=seed))
+        except Exception:
+            link.close()
+            raise
+        return link
 
     def start(self) -> None:
         """Open the NatNet command socket (OSError if it cannot bind). run() serves it."""
@@ -183,7 +200,7 @@ class RealtimeSitl:
 
     def run(self, stop: threading.Event, duration_s: float | None = None, status=None) -> None:
         """Step in real time until `stop` is set or duration_s passes."""
-        plant, fcs, clock, natnet, proxies = self.plant, self.fcs, self.clock, self.natnet, self.proxies
+        plant, fcs, clock, natnet = self.plant, self.fcs, self.clock, self.natnet
         natnet.bind()
         steps_per_tick = max(1, int(round(self.module_dt_s / self.dt_s)))
         t_next = clock.now_s()
@@ -197,8 +214,6 @@ class RealtimeSitl:
                 if lateness > 0.5:            # fell far behind (a stall): skip ahead, do not replay
                     t_next = now
             self.max_lateness_s = max(self.max_lateness_s, lateness)
-            for proxy in proxies:
-                proxy.poll(now)               # what is due for the FCs, before they read it
             for i, fc in enumerate(fcs):
                 fc.service()
                 R_wi, omega_i = plant.imu(i)
@@ -220,19 +235,18 @@ class RealtimeSitl:
 
     def _between_ticks(self, t_next: float, stop: threading.Event) -> None:
         """Until the next tick: NatNet frames (captured now on this tick's poses, each sent at its time)
-        and the relays' deliveries towards the flier, sleeping until each is due. The relays are read once
-        after the tick (what the FCs just sent) and then only when a delivery is due: datagrams from the flier
-        wait in the socket with their kernel stamps until the next tick's poll delivers them to the FCs."""
-        clock, natnet, proxies = self.clock, self.natnet, self.proxies
+        and the delay lines' datagrams towards the flier, sleeping until each is due. Datagrams from the
+        flier wait in the FC's socket with their kernel stamps until the FC reads it at its next tick."""
+        clock, natnet, lines = self.clock, self.natnet, self.delay_lines
         now = clock.now_s()
-        relay_due = min((proxy.poll(now, deliver_down=False) for proxy in proxies), default=math.inf)
+        line_due = min((line.next_due_s() for line in lines), default=math.inf)
         commands = True                       # NatNet commands (connect, 1 Hz keep-alives): once a tick
         while True:
             wake = natnet.poll(now, capture_until_s=t_next, commands=commands)
             commands = False
-            if now >= relay_due:
-                relay_due = min(proxy.poll(now, deliver_down=False) for proxy in proxies)
-            wake = min(wake, relay_due)
+            if now >= line_due:
+                line_due = min(line.poll(now) for line in lines)
+            wake = min(wake, line_due)
             if wake >= t_next or stop.is_set():
                 return
             clock.sleep_until(wake)
@@ -250,11 +264,6 @@ class RealtimeSitl:
             pass
         for fc in self.fcs:
             fc.close()
-        for proxy in self.proxies:
-            try:
-                proxy.close()
-            except Exception:
-                pass
         if self._tmp is not None:
             self._tmp.cleanup()
             self._tmp = None

@@ -158,7 +158,7 @@ def test_realtime_sitl_runs_natnet_and_the_link_relays_on_its_one_thread(tmp_pat
     runner = threading.Thread(target=sitl.run, args=(stop, 20.0), daemon=True)
     try:
         sitl.start()
-        assert len(sitl.proxies) == 2
+        assert len(sitl.delay_lines) == 2
         runner.start()
         time.sleep(0.2)
         assert set(threading.enumerate()) - before == {runner}
@@ -180,3 +180,46 @@ def test_realtime_sitl_runs_natnet_and_the_link_relays_on_its_one_thread(tmp_pat
         for s in (sink1, sink2, data):
             s.close()
     assert report["ticks"] > 20 and report["natnet_frames"] >= 20
+
+
+def test_realtime_sitl_link_faults_apply_on_the_fcs_own_sockets(tmp_path):
+    """A scenario's link faults in serve (delay lines on the FCs' UDP sockets, no relay): module-1's 0.2 s
+    latency holds its first datagram that long, module-2's loss = 1 lets nothing out; the flier's datagram to
+    module-1's own address (it sees no relay) is taken in after its latency."""
+    import threading
+    from famdq_sitl.scenario import scenario_from_dict
+    from famdq_sitl.serve import RealtimeSitl
+    sink1, sink2 = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    for s in (sink1, sink2):
+        s.bind(("127.0.0.1", 0))
+        s.settimeout(3.0)
+    scenario = scenario_from_dict({"name": "serve", "duration_s": 3600.0, "window": {"start_s": 0.0, "end_s": 1.0},
+                                   "links": {"module1": {"latency_s": 0.2}, "module2": {"loss": 1.0}}})
+    sitl = RealtimeSitl(scenario, tuple(f"udpout:127.0.0.1:{s.getsockname()[1]}" for s in (sink1, sink2)),
+                        mocap_port=0, mocap_data_port=0, state_dir=tmp_path / "state")
+    stop = threading.Event()
+    runner = threading.Thread(target=sitl.run, args=(stop, 20.0), daemon=True)
+    try:
+        sitl.start()
+        line1, line2 = sitl.delay_lines
+        t0 = time.monotonic()
+        runner.start()
+        data, fc_addr = sink1.recvfrom(65535)
+        assert time.monotonic() - t0 >= 0.2 - 0.01 and data[0] == 0xFD
+        assert fc_addr[1] == line1.getsockname()[1]               # straight from the FC's own socket
+        sink1.sendto(b"\xfd\x00", fc_addr)
+        deadline = time.monotonic() + 5.0
+        while line1.counters()["down"]["delivered"] < 1 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert line1.counters()["down"]["delivered"] == 1
+        sink2.settimeout(0.5)
+        with pytest.raises(socket.timeout):
+            sink2.recvfrom(65535)
+        c2 = line2.counters()["up"]
+        assert c2["sent"] > 0 and c2["dropped_loss"] == c2["sent"] and c2["delivered"] == 0
+    finally:
+        stop.set()
+        runner.join(10.0)
+        sitl.close()
+        for s in (sink1, sink2):
+            s.close()

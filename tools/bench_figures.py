@@ -280,6 +280,17 @@ def _thread_split(pid: int, before: dict[int, float], after: dict[int, float], s
     return main, rest
 
 
+def _voluntary_switches(pid: int) -> int | None:
+    """voluntary_ctxt_switches of a process's main thread (/proc/PID/status): how often it slept."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("voluntary_ctxt_switches:"):
+                return int(line.split()[1])
+    except (OSError, ValueError):
+        pass
+    return None
+
+
 def _load_1min() -> float:
     try:
         return float(Path("/proc/loadavg").read_text().split()[0])
@@ -321,9 +332,11 @@ def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0, fly_args:
         time.sleep(settle_s)                           # imports, connect, arm: not the steady state
         a = (time.monotonic(), _proc_cpu_s(serve.pid), _proc_cpu_s(fly.pid))
         ta = (_thread_cpu_s(serve.pid), _thread_cpu_s(fly.pid))
+        wa = _voluntary_switches(serve.pid)
         time.sleep(duration_s * 0.8)
         b = (time.monotonic(), _proc_cpu_s(serve.pid), _proc_cpu_s(fly.pid))
         tb = (_thread_cpu_s(serve.pid), _thread_cpu_s(fly.pid))
+        wb = _voluntary_switches(serve.pid)
         try:
             fly.wait(timeout=duration_s + 90.0)
         except subprocess.TimeoutExpired:
@@ -347,6 +360,8 @@ def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0, fly_args:
     figs = {"window_s": (span, "s"), "load_1min_at_start": (load0, ""),
             "serve_cpu_fraction": ((b[1] - a[1]) / span, "core"),
             "fly_cpu_fraction": ((b[2] - a[2]) / span, "core"), "fly_exit_code": (float(fly.returncode), "")}
+    if wa is not None and wb is not None:              # each one a sleep that ended: serve's wake-ups
+        figs["serve_wakeups_per_s"] = ((wb - wa) / span, "1/s")
     for name, pid, before, after in (("serve", serve.pid, ta[0], tb[0]), ("fly", fly.pid, ta[1], tb[1])):
         main, rest = _thread_split(pid, before, after, span)
         figs[f"{name}_main_thread_cpu_fraction"] = (main, "core")
