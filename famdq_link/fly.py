@@ -19,7 +19,9 @@ Flags override the flight config (`--config`, default famdq_link/data/flight.tom
   --duration S               wall-time limit: at S a landing is requested, as with Ctrl-C
   --sync-mocap, --fixed-rate tick on each new mocap frame (lower latency) or on the --rate grid; default: on
                              each frame when the mocap streams at ≥ 95 % of --rate (famdq_link.link.fly_setup.
-                             choose_loop_mode), else the grid
+                             choose_loop_mode), else the grid. On each frame, the tick runs on the mocap
+                             reader thread as the frame arrives (loop_timing.run_on_input; the main thread
+                             keeps the fallback ticks), so no thread wake-up lies between frame and setpoints
   --rt-priority PRIO         SCHED_FIFO for the loop and its threads (the latency tail on a busy machine)
   --rerun TARGET, --tlog FILE  telemetry (famdq_link.telemetry): Rerun recording/viewer and the MAVLink log;
                              the loop report and overruns go in as "loop" events
@@ -82,7 +84,7 @@ def run(args) -> int:
     """The `famdq fly` handler; returns the exit code."""
     from famdq_link.clock import WallClock
     from famdq_link.flight_config import load_flight_config
-    from famdq_link.link.loop_timing import LoopTiming, run_data_synced, run_fixed_rate
+    from famdq_link.link.loop_timing import LoopTiming, run_data_synced, run_fixed_rate, run_on_input
     from famdq_link.vehicle import load_vehicle
 
     try:
@@ -217,7 +219,11 @@ def run(args) -> int:
                 return True
             return False
 
-        if mode == "mocap":
+        set_callback = getattr(mocap, "set_frame_callback", None)
+        if mode == "mocap" and set_callback is not None:
+            # tick on the reader thread as the frame arrives: no wake-up of this thread on the path
+            run_on_input(step, clock, timing, should_stop, is_new, set_callback)
+        elif mode == "mocap":
             run_data_synced(step, clock, timing, should_stop, is_new,
                             wait_new=wait_new if wait_frame is not None else None)
         else:

@@ -322,6 +322,35 @@ def test_wait_frame_wakes_on_the_next_frame_of_the_reader_thread():
     assert time.monotonic() - t0 >= 0.04
 
 
+def test_frame_callback_runs_on_the_reader_thread_after_each_frame_and_survives_errors():
+    """set_frame_callback: fn() on the reader thread after each published frame (the frame is already
+    latest()); an exception from it is recorded and counted, and the reader goes on; None stops the calls."""
+    import threading
+    src = MotionCaptureSource("mock", "", WallClock(), body_names=("a",), options={"rigid_bodies": "a(0,0,1,1,0,0,0)"})
+    seen = []
+
+    def fn():
+        seen.append((threading.get_ident(), src.latest().frame_number))
+        if len(seen) == 3:
+            raise RuntimeError("consumer failed")
+
+    src.set_frame_callback(fn)
+    src.start()
+    try:
+        assert wait_for(lambda: len(seen) >= 8, 5.0)               # mock streams at 100 Hz
+        src.set_frame_callback(None)
+        n = len(seen)
+        assert src.wait_frame(src.latest().frame_number, 5.0)
+        assert src.wait_frame(src.latest().frame_number, 5.0)
+        assert len(seen) <= n + 1                                   # at most a call already under way
+    finally:
+        src.close()
+    assert {ident for ident, _ in seen} == {src._thread.ident} != {threading.get_ident()}
+    numbers = [k for _, k in seen]
+    assert numbers == sorted(set(numbers))                          # each call saw a newer frame
+    assert "consumer failed" in (src.last_error or "") and src.stats.rejected >= 1
+
+
 def test_odometry_wait_frame_with_and_without_the_reader_thread(odometry_link):
     rx, br = odometry_link
     src = MavlinkOdometrySource(rx, WallClock(), body_map={197: "frame"}, own_thread=False)

@@ -3,7 +3,8 @@
 Owner: H7a (kept in famdq_link/link/ beside the links it paces). `LoopTiming` is pure (fed the scheduled, start and end time of each tick, seconds on one
 clock); `run_fixed_rate` is the thin loop that sleeps on a clock with `sleep_until` (famdq_link.clock.WallClock
 in flight, a simulated one in tests) and calls a step function on schedule; `run_data_synced` ticks when
-new input arrives (a mocap frame), with a fallback tick when it does not.
+new input arrives (a mocap frame), with a fallback tick when it does not; `run_on_input` does the same with the
+tick run on the input's own reader thread (no thread hand-off between the frame and its setpoints).
 
 Definitions (what the report's numbers mean):
   lateness  = t_start − t_scheduled of a tick (≥ 0 when the OS wakes us late); jitter is its distribution.
@@ -16,6 +17,7 @@ Definitions (what the report's numbers mean):
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import asdict, dataclass
 from typing import Callable
 
@@ -172,3 +174,98 @@ def run_data_synced(step: Callable[[], None], clock, timing: LoopTiming, should_
         timing.on_tick(min(scheduled, t_start), t_start, t_end)
         ticks += 1
         t_last = t_start
+
+
+class _RateBound:
+    """run_data_synced's rate bound, shared by run_on_input: a token bucket (tokens at 2 × rate, at most two
+    saved, one per tick) and never closer than a quarter period. Times in s on the loop's clock."""
+
+    def __init__(self, period_s: float, t_now_s: float):
+        self.period = period_s
+        self.token_s = 0.5 * period_s
+        self.t_last = t_now_s - period_s
+        self.tokens = 2.0
+
+    def earliest(self) -> float:
+        earliest = self.t_last + 0.25 * self.period
+        if self.tokens < 1.0:
+            earliest = max(earliest, self.t_last + (1.0 - self.tokens) * self.token_s)
+        return earliest
+
+    def deadline(self) -> float:
+        return self.t_last + 1.5 * self.period
+
+    def on_tick(self, t_start_s: float) -> None:
+        self.tokens = min(2.0, self.tokens + (t_start_s - self.t_last) / self.token_s) - 1.0
+        self.t_last = t_start_s
+
+
+def run_on_input(step: Callable[[], None], clock, timing: LoopTiming, should_stop: Callable[[], bool],
+                 is_new: Callable[[], bool], set_callback: Callable[[Callable[[], None] | None], None], *,
+                 max_ticks: int | None = None) -> None:
+    """`run_data_synced`'s loop (same rate bound, same fallback tick after 1.5 periods without input, same
+    timing records), but a data-triggered tick runs on the thread that received the input: `set_callback(fn)`
+    makes the source call fn() on its reader thread after each frame it publishes (set_callback(None) removes
+    it; e.g. MotionCaptureSource.set_frame_callback), and fn ticks there at once, or after sleeping to the
+    rate bound's earliest time. Why: handing a frame from the reader thread to the loop thread is an OS
+    wake-up of a sleeping thread, measured here (2-core VM, NatNet 240 Hz) at median 0.09 ms but p99 2.2 ms,
+    max 6.5 ms — the p99 of mocap→setpoints; the reader thread is awake already when the frame is there.
+
+    The calling thread waits, wakes for the fallback tick when input stops (so the supervisor's failsafes
+    keep running) and returns once should_stop() is true (checked before every tick, by whichever thread
+    ticks) or max_ticks ticks ran; it then removes the callback and waits for a tick in progress to end.
+    step() and should_stop() never run at the same time (one lock). An exception from step() or should_stop()
+    on the reader thread ends the loop and is raised here, in the calling thread. `clock` must be the
+    clock the wait timeouts run on (WallClock: the reader thread is real)."""
+    period = timing.period_s
+    cv = threading.Condition(threading.Lock())        # held while ticking; notified when the loop stops
+    bound = _RateBound(period, clock.now_s())
+    run = {"stop": False, "ticks": 0, "error": None}
+
+    def tick(scheduled: float) -> None:               # with cv held
+        if should_stop() or (max_ticks is not None and run["ticks"] >= max_ticks):
+            run["stop"] = True
+            cv.notify_all()
+            return
+        t_start = clock.now_s()
+        bound.on_tick(t_start)
+        step()
+        t_end = clock.now_s()
+        timing.on_tick(min(scheduled, t_start), t_start, t_end)
+        run["ticks"] += 1
+
+    def on_input() -> None:                           # the reader thread, after each frame
+        try:
+            with cv:
+                if run["stop"] or not is_new():
+                    return
+                wait = bound.earliest() - clock.now_s()
+            if wait > 0:                              # bunched frames: this thread waits out the rate bound
+                clock.sleep_until(clock.now_s() + wait)
+            with cv:
+                if not run["stop"] and is_new():      # the loop thread may have ticked on it meanwhile
+                    tick(clock.now_s())
+        except BaseException as exc:                  # noqa: BLE001 — handed to the loop thread, raised there
+            with cv:
+                run["error"] = exc
+                run["stop"] = True
+                cv.notify_all()
+
+    set_callback(on_input)
+    try:
+        with cv:
+            if is_new():                              # a frame that came before the callback was set
+                tick(clock.now_s())
+            while not run["stop"]:
+                deadline = bound.deadline()
+                now = clock.now_s()
+                if now < deadline:
+                    cv.wait(deadline - now)           # lets the reader thread tick; wakes for the fallback
+                    continue
+                tick(deadline)                        # no input for 1.5 periods: tick anyway
+    finally:
+        set_callback(None)
+        with cv:                                      # a reader tick in progress ends before we return
+            run["stop"] = True
+    if run["error"] is not None:
+        raise run["error"]

@@ -130,6 +130,7 @@ class MotionCaptureSource:
         self._thread: threading.Thread | None = None
         self._keepalive: threading.Thread | None = None
         self._count = 0
+        self._on_frame = None            # set_frame_callback: called on the reader thread after each frame
 
     # ---- life cycle ------------------------------------------------------------------------
     def start(self) -> None:
@@ -201,6 +202,13 @@ class MotionCaptureSource:
             if timeout_s > 0:
                 self._lock.wait(timeout_s)
             return self._is_newer(after_number)
+
+    def set_frame_callback(self, fn) -> None:
+        """fn() is called on the reader thread right after each new frame is published (None: no call).
+        For a loop that ticks on the frame where it arrives (famdq_link.link.loop_timing.run_on_input)
+        instead of waking another thread. An exception from fn is recorded in `last_error` and counted in
+        stats.rejected; the thread goes on reading."""
+        self._on_frame = fn
 
     def _is_newer(self, after_number: int | None) -> bool:
         f = self._latest
@@ -307,3 +315,10 @@ class MotionCaptureSource:
             self._lock.notify_all()
         self.stats.on_frame(t, None, n_invalid)
         self._first.set()
+        fn = self._on_frame
+        if fn is not None:
+            try:
+                fn()
+            except Exception as exc:  # the consumer's error must not end the reader: record, go on
+                self.last_error = f"frame callback failed: {exc!r}"
+                self.stats.on_reject()
