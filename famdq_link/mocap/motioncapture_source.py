@@ -279,30 +279,33 @@ class MotionCaptureSource:
             self._publish(t, rbs)
 
     def _publish(self, t: float, rbs) -> None:
-        # Plain floats: numpy on 3-vectors costs ~4× more per frame at mocap rates.
+        # Plain floats: numpy on 3-vectors costs ~4× more per frame at mocap rates; on the path frame →
+        # setpoints (the tick runs after this), so names bound locally and the position read in one tolist().
         (a, b, c), (d, e, f), (g, h, k) = self._A
         bodies = {}
         n_invalid = 0
+        get, array, isfinite, sample = rbs.get, np.array, math.isfinite, RigidBodySample
         for name in self.body_names:
-            rb = rbs.get(name)
+            rb = get(name)
             if rb is None:
                 n_invalid += 1
                 continue
             r = rb.rotation
-            x, y, z = (float(v) for v in rb.position)
+            pos = rb.position                        # the binding's numpy float32 (3,)
+            x, y, z = pos.tolist() if type(pos) is np.ndarray else (float(v) for v in pos)   # = float(v) each
             qw, qx, qy, qz = float(r.w), float(r.x), float(r.y), float(r.z)
             n2 = qw * qw + qx * qx + qy * qy + qz * qz
-            if not (math.isfinite(x + y + z + n2) and n2 > 1e-12):
+            if not (isfinite(x + y + z + n2) and n2 > 1e-12):
                 n_invalid += 1
                 self.stats.on_reject()
-                bodies[name] = RigidBodySample(name, np.full(3, np.nan), np.array([1.0, 0, 0, 0]), False)
+                bodies[name] = sample(name, np.full(3, np.nan), array([1.0, 0, 0, 0]), False)
                 continue
             n = math.sqrt(n2) * (1.0 if qw >= 0 else -1.0)
             qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
             # axes.py: p_w = A p, q_wb = (w, A v) (conjugation by the axes rotation).
-            p_w = np.array((a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + k * z))
-            q_wb = np.array((qw, a * qx + b * qy + c * qz, d * qx + e * qy + f * qz, g * qx + h * qy + k * qz))
-            bodies[name] = RigidBodySample(name, p_w, q_wb, True)
+            bodies[name] = sample(name, array((a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + k * z)),
+                                  array((qw, a * qx + b * qy + c * qz, d * qx + e * qy + f * qz,
+                                         g * qx + h * qy + k * qz)), True)
         if len(bodies) == 0:
             # Nothing we track (e.g. VRPN polling with no server, every body lost): no new
             # frame, so that the consumer sees the staleness in t_received_s.
@@ -314,7 +317,8 @@ class MotionCaptureSource:
             self._latest = frame
             self._lock.notify_all()
         self.stats.on_frame(t, None, n_invalid)
-        self._first.set()
+        if not self._first.is_set():      # Event.set takes its condition's lock: once is enough
+            self._first.set()
         fn = self._on_frame
         if fn is not None:
             try:
