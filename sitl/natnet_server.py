@@ -14,7 +14,8 @@ never binds D itself (it would steal the client's datagrams on a shared host): i
 its command socket.
 
 Poses: `get_bodies(t)` gives the truth, name → (p_w (3,) m, q_wb [w,x,y,z]) in the z-up world
-at server time t (s, on `clock`). They pass through a MocapEmulator (rate cadence, latency,
+at server time t (s, on `clock`); the orientation may instead be R_wb (body → world) as three lists of
+3 floats, Plant.mocap_poses' form, which the emulator takes without a conversion. They pass through a MocapEmulator (rate cadence, latency,
 noise, dropouts, freeze/jump faults; noiseless by default) and are sent in Motive's default
 y-up axes (famdq_link.mocap.axes), so the flight side's axis conversion is exercised.
 
@@ -36,6 +37,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from famdq_link.clock import Clock, WallClock
+from famdq_link.link import wire_math
 from famdq_link.mocap import axes as mocap_axes
 from famdq_link.mocap.source import DEFAULT_BODY_NAMES
 from famdq_sitl import natnet_packets as nn
@@ -61,7 +63,7 @@ class NatNetServer:
     bind_ip: address of the command socket (127.0.0.1 unless told otherwise).
     command_port: Motive's command port (1510 by default). data_port: the port reported in
     NAT_SERVERINFO and streamed to (1511). rate_hz: capture rate (None = the emulator's).
-    get_bodies: callable(t_s) → {name: (p_w, q_wb)}, z-up/FLU. emulator: noise, latency,
+    get_bodies: callable(t_s) → {name: (p_w, q_wb or R_wb rows)}, z-up/FLU. emulator: noise, latency,
     dropouts, faults (default: none). axes: the convention streamed ("optitrack" = y up).
     """
 
@@ -282,11 +284,11 @@ class NatNetServer:
             pose = raw.get(name)
             if pose is None:
                 continue
-            p_w, q_wb = pose
-            if _pose_floats(p_w, q_wb) is None:
+            p_w, rot = pose
+            if not (_rows_usable(p_w, rot) if type(rot) is list else _pose_floats(p_w, rot) is not None):
                 self.stats.get_bodies_errors += 1
                 continue
-            out[name] = (p_w, q_wb)  # the emulator takes quaternions as they are
+            out[name] = (p_w, rot)  # the emulator takes quaternions and rotation rows as they are
         return out
 
     def _passthrough(self) -> bool:
@@ -365,14 +367,30 @@ class NatNetServer:
                 self.stats.send_errors += 1
 
 
+def _rows_usable(p_w, R) -> bool:
+    """A position and rotation rows (lists of floats) that are finite: a non-finite value makes the sum so."""
+    try:
+        (x, y, z), r0, r1, r2 = p_w, R[0], R[1], R[2]
+        if len(R) != 3 or len(r0) != 3 or len(r1) != 3 or len(r2) != 3:
+            return False
+        return math.isfinite(float(x) + float(y) + float(z) + math.fsum(r0) + math.fsum(r1) + math.fsum(r2))
+    except (TypeError, ValueError, IndexError):
+        return False
+
+
 def _pose_floats(p_w, q_wb) -> tuple | None:
     """(x, y, z, qw, qx, qy, qz) as floats of a usable pose (finite position, finite non-zero quaternion of
-    4 elements; arrays, lists or tuples), else None (as famdq_link.mocap.source.sample_is_finite)."""
+    4 elements; arrays, lists or tuples — or R_wb as three lists of 3 floats, turned into its quaternion
+    with w ≥ 0), else None (as famdq_link.mocap.source.sample_is_finite)."""
     try:
         x, y, z = p_w.tolist() if hasattr(p_w, "tolist") else p_w
+        if type(q_wb) is list and len(q_wb) == 3:
+            if not _rows_usable(p_w, q_wb):
+                return None
+            q_wb = wire_math.rot_to_quat(q_wb)
         qw, qx, qy, qz = q_wb.tolist() if hasattr(q_wb, "tolist") else q_wb
         x, y, z, qw, qx, qy, qz = float(x), float(y), float(z), float(qw), float(qx), float(qy), float(qz)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, ZeroDivisionError):     # ZeroDivisionError: rows of no rotation (all 0)
         return None
     n2 = qw * qw + qx * qx + qy * qy + qz * qz
     return (x, y, z, qw, qx, qy, qz) if math.isfinite(x + y + z + n2) and n2 > 1e-12 else None

@@ -39,7 +39,6 @@ from pathlib import Path
 
 from famdq_link.clock import WallClock
 from famdq_link.config import ConfigError
-from famdq_link.link import wire_math
 from famdq_link.vehicle import load_vehicle
 
 DEFAULT_CONNECTIONS = ("udpout:127.0.0.1:14541", "udpout:127.0.0.1:14542")
@@ -130,7 +129,7 @@ class RealtimeSitl:
 
     def __init__(self, scenario, connections, *, mocap_port=1510, mocap_data_port=None, bind_ip="127.0.0.1",
                  signing_key=None, state_dir=None, vehicle=None):
-        from famdq_sitl.lockstep import FIRMWARE_PARAMS_DIR, build_mocap_emulator, build_plant, link_spec, truth_poses
+        from famdq_sitl.lockstep import FIRMWARE_PARAMS_DIR, build_mocap_emulator, build_plant, link_spec
         from famdq_sitl.module_fc import ModuleFC
         from famdq_sitl.natnet_server import NatNetServer
 
@@ -152,8 +151,6 @@ class RealtimeSitl:
                                      params_path=FIRMWARE_PARAMS_DIR / f"module{i + 1}.params",
                                      state_dir=Path(state_dir) / f"module{i + 1}", signing_key=signing_key,
                                      seed=scenario.seed, imu_noise=scenario.imu.noise))
-        self._truth_poses = truth_poses
-        self._truth = self.plant.truth()
         self._poses, self._poses_tick = None, -1
         emu = build_mocap_emulator(scenario)
         data_port = mocap_data_port if mocap_data_port is not None else (mocap_port + 1 if mocap_port else 0)
@@ -188,13 +185,12 @@ class RealtimeSitl:
         self.natnet.bind()
 
     def _bodies(self, t_s: float) -> dict:
-        """NatNet's truth: name → (p_w, q_wb [w, x, y, z]) of the last plant step (t_s is the capture time;
-        the poses are those of the step before it, as a server reading them on a thread would get).
-        Computed once per tick, on demand, in plain floats."""
+        """NatNet's truth: name → (p_w [x, y, z] m, R_wb rows) of the last plant step (t_s is the capture
+        time; the poses are those of the step before it, as a server reading them on a thread would get).
+        Plant.mocap_poses once per tick, on demand: plain floats, the form the mocap emulator takes as the
+        lock-step runner gives it (no PlantTruth, no quaternion conversion here)."""
         if self._poses_tick != self.ticks:
-            q = wire_math.rot_to_quat
-            self._poses = {name: (tuple(p.tolist()), q(R.tolist()))
-                           for name, (p, R) in self._truth_poses(self._truth).items()}
+            self._poses = self.plant.mocap_poses()
             self._poses_tick = self.ticks
         return self._poses
 
@@ -221,12 +217,13 @@ class RealtimeSitl:
             natnet.poll(commands=False)       # a frame due mid-tick goes out now, not after the tick (jitter)
             plant.set_servo_target(fcs[0].servo_target_rad)
             plant.step(steps_per_tick)
-            tr = self._truth = plant.truth()
+            landed = plant.on_ground()        # PlantTruth.on_ground without building the whole truth
             for fc in fcs:
-                fc.set_landed(tr.on_ground)
+                fc.set_landed(landed)
             self.ticks += 1
             if status is not None and now >= next_status:
                 next_status += 5.0
+                tr = plant.truth()
                 print(f"  t={now:7.1f} s  z={tr.p_w[0][2]:.2f} m  armed={[fc.armed for fc in fcs]}  "
                       f"modes={[fc.mode_name for fc in fcs]}  overruns={self.overruns}", file=status, flush=True)
             t_next += self.module_dt_s

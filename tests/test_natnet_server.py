@@ -334,6 +334,55 @@ def test_direct_path_equals_the_emulator_path():
         slow.stop()
 
 
+def test_rotation_rows_stream_as_their_quaternion_on_both_paths():
+    """get_bodies may give R_wb as rows (Plant.mocap_poses' form, what serve hands over): the frames are those
+    of the same poses as quaternions, on the plain path and through a noisy emulator (same seed, same draws);
+    non-finite rows are counted and left out."""
+    scene = demo_scene("circle")
+
+    def as_rows(t):
+        return {n: (list(map(float, p)), quat_to_rot(np.asarray(q, dtype=float)).tolist()) for n, (p, q) in scene(t).items()}
+
+    bad = {"flag": False}
+
+    def rows_or_bad(t):
+        out = as_rows(t)
+        if bad["flag"]:
+            p, R = out["frame"]
+            out["frame"] = (p, [[float("nan"), 0.0, 0.0]] + R[1:])
+        return out
+
+    def emu():
+        return MocapEmulator(rate_hz=240.0, latency_s=0.0, noise_pos_m=0.001, noise_rot_rad=0.01, seed=4)
+    servers = [NatNetServer("127.0.0.1", 0, 0, 240.0, scene), NatNetServer("127.0.0.1", 0, 0, 240.0, rows_or_bad),
+               NatNetServer("127.0.0.1", 0, 0, None, scene, emulator=emu()),
+               NatNetServer("127.0.0.1", 0, 0, None, rows_or_bad, emulator=emu())]
+    try:
+        for srv in servers:
+            srv.bind()
+        for t in (0.0, 0.37, 1.1, 2.9):
+            frames = []
+            for srv in servers:
+                srv._capture(t)
+                frames.append(nn.decode_frame(srv._pending.pop()[1]))
+            for q_form, r_form in ((frames[0], frames[1]), (frames[2], frames[3])):
+                assert q_form["frame_number"] == r_form["frame_number"]
+                for x, y in zip(q_form["bodies"], r_form["bodies"]):
+                    assert x.id == y.id and x.tracked and y.tracked
+                    np.testing.assert_allclose(x.position, y.position, atol=1e-6)
+                    np.testing.assert_allclose(x.quat_xyzw, y.quat_xyzw, atol=1e-6)
+            assert frames[0]["bodies"][0].position != frames[2]["bodies"][0].position      # the noise is there
+        bad["flag"] = True
+        for srv in servers[1::2]:
+            srv._capture(3.0)
+            frame = nn.decode_frame(srv._pending.pop()[1])
+            assert srv.stats.get_bodies_errors == 1
+            assert [b.tracked for b in frame["bodies"]] == [False, True, True, True]     # the bad one untracked
+    finally:
+        for srv in servers:
+            srv.stop()
+
+
 def test_data_port_zero_picks_and_reports_a_free_port():
     srv = NatNetServer("127.0.0.1", 0, 0, 100.0, demo_scene("static")).start()
     c = RawClient(srv.command_port)
