@@ -115,7 +115,8 @@ class _Every:
 
 class CentralController:
     """See the module docstring. Public: step(), phase, finished, mission_completed, events,
-    request_land/hold/kill(), stats, last_command, last_state, last_health, last_output."""
+    request_land/hold/kill(), stats, last_command, last_state, last_health, last_output,
+    t_setpoints_sent_s (clock time, s, just after the last setpoint pair was written; None before)."""
 
     def __init__(self, vehicle, gains, config, links, mocap, clock, mission, telemetry=None, *,
                  controller=None, expected=None):
@@ -152,6 +153,7 @@ class CentralController:
                                         "setpoints_sent", "servo_sent", "odometry_sent", "telemetry_errors",
                                         "overruns")}
         self._dt = (0, 0.0, 0.0, 0.0)   # tick intervals from the clock: count, Σ, Σ², max
+        self.t_setpoints_sent_s = None  # the clock right after the last setpoint pair was written, s
 
     # ---- public ---------------------------------------------------------------------------------
     @property
@@ -385,6 +387,7 @@ class CentralController:
                     counters["setpoints_sent"] += 1
             except Exception as exc:
                 self._count_error("link_errors", self.clock.now_s(), f"module{i + 1} send: {exc!r}")
+        self.t_setpoints_sent_s = self.clock.now_s()    # `famdq fly`'s mocap → setpoints-on-the-wire latency
 
     def _guard(self, link, method, counter, i, *args):
         """link.method(*args) on module i's link: counted in `counter` unless it returns False; an exception

@@ -176,7 +176,10 @@ def run(args) -> int:
             sent = controller.counters.get("setpoints_sent", 0) if hasattr(controller, "counters") else 0
             controller.step()
             if hasattr(controller, "counters") and controller.counters.get("setpoints_sent", 0) > sent:
-                latency.on_send(frame, clock.now_s(), t_start)
+                t_end = clock.now_s()
+                t_sent = getattr(controller, "t_setpoints_sent_s", None)   # the instant they were written
+                latency.on_send(frame, t_sent if t_sent is not None and t_start <= t_sent <= t_end else t_end,
+                                t_start, t_end)
             if timing.skipped > skipped["n"] and clock.now_s() - skipped["t"] >= 1.0:
                 # Overruns into telemetry, at most one event a second.
                 _telemetry_event(telemetry, clock.now_s(), "warning", "loop",
@@ -279,8 +282,9 @@ def run(args) -> int:
             print(f"famdq fly: mocap frame received → setpoints written: median "
                   f"{mocap_latency['median_s'] * 1e6:.0f} µs, p99 {mocap_latency['p99_s'] * 1e6:.0f} µs "
                   f"({mocap_latency['samples']} frames; waiting for the tick: median "
-                  f"{mocap_latency['wait_median_s'] * 1e6:.0f} µs, p99 {mocap_latency['wait_p99_s'] * 1e6:.0f} µs)",
-                  file=sys.stderr)
+                  f"{mocap_latency['wait_median_s'] * 1e6:.0f} µs, p99 {mocap_latency['wait_p99_s'] * 1e6:.0f} µs; "
+                  f"to the tick's end: median {mocap_latency.get('tick_end_median_s', math.nan) * 1e6:.0f} µs, p99 "
+                  f"{mocap_latency.get('tick_end_p99_s', math.nan) * 1e6:.0f} µs)", file=sys.stderr)
         print(f"famdq fly: {outcome or 'stopped'}", file=sys.stderr)
         if telemetry is not None:
             _telemetry_event(telemetry, clock.now_s(), "info", "loop",

@@ -306,3 +306,46 @@ def test_finite_command_checks_the_float_twins_and_the_arrays_alike(where):
     ok = ModuleSetpoint.from_floats(((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), 2.0, 0.3, 0.0, (0.0, 0.0, 1.0))
     for sp in (from_floats, from_arrays):
         assert not _finite_command(GlobalCommand(0.0, (ok, sp), servo, False))
+
+
+def test_the_setpoints_sent_instant_is_stamped_after_the_second_module_is_written(tmp_path):
+    """t_setpoints_sent_s (famdq fly's mocap → setpoints-on-the-wire figure): the clock read just after the
+    last setpoint of a tick went to its link; ticks that send none (setpoint_hz decimation) leave it alone."""
+    cfg = _config()
+    cfg = replace(cfg, rates=replace(cfg.rates, setpoint_hz=RATE / 2))
+    rig = _rig(tmp_path, cfg, PDController())
+    clock, links, fcs, mocap, cc, _ = rig
+
+    class Reads:                       # the controller's clock, each read a nanosecond later than the last
+        def __init__(self, inner):
+            self.inner, self.n = inner, 0
+
+        def now_s(self):
+            self.n += 1
+            return self.inner.now_s() + 1e-9 * self.n
+
+    reads = Reads(clock)
+    cc.clock = reads
+    written = []
+    for link in links:
+        def send(sp, _orig=link.send_setpoint):
+            written.append(reads.n)
+            return _orig(sp)
+        link.send_setpoint = send
+    checked = {"sent": 0, "quiet": 0}
+
+    def on_tick(cc, t):
+        if checked["sent"] + checked["quiet"] >= 400:
+            return
+        if written:
+            assert len(written) == 2
+            assert cc.t_setpoints_sent_s == pytest.approx(clock.now_s() + 1e-9 * (written[-1] + 1), abs=1e-12)
+            checked["sent"] += 1
+            checked["last"] = cc.t_setpoints_sent_s
+        elif "last" in checked:
+            assert cc.t_setpoints_sent_s == checked["last"]
+            checked["quiet"] += 1
+        written.clear()
+
+    _fly(rig, max_s=3.0, on_tick=on_tick)
+    assert checked["sent"] > 100 and checked["quiet"] > 100

@@ -477,6 +477,22 @@ def test_mocap_latency_splits_the_wait_for_the_tick_from_the_tick_work():
     assert r["p99_s"] == pytest.approx(0.003)
 
 
+def test_mocap_latency_reports_the_tick_end_beside_the_send():
+    """With each tick's end given, tick_end_* is arrival → end of tick (work after the send included)."""
+    from types import SimpleNamespace as NS
+    from famdq_link.fly import MocapLatency
+    lat = MocapLatency()
+    for k in range(100):
+        t = k * 0.01
+        lat.on_send(NS(frame_number=k, t_received_s=t), t + 0.001, t_start_s=t + 0.0002, t_end_s=t + 0.0015 + 0.001 * (k == 7))
+    r = lat.report()
+    assert r["median_s"] == pytest.approx(0.001) and r["tick_end_median_s"] == pytest.approx(0.0015)
+    assert r["tick_end_p99_s"] == pytest.approx(0.0025)          # the one slow end is the 99th percentile of 100
+    lat = MocapLatency()
+    lat.on_send(NS(frame_number=1, t_received_s=0.0), 0.001, t_start_s=0.0)
+    assert "tick_end_median_s" not in lat.report()
+
+
 class _FakeController:
     """Stands in for CentralController to check fly's exit-code mapping (the real one is exercised above)."""
 

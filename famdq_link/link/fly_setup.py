@@ -170,33 +170,42 @@ class MocapLatency:
     """Latency from a mocap frame's arrival (its t_received_s) to the setpoints written in the first tick
     that used it (issue 4 benchmark "mocap-sample-to-setpoints-on-the-wire"). Each frame counts once.
     With the tick's start time it is split into the wait (arrival → tick start: the hand-off from the
-    reader thread, or the fixed grid's phase) and the work (tick start → setpoints written)."""
+    reader thread, or the fixed grid's phase) and the work (tick start → setpoints written). With the
+    tick's end time as well, `tick_end_*` is arrival → end of that tick (the work after the send included:
+    odometry, status texts, telemetry, and whatever else the tick does after the setpoints)."""
 
     def __init__(self, keep: int = 100_000):
         self.samples: list[float] = []
         self.waits: list[float] = []
+        self.ends: list[float] = []
         self.keep = keep
         self._last_number = None
 
-    def on_send(self, frame, t_sent_s: float, t_start_s: float | None = None) -> None:
+    def on_send(self, frame, t_sent_s: float, t_start_s: float | None = None, t_end_s: float | None = None) -> None:
         if frame is None or frame.frame_number == self._last_number or len(self.samples) >= self.keep:
             return
         self._last_number = frame.frame_number
         self.samples.append(t_sent_s - frame.t_received_s)
         if t_start_s is not None:
             self.waits.append(t_start_s - frame.t_received_s)
+        if t_end_s is not None:
+            self.ends.append(t_end_s - frame.t_received_s)
 
     def report(self) -> dict:
         if not self.samples:
             return {"samples": 0}
+
+        def med_p99(v):
+            v = sorted(v)
+            return v[len(v) // 2], v[min(len(v) - 1, int(0.99 * len(v)))]
         a = sorted(self.samples)
         out = {"samples": len(a), "median_s": a[len(a) // 2], "p99_s": a[min(len(a) - 1, int(0.99 * len(a)))],
                "max_s": a[-1]}
         if len(self.waits) == len(self.samples):
-            w = sorted(self.waits)
-            work = sorted(s - x for s, x in zip(self.samples, self.waits))
-            out.update(wait_median_s=w[len(w) // 2], wait_p99_s=w[min(len(w) - 1, int(0.99 * len(w)))],
-                       work_median_s=work[len(work) // 2], work_p99_s=work[min(len(work) - 1, int(0.99 * len(work)))])
+            out["wait_median_s"], out["wait_p99_s"] = med_p99(self.waits)
+            out["work_median_s"], out["work_p99_s"] = med_p99([s - x for s, x in zip(self.samples, self.waits)])
+        if len(self.ends) == len(self.samples):
+            out["tick_end_median_s"], out["tick_end_p99_s"] = med_p99(self.ends)
         return out
 
 
