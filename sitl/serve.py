@@ -23,6 +23,12 @@ their times (NatNetServer.poll, DelayLineSocket.poll) and sleeps until the next 
 ≈ 50 µs of CPU on a VM. Frames are captured at their own instants on the poses of the last plant step
 (as a thread reading them would), at the end of each tick; datagrams for a module FC are taken in when
 it reads its socket, each once due from its kernel arrival stamp.
+Wake-ups: each sleep that ends costs ≈ 30 µs of CPU here, and the first datagram that wakes the sleeping
+flier ≈ 50 µs more (the ones right after it ≈ 4 µs). So a NatNet frame may leave up to FRAME_SLACK_S
+(0.25 ms) and a delay line's datagram up to LINK_SLACK_S (1 ms) after its due time, to share a wake-up
+with the other or with the tick: the mocap latency is then 3–3.25 ms for the default 3 ms, a link's
+latency + U(0, jitter) gains at most 1 ms (the flier → FC direction is already read at the FC's 4 ms
+ticks, as a real FC polls its UART). Nothing leaves early.
 FAMDQ_SERVE_PROFILE=FILE (a developer's switch) writes a cProfile (CPU time) of the loop to FILE at exit.
 """
 
@@ -42,6 +48,10 @@ from famdq_link.config import ConfigError
 from famdq_link.vehicle import load_vehicle
 
 DEFAULT_CONNECTIONS = ("udpout:127.0.0.1:14541", "udpout:127.0.0.1:14542")
+# Timing tolerances of what run() sends between ticks (module docstring, "Wake-ups"): how late after its
+# due time a NatNet frame / a delay line's datagram may leave so that it shares a wake-up with another.
+FRAME_SLACK_S = 0.00025
+LINK_SLACK_S = 0.001
 
 
 def register(subparsers) -> None:
@@ -196,7 +206,7 @@ class RealtimeSitl:
 
     def run(self, stop: threading.Event, duration_s: float | None = None, status=None) -> None:
         """Step in real time until `stop` is set or duration_s passes."""
-        plant, fcs, clock, natnet = self.plant, self.fcs, self.clock, self.natnet
+        plant, fcs, clock, natnet, lines = self.plant, self.fcs, self.clock, self.natnet, self.delay_lines
         natnet.bind()
         steps_per_tick = max(1, int(round(self.module_dt_s / self.dt_s)))
         t_next = clock.now_s()
@@ -215,6 +225,8 @@ class RealtimeSitl:
                 R_wi, omega_i = plant.imu(i)
                 plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, self.module_dt_s))
             natnet.poll(commands=False)       # a frame due mid-tick goes out now, not after the tick (jitter)
+            for line in lines:                # datagrams due by now (their wake-up merged into the tick)
+                line.poll(now)
             plant.set_servo_target(fcs[0].servo_target_rad)
             plant.step(steps_per_tick)
             landed = plant.on_ground()        # PlantTruth.on_ground without building the whole truth
@@ -239,12 +251,14 @@ class RealtimeSitl:
         line_due = min((line.next_due_s() for line in lines), default=math.inf)
         commands = True                       # NatNet commands (connect, 1 Hz keep-alives): once a tick
         while True:
-            wake = natnet.poll(now, capture_until_s=t_next, commands=commands)
+            frame_due = natnet.poll(now, capture_until_s=t_next, commands=commands)
             commands = False
             if now >= line_due:
                 line_due = min(line.poll(now) for line in lines)
-            wake = min(wake, line_due)
-            if wake >= t_next or stop.is_set():
+            # Each thing may wait out its slack for another: one wake-up (≈ 30 µs of CPU) and one wake of the
+            # flier (the first datagram to a sleeping receiver ≈ 50 µs, the ones right after it ≈ 4 µs) for both.
+            wake = min(frame_due + FRAME_SLACK_S, line_due + LINK_SLACK_S)
+            if wake >= t_next or stop.is_set():     # the tick sends what is due by then
                 return
             clock.sleep_until(wake)
             now = clock.now_s()
