@@ -41,7 +41,7 @@ from famdq_link.link import wire_math
 from famdq_link.mocap import axes as mocap_axes
 from famdq_link.mocap.source import DEFAULT_BODY_NAMES
 from famdq_sitl import natnet_packets as nn
-from famdq_sitl.mocap_emu import MocapEmulator
+from famdq_sitl.mocap_emu import MocapEmulator, _as_quat, _in_any
 
 SEND_MODES = ("data_port", "command_address", "both")
 
@@ -341,11 +341,57 @@ class NatNetServer:
                                      _pose_floats(s.p_w, s.q_wb)))
         return frame.frame_number, bodies
 
+    def _bodies_noisy(self, t: float) -> tuple[int, list[nn.RigidBodyData]] | None:
+        """A noisy emulator without faults or body dropouts (the scenarios' default mocap): what
+        `_bodies_emulated` gives, bit for bit, in plain floats straight into the wire bodies.
+
+        The arithmetic of MocapEmulator.sample's plain case (`_sample_plain`: the frame's seeded draws
+        `_noise(k, n)`, position + n·σ_p, world-frame δq(n·σ_r) ⊗ q, unit with w ≥ 0) in the same order,
+        without its arrays and sample objects (≈ 40 % of a capture); tests compare the packets byte for byte.
+        """
+        e = self.emulator
+        if e.dropouts and _in_any(t, e.dropouts):
+            return None
+        truth = self._truth(t)
+        k = e.frame_number(t)
+        noise = e._noise(k, len(truth)).tolist()
+        sp, sr = e.noise_pos_m, e.noise_rot_rad
+        rows = {}
+        for j, (name, (p_w, rot)) in enumerate(truth.items()):
+            if type(p_w) is list:
+                x, y, z = p_w
+            else:
+                x, y, z = p_w.tolist() if hasattr(p_w, "tolist") else (float(v) for v in p_w)
+            bw, bx, by, bz = _as_quat(rot)
+            n0, n1, n2, n3, n4, n5 = noise[j]
+            rx, ry, rz = n3 * sr, n4 * sr, n5 * sr
+            angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+            if angle < 1e-12:
+                aw, ax, ay, az = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+            else:
+                sa = math.sin(0.5 * angle) / angle
+                aw, ax, ay, az = math.cos(0.5 * angle), rx * sa, ry * sa, rz * sa
+            qw = aw * bw - ax * bx - ay * by - az * bz
+            qx = aw * bx + ax * bw + ay * bz - az * by
+            qy = aw * by - ax * bz + ay * bw + az * bx
+            qz = aw * bz + ax * by - ay * bx + az * bw
+            nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            if qw < 0:
+                nq = -nq
+            rows[name] = (float(x + n0 * sp), float(y + n1 * sp), float(z + n2 * sp),
+                          qw / nq, qx / nq, qy / nq, qz / nq)
+        ids, wire = self._ids, self._wire
+        return k, [wire(ids[name], rows.get(name)) for name in self.body_names]
+
+    def _noisy_plain(self) -> bool:
+        e = self.emulator
+        return (e.noise_pos_m > 0 or e.noise_rot_rad > 0) and not e.faults and not e.body_dropouts
+
     def _capture(self, t: float) -> None:
         if self._passthrough():
             number, bodies = self.emulator.frame_number(t), self._bodies_direct(t)
         else:
-            got = self._bodies_emulated(t)
+            got = self._bodies_noisy(t) if self._noisy_plain() else self._bodies_emulated(t)
             if got is None:
                 return
             number, bodies = got

@@ -383,6 +383,62 @@ def test_rotation_rows_stream_as_their_quaternion_on_both_paths():
             srv.stop()
 
 
+def test_noisy_float_path_sends_the_emulator_paths_bytes():
+    """The default (noisy, fault-free) mocap's float path: the same packets, byte for byte, as the emulator path
+    (MocapEmulator.sample) on random poses given as quaternions, arrays or rotation rows, a body missing, a
+    non-finite body, and no frame inside a dropout window."""
+    rng = np.random.default_rng(8)
+    names = ("frame", "module1", "module2", "end_effector")
+    state = {}
+
+    def truth(t):
+        return state["poses"]
+
+    def random_poses(form):
+        out = {}
+        for name in names:
+            q = rng.normal(size=4)
+            q /= np.linalg.norm(q)
+            p = rng.normal(size=3)
+            if form == "rows":
+                out[name] = (p.tolist(), quat_to_rot(q).tolist())
+            elif form == "arrays":
+                out[name] = (p, q)
+            else:
+                out[name] = (tuple(p.tolist()), tuple(q.tolist()))
+        return out
+
+    emu = dict(rate_hz=240.0, latency_s=0.003, noise_pos_m=0.0002, noise_rot_rad=0.001, seed=9, dropouts=[(2.0, 2.1)])
+    fast = NatNetServer("127.0.0.1", 0, 0, None, truth, emulator=MocapEmulator(**emu))
+    slow = NatNetServer("127.0.0.1", 0, 0, None, truth, emulator=MocapEmulator(**emu))
+    slow._noisy_plain = lambda: False                 # the general path, as before the float path
+    try:
+        state["poses"] = random_poses("rows")
+        fast.bind()
+        slow.bind()
+        assert fast._noisy_plain() and not fast._passthrough()
+        sent = 0
+        for i in range(300):
+            form = ("rows", "arrays", "tuples")[i % 3]
+            state["poses"] = random_poses(form)
+            if i % 50 == 7:
+                del state["poses"]["module2"]
+            if i % 50 == 13:
+                state["poses"]["frame"] = ([float("nan"), 0.0, 0.0], state["poses"]["frame"][1])
+            t = float(rng.uniform(0.0, 5.0))
+            fast._capture(t)
+            slow._capture(t)
+            if 2.0 <= t < 2.1:
+                assert not fast._pending and not slow._pending
+                continue
+            assert fast._pending.pop() == slow._pending.pop()
+            sent += 1
+        assert sent > 250 and fast.stats.get_bodies_errors == slow.stats.get_bodies_errors == 6
+    finally:
+        fast.stop()
+        slow.stop()
+
+
 def test_data_port_zero_picks_and_reports_a_free_port():
     srv = NatNetServer("127.0.0.1", 0, 0, 100.0, demo_scene("static")).start()
     c = RawClient(srv.command_port)
