@@ -154,6 +154,29 @@ class DelayLineSocket:
     def recv(self, bufsize: int, flags: int = 0) -> bytes:
         return self.recvfrom(bufsize, flags)[0]
 
+    def mavfile_recv(self, mavfile):
+        """`mavudp.recv` for `mavfile` reading from this line: the next datagram due (b"" when none is),
+        with mavudp's bookkeeping of who sent it (udpin: `clients`; broadcast: `last_address`), without
+        a socket error raised and caught for every empty read (the FC reads at each of its ticks)."""
+        q, clock, poller, drain, down = self._in, self.clock, self._poller, self._drain, self.down
+
+        def recv(n=None):
+            if not q or q[0][0] > clock.now_s():
+                if not poller.poll(0):
+                    return b""
+                drain()
+                if not q or q[0][0] > clock.now_s():
+                    return b""
+            _, data, source = q.popleft()
+            down.delivered(len(data))
+            if mavfile.udp_server:
+                mavfile.clients.add(source)
+                mavfile.clients_last_alive[source] = time.time()
+            elif mavfile.broadcast:
+                mavfile.last_address = source
+            return data
+        return recv
+
     def pending_in(self) -> int:
         """Incoming datagrams admitted and not yet due (the ones still in the kernel not counted)."""
         return len(self._in)
@@ -167,10 +190,12 @@ class DelayLineSocket:
 def emulate_link(mavfile, spec_out: LinkSpec, spec_in: LinkSpec | None = None, clock: Clock | None = None,
                  seed: int = 0) -> DelayLineSocket:
     """Put a DelayLineSocket in place of a pymavlink UDP connection's socket (`mavudp.port`, which its
-    recv/write use); returns it (poll it for the outgoing datagrams). The mavfile's fd is unchanged."""
+    write uses) and its `recv` (DelayLineSocket.mavfile_recv); returns the line (poll it for the outgoing
+    datagrams). The mavfile's fd is unchanged."""
     sock = getattr(mavfile, "port", None)
     if not isinstance(sock, socket.socket) or sock.type != socket.SOCK_DGRAM:
         raise ValueError(f"emulate_link needs a UDP mavfile, got {type(mavfile).__name__}")
     line = DelayLineSocket(sock, spec_out, spec_in, clock=clock, seed=seed)
     mavfile.port = line
+    mavfile.recv = line.mavfile_recv(mavfile)      # an instance attribute: recv_msg and ModuleFC read through it
     return line

@@ -211,3 +211,33 @@ def test_emulate_link_on_a_pymavlink_udpout_both_ways():
         peer.close()
     with pytest.raises(ValueError):
         emulate_link(object(), LinkSpec())
+
+
+def test_emulate_link_on_a_udpin_learns_the_sender_and_answers_it_delayed():
+    """udpin (the FC listens): a datagram let through registers its sender as mavudp does, and the reply
+    goes to that sender after the outgoing latency; an empty read is b"" with no error."""
+    from famdq_link.mavlink import local_port, open_connection
+    fc = open_connection("udpin:127.0.0.1:0", source_system=1)
+    peer = open_connection(f"udpout:127.0.0.1:{local_port(fc)}", source_system=255)
+    clock = SimClock(1.0)
+    try:
+        line = emulate_link(fc, LinkSpec(latency_s=0.05), LinkSpec(latency_s=0.02), clock=clock, seed=2)
+        assert fc.recv() == b"" and not fc.clients
+        peer.mav.heartbeat_send(6, 8, 0, 0, 0)
+        _wait_readable(line._sock)
+        assert fc.recv_msg() is None and not fc.clients     # taken in at 1.0, due at 1.02
+        clock.set(1.02)
+        msg = fc.recv_match(type="HEARTBEAT", blocking=False)
+        assert msg is not None and msg.get_srcSystem() == 255
+        assert len(fc.clients) == 1 and line.counters()["down"]["delivered"] == 1
+        fc.mav.heartbeat_send(2, 12, 0, 0, 0)                # to the client just learnt, held 50 ms
+        assert line.poll(1.069) == pytest.approx(1.07)
+        line.poll(1.07)
+        got = None
+        deadline = time.monotonic() + 2.0
+        while got is None and time.monotonic() < deadline:
+            got = peer.recv_match(type="HEARTBEAT", blocking=True, timeout=0.1)
+        assert got is not None and got.get_srcSystem() == 1
+    finally:
+        fc.close()
+        peer.close()
