@@ -28,6 +28,8 @@ Flags override the flight config (`--config`, default famdq_link/data/flight.tom
 --sitl starts `famdq sitl serve` beside it as a child process (its module-i sends to our udpin ports, its
 NatNet server on our mocap port), waits for both modules' heartbeats, and stops it at exit.
 
+FAMDQ_FLY_PROFILE=FILE in the environment: a cProfile of the controller ticks (pstats) written there at exit.
+
 Operator: Ctrl-C (or SIGTERM) requests a landing; a second Ctrl-C kills (force-disarm both, then wait up to
 KILL_FLUSH_S for the heartbeats to confirm); a third exits without waiting.
 Exit codes: 0 — mission flown, landed and both disarmed; 2 — bad flags or config (message names the flag
@@ -40,6 +42,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import subprocess
 import sys
@@ -56,6 +59,7 @@ from famdq_link.link.fly_setup import (MOCAP_FORMS, FlagError, MocapLatency, Moc
 EXIT_OK, EXIT_RUNTIME, EXIT_BAD_INPUT = 0, 1, 2
 KILL_FLUSH_S = 2.0          # chosen: after a kill, tick at most this long for the disarms to be confirmed
                             # (3 tries 0.5 s apart, heartbeats at 1 Hz)
+PROFILE_ENV = "FAMDQ_FLY_PROFILE"   # =FILE: cProfile of the controller ticks (pstats format), written at exit
 LAND_GRACE_S = 10.0         # chosen: beyond failsafe.landing_timeout_s after --duration before giving up
 
 
@@ -126,6 +130,7 @@ def run(args) -> int:
         return EXIT_RUNTIME
 
     child, mocap, controller, operator, telemetry = None, None, None, Operator(), None
+    profiler = None
     cpu = {}                     # CPU time of this process over the flight loop (issue 4: ≤ 25 % of a core at 200 Hz)
     timing = LoopTiming(cfg.rates.controller_hz)
     latency = MocapLatency()
@@ -159,6 +164,9 @@ def run(args) -> int:
         skipped = {"n": 0, "t": -math.inf}
 
         used = {"frame_number": None}
+        if os.environ.get(PROFILE_ENV):
+            import cProfile
+            profiler = cProfile.Profile()
 
         def is_new() -> bool:
             f = mocap.latest()
@@ -174,7 +182,14 @@ def run(args) -> int:
             frame = mocap.latest()
             used["frame_number"] = frame.frame_number if frame is not None else None
             sent = controller.counters.get("setpoints_sent", 0) if hasattr(controller, "counters") else 0
-            controller.step()
+            if profiler is not None:                # FAMDQ_FLY_PROFILE: the ticks alone, on whichever thread
+                profiler.enable()
+                try:
+                    controller.step()
+                finally:
+                    profiler.disable()
+            else:
+                controller.step()
             if hasattr(controller, "counters") and controller.counters.get("setpoints_sent", 0) > sent:
                 t_end = clock.now_s()
                 t_sent = getattr(controller, "t_setpoints_sent_s", None)   # the instant they were written
@@ -293,6 +308,12 @@ def run(args) -> int:
                 summary["telemetry"] = telemetry.close()
             except Exception as exc:  # a sink that fails at close: report, still exit cleanly
                 summary["telemetry"] = {"error": repr(exc)}
+        if profiler is not None:
+            try:
+                profiler.dump_stats(os.environ[PROFILE_ENV])
+            except OSError as exc:
+                print(f"famdq fly: cannot write {PROFILE_ENV}={os.environ[PROFILE_ENV]}: {exc.strerror or exc}",
+                      file=sys.stderr)
         if args.summary_json:
             try:
                 Path(args.summary_json).write_text(json.dumps(summary, indent=2, default=str), encoding="utf-8")

@@ -547,6 +547,33 @@ def test_exit_code_follows_the_controllers_verdict(monkeypatch, capsys, complete
     assert "loop: 20 ticks" in err
 
 
+def test_fly_profile_env_writes_a_cprofile_of_the_ticks(monkeypatch, capsys, tmp_path):
+    """FAMDQ_FLY_PROFILE=FILE: a pstats file of the controller's step() calls, one per tick."""
+    import pstats
+
+    import famdq_link.flight as flight
+    import famdq_link.fly as fly_mod
+
+    class NoMocap:
+        def start(self):
+            pass
+
+        def latest(self):
+            return None
+
+        def close(self):
+            pass
+    monkeypatch.setattr(flight, "CentralController", _FakeController)
+    monkeypatch.setattr(fly_mod, "build_mocap", lambda cfg, clock: NoMocap())
+    out = tmp_path / "fly.prof"
+    monkeypatch.setenv(fly_mod.PROFILE_ENV, str(out))
+    ports = (_free_udp_port(), _free_udp_port())
+    got, err = fly(["--module1", f"udpin:127.0.0.1:{ports[0]}", "--module2", f"udpin:127.0.0.1:{ports[1]}"], capsys)
+    assert got == 0, err
+    calls = {fn[2]: st[1] for fn, st in pstats.Stats(str(out)).stats.items()}
+    assert calls["step"] == 20                        # _FakeController.step, once per tick
+
+
 def test_data_synced_loop_waits_on_the_hand_off_instead_of_polling():
     """With wait_new (the mocap reader's condition), the loop ticks on each frame without polling is_new
     while it waits, and still falls back after 1.5 periods when the frames stop."""
