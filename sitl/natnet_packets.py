@@ -50,6 +50,7 @@ _HDR = struct.Struct("<HH")
 _SERVERINFO_TAIL = struct.Struct("<4B4BQHB4B")
 _RB = struct.Struct("<i7ffh")
 _FRAME_TAIL = struct.Struct("<IIdQQQhi")
+_FRAME_HEAD = struct.Struct("<iiii")     # frame number, marker sets (0), other markers (0), rigid bodies
 
 
 class PacketError(ValueError):
@@ -173,9 +174,21 @@ def encode_frame(frame_number: int, bodies: list[RigidBodyData], *, timestamp_s:
                  mid_exposure_ticks: int = 0, data_received_ticks: int = 0, transmit_ticks: int = 0,
                  timecode: int = 0, models_changed: bool = False) -> bytes:
     """FRAMEOFDATA with rigid bodies only (no marker sets, skeletons, markers, plates, devices)."""
-    parts = [struct.pack("<iii", frame_number, 0, 0), struct.pack("<i", len(bodies))]
-    for b in bodies:
-        parts.append(_RB.pack(b.id, *b.position, *b.quat_xyzw, b.mean_error_m, 0x01 if b.tracked else 0x00))
+    rows = [(b.id, *b.position, *b.quat_xyzw, b.mean_error_m, 0x01 if b.tracked else 0x00) for b in bodies]
+    return encode_frame_rows(frame_number, rows, timestamp_s=timestamp_s, mid_exposure_ticks=mid_exposure_ticks,
+                             data_received_ticks=data_received_ticks, transmit_ticks=transmit_ticks,
+                             timecode=timecode, models_changed=models_changed)
+
+
+def encode_frame_rows(frame_number: int, rows: list[tuple], *, timestamp_s: float, mid_exposure_ticks: int = 0,
+                      data_received_ticks: int = 0, transmit_ticks: int = 0, timecode: int = 0,
+                      models_changed: bool = False) -> bytes:
+    """encode_frame of bodies given as their wire rows (id, x, y, z, qx, qy, qz, qw, mean_error_m, params with
+    bit 0 = tracked): what a server building them in plain floats sends without a RigidBodyData each."""
+    parts = [_FRAME_HEAD.pack(frame_number, 0, 0, len(rows))]
+    pack = _RB.pack
+    for row in rows:
+        parts.append(pack(*row))
     parts.append(struct.pack("<iiii", 0, 0, 0, 0))  # skeletons, labeled markers, force plates, devices
     parts.append(_FRAME_TAIL.pack(timecode, 0, float(timestamp_s), mid_exposure_ticks, data_received_ticks,
                                   transmit_ticks, 0x02 if models_changed else 0x00, 0))

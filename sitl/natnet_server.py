@@ -295,22 +295,20 @@ class NatNetServer:
         e = self.emulator
         return not (e.noise_pos_m or e.noise_rot_rad or e.dropouts or e.body_dropouts or e.faults)
 
-    def _wire(self, body_id: int, pose: tuple | None) -> nn.RigidBodyData:
+    def _wire(self, body_id: int, pose: tuple | None) -> tuple:
         """A body as Motive streams it: F_w pose (7 floats, or None = untracked) → the server's axes,
-        unit quaternion with w ≥ 0, in plain floats (numpy on 3-vectors costs ~0.3 ms a frame at 240 Hz)."""
+        unit quaternion with w ≥ 0, in plain floats (numpy on 3-vectors costs ~0.3 ms a frame at 240 Hz).
+        Returns its wire row for natnet_packets.encode_frame_rows: (id, x, y, z, qx, qy, qz, qw, error, params)."""
         if pose is None:
-            return nn.RigidBodyData(body_id, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), 0.0, False)
+            return (body_id, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0x00)
         x, y, z, qw, qx, qy, qz = pose
         (a, b, c), (d, e, f), (g, h, i) = self._At
         n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz) * (1.0 if qw >= 0 else -1.0)
         qw, qx, qy, qz = qw / n, qx / n, qy / n, qz / n
-        return nn.RigidBodyData(
-            body_id,
-            (a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z),
-            (a * qx + b * qy + c * qz, d * qx + e * qy + f * qz, g * qx + h * qy + i * qz, qw),
-            0.0002, True)
+        return (body_id, a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z,
+                a * qx + b * qy + c * qz, d * qx + e * qy + f * qz, g * qx + h * qy + i * qz, qw, 0.0002, 0x01)
 
-    def _bodies_direct(self, t: float) -> list[nn.RigidBodyData]:
+    def _bodies_direct(self, t: float) -> list[tuple]:
         """Noiseless, fault-free frames straight from get_bodies, in plain floats.
 
         The same result as the emulator path (which it is tested against), at a fraction of
@@ -330,7 +328,7 @@ class NatNetServer:
             out.append(self._wire(self._ids[name], floats))
         return out
 
-    def _bodies_emulated(self, t: float) -> tuple[int, list[nn.RigidBodyData]] | None:
+    def _bodies_emulated(self, t: float) -> tuple[int, list[tuple]] | None:
         frame = self.emulator.sample(t, self._truth(t))
         if frame is None:
             return None
@@ -341,7 +339,7 @@ class NatNetServer:
                                      _pose_floats(s.p_w, s.q_wb)))
         return frame.frame_number, bodies
 
-    def _bodies_noisy(self, t: float) -> tuple[int, list[nn.RigidBodyData]] | None:
+    def _bodies_noisy(self, t: float) -> tuple[int, list[tuple]] | None:
         """A noisy emulator without faults or body dropouts (the scenarios' default mocap): what
         `_bodies_emulated` gives, bit for bit, in plain floats straight into the wire bodies.
 
@@ -397,7 +395,7 @@ class NatNetServer:
             number, bodies = got
         hz = 10_000_000
         t_send = t + self.emulator.latency_s
-        pkt = nn.encode_frame(number, bodies, timestamp_s=t, mid_exposure_ticks=int(t * hz),
+        pkt = nn.encode_frame_rows(number, bodies, timestamp_s=t, mid_exposure_ticks=int(t * hz),
                               data_received_ticks=int(t * hz), transmit_ticks=int(t_send * hz),
                               models_changed=self.stats.frames_captured == 0)
         self.stats.frames_captured += 1
@@ -416,11 +414,10 @@ class NatNetServer:
 def _rows_usable(p_w, R) -> bool:
     """A position and rotation rows (lists of floats) that are finite: a non-finite value makes the sum so."""
     try:
-        (x, y, z), r0, r1, r2 = p_w, R[0], R[1], R[2]
-        if len(R) != 3 or len(r0) != 3 or len(r1) != 3 or len(r2) != 3:
-            return False
-        return math.isfinite(float(x) + float(y) + float(z) + math.fsum(r0) + math.fsum(r1) + math.fsum(r2))
-    except (TypeError, ValueError, IndexError):
+        (x, y, z), ((a, b, c), (d, e, f), (g, h, i)) = p_w, R
+        return math.isfinite(float(x) + float(y) + float(z) + float(a) + float(b) + float(c) + float(d) + float(e)
+                             + float(f) + float(g) + float(h) + float(i))
+    except (TypeError, ValueError):
         return False
 
 

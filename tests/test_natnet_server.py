@@ -36,6 +36,10 @@ def test_packet_round_trips():
     (b,) = f["bodies"]
     assert b.id == 3 and b.position == (1.0, 2.0, 3.0) and not b.tracked
     assert b.quat_xyzw == pytest.approx((0.0, 0.0, 0.6, 0.8), rel=F32)
+    rows = [(3, 1.0, 2.0, 3.0, 0.0, 0.0, 0.6, 0.8, 0.001, 0x00), (5, -1.0, 0.5, 2.0, 0.6, 0.0, 0.0, 0.8, 0.0, 0x01)]
+    assert nn.encode_frame_rows(77, rows, timestamp_s=1.25, transmit_ticks=99, models_changed=True) == nn.encode_frame(
+        77, [rb, nn.RigidBodyData(5, (-1.0, 0.5, 2.0), (0.6, 0.0, 0.0, 0.8), 0.0, True)], timestamp_s=1.25,
+        transmit_ticks=99, models_changed=True)
 
 
 def test_frame_layout_matches_the_sdk_offsets():
