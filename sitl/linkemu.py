@@ -6,7 +6,9 @@ Two ways to use it (ARCHITECTURE.md "Time"):
     here sleeps or reads the wall clock. `open_connection(end_a, source_system=255)` turns an
     endpoint into a pymavlink mavfile (famdq_link.mavlink.transport.TransportMavfile).
   * real time: `UdpLinkProxy(listen, forward, spec)` relays loopback UDP datagrams both ways on
-    a thread, applying the same LinkSpec, e.g. between `famdq sitl serve` and `famdq fly`.
+    a thread, applying the same LinkSpec, between any two UDP programs (`python -m famdq_sitl.linkemu`).
+    `famdq sitl serve` applies its scenario's links without a relay: famdq_sitl.udp_delay makes each
+    module FC's own socket the delay line (same Direction semantics and seeds, no extra hop).
 
 Semantics of a LinkSpec, per packet (one write call / one datagram = one MAVLink frame):
   * a packet sent at clock time t inside an outage window [t_start_s, t_end_s) is dropped;

@@ -167,6 +167,7 @@ class RealtimeSitl:
         self.natnet = NatNetServer(bind_ip, mocap_port, data_port, None, self._bodies, emulator=emu,
                                    clock=self.clock)
         self.ticks = self.overruns = 0
+        self._frame_due = -math.inf           # NatNet's next capture or send (clock time), as its last poll said
         self.max_lateness_s = 0.0
         self._cpu0 = time.process_time()
         self._wall0 = time.monotonic()
@@ -224,7 +225,8 @@ class RealtimeSitl:
                 fc.service()
                 R_wi, omega_i = plant.imu(i)
                 plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, self.module_dt_s))
-            natnet.poll(commands=False)       # a frame due mid-tick goes out now, not after the tick (jitter)
+            if clock.now_s() >= self._frame_due:  # a frame due mid-tick goes out now, not after the tick (jitter)
+                natnet.poll(commands=False)
             for line in lines:                # datagrams due by now (their wake-up merged into the tick)
                 line.poll(now)
             plant.set_servo_target(fcs[0].servo_target_rad)
@@ -259,6 +261,7 @@ class RealtimeSitl:
             # flier (the first datagram to a sleeping receiver ≈ 50 µs, the ones right after it ≈ 4 µs) for both.
             wake = min(frame_due + FRAME_SLACK_S, line_due + LINK_SLACK_S)
             if wake >= t_next or stop.is_set():     # the tick sends what is due by then
+                self._frame_due = frame_due
                 return
             clock.sleep_until(wake)
             now = clock.now_s()

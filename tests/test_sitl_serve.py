@@ -223,3 +223,42 @@ def test_realtime_sitl_link_faults_apply_on_the_fcs_own_sockets(tmp_path):
         sitl.close()
         for s in (sink1, sink2):
             s.close()
+
+
+def test_realtime_sitl_signs_through_the_delay_line(tmp_path):
+    """With a signing key and the default 10 ms links, the FC's frames leave the delay line signed
+    (MAVLink 2 incompat flag 0x01, 13-byte signature) and an unsigned command from the flier is dropped."""
+    import threading
+    from famdq_sitl.scenario import scenario_from_dict
+    from famdq_sitl.serve import RealtimeSitl
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink.dialects.v20 import common as mavlink2
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    for s in (sink, other):
+        s.bind(("127.0.0.1", 0))
+        s.settimeout(3.0)
+    scenario = scenario_from_dict({"name": "serve", "duration_s": 3600.0, "window": {"start_s": 0.0, "end_s": 1.0}})
+    sitl = RealtimeSitl(scenario, tuple(f"udpout:127.0.0.1:{s.getsockname()[1]}" for s in (sink, other)),
+                        mocap_port=0, mocap_data_port=0, state_dir=tmp_path / "state", signing_key=bytes(range(32)))
+    stop = threading.Event()
+    runner = threading.Thread(target=sitl.run, args=(stop, 20.0), daemon=True)
+    try:
+        sitl.start()
+        assert len(sitl.delay_lines) == 2
+        runner.start()
+        data, fc_addr = sink.recvfrom(65535)
+        assert data[0] == 0xFD and data[2] & 0x01 and len(data) == 12 + data[1] + 13
+        mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+        arm = mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(mav)
+        sink.sendto(arm, fc_addr)
+        deadline = time.monotonic() + 5.0
+        while sitl.fcs[0].counters["rx_unsigned_dropped"] < 1 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert sitl.fcs[0].counters["rx_unsigned_dropped"] == 1 and not sitl.fcs[0].armed
+    finally:
+        stop.set()
+        runner.join(10.0)
+        sitl.close()
+        for s in (sink, other):
+            s.close()
