@@ -262,3 +262,20 @@ def test_realtime_sitl_signs_through_the_delay_line(tmp_path):
         sitl.close()
         for s in (sink, other):
             s.close()
+
+
+def test_realtime_sitl_without_link_faults_opens_plain_sockets(tmp_path):
+    """No latency, jitter, loss or outage: no delay line, the FCs' pymavlink sockets as they are."""
+    from famdq_sitl.scenario import scenario_from_dict
+    from famdq_sitl.serve import RealtimeSitl
+    none = {"latency_s": 0.0}
+    scenario = scenario_from_dict({"name": "serve", "duration_s": 3600.0, "window": {"start_s": 0.0, "end_s": 1.0},
+                                   "links": {"module1": none, "module2": {"latency_s": 0.005}}})
+    sitl = RealtimeSitl(scenario, ("udpout:127.0.0.1:9", "udpout:127.0.0.1:9"), mocap_port=0, mocap_data_port=0,
+                        state_dir=tmp_path / "state")
+    try:
+        assert len(sitl.delay_lines) == 1
+        assert isinstance(sitl.fcs[0].link.port, socket.socket) and "recv" not in vars(sitl.fcs[0].link)
+        assert sitl.fcs[1].link.port is sitl.delay_lines[0]
+    finally:
+        sitl.close()
