@@ -3,7 +3,7 @@
     famdq fly [--config FILE] [--sitl] [--module1 CONN] [--module2 CONN] [--mocap SPEC]
               [--signing-key FILE] [--mission FILE] [--rate HZ] [--duration S] [--summary-json FILE]
               [--rerun TARGET] [--tlog FILE] [--telemetry-hz HZ] [--sync-mocap | --fixed-rate]
-              [--rt-priority PRIO]
+              [--rt-priority PRIO] [--cpus LIST]
 
 Builds both `ModuleLink`s, the mocap source and the `CentralController` (famdq_link.flight), then runs
 `controller.step()` at the controller rate on a `WallClock`, measuring loop rate, lateness (jitter) and
@@ -23,6 +23,8 @@ Flags override the flight config (`--config`, default famdq_link/data/flight.tom
                              reader thread as the frame arrives (loop_timing.run_on_input; the main thread
                              keeps the fallback ticks), so no thread wake-up lies between frame and setpoints
   --rt-priority PRIO         SCHED_FIFO for the loop and its threads (the latency tail on a busy machine)
+  --cpus LIST                pin this process (every thread) to these CPUs, --sitl's child to the others
+                             (fly_setup.set_cpu_affinity: the SITL then cannot preempt the tick)
   --rerun TARGET, --tlog FILE  telemetry (famdq_link.telemetry): Rerun recording/viewer and the MAVLink log;
                              the loop report and overruns go in as "loop" events
 --sitl starts `famdq sitl serve` beside it as a child process (its module-i sends to our udpin ports, its
@@ -53,7 +55,7 @@ from famdq_link.config import ConfigError
 from famdq_link.link.fly_setup import (MOCAP_FORMS, FlagError, MocapLatency, MocapSpec,  # noqa: F401
                                        _telemetry_event, apply_flags, build_links, build_mocap, build_telemetry,
                                        check_rt_priority, choose_loop_mode, default_mission, link_summary,
-                                       parse_mocap_spec,
+                                       other_cpus, parse_cpus, parse_mocap_spec, set_cpu_affinity,
                                        set_realtime_priority, sitl_command, stop_child, wait_heartbeats)
 
 EXIT_OK, EXIT_RUNTIME, EXIT_BAD_INPUT = 0, 1, 2
@@ -110,6 +112,8 @@ def run(args) -> int:
         if args.telemetry_hz is not None and not (math.isfinite(args.telemetry_hz) and args.telemetry_hz > 0):
             raise FlagError("--telemetry-hz", f"{args.telemetry_hz:g} must be a positive rate in Hz")
         check_rt_priority("--rt-priority", args.rt_priority)
+        cpus = parse_cpus("--cpus", args.cpus) if getattr(args, "cpus", None) is not None else None
+        sitl_cpus = other_cpus(cpus)          # before ours are narrowed
         if args.sync_mocap and args.fixed_rate:
             raise FlagError("--fixed-rate", "contradicts --sync-mocap: give one")
     except FlagError as exc:
@@ -118,6 +122,10 @@ def run(args) -> int:
     why = set_realtime_priority(args.rt_priority)   # before any thread starts: they inherit it (--sitl's child too)
     if why:
         print(f"famdq fly: warning: --rt-priority: {why}; flying at normal priority", file=sys.stderr)
+    why = set_cpu_affinity(cpus)                     # likewise inherited by every thread started later
+    if why:
+        print(f"famdq fly: warning: --cpus: {why}; flying unpinned", file=sys.stderr)
+        cpus = sitl_cpus = None
 
     clock = WallClock()
     try:
@@ -138,7 +146,9 @@ def run(args) -> int:
     outcome, code = "", EXIT_RUNTIME
     try:
         if child_cmd is not None:
-            child = subprocess.Popen(child_cmd)
+            # --cpus: the SITL on the other CPUs (set in the child before exec: all its threads inherit it)
+            child = subprocess.Popen(child_cmd, preexec_fn=None if sitl_cpus is None else
+                                     (lambda: os.sched_setaffinity(0, sitl_cpus)))
             reason = wait_heartbeats(links, child, args.connect_timeout)
             if reason:
                 print(f"famdq fly: error: --sitl: {reason}", file=sys.stderr)
@@ -287,6 +297,8 @@ def run(args) -> int:
         mocap_latency = latency.report()
         summary = {"outcome": outcome, "exit_code": code, "loop": report.as_dict(), "cpu_fraction": cpu_fraction,
                    "mocap_to_setpoint": mocap_latency, "loop_mode": loop_mode,
+                   "cpus": sorted(cpus) if cpus is not None else None,
+                   "sitl_cpus": sorted(sitl_cpus) if sitl_cpus is not None and child_cmd is not None else None,
                    "links": {link.name: link_summary(link) for link in links},
                    "phase": getattr(controller, "phase", None),
                    "events": [f"{e.t_s:.3f} {e.level} {e.kind}: {e.text}" for e in getattr(controller, "events", ())][-50:]}
@@ -356,6 +368,10 @@ def register(subparsers) -> None:
                    help="run the loop (and the mocap reader, and --sitl's child) at SCHED_FIFO priority PRIO "
                         "(1..99; needs root or CAP_SYS_NICE, as `chrt -f PRIO` would): a busy machine's scheduler "
                         "is otherwise the tail of the mocap→setpoint latency")
+    p.add_argument("--cpus", metavar="LIST",
+                   help="pin this process (the loop and every thread it starts) to these CPUs, e.g. 1 or 2-3, and "
+                        "--sitl's child to the remaining ones: a SITL on the same CPU, woken by the setpoints, "
+                        "preempts the tick (measured: in 4.5 %% of the ticks); no privilege needed")
     p.add_argument("--connect-timeout", type=float, default=30.0, metavar="S",
                    help="--sitl: wait this long for both modules' heartbeats (default 30)")
     p.add_argument("--summary-json", metavar="FILE", help="write loop and link statistics here at exit")

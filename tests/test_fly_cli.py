@@ -417,6 +417,78 @@ def test_fly_process_with_nobody_answering_exits_1_with_the_reason(tmp_path):
     assert "stopped before take-off" in proc.stderr and "no heartbeat from module1 and module2" in proc.stderr
 
 
+def test_cpus_flag_parses_lists_and_refuses_what_cannot_be_had():
+    import os
+
+    from famdq_link.link.fly_setup import FlagError, other_cpus, parse_cpus
+    allowed = sorted(os.sched_getaffinity(0))
+    first = allowed[0]
+    assert parse_cpus("--cpus", str(first)) == {first}
+    assert parse_cpus("--cpus", f"{first}-{first}") == {first}
+    assert parse_cpus("--cpus", ",".join(map(str, allowed))) == set(allowed)
+    assert other_cpus(None) is None and other_cpus(set(allowed)) is None
+    assert other_cpus({first}) == set(allowed) - {first} or (len(allowed) == 1 and other_cpus({first}) is None)
+    for bad, why in (("x", "not a CPU list"), ("1-", "not a CPU list"), ("", "not a CPU list"),
+                     (f"{first + 1}-{first}", "runs backwards"), (str(max(allowed) + 1000), "not available")):
+        with pytest.raises(FlagError, match=why) as info:
+            parse_cpus("--cpus", bad)
+        assert info.value.flag == "--cpus"
+
+
+def test_cpus_pins_the_fly_process_and_reports_it(tmp_path):
+    """--cpus N: every thread of the process on CPU N (read back from /proc), written in the summary; a bad
+    list exits 2 naming the flag; the SITL child's preexec pins it to the others (checked on a child)."""
+    import json
+    import os
+    import subprocess
+    import time
+
+    from famdq_link.link.fly_setup import other_cpus
+    cpu = sorted(os.sched_getaffinity(0))[-1]
+    ports = (_free_udp_port(), _free_udp_port())
+    cfg = tmp_path / "flight.toml"
+    cfg.write_text(f'[module1]\nconnection = "udpin:127.0.0.1:{ports[0]}"\nsystem_id = 1\n'
+                   f'[module2]\nconnection = "udpin:127.0.0.1:{ports[1]}"\nsystem_id = 2\n'
+                   '[preflight]\ntimeout_s = 1.0\n')
+    summary = tmp_path / "s.json"
+    proc = subprocess.Popen([sys.executable, "-m", "famdq_link.cli", "fly", "--config", str(cfg), "--cpus", str(cpu),
+                             "--mocap", f"natnet:127.0.0.1:{_free_udp_port()}", "--summary-json", str(summary)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    last = {}                                                   # thread id → its affinity when last seen
+    try:
+        t_end = time.monotonic() + 30.0
+        while proc.poll() is None and time.monotonic() < t_end:
+            try:
+                tids = os.listdir(f"/proc/{proc.pid}/task")
+            except OSError:
+                break
+            for tid in tids:
+                try:
+                    last[tid] = os.sched_getaffinity(int(tid))
+                except OSError:
+                    continue
+            time.sleep(0.02)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(10)
+    assert proc.returncode == 1, err                            # nobody answers: stops before take-off
+    # seen before the flags were read, the interpreter runs anywhere; every thread ends up pinned, the mocap
+    # reader (started after the pinning) included
+    assert len(last) >= 2 and all(mask == {cpu} for mask in last.values()), last
+    assert json.loads(summary.read_text())["cpus"] == [cpu]
+    bad = subprocess.run([sys.executable, "-m", "famdq_link.cli", "fly", "--cpus", "9999"], capture_output=True,
+                         text=True, timeout=60)
+    assert bad.returncode == 2 and "--cpus" in bad.stderr and "9999" in bad.stderr
+    rest = other_cpus({cpu})
+    if rest is not None:                                        # what --sitl's child gets (fly.run's preexec)
+        out = subprocess.run([sys.executable, "-c", "import os; print(sorted(os.sched_getaffinity(0)))"],
+                             preexec_fn=lambda: os.sched_setaffinity(0, rest), capture_output=True, text=True,
+                             timeout=60)
+        assert out.stdout.strip() == str(sorted(rest))
+
+
 def test_fly_sitl_starts_the_bundled_sitl_and_stops_it(tmp_path):
     """--sitl: `famdq sitl serve` runs as a child on our endpoints, both modules answer, and it is stopped
     (its final report printed, its NatNet port released) when fly exits."""

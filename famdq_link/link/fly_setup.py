@@ -260,6 +260,64 @@ def set_realtime_priority(priority: int | None) -> str:
     return ""
 
 
+def parse_cpus(flag: str, text: str) -> frozenset[int]:
+    """`--cpus` LIST → CPU numbers: "1", "0,2", "2-3", "0-1,3". FlagError(flag, …) unless the list is well
+    formed and every CPU is one this process may run on (os.sched_getaffinity)."""
+    import os
+    if not hasattr(os, "sched_setaffinity"):
+        raise FlagError(flag, "this OS has no CPU affinity (sched_setaffinity)")
+    allowed = os.sched_getaffinity(0)
+    cpus = set()
+    for part in str(text).split(","):
+        lo, dash, hi = part.strip().partition("-")
+        if not lo.isdigit() or (dash and not hi.isdigit()):
+            raise FlagError(flag, f"{text!r} is not a CPU list (e.g. 1, 0,2 or 2-3)")
+        a, b = int(lo), int(hi) if dash else int(lo)
+        if b < a:
+            raise FlagError(flag, f"{text!r}: the range {part.strip()!r} runs backwards")
+        cpus.update(range(a, b + 1))
+    if not cpus <= allowed:
+        raise FlagError(flag, f"CPU {sorted(cpus - allowed)} not available: this process may run on {sorted(allowed)}")
+    return frozenset(cpus)
+
+
+def set_cpu_affinity(cpus) -> str:
+    """Pin this process to `cpus`: every thread it has now (on Linux each thread has its own mask: numpy's
+    BLAS starts workers at import) and, by inheritance, every thread started afterwards; None: leave it
+    alone. Returns '' or why not. Why (measured, `famdq bench` process_cpu
+    with fly on CPU 1 and the SITL on CPU 0, 2-core VM, 3 runs each): the SITL's module emulations, woken
+    by the setpoints, were scheduled onto the tick's CPU and preempted it in ≈ 4.5 % of the ticks (an
+    involuntary context switch inside the two sends; 39 of 44 sends slower than 0.5 ms); kept apart,
+    15 ticks in 3371 and mocap → setpoints p99 2.67/2.39/2.44 → 2.24/1.82/2.30 ms. No privilege needed."""
+    import os
+    if cpus is None:
+        return ""
+    try:
+        os.sched_setaffinity(0, set(cpus))
+        try:
+            tids = [int(t) for t in os.listdir("/proc/self/task")]
+        except OSError:                  # no /proc: the calling thread (and what it starts) only
+            tids = []
+        for tid in tids:
+            try:
+                os.sched_setaffinity(tid, set(cpus))
+            except ProcessLookupError:   # a thread that ended meanwhile
+                pass
+    except OSError as exc:
+        return f"CPU affinity {sorted(cpus)}: {exc.strerror or exc}"
+    return ""
+
+
+def other_cpus(cpus) -> frozenset[int] | None:
+    """The CPUs this process may run on besides `cpus` (where `--sitl`'s child goes); None when there are
+    none or `cpus` is None (the child then shares them). Call it before set_cpu_affinity narrows ours."""
+    import os
+    if cpus is None:
+        return None
+    rest = frozenset(os.sched_getaffinity(0)) - frozenset(cpus)
+    return rest or None
+
+
 def check_rt_priority(flag: str, priority) -> None:
     """FlagError unless priority is None or an integer 1..99 (SCHED_FIFO's range on Linux)."""
     if priority is not None and not (isinstance(priority, int) and 1 <= priority <= 99):
