@@ -117,26 +117,28 @@ class DelayLineSocket:
     # ---- incoming -------------------------------------------------------------------------------
     def _drain(self) -> None:
         """Take every datagram waiting in the kernel, stamped with its arrival, into the incoming line."""
-        sock, clock, offset = self._sock, self.clock, None
+        sock, clock, got = self._sock, self.clock, []
         for _ in range(256):                           # bounded: a flood must not stall the FC's tick
             try:
-                data, anc, _flags, source = sock.recvmsg(_MAX_DATAGRAM, 64)
+                got.append(sock.recvmsg(_MAX_DATAGRAM, 64))
             except OSError:                            # nothing more (EAGAIN), or a refused port's error
-                return
-            t = None
-            if anc:
-                for level, kind, raw in anc:
-                    if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(raw) >= 16:
-                        if offset is None:             # realtime → this clock, sampled back to back (≈ 1 µs)
-                            offset = time.time() - clock.now_s()
-                        sec, nsec = _TIMESPEC.unpack_from(raw)
-                        t = sec + nsec * 1e-9 - offset
-            now = clock.now_s()
-            if t is None or not t <= now:              # no stamp (or a stamp from the future): read time
-                t = now
-            due = self.down.admit(t, len(data))
+                break
+        if not got:
+            return
+        now = clock.now_s()                            # after the reads: every arrival stamp is before it
+        offset = time.time() - now if self._kernel_stamps else 0.0   # realtime → this clock (≈ 1 µs apart)
+        admit, line = self.down.admit, self._in
+        for data, anc, _flags, source in got:
+            t = now
+            for level, kind, raw in anc:
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(raw) >= 16:
+                    sec, nsec = _TIMESPEC.unpack_from(raw)
+                    stamp = sec + nsec * 1e-9 - offset
+                    if stamp <= now:                   # never a time in the future (and not NaN)
+                        t = stamp
+            due = admit(t, len(data))
             if due is not None:
-                self._in.append((due, data, source))
+                line.append((due, data, source))
 
     def recvfrom(self, bufsize: int, flags: int = 0):
         """(data, address) of the next incoming datagram due by now; BlockingIOError (EAGAIN) if none
@@ -161,11 +163,11 @@ class DelayLineSocket:
         q, clock, poller, drain, down = self._in, self.clock, self._poller, self._drain, self.down
 
         def recv(n=None):
-            if not q or q[0][0] > clock.now_s():
+            if not (q and q[0][0] <= clock.now_s()):
                 if not poller.poll(0):
                     return b""
                 drain()
-                if not q or q[0][0] > clock.now_s():
+                if not (q and q[0][0] <= clock.now_s()):
                     return b""
             _, data, source = q.popleft()
             down.delivered(len(data))
