@@ -63,3 +63,14 @@ def test_process_cpu_of_fly_and_serve_over_loopback():
     _finite_positive(figs, ("window_s", "serve_cpu_fraction", "fly_cpu_fraction", "fly_rate_hz", "fly_ticks"))
     assert 0.0 < figs["serve_cpu_fraction"][0] < 2.0 and 0.0 < figs["fly_cpu_fraction"][0] < 2.0
     assert figs["fly_rate_hz"][0] > 20.0                 # fly's own summary: it ran its loop against the SITL
+
+
+@pytest.mark.timeout(180)
+def test_fly_sitl_pinned_measures_fly_on_its_own_cpu():
+    figs = bf.bench_fly_sitl_pinned(duration_s=3.0)
+    _finite_positive(figs, ("fly_rate_hz", "fly_mocap_to_setpoint_median_ms", "fly_mocap_to_setpoint_p99_ms",
+                            "fly_mocap_to_setpoint_samples"))
+    assert figs["fly_rate_hz"][0] > 20.0                 # it flew against its SITL child
+    assert figs["fly_mocap_to_setpoint_median_ms"][0] <= figs["fly_mocap_to_setpoint_p99_ms"][0]
+    import os
+    assert figs["sitl_cpus"][0] == len(os.sched_getaffinity(0)) - 1     # the child on every other CPU

@@ -17,6 +17,9 @@ and famdq_link/commands.py imports tools/report.py, so the entries exist wheneve
       figures: rate, tick, mocap-frame-received → setpoints-written median/p99/max and its wait part, whether
       it ticked on the mocap frames (its default against the serve's 240 Hz stream). fly_args / rt_priority
       (Python callers) measure --fixed-rate or SCHED_FIFO runs the same way.
+  fly_sitl_pinned — `famdq fly --sitl --cpus N` (N: the last CPU this process may use; the SITL child on the
+      others) for ≈ duration_s: fly's own --summary-json figures (mocap → setpoints median/p99/max, its
+      wait part, the end-of-tick p99, CPU, rate): the latency with the SITL kept off the tick's CPU.
 Telemetry overhead is H8's `telemetry_200hz` and `telemetry_lockstep_tick` (one measurement, not two:
 a run-length difference of whole lock-step runs was tried here and is too noisy on a shared machine).
 The parameter upload time is H6's `params_upload` (tools/params_bench.py).
@@ -385,4 +388,48 @@ def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0, fly_args:
     mode = (data.get("loop_mode") or {}).get("mode")
     if mode in ("mocap", "fixed"):
         figs["fly_ticks_on_mocap"] = (1.0 if mode == "mocap" else 0.0, "")
+    return figs
+
+
+# ---- fly_sitl_pinned -----------------------------------------------------------------------------
+
+@benchmark("fly_sitl_pinned")
+def bench_fly_sitl_pinned(duration_s: float = 10.0) -> dict:
+    """`famdq fly --sitl --cpus N` for duration_s of flight (the default hover mission; --duration lands at
+    the limit, so exit 1 is expected): fly on the last CPU it may use, its SITL child on the others
+    (fly_setup.set_cpu_affinity: with both on one CPU the SITL, woken by the setpoints, preempted the
+    tick). Figures from fly's --summary-json; the 1-minute load at the start."""
+    import shutil
+    cpu = sorted(os.sched_getaffinity(0))[-1]
+    p1, p2, natnet = _free_udp_port(), _free_udp_port(), _free_udp_port(pair=True)
+    tmp = tempfile.mkdtemp(prefix="famdq-bench-pinned-")
+    summary = Path(tmp) / "summary.json"
+    load0 = _load_1min()
+    try:
+        proc = subprocess.run([sys.executable, "-m", "famdq_link.cli", "fly", "--sitl", "--cpus", str(cpu),
+                               "--module1", f"udpin:127.0.0.1:{p1}", "--module2", f"udpin:127.0.0.1:{p2}",
+                               "--mocap", f"natnet:127.0.0.1:{natnet}", "--duration", str(duration_s),
+                               "--summary-json", str(summary)],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                              env=dict(os.environ, HOME=tmp), cwd=tmp, timeout=duration_s + 120.0)
+        data = json.loads(summary.read_text()) if summary.exists() else {}
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    if not data:
+        tail = proc.stderr.strip().splitlines()[-1:]
+        raise RuntimeError(f"famdq fly --sitl wrote no summary (exit {proc.returncode}): {tail}")
+    figs = {"load_1min_at_start": (load0, ""), "fly_exit_code": (float(proc.returncode), ""),
+            "fly_cpu": (float(cpu), ""), "sitl_cpus": (float(len(data.get("sitl_cpus") or [])), "")}
+    m2s = data.get("mocap_to_setpoint") or {}
+    for key in ("median", "p99", "max", "wait_median", "wait_p99", "tick_end_p99"):
+        if isinstance(m2s.get(f"{key}_s"), (int, float)):
+            figs[f"fly_mocap_to_setpoint_{key}_ms"] = (1000.0 * float(m2s[f"{key}_s"]), "ms")
+    if isinstance(m2s.get("samples"), int):
+        figs["fly_mocap_to_setpoint_samples"] = (float(m2s["samples"]), "")
+    loop = data.get("loop") or {}
+    if isinstance(loop.get("rate_hz"), (int, float)):
+        figs["fly_rate_hz"] = (float(loop["rate_hz"]), "Hz")
+    if isinstance(data.get("cpu_fraction"), (int, float)) and math.isfinite(data["cpu_fraction"]):
+        figs["fly_cpu_fraction_own_report"] = (float(data["cpu_fraction"]), "core")
+    figs["target_p99_ms"] = (2.0, "ms")
     return figs
