@@ -28,7 +28,6 @@ a lost datagram, as on a real link).
 from __future__ import annotations
 
 import errno
-import select
 import socket
 import struct
 import sys
@@ -67,9 +66,6 @@ class DelayLineSocket:
                 sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
             except OSError:
                 self._kernel_stamps = False
-        # Readiness first: a recv on an empty non-blocking socket raises (≈ 10 µs) at every FC tick.
-        self._poller = select.poll()
-        self._poller.register(sock, select.POLLIN)
         self.send_errors = 0
 
     def __getattr__(self, name):
@@ -145,8 +141,7 @@ class DelayLineSocket:
         is, as a non-blocking socket does. bufsize truncates as recvfrom would."""
         q = self._in
         if not q or q[0][0] > self.clock.now_s():
-            if self._poller.poll(0):
-                self._drain()
+            self._drain()
             if not q or q[0][0] > self.clock.now_s():
                 raise BlockingIOError(errno.EAGAIN, "no datagram due")   # a fresh one: a reused instance keeps its traceback
         _, data, source = q.popleft()
@@ -160,13 +155,11 @@ class DelayLineSocket:
         """`mavudp.recv` for `mavfile` reading from this line: the next datagram due (b"" when none is),
         with mavudp's bookkeeping of who sent it (udpin: `clients`; broadcast: `last_address`), without
         a socket error raised and caught for every empty read (the FC reads at each of its ticks)."""
-        q, clock, poller, drain, down = self._in, self.clock, self._poller, self._drain, self.down
+        q, clock, drain, down = self._in, self.clock, self._drain, self.down
 
         def recv(n=None):
             if not (q and q[0][0] <= clock.now_s()):
-                if not poller.poll(0):
-                    return b""
-                drain()
+                drain()                               # its last read fails when the kernel has no more, as recv's would
                 if not (q and q[0][0] <= clock.now_s()):
                     return b""
             _, data, source = q.popleft()
