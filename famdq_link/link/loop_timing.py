@@ -119,6 +119,31 @@ def run_fixed_rate(step: Callable[[], None], clock, timing: LoopTiming, should_s
             t_next += missed * period
 
 
+class _RateBound:
+    """The data-synced loops' rate bound (run_data_synced, run_on_input): a token bucket (tokens at 2 × rate,
+    at most two saved, one per tick) and never closer than a quarter period; the fallback tick's deadline
+    1.5 periods after the last tick. Times in s on the loop's clock."""
+
+    def __init__(self, period_s: float, t_now_s: float):
+        self.period = period_s
+        self.token_s = 0.5 * period_s
+        self.t_last = t_now_s - period_s
+        self.tokens = 2.0
+
+    def earliest(self) -> float:
+        earliest = self.t_last + 0.25 * self.period
+        if self.tokens < 1.0:
+            earliest = max(earliest, self.t_last + (1.0 - self.tokens) * self.token_s)
+        return earliest
+
+    def deadline(self) -> float:
+        return self.t_last + 1.5 * self.period
+
+    def on_tick(self, t_start_s: float) -> None:
+        self.tokens = min(2.0, self.tokens + (t_start_s - self.t_last) / self.token_s) - 1.0
+        self.t_last = t_start_s
+
+
 def run_data_synced(step: Callable[[], None], clock, timing: LoopTiming, should_stop: Callable[[], bool],
                     is_new: Callable[[], bool], *, poll_s: float = 0.00025, max_ticks: int | None = None,
                     wait_new: Callable[[float], bool] | None = None) -> None:
@@ -140,16 +165,11 @@ def run_data_synced(step: Callable[[], None], clock, timing: LoopTiming, should_
 
     Timing: a data-triggered tick is "scheduled" at its start (lateness 0 by construction: its real lateness
     is the input's age, measured by the caller); a fallback tick is scheduled at its deadline."""
-    period = timing.period_s
-    token_s = 0.5 * period                # one token per half period: 2 × rate on average
-    t_last = clock.now_s() - period
-    tokens = 2.0
+    bound = _RateBound(timing.period_s, clock.now_s())
     ticks = 0
     while not should_stop() and (max_ticks is None or ticks < max_ticks):
-        deadline = t_last + 1.5 * period
-        earliest = t_last + 0.25 * period
-        if tokens < 1.0:
-            earliest = max(earliest, t_last + (1.0 - tokens) * token_s)
+        deadline = bound.deadline()
+        earliest = bound.earliest()
         scheduled = deadline
         while True:
             now = clock.now_s()
@@ -168,36 +188,11 @@ def run_data_synced(step: Callable[[], None], clock, timing: LoopTiming, should_
                 now = clock.now_s()       # a wait that gave up early (no reader thread): poll, never spin
             clock.sleep_until(min(deadline, now + poll_s))
         t_start = clock.now_s()
-        tokens = min(2.0, tokens + (t_start - t_last) / token_s) - 1.0
+        bound.on_tick(t_start)
         step()
         t_end = clock.now_s()
         timing.on_tick(min(scheduled, t_start), t_start, t_end)
         ticks += 1
-        t_last = t_start
-
-
-class _RateBound:
-    """run_data_synced's rate bound, shared by run_on_input: a token bucket (tokens at 2 × rate, at most two
-    saved, one per tick) and never closer than a quarter period. Times in s on the loop's clock."""
-
-    def __init__(self, period_s: float, t_now_s: float):
-        self.period = period_s
-        self.token_s = 0.5 * period_s
-        self.t_last = t_now_s - period_s
-        self.tokens = 2.0
-
-    def earliest(self) -> float:
-        earliest = self.t_last + 0.25 * self.period
-        if self.tokens < 1.0:
-            earliest = max(earliest, self.t_last + (1.0 - self.tokens) * self.token_s)
-        return earliest
-
-    def deadline(self) -> float:
-        return self.t_last + 1.5 * self.period
-
-    def on_tick(self, t_start_s: float) -> None:
-        self.tokens = min(2.0, self.tokens + (t_start_s - self.t_last) / self.token_s) - 1.0
-        self.t_last = t_start_s
 
 
 def run_on_input(step: Callable[[], None], clock, timing: LoopTiming, should_stop: Callable[[], bool],
