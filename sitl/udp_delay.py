@@ -28,6 +28,7 @@ a lost datagram, as on a real link).
 from __future__ import annotations
 
 import errno
+import math
 import socket
 import struct
 import sys
@@ -67,6 +68,7 @@ class DelayLineSocket:
             except OSError:
                 self._kernel_stamps = False
         self.send_errors = 0
+        self._drained_s = -math.inf     # clock time before the last drain that emptied the kernel's queue
 
     def __getattr__(self, name):
         return getattr(self._sock, name)
@@ -111,14 +113,18 @@ class DelayLineSocket:
         return self._out[0][0] if self._out else float("inf")
 
     # ---- incoming -------------------------------------------------------------------------------
-    def _drain(self) -> None:
-        """Take every datagram waiting in the kernel, stamped with its arrival, into the incoming line."""
+    def _drain(self, now_s: float) -> None:
+        """Take every datagram waiting in the kernel, stamped with its arrival, into the incoming line.
+        now_s: the clock just before (what is left in the kernel afterwards arrived after it)."""
         sock, clock, got = self._sock, self.clock, []
         for _ in range(256):                           # bounded: a flood must not stall the FC's tick
             try:
                 got.append(sock.recvmsg(_MAX_DATAGRAM, 64))
             except OSError:                            # nothing more (EAGAIN), or a refused port's error
+                self._drained_s = now_s
                 break
+        else:
+            self._drained_s = -math.inf                # stopped by the bound: older datagrams still wait
         if not got:
             return
         now = clock.now_s()                            # after the reads: every arrival stamp is before it
@@ -140,8 +146,9 @@ class DelayLineSocket:
         """(data, address) of the next incoming datagram due by now; BlockingIOError (EAGAIN) if none
         is, as a non-blocking socket does. bufsize truncates as recvfrom would."""
         q = self._in
-        if not q or q[0][0] > self.clock.now_s():
-            self._drain()
+        now = self.clock.now_s()
+        if not q or q[0][0] > now:
+            self._drain(now)
             if not q or q[0][0] > self.clock.now_s():
                 raise BlockingIOError(errno.EAGAIN, "no datagram due")   # a fresh one: a reused instance keeps its traceback
         _, data, source = q.popleft()
@@ -156,10 +163,16 @@ class DelayLineSocket:
         with mavudp's bookkeeping of who sent it (udpin: `clients`; broadcast: `last_address`), without
         a socket error raised and caught for every empty read (the FC reads at each of its ticks)."""
         q, clock, drain, down = self._in, self.clock, self._drain, self.down
+        # With kernel stamps a datagram's due time is its arrival + ≥ latency, whenever it is read: a read
+        # sooner than that after a drain can leave the kernel's datagrams there (no syscall at most FC ticks).
+        skip_s = self.down.spec.latency_s if self._kernel_stamps else 0.0
 
         def recv(n=None):
-            if not (q and q[0][0] <= clock.now_s()):
-                drain()                               # its last read fails when the kernel has no more, as recv's would
+            now = clock.now_s()
+            if not (q and q[0][0] <= now):
+                if now < self._drained_s + skip_s:    # what the kernel holds came after the last drain: not due yet
+                    return b""
+                drain(now)                            # its last read fails when the kernel has no more, as recv's would
                 if not (q and q[0][0] <= clock.now_s()):
                     return b""
             _, data, source = q.popleft()

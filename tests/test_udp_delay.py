@@ -241,3 +241,30 @@ def test_emulate_link_on_a_udpin_learns_the_sender_and_answers_it_delayed():
     finally:
         fc.close()
         peer.close()
+
+
+def test_mavfile_reads_leave_the_kernel_queue_until_something_there_can_be_due(pair):
+    """With kernel stamps, a read sooner than latency_s after a drain leaves what the kernel holds (it arrived
+    after that drain, so it is not due yet): no syscall then, and the datagram is still timed from its arrival."""
+    from famdq_link.mavlink import open_connection
+    fc = open_connection("udpin:127.0.0.1:0", source_system=1)
+    clock = WallClock()
+    try:
+        line = emulate_link(fc, LinkSpec(latency_s=0.0), LinkSpec(latency_s=0.15), clock=clock)
+        _, b = pair
+        time.sleep(0.2)                               # receive stamping's deferred start (see the test above)
+        addr = ("127.0.0.1", line.getsockname()[1])
+        b.sendto(b"A", addr)
+        _wait_readable(line._sock)
+        assert fc.recv() == b"" and line.pending_in() == 1          # drained: A due 0.15 s after its arrival
+        t_b = clock.now_s()
+        b.sendto(b"B", addr)
+        _wait_readable(line._sock)
+        assert fc.recv() == b"" and line.pending_in() == 1          # B left in the kernel
+        while clock.now_s() < t_b + 0.15 + 0.02:
+            time.sleep(0.01)
+        assert fc.recv() == b"A"
+        assert fc.recv() == b"B"                                    # drained now, due from its arrival: out at once
+        assert fc.recv() == b"" and line.counters()["down"]["delivered"] == 2
+    finally:
+        fc.close()
