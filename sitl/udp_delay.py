@@ -14,7 +14,9 @@ a hop: it stands in for the socket of the FC's pymavlink UDP connection (`mavudp
     (`recvfrom`), every waiting datagram is taken with its kernel receive stamp (SO_TIMESTAMPNS, so a
     datagram read at the FC's next tick is delayed from when it arrived, not from when it was read),
     admitted, and handed out once due. A datagram due between two FC ticks is read at the next one —
-    what the FC would read of a relay that delivered it into its socket on time.
+    what the FC would read of a relay that delivered it into its socket on time. With kernel stamps a
+    read sooner than the latency after a drain leaves the kernel's queue alone (nothing there can be due
+    yet), so the FC's read costs what a plain socket's does.
 
 Seeds: the directions use 2·seed (up) and 2·seed + 1 (down), as UdpLinkProxy(seed=seed) does, so a
 scenario's seed gives the same draws as the relay it replaces. Timing tolerance: a held datagram leaves
