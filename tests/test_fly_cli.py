@@ -734,6 +734,25 @@ def test_default_loop_mode_ticks_on_the_mocap_when_it_is_as_fast_as_the_loop(rat
     assert choose_loop_mode(False, True, src, clock, 200.0)[0] == "fixed"
 
 
+def test_default_loop_mode_sees_past_a_stall_in_the_first_frames():
+    """240 Hz with a 100 ms stall after the 6th frame: the first 20 frames average 168 Hz (as a busy machine
+    once gave, and the fixed grid was chosen); the sliding window's best within the probe is the stream's."""
+    from famdq_link.link.fly_setup import choose_loop_mode
+    clock = _ProbeClock()
+    src = _ProbeMocap(clock, 240.0)
+    times = [k / 240.0 for k in range(6)] + [0.1 + k / 240.0 for k in range(6, 400)]
+
+    def tick():
+        while src._n < len(times) and times[src._n] <= clock.now_s():
+            src.stats.on_frame(times[src._n])
+            src._n += 1
+    src.tick = tick
+    clock.sources.append(src)
+    mode, why = choose_loop_mode(False, False, src, clock, 200.0, probe_s=1.0)
+    assert mode == "mocap" and "mocap at 240 Hz" in why, why
+    assert clock.now_s() < 0.6                              # done once the stall left the window
+
+
 def test_rt_priority_is_set_for_the_process_or_says_why_not():
     """SCHED_FIFO in a child (this test process keeps its policy): either it took (root / CAP_SYS_NICE)
     or the reason is given; None leaves the scheduling alone."""

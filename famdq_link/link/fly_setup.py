@@ -220,7 +220,8 @@ def choose_loop_mode(sync_flag: bool, fixed_flag: bool, mocap, clock, controller
 
     --sync-mocap / --fixed-rate decide. Otherwise (the default): tick on each mocap frame when the source hands
     frames over from a reader thread (`wait_frame`) and streams at ≥ SYNC_MIN_RATIO × the loop rate, measured
-    over its first SYNC_PROBE_FRAMES frames (waiting up to probe_s on `clock`, s). Why that default: a 240 Hz
+    over its sliding window once it has SYNC_PROBE_FRAMES frames, the best window within probe_s on `clock`
+    (s; a stream fast enough ends the probe at once). Why that default: a 240 Hz
     stream against a 200 Hz grid leaves a frame waiting up to a period for its tick (measured median 2.7 ms,
     data-synced 0.6-0.8 ms), for ≈ 20 % more ticks (CPU 0.16-0.20 core either way at 200-240 Hz). A slower
     stream (e.g. 120 Hz) keeps the fixed grid: ticking on it would halve the controller's rate."""
@@ -230,15 +231,28 @@ def choose_loop_mode(sync_flag: bool, fixed_flag: bool, mocap, clock, controller
         return "fixed", "--fixed-rate"
     if not callable(getattr(mocap, "wait_frame", None)):
         return "fixed", "the mocap source is polled (no reader thread to tick on)"
+    # The best rate over the probe of the source's sliding window (its last 50 frames), not its first look:
+    # one stall among the first frames (seen here on a busy machine: 168 Hz measured on a 240 Hz stream, and
+    # the fixed grid's p99 of 7.8 ms instead of 2.4) slides out of the window; a slower stream never
+    # reaches the bar and is judged at the end of the probe.
+    need = SYNC_MIN_RATIO * controller_hz
     deadline = clock.now_s() + probe_s
-    while mocap.stats.frames < SYNC_PROBE_FRAMES and clock.now_s() < deadline:
+    best = 0.0
+    while clock.now_s() < deadline:
+        if mocap.stats.frames >= SYNC_PROBE_FRAMES:
+            rate = float(mocap.stats.last_rate_hz)
+            best = rate if math.isfinite(rate) and rate > best else best
+            if best >= need:
+                break
         clock.sleep_until(min(deadline, clock.now_s() + 0.02))
-    rate = float(mocap.stats.last_rate_hz)
-    if mocap.stats.frames < 2 or not math.isfinite(rate) or rate <= 0:
+    if mocap.stats.frames >= 2:
+        rate = float(mocap.stats.last_rate_hz)
+        best = rate if math.isfinite(rate) and rate > best else best
+    if mocap.stats.frames < 2 or best <= 0:
         return "fixed", f"no mocap rate measured within {probe_s:g} s"
-    if rate >= SYNC_MIN_RATIO * controller_hz:
-        return "mocap", f"mocap at {rate:.0f} Hz ≥ the {controller_hz:g} Hz loop rate"
-    return "fixed", f"mocap at {rate:.0f} Hz < the {controller_hz:g} Hz loop rate"
+    if best >= need:
+        return "mocap", f"mocap at {best:.0f} Hz ≥ the {controller_hz:g} Hz loop rate"
+    return "fixed", f"mocap at {best:.0f} Hz < the {controller_hz:g} Hz loop rate"
 
 
 def set_realtime_priority(priority: int | None) -> str:
