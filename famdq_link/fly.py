@@ -32,8 +32,9 @@ NatNet server on our mocap port), waits for both modules' heartbeats, and stops 
 
 FAMDQ_FLY_PROFILE=FILE in the environment: a cProfile of the controller ticks (pstats) written there at exit.
 
-Operator: Ctrl-C (or SIGTERM) requests a landing; a second Ctrl-C kills (force-disarm both, then wait up to
-KILL_FLUSH_S for the heartbeats to confirm); a third exits without waiting.
+Operator (famdq_link.operator): Ctrl-C (or SIGTERM) requests a landing; a second Ctrl-C kills (force-disarm
+both, then wait up to KILL_FLUSH_S for the heartbeats to confirm); a third exits without waiting. SIGUSR1
+holds at the current point. Command lines on stdin while flying: land (l), hold (h), kill (k), help (?).
 Exit codes: 0 — mission flown, landed and both disarmed; 2 — bad flags or config (message names the flag
 or file/key/reason; nothing flies); 1 — anything else at run time (interrupted, failsafe landing, SITL or
 link failure, duration exceeded without landing).
@@ -45,13 +46,13 @@ import argparse
 import json
 import math
 import os
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 from famdq_link.config import ConfigError
+from famdq_link.operator import Operator, command_list
 from famdq_link.link.fly_setup import (MOCAP_FORMS, FlagError, MocapLatency, MocapSpec,  # noqa: F401
                                        _telemetry_event, apply_flags, build_links, build_mocap, build_telemetry,
                                        check_rt_priority, choose_loop_mode, default_mission, link_summary,
@@ -64,26 +65,6 @@ KILL_FLUSH_S = 2.0          # chosen: after a kill, tick at most this long for t
 PROFILE_ENV = "FAMDQ_FLY_PROFILE"   # =FILE: cProfile of the controller ticks (pstats format), written at exit
 LAND_GRACE_S = 10.0         # chosen: beyond failsafe.landing_timeout_s after --duration before giving up
 
-
-
-class Operator:
-    """Ctrl-C / SIGTERM → counted flags the loop acts on (a signal handler must not re-enter step())."""
-
-    def __init__(self):
-        self.presses = 0
-        self._old = {}
-
-    def install(self):
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._old[sig] = signal.signal(sig, self._on_signal)
-
-    def restore(self):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-        self._old.clear()
-
-    def _on_signal(self, signum, frame):
-        self.presses += 1
 
 
 def run(args) -> int:
@@ -161,6 +142,9 @@ def run(args) -> int:
         controller = CentralController(vehicle, load_gains(args.gains), cfg, links, mocap, clock, mission,
                                        telemetry=telemetry)
         operator.install()
+        console = operator.start_console()
+        if operator._reader is not None:
+            print(f"famdq fly: operator commands on stdin ({console}): {command_list()}", file=sys.stderr)
         mode, why = choose_loop_mode(args.sync_mocap, args.fixed_rate, mocap, clock, cfg.rates.controller_hz)
         loop_mode["mode"], loop_mode["why"] = mode, why
         print(f"famdq fly: loop: {'ticking on each mocap frame' if mode == 'mocap' else 'fixed grid'} ({why})",
@@ -221,6 +205,15 @@ def run(args) -> int:
             nonlocal outcome
             now = clock.now_s()
             state["ever_armed"] = state["ever_armed"] or any(link.armed for link in links)
+            for command in operator.take():    # console lines and SIGUSR1, in the order given
+                if command == "hold":
+                    print("famdq fly: hold at the current point (land or Ctrl-C lands from there)", file=sys.stderr)
+                    controller.request_hold()
+                elif command == "land":
+                    print("famdq fly: landing (operator)", file=sys.stderr)
+                    controller.request_land()
+                    if not state["land_sent"]:
+                        state["land_sent"], state["land_t"] = True, now
             if operator.presses >= 2 and state["kill_t"] is None:
                 print("famdq fly: kill: disarming both modules", file=sys.stderr)
                 controller.request_kill()
@@ -260,7 +253,7 @@ def run(args) -> int:
         down = "both disarmed" if finished else "disarm NOT confirmed by both modules"
         if state["kill_t"] is not None:
             outcome = f"killed by the operator: {down}"
-        elif operator.presses:
+        elif operator.presses or operator.taken:
             outcome = f"interrupted by the operator: {'landed, ' if finished and state['ever_armed'] else ''}{down}"
         elif finished and not outcome:
             code = EXIT_OK if getattr(controller, "mission_completed", True) else EXIT_RUNTIME

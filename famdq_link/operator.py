@@ -5,9 +5,10 @@
     console lines on stdin     land (l) · hold (h) · kill (k) · help (?)   — one a line, case-insensitive;
                                blank lines and lines starting with # are ignored
 
-`land` and `kill` typed are the first and second Ctrl-C (one path, one outcome text); `hold` asks the
-supervisor to hover where the vehicle is (a later `land` or Ctrl-C lands from there). A line that is not a
-command is answered on stderr with what was typed and the commands; nothing changes.
+`kill` typed is a second Ctrl-C (one path: force-disarm both); `hold` asks the supervisor to hover where the
+vehicle is, `land` to land from where it is — each as often as the operator likes (land, hold, land again).
+Neither overrides a failsafe already flying the vehicle down. A line that is not a command is answered on
+stderr with what was typed and the commands; nothing changes.
 
 Why the console is guarded: a process that reads its controlling terminal from the background is stopped by
 the kernel (SIGTTIN) — a flight loop frozen in the air. So stdin is read only when it is a pipe or a file, or
@@ -18,6 +19,7 @@ Signal handlers only count and queue: the loop acts on them between ticks (`take
 
 from __future__ import annotations
 
+import errno
 import os
 import signal
 import sys
@@ -30,6 +32,7 @@ COMMANDS = {"land": "land now (as Ctrl-C)",
             "help": "list these commands"}
 ALIASES = {"l": "land", "h": "hold", "k": "kill", "?": "help"}
 BACKGROUND_RETRY_S = 0.5      # chosen: how often a reader put in the background tries the terminal again
+MAX_LINE_BYTES = 1024         # chosen: a longer run without a newline is answered as one (bad) line
 
 
 class CommandError(ValueError):
@@ -72,11 +75,13 @@ def console_readable(fd: int) -> tuple[bool, str]:
 
 
 class Operator:
-    """Counted Ctrl-C presses (`presses`) and queued commands (`take()`), from signals and the console."""
+    """Counted Ctrl-C presses (`presses`) and queued commands (`take()`), from signals and the console.
+    The queue is a deque: the reader thread and signal handlers append, the ticking thread pops."""
 
     def __init__(self):
         self.presses = 0
         self.errors = 0                     # console lines that were not commands
+        self.taken: list[str] = []          # every command handed to the loop so far
         self._queue: deque[str] = deque()   # appended by handlers / the reader thread, popped by the loop
         self._old = {}
         self._reader = None
@@ -100,53 +105,64 @@ class Operator:
         self._queue.append("hold")
 
     # ---- the console -----------------------------------------------------------------------------
-    def start_console(self, stream=None, err=None) -> str:
-        """Read command lines from `stream` (default: stdin's bytes) on a daemon thread, answers to `err`
-        (default stderr). Returns why it reads or why not (console_readable)."""
-        if stream is None:
+    def start_console(self, fd: int | None = None, err=None) -> str:
+        """Read command lines from file descriptor `fd` (default: stdin, 0) on a daemon thread, answers to
+        `err` (default stderr). Returns why it reads or why not (console_readable).
+        Raw os.read, not sys.stdin: a daemon thread blocked inside a buffered reader holds its lock, and the
+        interpreter's shutdown then aborts on it ("could not acquire lock for <stdin>", seen here)."""
+        if fd is None:
             ok, why = console_readable(0)
             if not ok:
                 return why
-            stream = sys.stdin.buffer
+            fd = 0
         else:
-            why = "the given stream"
-        self._reader = threading.Thread(target=self._read, args=(stream, err or sys.stderr),
+            why = "the given file descriptor"
+        self._reader = threading.Thread(target=self._read, args=(fd, err or sys.stderr),
                                         name="famdq-operator-console", daemon=True)
         self._reader.start()
         return why
 
-    def _read(self, stream, err) -> None:
+    def _read(self, fd: int, err) -> None:
         stop = threading.Event()            # never set: a timed wait, not a busy retry
+        pending = b""
         while True:
             try:
-                raw = stream.readline()
-            except OSError:                 # EIO: read from the background (SIGTTIN ignored) — wait, retry
-                stop.wait(BACKGROUND_RETRY_S)
-                continue
-            except ValueError:              # the stream was closed under us
+                chunk = os.read(fd, 4096)
+            except OSError as exc:
+                if exc.errno == errno.EIO:  # read from the background (SIGTTIN ignored): wait, retry
+                    stop.wait(BACKGROUND_RETRY_S)
+                    continue
+                return                      # closed under us
+            if not chunk:                   # end of input: the console is gone, signals still work
                 return
-            if not raw:                     # end of input: the console is gone, signals still work
-                return
-            line = raw.decode(errors="replace") if isinstance(raw, bytes) else raw
-            try:
-                name = parse_command(line)
-            except CommandError as exc:
-                self.errors += 1
-                print(f"famdq fly: {exc}", file=err, flush=True)
-                continue
-            if name == "help":
-                print("famdq fly: operator commands: " + "; ".join(f"{k} — {v}" for k, v in COMMANDS.items()),
-                      file=err, flush=True)
-            elif name == "land":
-                self.presses = max(self.presses, 1)
-            elif name == "kill":
-                self.presses = max(self.presses, 2)
-            elif name is not None:
-                self._queue.append(name)
+            pending += chunk
+            *lines, pending = pending.split(b"\n")
+            if len(pending) > MAX_LINE_BYTES:    # no newline in sight: not a command line
+                lines.append(pending)
+                pending = b""
+            for raw in lines:
+                self._on_line(raw.decode(errors="replace"), err)
+
+    def _on_line(self, line: str, err) -> None:
+        try:
+            name = parse_command(line)
+        except CommandError as exc:
+            self.errors += 1
+            print(f"famdq fly: {exc}", file=err, flush=True)
+            return
+        if name == "help":
+            print("famdq fly: operator commands: " + "; ".join(f"{k} — {v}" for k, v in COMMANDS.items()),
+                  file=err, flush=True)
+        elif name == "kill":
+            self.presses = max(self.presses, 2)
+        elif name is not None:
+            self._queue.append(name)
 
     def take(self) -> list[str]:
-        """The queued commands other than land/kill (those are `presses`), oldest first; empties the queue."""
+        """The queued commands ("land", "hold"; a kill is `presses`), oldest first; empties the queue.
+        Everything taken is also kept in `taken` (the outcome says the operator intervened)."""
         out = []
         while self._queue:
             out.append(self._queue.popleft())
+        self.taken += out
         return out

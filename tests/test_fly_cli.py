@@ -238,10 +238,10 @@ def make_rig(tmp_path):
                "--mocap", f"natnet:127.0.0.1:{server.command_port}", "--summary-json", str(tmp_path / "summary.json"),
                *key_args]
 
-        def start(*extra):
+        def start(*extra, stdin=None):
             import os
             env = dict(os.environ, HOME=str(tmp_path / "home"))      # rerun may write under HOME
-            proc = subprocess.Popen(cmd + list(extra), stderr=subprocess.PIPE, text=True, env=env)
+            proc = subprocess.Popen(cmd + list(extra), stderr=subprocess.PIPE, text=True, env=env, stdin=stdin)
 
             def stop():
                 if proc.poll() is None:
@@ -369,6 +369,56 @@ def test_fly_process_ctrl_c_lands_and_second_ctrl_c_kills(make_rig):
     log.close()
     assert {("SET_ATTITUDE_TARGET", 245), ("COMMAND_LONG", 245), ("HEARTBEAT", 1), ("HEARTBEAT", 2),
             ("ATTITUDE_QUATERNION", 2)} <= seen
+
+
+def test_fly_process_operator_console_holds_then_lands(make_rig):
+    """Operator commands on fly's stdin while it flies: a typo is answered and changes nothing, `hold` and
+    SIGUSR1 hold at the current point, `land` lands (a stand-in vehicle: no physics, the phases are the
+    supervisor's; the hold comes before its "cannot lift off" would)."""
+    import signal
+    import subprocess
+    import threading
+    import time
+    rig = make_rig()
+    proc = rig["start"]("--duration", "20", stdin=subprocess.PIPE)
+    lines, seen = [], threading.Event()
+
+    def read():                                    # stderr as it comes (the pipe must not fill up)
+        for line in proc.stderr:
+            lines.append(line)
+            seen.set()
+    reader = threading.Thread(target=read, daemon=True)
+    reader.start()
+
+    def wait_for(text, timeout_s=20.0):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline and proc.poll() is None:
+            if any(text in line for line in lines):
+                return True
+            seen.wait(0.05)
+            seen.clear()
+        return any(text in line for line in lines)
+    assert wait_for("operator commands on stdin"), "".join(lines)
+    assert wait_for("→ takeoff"), "".join(lines)   # before take-off any operator request aborts the start
+    proc.stdin.write("takeoff please\nhold\n")
+    proc.stdin.flush()
+    assert wait_for("hold at the current point (land or Ctrl-C"), "".join(lines)
+    assert wait_for("operator: hold at the current point"), "".join(lines)      # the supervisor's event
+    assert any("unknown operator command 'takeoff please'" in line for line in lines)
+    proc.send_signal(signal.SIGUSR1)                # the same from another terminal
+    deadline = time.monotonic() + 10.0
+    while sum("operator: hold at the current point" in line for line in lines) < 2 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert sum("operator: hold at the current point" in line for line in lines) >= 2, "".join(lines)
+    proc.stdin.write("land\n")
+    proc.stdin.flush()
+    proc.wait(timeout=45)                          # stdin stays open: the rig's clean-up closes it
+    reader.join(5)
+    err = "".join(lines)
+    assert proc.returncode == 1 and "landing (operator)" in err and "operator: land now" in err, err
+    assert "interrupted by the operator: landed, both disarmed" in err, err
+    assert "Fatal Python error" not in err, err    # the console's reader thread blocked on stdin at exit
+    assert not any(fc.armed for fc in rig["fcs"]), err
 
 
 def os_env_mavlink20():

@@ -36,22 +36,27 @@ def test_console_lines_become_presses_and_commands(tmp_path):
     r, w = os.pipe()
     errors = tmp_path / "err.txt"
     op = Operator()
-    with open(r, "rb") as stream, open(errors, "w") as err:
-        assert op.start_console(stream, err) == "the given stream"
+    with open(errors, "w") as err:
+        assert op.start_console(r, err) == "the given file descriptor"
         os.write(w, b"hold\nbogus\n# nothing\nhelp\n")
         assert _wait(lambda: op.errors == 1 and op._queue)
         assert op.presses == 0 and op.take() == ["hold"] and op.take() == []
-        os.write(w, b"l\n")
-        assert _wait(lambda: op.presses == 1)
-        os.write(w, b"land\n")                 # a second "land" is not a kill
-        os.write(w, b"hold\n")
-        assert _wait(lambda: op._queue)
-        assert op.presses == 1
-        os.write(w, b"kill\n")
+        os.write(w, b"l\nhold\nland\n")     # land, hold, land again: each handed over, none is a kill
+        assert _wait(lambda: len(op._queue) == 3)
+        assert op.take() == ["land", "hold", "land"] and op.presses == 0
+        assert op.taken == ["hold", "land", "hold", "land"]
+        os.write(w, b"kill\n")                  # = a second Ctrl-C
         assert _wait(lambda: op.presses == 2)
+        assert op.take() == []
+        os.write(w, b"ho")                     # a line in two reads
+        time.sleep(0.05)
+        os.write(w, b"ld\n" + b"x" * 2000)      # and a run without a newline: one bad line, nothing else
+        assert _wait(lambda: op._queue and op.errors == 2)
+        assert op.take() == ["hold"]
         os.close(w)                            # end of input: the reader ends
         op._reader.join(5.0)
         assert not op._reader.is_alive()
+        os.close(r)
     text = errors.read_text()
     assert "unknown operator command 'bogus'" in text and "operator commands: land" in text
 
