@@ -223,7 +223,7 @@ class RealtimeSitl:
             self.max_lateness_s = max(self.max_lateness_s, lateness)
             for i, fc in enumerate(fcs):
                 fc.service()
-                R_wi, omega_i = plant.imu(i)
+                R_wi, omega_i = plant.imu_lists(i)       # plain floats: the FC's float path (as lock-step)
                 plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, self.module_dt_s))
             if clock.now_s() >= self._frame_due:  # a frame due mid-tick goes out now, not after the tick (jitter)
                 natnet.poll(commands=False)
