@@ -63,6 +63,37 @@ def _in_any(t: float, windows) -> bool:
     return any(t0 <= t < t1 for t0, t1 in windows)
 
 
+def noisy_pose_rows(truth: dict, noise: list, sp: float, sr: float) -> list[tuple]:
+    """Noisy poses in plain floats, one row (x, y, z, qw, qx, qy, qz) per body of `truth` (name → (p_w, rotation)
+    in its order): position + n·σ_p, world-frame δq(n·σ_r) ⊗ q, unit with w ≥ 0 — `sample`'s arithmetic
+    (_quat_of_rotvec, _qmul, _unit_w_pos) written out. noise: the frame's draws (`_noise(k, n).tolist()`), 6 a body.
+    Shared by the emulator's plain case and the NatNet server's wire bodies (the same bits)."""
+    rows = []
+    for j, (p_w, rot) in enumerate(truth.values()):
+        if type(p_w) is list:
+            x, y, z = p_w
+        else:
+            x, y, z = p_w.tolist() if isinstance(p_w, np.ndarray) else (float(v) for v in p_w)
+        bw, bx, by, bz = _as_quat(rot)
+        n0, n1, n2, n3, n4, n5 = noise[j]
+        rx, ry, rz = n3 * sr, n4 * sr, n5 * sr
+        angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+        if angle < 1e-12:
+            aw, ax, ay, az = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+        else:
+            sa = math.sin(0.5 * angle) / angle
+            aw, ax, ay, az = math.cos(0.5 * angle), rx * sa, ry * sa, rz * sa
+        qw = aw * bw - ax * bx - ay * by - az * bz
+        qx = aw * bx + ax * bw + ay * bz - az * by
+        qy = aw * by - ax * bz + ay * bw + az * bx
+        qz = aw * bz + ax * by - ay * bx + az * bw
+        nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        if qw < 0:
+            nq = -nq
+        rows.append((x + n0 * sp, y + n1 * sp, z + n2 * sp, qw / nq, qx / nq, qy / nq, qz / nq))
+    return rows
+
+
 @dataclass
 class MocapEmulator:
     """See the module docstring. Units: Hz, s, m, rad."""
@@ -166,30 +197,8 @@ class MocapEmulator:
 
     def _sample_plain(self, t_s, k, truth, noise, sp, sr) -> MocapFrame:
         """`sample` of a noisy mocap without faults or body dropouts (every lock-step run's case): the same
-        arithmetic in the same order, written out in one loop, and one array for every body's pose."""
-        rows = []
-        for j, (p_w, rot) in enumerate(truth.values()):
-            if type(p_w) is list:
-                x, y, z = p_w
-            else:
-                x, y, z = p_w.tolist() if isinstance(p_w, np.ndarray) else (float(v) for v in p_w)
-            bw, bx, by, bz = _as_quat(rot)
-            n0, n1, n2, n3, n4, n5 = noise[j]
-            rx, ry, rz = n3 * sr, n4 * sr, n5 * sr                      # _quat_of_rotvec, then _qmul (world δ)
-            angle = math.sqrt(rx * rx + ry * ry + rz * rz)
-            if angle < 1e-12:
-                aw, ax, ay, az = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
-            else:
-                sa = math.sin(0.5 * angle) / angle
-                aw, ax, ay, az = math.cos(0.5 * angle), rx * sa, ry * sa, rz * sa
-            qw = aw * bw - ax * bx - ay * by - az * bz
-            qx = aw * bx + ax * bw + ay * bz - az * by
-            qy = aw * by - ax * bz + ay * bw + az * bx
-            qz = aw * bz + ax * by - ay * bx + az * bw
-            nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)       # _unit_w_pos
-            if qw < 0:
-                nq = -nq
-            rows.append((x + n0 * sp, y + n1 * sp, z + n2 * sp, qw / nq, qx / nq, qy / nq, qz / nq))
+        arithmetic in the same order (noisy_pose_rows), and one array for every body's pose."""
+        rows = noisy_pose_rows(truth, noise, sp, sr)
         a = np.array(rows)
         bodies = {name: RigidBodySample(name, a[j, :3], a[j, 3:], True) for j, name in enumerate(truth)}
         return MocapFrame(t_capture_s=t_s, t_received_s=t_s + self.latency_s, frame_number=k, bodies=bodies)

@@ -41,7 +41,7 @@ from famdq_link.link import wire_math
 from famdq_link.mocap import axes as mocap_axes
 from famdq_link.mocap.source import DEFAULT_BODY_NAMES
 from famdq_sitl import natnet_packets as nn
-from famdq_sitl.mocap_emu import MocapEmulator, _as_quat, _in_any
+from famdq_sitl.mocap_emu import MocapEmulator, _as_quat, _in_any, noisy_pose_rows
 
 SEND_MODES = ("data_port", "command_address", "both")
 
@@ -354,30 +354,7 @@ class NatNetServer:
         k = e.frame_number(t)
         noise = e._noise(k, len(truth)).tolist()
         sp, sr = e.noise_pos_m, e.noise_rot_rad
-        rows = {}
-        for j, (name, (p_w, rot)) in enumerate(truth.items()):
-            if type(p_w) is list:
-                x, y, z = p_w
-            else:
-                x, y, z = p_w.tolist() if hasattr(p_w, "tolist") else (float(v) for v in p_w)
-            bw, bx, by, bz = _as_quat(rot)
-            n0, n1, n2, n3, n4, n5 = noise[j]
-            rx, ry, rz = n3 * sr, n4 * sr, n5 * sr
-            angle = math.sqrt(rx * rx + ry * ry + rz * rz)
-            if angle < 1e-12:
-                aw, ax, ay, az = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
-            else:
-                sa = math.sin(0.5 * angle) / angle
-                aw, ax, ay, az = math.cos(0.5 * angle), rx * sa, ry * sa, rz * sa
-            qw = aw * bw - ax * bx - ay * by - az * bz
-            qx = aw * bx + ax * bw + ay * bz - az * by
-            qy = aw * by - ax * bz + ay * bw + az * bx
-            qz = aw * bz + ax * by - ay * bx + az * bw
-            nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-            if qw < 0:
-                nq = -nq
-            rows[name] = (float(x + n0 * sp), float(y + n1 * sp), float(z + n2 * sp),
-                          qw / nq, qx / nq, qy / nq, qz / nq)
+        rows = dict(zip(truth, noisy_pose_rows(truth, noise, sp, sr)))
         ids, wire = self._ids, self._wire
         return k, [wire(ids[name], rows.get(name)) for name in self.body_names]
 
