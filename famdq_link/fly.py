@@ -282,6 +282,7 @@ def run(args) -> int:
         return EXIT_RUNTIME
     finally:
         operator.restore()
+        operator.stop_console()
         report = timing.report()
         cpu_fraction = math.nan
         if cpu:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import errno
 import os
+import select
 import signal
 import sys
 import threading
@@ -32,6 +33,7 @@ COMMANDS = {"land": "land now (as Ctrl-C)",
             "help": "list these commands"}
 ALIASES = {"l": "land", "h": "hold", "k": "kill", "?": "help"}
 BACKGROUND_RETRY_S = 0.5      # chosen: how often a reader put in the background tries the terminal again
+CONSOLE_POLL_S = 0.25         # chosen: the reader's wait for input, so that it can be stopped (4 wake-ups a second)
 MAX_LINE_BYTES = 1024         # chosen: a longer run without a newline is answered as one (bad) line
 
 
@@ -85,6 +87,7 @@ class Operator:
         self._queue: deque[str] = deque()   # appended by handlers / the reader thread, popped by the loop
         self._old = {}
         self._reader = None
+        self._stop = threading.Event()      # set by stop_console()
 
     # ---- signals ---------------------------------------------------------------------------------
     def install(self) -> None:
@@ -123,16 +126,20 @@ class Operator:
         return why
 
     def _read(self, fd: int, err) -> None:
-        stop = threading.Event()            # never set: a timed wait, not a busy retry
         pending = b""
-        while True:
-            try:
+        while not self._stop.is_set():
+            try:                            # a timed wait, so that stop_console() ends the thread
+                ready, _, _ = select.select([fd], [], [], CONSOLE_POLL_S)
+                if not ready:
+                    continue
                 chunk = os.read(fd, 4096)
             except OSError as exc:
                 if exc.errno == errno.EIO:  # read from the background (SIGTTIN ignored): wait, retry
-                    stop.wait(BACKGROUND_RETRY_S)
+                    self._stop.wait(BACKGROUND_RETRY_S)
                     continue
                 return                      # closed under us
+            except ValueError:              # select on a closed descriptor
+                return
             if not chunk:                   # end of input: the console is gone, signals still work
                 return
             pending += chunk
@@ -142,6 +149,12 @@ class Operator:
                 pending = b""
             for raw in lines:
                 self._on_line(raw.decode(errors="replace"), err)
+
+    def stop_console(self, timeout_s: float = 1.0) -> None:
+        """End the reader thread (at most CONSOLE_POLL_S later); the queue keeps what it read."""
+        self._stop.set()
+        if self._reader is not None:
+            self._reader.join(timeout_s)
 
     def _on_line(self, line: str, err) -> None:
         try:

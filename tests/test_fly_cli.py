@@ -645,24 +645,28 @@ class _FakeController:
         pass
 
 
+class _NoMocap:
+    """A mocap source that never has a frame (the loop then ticks on the grid)."""
+
+    def start(self):
+        pass
+
+    def latest(self):
+        return None
+
+    def close(self):
+        pass
+
+
 @pytest.mark.parametrize("completes, code, text", [(True, 0, "mission flown, landed, both disarmed"),
                                                    (False, 1, "stopped before take-off without completing")])
 def test_exit_code_follows_the_controllers_verdict(monkeypatch, capsys, completes, code, text):
     import famdq_link.flight as flight
     import famdq_link.fly as fly_mod
 
-    class NoMocap:
-        def start(self):
-            pass
-
-        def latest(self):
-            return None
-
-        def close(self):
-            pass
     monkeypatch.setattr(flight, "CentralController", _FakeController)
     monkeypatch.setattr(_FakeController, "completes", completes)
-    monkeypatch.setattr(fly_mod, "build_mocap", lambda cfg, clock: NoMocap())
+    monkeypatch.setattr(fly_mod, "build_mocap", lambda cfg, clock: _NoMocap())
     ports = (_free_udp_port(), _free_udp_port())
     got, err = fly(["--module1", f"udpin:127.0.0.1:{ports[0]}", "--module2", f"udpin:127.0.0.1:{ports[1]}"], capsys)
     assert got == code and text in err, err
@@ -676,17 +680,8 @@ def test_fly_profile_env_writes_a_cprofile_of_the_ticks(monkeypatch, capsys, tmp
     import famdq_link.flight as flight
     import famdq_link.fly as fly_mod
 
-    class NoMocap:
-        def start(self):
-            pass
-
-        def latest(self):
-            return None
-
-        def close(self):
-            pass
     monkeypatch.setattr(flight, "CentralController", _FakeController)
-    monkeypatch.setattr(fly_mod, "build_mocap", lambda cfg, clock: NoMocap())
+    monkeypatch.setattr(fly_mod, "build_mocap", lambda cfg, clock: _NoMocap())
     out = tmp_path / "fly.prof"
     monkeypatch.setenv(fly_mod.PROFILE_ENV, str(out))
     ports = (_free_udp_port(), _free_udp_port())

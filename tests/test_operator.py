@@ -61,6 +61,19 @@ def test_console_lines_become_presses_and_commands(tmp_path):
     assert "unknown operator command 'bogus'" in text and "operator commands: land" in text
 
 
+def test_stop_console_ends_the_reader_while_input_is_open():
+    r, w = os.pipe()
+    op = Operator()
+    try:
+        op.start_console(r)
+        assert op._reader.is_alive()
+        op.stop_console()
+        assert not op._reader.is_alive()
+    finally:
+        os.close(r)
+        os.close(w)
+
+
 def test_sigusr1_holds_and_sigint_counts_presses():
     op = Operator()
     op.install()
