@@ -54,17 +54,26 @@ class StreamScheduler:
         self.defaults = dict(DEFAULT_INTERVALS_S if defaults is None else defaults)
         self.intervals: dict[int, float | None] = dict(self.defaults)
         self._next: dict[int, float] = {}
+        self._earliest = -math.inf      # min of _next over the running streams (−inf: not known, look)
 
     def due(self, now_s: float) -> list[int]:
+        """The message ids due at now_s (s), in `intervals` order; each one's next time advanced."""
+        if now_s < self._earliest:      # most FC ticks (250 Hz, fastest stream 50 Hz): nothing due
+            return []
         out = []
+        nxt = self._next
+        earliest = math.inf
         for mid, iv in self.intervals.items():
             if iv is None:
                 continue
-            t = self._next.get(mid)
+            t = nxt.get(mid)
             if t is None or now_s >= t:
                 out.append(mid)
                 # keep the phase (no drift), but never burst to catch up after a gap
-                self._next[mid] = now_s + iv if t is None or now_s - t > iv else t + iv
+                nxt[mid] = t = now_s + iv if t is None or now_s - t > iv else t + iv
+            if t < earliest:
+                earliest = t
+        self._earliest = earliest
         return out
 
     def set_interval_us(self, msg_id: int, interval_us: float) -> None:
@@ -76,6 +85,7 @@ class StreamScheduler:
         else:
             self.intervals[msg_id] = max(MIN_INTERVAL_S, interval_us * 1e-6)
         self._next.pop(msg_id, None)
+        self._earliest = -math.inf      # a (re)started stream is due at once
 
     def interval_us(self, msg_id: int) -> int:
         """GET_MESSAGE_INTERVAL answer: µs, −1 when the stream is off (MESSAGE_INTERVAL semantics)."""

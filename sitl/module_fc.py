@@ -61,6 +61,11 @@ ATT_KI_PER_S = 2.0              # k_I = 2/s · k_R: integral time 0.5 s (chosen;
 ATT_I_LIMIT_NM = 0.04           # integral torque clamp per axis, ≈ half a module's roll/pitch authority
 IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE, IGNORE_THRUST, IGNORE_ATTITUDE = 1, 2, 4, 64, 128
 E3 = np.array([0.0, 0.0, 1.0])
+# The frames that arrive at rate (2 × 200 Hz). Unsigned, they skip the mavfile's post_message bookkeeping
+# (per-type `messages`, sequence-loss counts, timestamps): nothing reads it of an FC's link (the FC never
+# calls recv_match on it; grep of sitl/, tools/, tests/), and it cost ≈ 5 µs a frame. Signed frames are
+# posted (pymavlink adopts their link id for the FC's replies), and so is everything while a message hook is set.
+_UNPOSTED = frozenset(("SET_ATTITUDE_TARGET", "FAMDQ_MODULE_FF"))
 
 
 def _enu_flu_from_ned_frd_quat(w: float, x: float, y: float, z: float) -> list:
@@ -255,6 +260,7 @@ class ModuleFC:
             link.auto_mavlink_version(data)
             mav = self.mav
         parse, post, handle = fastparse.parse_char, link.post_message, self._handle
+        lean = _UNPOSTED if not link.message_hooks else ()
         for _ in range(MAX_RX_PER_SERVICE):
             try:
                 msg = parse(mav, data)
@@ -265,7 +271,9 @@ class ModuleFC:
             data = b""
             if msg is None:
                 return
-            post(msg)
+            d = msg.__dict__
+            if d.get("_type") not in lean or d.get("_signed"):
+                post(msg)
             handle(msg, now)
 
     def _rx_datagrams(self, now: float) -> None:
@@ -289,39 +297,42 @@ class ModuleFC:
                 self._c["rx_truncated"] += 1
                 mav.buf, mav.buf_index = bytearray(), 0
                 mav.expected_length, mav.have_prefix_error = mavlink.HEADER_LEN_V1 + 2, False
+            lean = _UNPOSTED if not self.link.message_hooks else ()
             for msg in msgs:
-                self.link.post_message(msg)
+                d = msg.__dict__
+                if d.get("_type") not in lean or d.get("_signed"):
+                    self.link.post_message(msg)
                 self._handle(msg, now)
 
     def _handle(self, msg, now: float) -> None:
-        t = msg.get_type()
+        d = msg.__dict__                 # message fields are instance attributes: one dict, no getattr chain
+        t = d.get("_type") or msg.get_type()
         if t == "BAD_DATA":
             reason = str(getattr(msg, "reason", ""))
             if "signature" in reason.lower():
                 return                   # counted by the signing layer
             self._c["rx_bad_crc" if "crc" in reason.lower() else "rx_bad_data"] += 1
             return
-        self._c["rx_msgs"] += 1
-        target = getattr(msg, "target_system", None)
-        if target is not None and target not in (0, self.sysid):
-            self._c["rx_not_for_us"] += 1
+        c = self._c
+        c["rx_msgs"] += 1
+        target = d.get("target_system")
+        if target is not None and target != 0 and target != self.sysid:
+            c["rx_not_for_us"] += 1
             return
-        target_comp = getattr(msg, "target_component", None)
-        if target_comp is not None and target_comp not in (0, self.compid):
-            self._c["rx_not_for_us"] += 1          # for a camera, gimbal … on this system: not the autopilot's
+        target_comp = d.get("target_component")
+        if target_comp is not None and target_comp != 0 and target_comp != self.compid:
+            c["rx_not_for_us"] += 1          # for a camera, gimbal … on this system: not the autopilot's
             return
-        if t == "SET_ATTITUDE_TARGET":
-            self._on_setpoint(msg, now)
-        elif t == "FAMDQ_MODULE_FF":
-            self._on_ff(msg, now)
-        elif t in ("COMMAND_LONG", "COMMAND_INT"):
-            handle_command(self, msg, now)
-        elif t == "TIMESYNC":
-            if msg.tc1 == 0:             # a request: answer with our time (ns), echo theirs
-                self.mav.timesync_send(int(self.clock.now_s() * 1e9), msg.ts1)
-                self.tx_count += 1
+        fn = _HANDLERS.get(t)            # dispatch by type: one dict look-up, not a chain of compares
+        if fn is not None:
+            fn(self, msg, now)
         elif t.startswith("PARAM_"):
             self.param_proto.handle(msg)
+
+    def _on_timesync(self, msg, now: float) -> None:
+        if msg.tc1 == 0:                 # a request: answer with our time (ns), echo theirs
+            self.mav.timesync_send(int(self.clock.now_s() * 1e9), msg.ts1)
+            self.tx_count += 1
 
     def _on_setpoint(self, msg, now: float) -> None:
         # Plain floats, one pass (2 × 200 Hz): the checks and the frame change of the previous version, unrolled.
@@ -358,12 +369,12 @@ class ModuleFC:
                 self.sp_thrust_n = t * 4.0 * self._rotor_max_n
 
     def _on_ff(self, msg, now: float) -> None:
-        vals = [msg.tau_ff_nm, *msg.tau_axis_ned, *msg.z_c_ned]
-        if not all(math.isfinite(v) for v in vals):
+        # Plain floats (2 × 200 Hz): numpy's small-array calls cost more than the arithmetic.
+        (ax, ay, az), (zx, zy, zz), tau = msg.tau_axis_ned, msg.z_c_ned, msg.tau_ff_nm
+        if not math.isfinite(tau + ax + ay + az + zx + zy + zz):     # NaN/Inf in any field poisons the sum
             self._c["rx_nonfinite"] += 1
             return
-        # Plain floats (2 × 200 Hz): numpy's small-array calls cost more than the arithmetic.
-        (ax, ay, az), (zx, zy, zz), tau = msg.tau_axis_ned, msg.z_c_ned, float(msg.tau_ff_nm)
+        tau = float(tau)
         na, nz = math.sqrt(ax * ax + ay * ay + az * az), math.sqrt(zx * zx + zy * zy + zz * zz)
         if abs(tau) > MAX_TAU_FF_NM or not 0.5 < nz < 1.5 or (tau != 0.0 and not 0.5 < na < 1.5):
             self._c["rx_out_of_range"] += 1
@@ -469,3 +480,8 @@ class ModuleFC:
         self.u4 = u = np.array(rotor_commands_scalar(thrusts, self._rotor_max_n, self._thr_mdl_fac))
         self.battery.step(thrusts[0] + thrusts[1] + thrusts[2] + thrusts[3], dt_s)
         return u
+
+
+# Message type → handler(fc, msg, now) for ModuleFC._handle (PARAM_* go to the parameter protocol).
+_HANDLERS = {"SET_ATTITUDE_TARGET": ModuleFC._on_setpoint, "FAMDQ_MODULE_FF": ModuleFC._on_ff,
+             "COMMAND_LONG": handle_command, "COMMAND_INT": handle_command, "TIMESYNC": ModuleFC._on_timesync}
