@@ -148,6 +148,7 @@ class CentralController:
         self._text_seen = [-math.inf, -math.inf]
         r = config.rates
         self._sp, self._servo, self._odo = _Every(r.setpoint_hz), _Every(r.servo_hz), _Every(r.odometry_hz)
+        self._odo_bodies = (config.mocap.module1_body, config.mocap.module2_body)
         self._period = 1.0 / r.controller_hz
         self.counters = {k: 0 for k in ("ticks", "link_errors", "mocap_errors", "controller_errors", "nonfinite_refused",
                                         "setpoints_sent", "servo_sent", "odometry_sent", "telemetry_errors",
@@ -399,13 +400,18 @@ class CentralController:
             self._count_error("link_errors", self.clock.now_s(), f"module{i + 1} send: {exc!r}")
 
     def _send_odometry(self, frame, state):
-        names = (self.config.mocap.module1_body, self.config.mocap.module2_body)
+        names = self._odo_bodies
         v = state.v_w if state is not None else np.zeros(3)
+        bodies, t_c, counters = frame.bodies, frame.t_capture_s, self.counters
         for i, link in enumerate(self.links):
-            body = frame.bodies.get(names[i])
+            body = bodies.get(names[i])
             if body is None or not getattr(body, "valid", True):
                 continue
-            self._guard(link, "send_odometry", "odometry_sent", i, body.p_w, body.q_wb, v, frame.t_capture_s)
+            try:                            # = _guard, written out (2 × at the odometry rate)
+                if link.send_odometry(body.p_w, body.q_wb, v, t_c) is not False:
+                    counters["odometry_sent"] += 1
+            except Exception as exc:
+                self._count_error("link_errors", self.clock.now_s(), f"module{i + 1} send: {exc!r}")
 
     def _statustexts(self) -> list[Event]:
         out = []

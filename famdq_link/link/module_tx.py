@@ -32,6 +32,18 @@ def _floats3(v) -> tuple[float, float, float]:
 
 
 
+def _floats_n(v, n: int) -> list:
+    """An n-vector as a list of Python floats; an ndarray of shape (n,) by one tolist() (its floats as they
+    are), anything else as before: np.asarray(float).reshape(n) (ValueError/TypeError when it cannot)."""
+    if type(v) is np.ndarray and v.shape == (n,) and v.dtype == np.float64:
+        return v.tolist()
+    return [float(x) for x in np.asarray(v, dtype=float).reshape(n).tolist()]
+
+
+# ODOMETRY's covariances: unknown (NaN first element), the same list every frame (never modified).
+_COV_UNKNOWN = [math.nan] + [0.0] * 20
+
+
 class _FrameBatch:
     """Stands in for the mavfile while a setpoint's two frames are encoded: collects what would be written."""
 
@@ -190,9 +202,7 @@ class ModuleSender:
         on our clock. Velocity is sent in the child (body FRD) frame as the message defines; body rates
         omega_b (FLU, rad/s) or NaN (unknown); covariances unknown (NaN first element)."""
         try:                                  # plain floats (2 × 30 Hz): frames' maps via wire_math
-            p = [float(x) for x in np.asarray(p_w, dtype=float).reshape(3).tolist()]
-            q = [float(x) for x in np.asarray(q_wb, dtype=float).reshape(4).tolist()]
-            v = [float(x) for x in np.asarray(v_w, dtype=float).reshape(3).tolist()]
+            p, q, v = _floats_n(p_w, 3), _floats_n(q_wb, 4), _floats_n(v_w, 3)
             t_s = float(t_s)
         except (TypeError, ValueError):
             self.stats.count("odometry_nonfinite")
@@ -206,8 +216,12 @@ class ModuleSender:
         vn = wire_math.vec_enu_to_ned(v)
         v_frd = [R[0][k] * vn[0] + R[1][k] * vn[1] + R[2][k] * vn[2] for k in range(3)]     # R_ned_frdᵀ v
         w_frd = (math.nan,) * 3 if omega_b is None else wire_math.vec_flu_to_frd([float(x) for x in omega_b])
-        cov = [math.nan] + [0.0] * 20
-        return self._send("odometry", lambda: self.mav.odometry_send(
-            int(max(0.0, t_s) * 1e6), m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_FRD,
-            p_ned[0], p_ned[1], p_ned[2], q_ned, v_frd[0], v_frd[1], v_frd[2],
-            w_frd[0], w_frd[1], w_frd[2], cov, cov, 0, m.MAV_ESTIMATOR_TYPE_VISION, 100))
+        conn = self.conn
+        if getattr(conn, "udp_server", False) and not getattr(conn, "clients", True):
+            self.stats.count("send_no_peer")                # as _send: udpin without a peer yet
+            return False
+        cov = _COV_UNKNOWN
+        return self._write("odometry", self.mav.odometry_send,
+                           int(max(0.0, t_s) * 1e6), m.MAV_FRAME_LOCAL_NED, m.MAV_FRAME_BODY_FRD,
+                           p_ned[0], p_ned[1], p_ned[2], q_ned, v_frd[0], v_frd[1], v_frd[2],
+                           w_frd[0], w_frd[1], w_frd[2], cov, cov, 0, m.MAV_ESTIMATOR_TYPE_VISION, 100)
