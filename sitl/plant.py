@@ -32,6 +32,7 @@ import numpy as np
 
 from famdq_link.frames import rot_to_quat, rot_z
 from famdq_link.vehicle import Vehicle
+from famdq_sitl.contact_gate import CONTACT_OFF, ContactGate
 from famdq_sitl.mjcf import BODY_NAMES, REST_HEIGHT_M, PlantOverrides, build_mjcf
 from famdq_sitl.wind import Wind, WindField
 
@@ -170,6 +171,10 @@ class Plant:
 
         # Geom classes for contact bookkeeping: 1 = foot, 2 = any other vehicle geom, 0 = world/fixture.
         self._floor = name(mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        # Collision pass off while nothing can reach the floor (contact_gate.py; never with a fixture).
+        self._gate = None if fixture is not None else \
+            ContactGate.for_model(m, self._floor, name(mujoco.mjtObj.mjOBJ_JOINT, "root"))
+        self._opt, self._qpos, self._qvel = m.opt, d.qpos, d.qvel
         vehicle_bodies = set(int(b) for b in self._bid)
         cls = np.zeros(m.ngeom, dtype=np.int8)
         for g in range(m.ngeom):
@@ -293,7 +298,15 @@ class Plant:
             # Slew: a setpoint velocity that lands exactly on the target after k steps, or full speed.
             vel = (self._servo_target - float(act[sa])) / (k * self.dt_s)
             ctrl[self._servo_ctrl] = vel if -speed < vel < speed else math.copysign(speed, vel)
-            mujoco.mj_step(m, d, nstep=k)
+            if self._gate is not None and self._gate.free(self._qpos, self._qvel, k * self.dt_s):
+                flags = self._opt.disableflags
+                self._opt.disableflags = flags | CONTACT_OFF
+                try:
+                    mujoco.mj_step(m, d, nstep=k)
+                finally:
+                    self._opt.disableflags = flags
+            else:
+                mujoco.mj_step(m, d, nstep=k)
             self._n_steps += k
             self._since_update += k
             left -= k
