@@ -97,6 +97,7 @@ if (tuple(f.name for f in dataclasses.fields(ModuleInputs)) != _MODULE_INPUTS_FI
         or tuple(f.name for f in dataclasses.fields(Inputs)) != _INPUTS_FIELDS):
     raise ImportError("famdq_link.flight: supervisor_io's ModuleInputs/Inputs fields changed; update _inputs")
 _NO_YAW = (0.0, 0.0)
+_E3_FLOATS = tuple(float(c) for c in E3)       # world z (z-up), as floats
 
 
 class _Every:
@@ -305,7 +306,9 @@ class CentralController:
     def _level_setpoints(self, state, thrust_pair, tilt=(0.0, 0.0)) -> tuple[ModuleSetpoint, ModuleSetpoint]:
         """Both modules level at their current yaw (z up), with the given thrusts, N; `tilt` pitches a
         module about its own y (the supervisor's yaw damping in a coordinated descent), rad.
-        R_d = R_z(yaw) R_y(tilt) written out (plain floats: this runs every tick of a landing)."""
+        R_d = R_z(yaw) R_y(tilt) written out, the setpoints built from floats (ModuleSetpoint.from_floats:
+        the link encodes the floats, an ndarray is made only if someone reads it) — this runs every tick
+        of a spool-up or a landing."""
         sps = []
         f_max = self.vehicle.rotor.max_thrust_n
         for i in range(2):
@@ -313,24 +316,24 @@ class CentralController:
                 R_wi = state.R_w1 if i == 0 else state.R_w2
                 yaw = math.atan2(R_wi[1, 0], R_wi[0, 0])
                 if i == 0:                                   # z_b = R_wb e3
-                    z_c = np.asarray(state.R_wb, dtype=float)[:, 2].copy()
+                    (_, _, b02), (_, _, b12), (_, _, b22) = np.asarray(state.R_wb, dtype=float).tolist()
+                    z_c = (b02, b12, b22)
                 else:                                        # C-frame z: R_we R_y(θ2) e3
                     s2, c2 = math.sin(state.theta_rad[1]), math.cos(state.theta_rad[1])
                     (e00, _, e02), (e10, _, e12), (e20, _, e22) = np.asarray(state.R_we, dtype=float).tolist()
-                    z_c = np.array((e00 * s2 + e02 * c2, e10 * s2 + e12 * c2, e20 * s2 + e22 * c2))
+                    z_c = (e00 * s2 + e02 * c2, e10 * s2 + e12 * c2, e20 * s2 + e22 * c2)
             else:
                 yaw = 0.0
-                z_c = E3.copy()
+                z_c = _E3_FLOATS
             f = float(thrust_pair[i])
             cy, sy = math.cos(yaw), math.sin(yaw)
             a = float(tilt[i])
             if a:
                 ct, st = math.cos(a), math.sin(a)
-                R_d = np.array(((cy * ct, -sy, cy * st), (sy * ct, cy, sy * st), (-st, 0.0, ct)))
+                R_d = ((cy * ct, -sy, cy * st), (sy * ct, cy, sy * st), (-st, 0.0, ct))
             else:
-                R_d = np.array(((cy, -sy, 0.0), (sy, cy, 0.0), (0.0, 0.0, 1.0)))
-            sps.append(ModuleSetpoint(R_wi_d=R_d, thrust_n=f,
-                                      thrust_norm=normalized_from_newtons(f, f_max), z_c_w=z_c))
+                R_d = ((cy, -sy, 0.0), (sy, cy, 0.0), (0.0, 0.0, 1.0))
+            sps.append(ModuleSetpoint.from_floats(R_d, f, normalized_from_newtons(f, f_max), 0.0, z_c))
         return sps[0], sps[1]
 
     def _drive(self, t, out, state):
