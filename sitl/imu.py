@@ -98,7 +98,7 @@ class ImuModel:
         self._k += 1
         b0, b1, b2 = self._bias_l
         w0, w1, w2 = omega_i
-        return _mat3(_mat3(self._E_w_l, R_wi), self._E_b_l), [w0 + b0 + n0, w1 + b1 + n1, w2 + b2 + n2]
+        return _mat3_3(self._E_w_l, R_wi, self._E_b_l), [w0 + b0 + n0, w1 + b1 + n1, w2 + b2 + n2]
 
 
 def _mat3(A, B) -> list:
@@ -108,3 +108,17 @@ def _mat3(A, B) -> list:
     return [[a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21, a00 * b02 + a01 * b12 + a02 * b22],
             [a10 * b00 + a11 * b10 + a12 * b20, a10 * b01 + a11 * b11 + a12 * b21, a10 * b02 + a11 * b12 + a12 * b22],
             [a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21, a20 * b02 + a21 * b12 + a22 * b22]]
+
+
+def _mat3_3(A, B, C) -> list:
+    """(A B) C of three 3×3 nested lists: `_mat3(_mat3(A, B), C)` in one call, the same products and sums in the
+    same order (bit-identical), without the intermediate lists (the FC's 250 Hz estimate)."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = A
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = B
+    t00, t01, t02 = a00 * b00 + a01 * b10 + a02 * b20, a00 * b01 + a01 * b11 + a02 * b21, a00 * b02 + a01 * b12 + a02 * b22
+    t10, t11, t12 = a10 * b00 + a11 * b10 + a12 * b20, a10 * b01 + a11 * b11 + a12 * b21, a10 * b02 + a11 * b12 + a12 * b22
+    t20, t21, t22 = a20 * b00 + a21 * b10 + a22 * b20, a20 * b01 + a21 * b11 + a22 * b21, a20 * b02 + a21 * b12 + a22 * b22
+    (c00, c01, c02), (c10, c11, c12), (c20, c21, c22) = C
+    return [[t00 * c00 + t01 * c10 + t02 * c20, t00 * c01 + t01 * c11 + t02 * c21, t00 * c02 + t01 * c12 + t02 * c22],
+            [t10 * c00 + t11 * c10 + t12 * c20, t10 * c01 + t11 * c11 + t12 * c21, t10 * c02 + t11 * c12 + t12 * c22],
+            [t20 * c00 + t21 * c10 + t22 * c20, t20 * c01 + t21 * c11 + t22 * c21, t20 * c02 + t21 * c12 + t22 * c22]]

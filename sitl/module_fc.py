@@ -61,6 +61,7 @@ ATT_KI_PER_S = 2.0              # k_I = 2/s · k_R: integral time 0.5 s (chosen;
 ATT_I_LIMIT_NM = 0.04           # integral torque clamp per axis, ≈ half a module's roll/pitch authority
 IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE, IGNORE_THRUST, IGNORE_ATTITUDE = 1, 2, 4, 64, 128
 E3 = np.array([0.0, 0.0, 1.0])
+_OFFBOARD, _AUTO, _LAND = int(Main.OFFBOARD), int(Main.AUTO), int(AutoSub.LAND)   # plain ints: no enum look-ups at 250 Hz
 # The frames that arrive at rate (2 × 200 Hz). Unsigned, they skip the mavfile's post_message bookkeeping
 # (per-type `messages`, sequence-loss counts, timestamps): nothing reads it of an FC's link (the FC never
 # calls recv_match on it; grep of sitl/, tools/, tests/), and it cost ≈ 5 µs a frame. Signed frames are
@@ -448,7 +449,8 @@ class ModuleFC:
             self.battery.step(0.0, dt_s)
             return u
         omega_d = None
-        if cm.main == Main.OFFBOARD:
+        main = cm.main
+        if main == _OFFBOARD:
             Rd = self._sp_R_list if self._sp_R_list is not None else Rl
             omega_d = self._sp_omega_list
             thrust_n = self.sp_thrust_n
@@ -457,7 +459,7 @@ class ModuleFC:
             yaw = math.atan2(Rl[1][0], Rl[0][0])                    # level, keep heading (frames.rot_z)
             cy, sy = math.cos(yaw), math.sin(yaw)
             Rd = [[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]
-            if cm.main == Main.AUTO and cm.sub == AutoSub.LAND:      # touched down: idle (PX4 land detector)
+            if main == _AUTO and cm.sub == _LAND:      # touched down: idle (PX4 land detector)
                 thrust_n = 0.0 if cm.landed is True else LAND_THRUST_FRACTION * hover_share_n
             else:                                                    # Hold: idle on the ground, hover share aloft
                 thrust_n = hover_share_n if cm.landed is False else 0.0

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -34,6 +33,7 @@ from famdq_link.frames import rot_to_quat, rot_z
 from famdq_link.vehicle import Vehicle
 from famdq_sitl.contact_gate import CONTACT_OFF, ContactGate
 from famdq_sitl.mjcf import BODY_NAMES, REST_HEIGHT_M, PlantOverrides, build_mjcf
+from famdq_sitl.plant_truth import _EE, _FRAME, _M1, _M2, BodyTruth, PlantTruth, StartPose  # noqa: F401
 from famdq_sitl.wind import Wind, WindField
 
 __all__ = ["Plant", "PlantOverrides", "PlantTruth", "BodyTruth", "StartPose", "CRASH_TILT_RAD", "HOLD_STEPS"]
@@ -48,68 +48,6 @@ START_PENETRATION_M = 2.1e-6          # feet start pressed in by their static co
 HOLD_STEPS = 5                       # physics steps per chunk between drag/servo/fixture updates
 CRASH_TILT_RAD = math.radians(80.0)  # frame tilt beyond which the run counts as crashed
 _COS_CRASH_TILT = math.cos(CRASH_TILT_RAD)
-_FRAME, _M1, _M2, _CF, _EE = range(5)  # row order of PlantTruth arrays = BODY_NAMES
-
-
-@dataclass(frozen=True)
-class StartPose:
-    """Initial pose: O_b position (m, world), frame attitude R_wb, servo angle θ1 (rad)."""
-    p_w: tuple[float, float, float]
-    R_wb: np.ndarray
-    servo_rad: float = 0.0
-
-
-class BodyTruth:
-    """True state of one body (views into the PlantTruth arrays, no copies).
-    p_w origin position, m; R_w body → world; v_w origin velocity in the world, m/s; omega_body rad/s in the body frame."""
-    __slots__ = ("p_w", "R_w", "v_w", "omega_body")
-
-    def __init__(self, p_w, R_w, v_w, omega_body):
-        self.p_w, self.R_w, self.v_w, self.omega_body = p_w, R_w, v_w, omega_body
-
-
-@dataclass
-class PlantTruth:
-    """A snapshot of the plant. Arrays have one row per body in BODY_NAMES order
-    (frame, module1, module2, cframe, end_effector); use the properties for named access."""
-    t_s: float
-    p_w: np.ndarray            # (5, 3) body origins, m, world z up
-    R_w: np.ndarray            # (5, 3, 3) body → world
-    v_w: np.ndarray            # (5, 3) origin velocities, m/s, world
-    omega_body: np.ndarray     # (5, 3) body rates in each body's frame, rad/s
-    phi1: float                # module-1 hinge about x_b, rad
-    theta1: float              # servo angle = pitch of the frame relative to the EE about y, rad
-    cframe: float              # C-frame hinge about y_b, rad (θ2 − θ1)
-    phi2: float                # module-2 hinge about x_c, rad
-    theta2: float              # θ1 + cframe, rad
-    servo_setpoint_rad: float  # the servo's slewing setpoint (where the horn is being driven)
-    rotor_thrust_n: np.ndarray  # (2, 4) actual (lagged) thrust of each rotor, N
-    on_ground: bool            # a foot touches the floor
-    ground_force_n: float      # total normal force on the feet (touch sensors), N
-    crashed: bool              # latched: a non-foot part touched the floor or the tilt passed 80°
-    crash_reason: str = ""
-    fixture_kind: str = ""     # "", "torque_dock" or "screw"
-    docked: bool = False       # the tool is held by the fixture
-    torque_x_nm: float = 0.0   # dock: torque the vehicle applies about x_e, quantised to the sensor's resolution
-    dock_force_n: np.ndarray | None = None  # dock: force the vehicle applies to the mount, N, world
-    dock_torque_nm: np.ndarray | None = None  # dock: torque on the mount in its frame (x = tool axis), N·m
-    screw_depth_m: float = 0.0
-    screw_axial_force_n: float = 0.0  # push of the bit along the screw axis (into the work), N
-    screw_torque_nm: float = 0.0      # torque of the bit about the screw axis (tightening positive), N·m
-    screw_seated: bool = False        # the head is on the work (full depth)
-
-    def _body(self, i: int) -> BodyTruth:
-        return BodyTruth(self.p_w[i], self.R_w[i], self.v_w[i], self.omega_body[i])
-
-    frame = property(lambda self: self._body(_FRAME))
-    module1 = property(lambda self: self._body(_M1))
-    module2 = property(lambda self: self._body(_M2))
-    cframe_body = property(lambda self: self._body(_CF))
-    end_effector = property(lambda self: self._body(_EE))
-
-    @property
-    def total_thrust_n(self) -> float:
-        return float(self.rotor_thrust_n.sum())
 
 
 class Plant:
@@ -175,6 +113,7 @@ class Plant:
         self._gate = None if fixture is not None else \
             ContactGate.for_model(m, self._floor, name(mujoco.mjtObj.mjOBJ_JOINT, "root"))
         self._opt, self._qpos, self._qvel = m.opt, d.qpos, d.qvel
+        self._gate_open, self._gate_edits = False, 0     # decided at each _slow_update for its HOLD_STEPS
         vehicle_bodies = set(int(b) for b in self._bid)
         cls = np.zeros(m.ngeom, dtype=np.int8)
         for g in range(m.ngeom):
@@ -234,17 +173,23 @@ class Plant:
         # Plain floats: 4 numbers through numpy cost more than the arithmetic (called at 2 × 250 Hz).
         s = 4 * module_index
         f_max, fac = self._f_max, self._fac
-        clipped, thrust = [], []
-        for u in (u4.tolist() if isinstance(u4, np.ndarray) else u4):
-            u = float(u)
-            if not math.isfinite(u):
-                self.bad_command_count += 1
-                u = 0.0
-            u = 0.0 if u < 0.0 else (1.0 if u > 1.0 else u)
-            clipped.append(u)
-            thrust.append(f_max * (fac * u * u + (1.0 - fac) * u))     # thrust_curve.thrust_from_command
-        self._u[s:s + 4] = clipped
-        self._ctrl[s:s + 4] = thrust
+        if isinstance(u4, np.ndarray):
+            a, b, c, e = u4.tolist()
+        else:
+            a, b, c, e = u4
+            a, b, c, e = float(a), float(b), float(c), float(e)
+        if not math.isfinite(a + b + c + e):       # a NaN/Inf poisons the sum: only then look at each value
+            bad = [not math.isfinite(u) for u in (a, b, c, e)]
+            self.bad_command_count += sum(bad)
+            a, b, c, e = (0.0 if x else u for u, x in zip((a, b, c, e), bad))
+        a = 0.0 if a < 0.0 else (1.0 if a > 1.0 else a)      # unrolled: a loop or comprehension costs more here
+        b = 0.0 if b < 0.0 else (1.0 if b > 1.0 else b)
+        c = 0.0 if c < 0.0 else (1.0 if c > 1.0 else c)
+        e = 0.0 if e < 0.0 else (1.0 if e > 1.0 else e)
+        lin = 1.0 - fac                            # thrust_curve.thrust_from_command
+        self._u[s:s + 4] = (a, b, c, e)
+        self._ctrl[s:s + 4] = (f_max * (fac * a * a + lin * a), f_max * (fac * b * b + lin * b),
+                               f_max * (fac * c * c + lin * c), f_max * (fac * e * e + lin * e))
 
     def set_servo_target(self, angle_rad: float) -> None:
         """Servo target θ1, rad (clipped to ±range). The setpoint slews toward it at the servo's speed.
@@ -298,7 +243,7 @@ class Plant:
             # Slew: a setpoint velocity that lands exactly on the target after k steps, or full speed.
             vel = (self._servo_target - float(act[sa])) / (k * self.dt_s)
             ctrl[self._servo_ctrl] = vel if -speed < vel < speed else math.copysign(speed, vel)
-            if self._gate is not None and self._gate.free(self._qpos, self._qvel, k * self.dt_s):
+            if self._gate_open and self._gate_edits == self._n_edits:     # no joint placed since the decision
                 flags = self._opt.disableflags
                 self._opt.disableflags = flags | CONTACT_OFF
                 try:
@@ -326,6 +271,9 @@ class Plant:
             self._wind.advance(t - self._last_update_t)
         self._last_update_t = t
         self._apply_aero()
+        # The collision pass may be off for the HOLD_STEPS until the next update (contact_gate.py).
+        self._gate_open = self._gate is not None and self._gate.free(self._qpos, self._qvel, HOLD_STEPS * self.dt_s)
+        self._gate_edits = self._n_edits
         if self.fixture is not None:
             self.fixture.pre_chunk(self, HOLD_STEPS)
         self._since_update = 0
