@@ -33,6 +33,7 @@ from famdq_tools.bench import benchmark
 
 PHYSICS_HZ, MODULE_HZ, SETPOINT_HZ, SERVO_HZ = 1000, 250, 200, 50
 HOVER_Z_M = 1.0
+_LEVEL_ROWS, _E3, _ZERO3 = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0)), (0.0, 0.0, 1.0), (0.0, 0.0, 0.0)
 
 
 class PlantFcsRig:
@@ -67,14 +68,15 @@ class PlantFcsRig:
         self.hover_share_n = 0.5 * v.weight_n
         self.collective_n = 0.0         # ramped up after arming
         self.flying = False
-        self._eye, self._zero3, self._e3 = np.eye(3), np.zeros(3), np.array([0.0, 0.0, 1.0])   # read-only
+        from famdq_link.state import ModuleSetpoint
+        from famdq_link.thrust_curve import normalized_from_newtons
+        self._ModuleSetpoint, self._normalized_from_newtons = ModuleSetpoint, normalized_from_newtons
 
     def _setpoints(self, tr):
         """The scripted stream from a PlantTruth: level modules, collective from an altitude PD, roll from a
         frame-roll PD (the truth of the last module tick: the script itself should cost next to nothing —
-        shared constant arrays for the level attitude, zero rates and the vertical axis, plain floats)."""
-        from famdq_link.state import ModuleSetpoint
-        from famdq_link.thrust_curve import normalized_from_newtons
+        shared constant tuples for the level attitude, zero rates and the vertical axis, plain floats)."""
+        ModuleSetpoint, normalized_from_newtons = self._ModuleSetpoint, self._normalized_from_newtons
         f = self.collective_n
         diff = 0.0
         if self.flying:
@@ -88,8 +90,9 @@ class PlantFcsRig:
         out = []
         for i, sign in ((0, -1.0), (1, 1.0)):     # module-1 at −y, module-2 at +y (sitl/mjcf.py)
             fi = max(0.0, f + sign * 0.5 * diff)
-            out.append(ModuleSetpoint(R_wi_d=self._eye, thrust_n=fi, thrust_norm=normalized_from_newtons(fi, f_max),
-                                      omega_d_i=self._zero3, z_c_w=self._e3))
+            # from_floats, as the central controller builds its setpoints (the link's encoder reads the floats)
+            out.append(ModuleSetpoint.from_floats(_LEVEL_ROWS, fi, normalized_from_newtons(fi, f_max), 0.0,
+                                                  _E3, _ZERO3))
         return out
 
     def step_to(self, k_end: int) -> None:
