@@ -48,6 +48,7 @@ START_PENETRATION_M = 2.1e-6          # feet start pressed in by their static co
 HOLD_STEPS = 5                       # physics steps per chunk between drag/servo/fixture updates
 CRASH_TILT_RAD = math.radians(80.0)  # frame tilt beyond which the run counts as crashed
 _COS_CRASH_TILT = math.cos(CRASH_TILT_RAD)
+_XBODY = mujoco.mjtObj.mjOBJ_XBODY
 
 
 class Plant:
@@ -81,6 +82,9 @@ class Plant:
         self._act, self._ctrl, self._sens = d.act, d.ctrl, d.sensordata
         self._xpos, self._xmat, self._xipos, self._cvel = d.xpos, d.xmat, d.xipos, d.cvel
         self._xfrc, self._subtree_linvel = d.xfrc_applied, d.subtree_linvel
+        # Views the hot paths read (made once: slicing and reshaping cost more than the reads).
+        self._touch, self._act8, self._act24 = d.sensordata[:8], d.act[:8], d.act[:8].reshape(2, 4)
+        self._vel_sens = d.sensordata[8:38].reshape(2, 5, 3)
         self._warn = (d.warning[_BADQACC], d.warning[_BADQVEL], d.warning[_BADQPOS])
         self._wind = WindField(wind, seed)
 
@@ -307,14 +311,14 @@ class Plant:
         # numpy element reads and in-place element updates cost more than the arithmetic here.
         rows = [[c * rx, c * ry, c * rz, 0.0, 0.0, 0.0] for c in self._lin_drag_tree_l]
         if self._rotor_drag > 0.0:
-            act = self._act[:8].tolist()
+            act = self._act8.tolist()
             xmat, xpos, xipos = self._xmat, self._xpos, self._xipos
             v6 = self._vel6
             for b, s in self._module_rows:
                 f_i = act[s] + act[s + 1] + act[s + 2] + act[s + 3]
                 if f_i <= 0.0:
                     continue
-                mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_XBODY, b, v6, 0)
+                mujoco.mj_objectVelocity(m, d, _XBODY, b, v6, 0)
                 _, _, _, wx, wy, wz = v6.tolist()
                 _, _, zx, _, _, zy, _, _, zz = xmat[b].tolist()         # z_i = third column of R_wi
                 ux, uy, uz = wx - ax, wy - ay, wz - az
@@ -348,7 +352,7 @@ class Plant:
 
     def _ground(self) -> tuple[bool, float]:
         """Feet touch sensors (sensordata[0:8], N): whether a foot carries load and the total normal force."""
-        f = float(self._sens[:8].sum())
+        f = float(self._touch.sum())
         return f > 0.0, f
 
     # ---- truth -------------------------------------------------------------------------------
@@ -365,7 +369,7 @@ class Plant:
         p = self._xpos[bid]
         R = self._xmat[bid].reshape(5, 3, 3)
         mujoco.mj_sensorVel(self.model, d)        # framelinvel / frameangvel sensors at the current state
-        vel = self._sens[8:38].reshape(2, 5, 3).copy()   # one copy; v and ω are its halves (p, R: fancy-index copies)
+        vel = self._vel_sens.copy()   # one copy; v and ω are its halves (p, R: fancy-index copies)
         v, omega_b = vel[0], vel[1]
         phi1, th1, cf, phi2 = d.qpos[self._jqs].tolist()
         on_ground, f_ground = self._ground()
@@ -374,7 +378,7 @@ class Plant:
             t_s=float(d.time), p_w=p, R_w=R, v_w=v, omega_body=omega_b,
             phi1=phi1, theta1=th1, cframe=cf, phi2=phi2, theta2=th1 + cf,
             servo_setpoint_rad=float(act[self._servo_act]),
-            rotor_thrust_n=act[:8].reshape(2, 4).copy(),
+            rotor_thrust_n=self._act24.copy(),
             on_ground=on_ground, ground_force_n=f_ground,
             crashed=self.crashed, crash_reason=self.crash_reason)
         if self.fixture is not None:
@@ -384,7 +388,7 @@ class Plant:
 
     def on_ground(self) -> bool:
         """A foot touches the floor (PlantTruth.on_ground, without building the whole truth)."""
-        return max(self._sens[:8].tolist()) > 0.0     # touch forces are ≥ 0: some > 0 ⇔ their sum > 0
+        return max(self._touch.tolist()) > 0.0     # touch forces are ≥ 0: some > 0 ⇔ their sum > 0
 
     def mocap_poses(self) -> dict:
         """The mocap rigid bodies now, as plain floats for the mocap emulator: name → (p_w [x, y, z] m,
