@@ -212,7 +212,9 @@ class CentralController:
             if att is not None:
                 seen = self._att_seen[i]        # telemetry at 50 Hz, ticks at 200: hand over only what is new
                 if seen is None or seen[0] is not att or seen[1] != att.t_s:
-                    self.estimator.set_module_attitude(i, att.R_wi, att.t_s, getattr(att, "omega_i", None))
+                    w = getattr(att, "omega_i_floats", None)      # the link's floats: no array built for them
+                    self.estimator.set_module_attitude(i, att.R_wi, att.t_s,
+                                                       w if w is not None else getattr(att, "omega_i", None))
                     self._att_seen[i] = (att, att.t_s)
         self.estimator.set_servo_angle(self._servo_rad)
         state, health = self.estimator.estimate(t)

@@ -28,8 +28,6 @@ import math
 import os
 from collections import deque
 
-import numpy as np
-
 os.environ["MAVLINK20"] = "1"  # before pymavlink.mavutil (FACTS.md)
 from pymavlink import mavutil  # noqa: E402
 
@@ -224,8 +222,8 @@ class ModuleLink(ModuleSender):
             self.stats.count("bad_value")
             return
         q_wi = wire_math.quat_ned_frd_to_enu_flu(q_ned)          # frames' maps on floats
-        self.attitude = ModuleAttitude(t_s, int(msg.time_boot_ms), np.array(q_wi), np.array(wire_math.quat_to_rot(q_wi)),
-                                       np.array((float(r), -float(p), -float(y))))    # vec_flu_to_frd
+        self.attitude = ModuleAttitude(t_s, int(msg.time_boot_ms), q_wi, wire_math.quat_to_rot(q_wi),
+                                       (float(r), -float(p), -float(y)))    # vec_flu_to_frd; arrays when read
 
     def _on_sys_status(self, msg, t_s: float) -> None:
         v = math.nan if msg.voltage_battery == 0xFFFF else msg.voltage_battery / 1000.0

@@ -43,14 +43,43 @@ class Heartbeat:
     mode_name: str
 
 
-@dataclass
 class ModuleAttitude:
-    """Module attitude from ATTITUDE_QUATERNION, converted to the z-up world / FLU body."""
-    t_s: float                       # receive time on our clock
-    time_boot_ms: int                # the FC's own stamp
-    q_wi: np.ndarray                 # [w, x, y, z], module FLU → world z-up
-    R_wi: np.ndarray
-    omega_i: np.ndarray              # body rates in FLU, rad/s
+    """Module attitude from ATTITUDE_QUATERNION, converted to the z-up world / FLU body.
+
+    t_s: receive time on our clock, s; time_boot_ms: the FC's own stamp; q_wi: [w, x, y, z], module FLU →
+    world z-up; R_wi: the same rotation (3×3); omega_i: body rates in FLU, rad/s. Constructed with the values
+    as the link computes them (tuples of floats, rows for R_wi — kept as given in `q_wi_floats`, `R_wi_rows`,
+    `omega_i_floats`); `q_wi`, `R_wi`, `omega_i` read as ndarrays, each built on its first read only — the
+    link decodes 2 × 50 of these a second and the controller reads R_wi alone (the rates as floats)."""
+
+    __slots__ = ("t_s", "time_boot_ms", "q_wi_floats", "R_wi_rows", "omega_i_floats", "_q", "_R", "_w")
+
+    def __init__(self, t_s: float, time_boot_ms: int, q_wi, R_wi, omega_i):
+        self.t_s, self.time_boot_ms = t_s, time_boot_ms
+        self.q_wi_floats, self.R_wi_rows, self.omega_i_floats = q_wi, R_wi, omega_i
+        self._q = self._R = self._w = None
+
+    @property
+    def q_wi(self) -> np.ndarray:
+        if self._q is None:
+            self._q = np.array(self.q_wi_floats)
+        return self._q
+
+    @property
+    def R_wi(self) -> np.ndarray:
+        if self._R is None:
+            self._R = np.array(self.R_wi_rows)
+        return self._R
+
+    @property
+    def omega_i(self) -> np.ndarray:
+        if self._w is None:
+            self._w = np.array(self.omega_i_floats)
+        return self._w
+
+    def __repr__(self) -> str:
+        return (f"ModuleAttitude(t_s={self.t_s!r}, time_boot_ms={self.time_boot_ms!r}, q_wi={self.q_wi_floats!r}, "
+                f"R_wi={self.R_wi_rows!r}, omega_i={self.omega_i_floats!r})")
 
 
 @dataclass
