@@ -137,25 +137,35 @@ def test_link_relay_polled_delays_from_the_kernel_arrival_and_holds_the_fc_side(
         near.close()
 
 
+def _sitl_to_sinks(tmp_path, *, links=None, data_sink=False, **kwargs):
+    """A RealtimeSitl (not started) whose module-i sends to a loopback UDP sink of ours (udpout), and a daemon
+    thread for its run() (20 s bound). data_sink: a third socket as the NatNet data port (else a free port).
+    Returns (sitl, stop event, runner thread, [sink1, sink2(, data)]), every socket with a 3 s timeout."""
+    import threading
+    from famdq_sitl.scenario import scenario_from_dict
+    from famdq_sitl.serve import RealtimeSitl
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(3 if data_sink else 2)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+        s.settimeout(3.0)
+    spec = {"name": "serve", "duration_s": 3600.0, "window": {"start_s": 0.0, "end_s": 1.0}}
+    if links is not None:
+        spec["links"] = links
+    sitl = RealtimeSitl(scenario_from_dict(spec), tuple(f"udpout:127.0.0.1:{s.getsockname()[1]}" for s in socks[:2]),
+                        mocap_port=0, mocap_data_port=socks[2].getsockname()[1] if data_sink else 0,
+                        state_dir=tmp_path / "state", **kwargs)
+    stop = threading.Event()
+    return sitl, stop, threading.Thread(target=sitl.run, args=(stop, 20.0), daemon=True), socks
+
+
 def test_realtime_sitl_runs_natnet_and_the_link_relays_on_its_one_thread(tmp_path):
     """The default scenario has 10 ms links (two relays) and a 240 Hz mocap: all of it is served by run()'s
     thread — no thread of their own — and both still work (NatNet frames reach a client; FC heartbeats
     come through the relays)."""
     import struct
     import threading
-    from famdq_sitl.scenario import scenario_from_dict
-    from famdq_sitl.serve import RealtimeSitl
-    sink1, sink2 = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
-    data = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    for s in (sink1, sink2, data):
-        s.bind(("127.0.0.1", 0))
-        s.settimeout(3.0)
-    scenario = scenario_from_dict({"name": "serve", "duration_s": 3600.0, "window": {"start_s": 0.0, "end_s": 1.0}})
     before = set(threading.enumerate())
-    sitl = RealtimeSitl(scenario, tuple(f"udpout:127.0.0.1:{s.getsockname()[1]}" for s in (sink1, sink2)),
-                        mocap_port=0, mocap_data_port=data.getsockname()[1], state_dir=tmp_path / "state")
-    stop = threading.Event()
-    runner = threading.Thread(target=sitl.run, args=(stop, 20.0), daemon=True)
+    sitl, stop, runner, (sink1, sink2, data) = _sitl_to_sinks(tmp_path, data_sink=True)
     try:
         sitl.start()
         assert len(sitl.delay_lines) == 2
@@ -186,19 +196,8 @@ def test_realtime_sitl_link_faults_apply_on_the_fcs_own_sockets(tmp_path):
     """A scenario's link faults in serve (delay lines on the FCs' UDP sockets, no relay): module-1's 0.2 s
     latency holds its first datagram that long, module-2's loss = 1 lets nothing out; the flier's datagram to
     module-1's own address (it sees no relay) is taken in after its latency."""
-    import threading
-    from famdq_sitl.scenario import scenario_from_dict
-    from famdq_sitl.serve import RealtimeSitl
-    sink1, sink2 = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
-    for s in (sink1, sink2):
-        s.bind(("127.0.0.1", 0))
-        s.settimeout(3.0)
-    scenario = scenario_from_dict({"name": "serve", "duration_s": 3600.0, "window": {"start_s": 0.0, "end_s": 1.0},
-                                   "links": {"module1": {"latency_s": 0.2}, "module2": {"loss": 1.0}}})
-    sitl = RealtimeSitl(scenario, tuple(f"udpout:127.0.0.1:{s.getsockname()[1]}" for s in (sink1, sink2)),
-                        mocap_port=0, mocap_data_port=0, state_dir=tmp_path / "state")
-    stop = threading.Event()
-    runner = threading.Thread(target=sitl.run, args=(stop, 20.0), daemon=True)
+    sitl, stop, runner, (sink1, sink2) = _sitl_to_sinks(
+        tmp_path, links={"module1": {"latency_s": 0.2}, "module2": {"loss": 1.0}})
     try:
         sitl.start()
         line1, line2 = sitl.delay_lines
@@ -228,21 +227,9 @@ def test_realtime_sitl_link_faults_apply_on_the_fcs_own_sockets(tmp_path):
 def test_realtime_sitl_signs_through_the_delay_line(tmp_path):
     """With a signing key and the default 10 ms links, the FC's frames leave the delay line signed
     (MAVLink 2 incompat flag 0x01, 13-byte signature) and an unsigned command from the flier is dropped."""
-    import threading
-    from famdq_sitl.scenario import scenario_from_dict
-    from famdq_sitl.serve import RealtimeSitl
     os.environ["MAVLINK20"] = "1"
     from pymavlink.dialects.v20 import common as mavlink2
-    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    for s in (sink, other):
-        s.bind(("127.0.0.1", 0))
-        s.settimeout(3.0)
-    scenario = scenario_from_dict({"name": "serve", "duration_s": 3600.0, "window": {"start_s": 0.0, "end_s": 1.0}})
-    sitl = RealtimeSitl(scenario, tuple(f"udpout:127.0.0.1:{s.getsockname()[1]}" for s in (sink, other)),
-                        mocap_port=0, mocap_data_port=0, state_dir=tmp_path / "state", signing_key=bytes(range(32)))
-    stop = threading.Event()
-    runner = threading.Thread(target=sitl.run, args=(stop, 20.0), daemon=True)
+    sitl, stop, runner, (sink, other) = _sitl_to_sinks(tmp_path, signing_key=bytes(range(32)))
     try:
         sitl.start()
         assert len(sitl.delay_lines) == 2
