@@ -694,34 +694,9 @@ def test_fly_profile_env_writes_a_cprofile_of_the_ticks(monkeypatch, capsys, tmp
 def test_data_synced_loop_waits_on_the_hand_off_instead_of_polling():
     """With wait_new (the mocap reader's condition), the loop ticks on each frame without polling is_new
     while it waits, and still falls back after 1.5 periods when the frames stop."""
-    from famdq_link.link.loop_timing import run_data_synced
-    clock = SteppedClock()
-    timing = LoopTiming(250.0)
     frame_times = [0.0041 * k for k in range(1, 25)]
-    state = {"used": 0, "waits": 0, "polls": 0}
-
-    def arrived():
-        return sum(1 for t in frame_times if t <= clock.now_s() + 1e-12)
-
-    def is_new():
-        state["polls"] += 1
-        return arrived() > state["used"]
-
-    def wait_new(deadline_s):                     # a blocking wait: jump to the next frame or the deadline
-        state["waits"] += 1
-        nxt = [t for t in frame_times if t > clock.now_s() + 1e-12]
-        if nxt and nxt[0] <= deadline_s:
-            clock.set(nxt[0])
-            return True
-        clock.set(max(clock.now_s(), deadline_s))
-        return False
-    starts = []
-
-    def step():
-        starts.append(clock.now_s())
-        state["used"] = arrived()
-        clock.advance(0.0003)
-    run_data_synced(step, clock, timing, lambda: clock.now_s() > 0.15, is_new, wait_new=wait_new)
+    state = {}
+    starts = _synced_run(frame_times, 250.0, 0.15, step_s=0.0003, counts=state)
     synced = [t for t in starts if t <= frame_times[-1] + 1e-9][1:]
     for t in synced:                              # each tick starts at its frame's arrival exactly
         assert min(abs(t - f) for f in frame_times) < 1e-9
@@ -815,16 +790,26 @@ def test_rt_priority_is_set_for_the_process_or_says_why_not():
         assert "SCHED_FIFO 7" in why and main_fifo == "False"
 
 
-def _synced_run(frame_times, rate_hz, t_end_s):
+def _synced_run(frame_times, rate_hz, t_end_s, step_s=0.0002, counts=None):
+    """run_data_synced on a SteppedClock, frames arriving at frame_times (s), a blocking wait_new that jumps to
+    the next frame or the deadline, each step taking step_s. Returns the tick start times; `counts` (a dict)
+    gets the number of is_new looks ("polls") and wait_new calls ("waits")."""
     from famdq_link.link.loop_timing import run_data_synced
     clock = SteppedClock()
     timing = LoopTiming(rate_hz)
     used = {"n": 0}
+    counts = {} if counts is None else counts
+    counts.update(polls=0, waits=0)
 
     def arrived():
         return sum(1 for t in frame_times if t <= clock.now_s() + 1e-12)
 
+    def is_new():
+        counts["polls"] += 1
+        return arrived() > used["n"]
+
     def wait_new(deadline_s):
+        counts["waits"] += 1
         nxt = [t for t in frame_times if t > clock.now_s() + 1e-12]
         if arrived() > used["n"]:
             return True
@@ -838,9 +823,8 @@ def _synced_run(frame_times, rate_hz, t_end_s):
     def step():
         starts.append(clock.now_s())
         used["n"] = arrived()
-        clock.advance(0.0002)
-    run_data_synced(step, clock, timing, lambda: clock.now_s() > t_end_s, lambda: arrived() > used["n"],
-                    wait_new=wait_new)
+        clock.advance(step_s)
+    run_data_synced(step, clock, timing, lambda: clock.now_s() > t_end_s, is_new, wait_new=wait_new)
     return starts
 
 
