@@ -36,6 +36,14 @@ def _udp_links(clock):
     return sinks, links
 
 
+def _close(links, sinks) -> None:
+    """Close what _udp_links opened."""
+    for link in links:
+        link.close()
+    for sink in sinks:
+        sink.close()
+
+
 def _drain(sinks) -> None:
     """Empty the sinks (so the socket buffers never fill during a long run)."""
     for sink in sinks:
@@ -107,10 +115,7 @@ def bench_link_setpoints(ticks: int = 5000, warmup: int = 500) -> dict:
         figs["null_cpu_p99_us"] = (null_cpu[int(0.99 * len(null_cpu))] / 1000.0, "µs")
         return figs
     finally:
-        for link in links:
-            link.close()
-        for sink in sinks:
-            sink.close()
+        _close(links, sinks)
 
 
 @benchmark("tick_and_send")
@@ -156,10 +161,7 @@ def bench_tick_and_send(ticks: int = 5000, warmup: int = 500) -> dict:
         figs["target_p99_us"] = (250.0, "µs")
         return figs
     finally:
-        for link in links:
-            link.close()
-        for sink in sinks:
-            sink.close()
+        _close(links, sinks)
 
 
 class _NullTransport:
