@@ -143,7 +143,7 @@ def run(args) -> int:
                                        telemetry=telemetry)
         operator.install()
         console = operator.start_console()
-        if operator._reader is not None:
+        if operator.console_reading:
             print(f"famdq fly: operator commands on stdin ({console}): {command_list()}", file=sys.stderr)
         mode, why = choose_loop_mode(args.sync_mocap, args.fixed_rate, mocap, clock, cfg.rates.controller_hz)
         loop_mode["mode"], loop_mode["why"] = mode, why

@@ -150,6 +150,11 @@ class Operator:
             for raw in lines:
                 self._on_line(raw.decode(errors="replace"), err)
 
+    @property
+    def console_reading(self) -> bool:
+        """True while the console reader thread runs (it ends at end of input or stop_console)."""
+        return self._reader is not None and self._reader.is_alive()
+
     def stop_console(self, timeout_s: float = 1.0) -> None:
         """End the reader thread (at most CONSOLE_POLL_S later); the queue keeps what it read."""
         self._stop.set()
