@@ -292,8 +292,11 @@ def test_no_vehicle_is_a_runtime_failure(home, tmp_path, capsys):
     assert "no HEARTBEAT" in capsys.readouterr().err
 
 
-def test_upload_benchmark_runs_and_confirms_every_parameter(home):
+def test_upload_benchmark_runs_and_confirms_every_parameter(home, capfd):
     from famdq_tools.params_bench import bench_params_upload
     r = bench_params_upload(40)
     assert (r["confirmed"], r["failed"], r["n"]) == (40, 0, 40)
     assert r["write_s"] < 10.0              # bounded, not a timing assert (the machine is shared)
+    # MAVSDK's param server logs two warnings per set: counted, not printed into `famdq bench`'s table
+    out = capfd.readouterr()
+    assert r["mavsdk_log"]["warn"] >= 40 and "|Warn" not in out.out + out.err, out.out[-500:]

@@ -32,10 +32,35 @@ def _free_port() -> int:
     return port
 
 
+class _MavsdkLogCounter:
+    """MAVSDK's own log, counted by level instead of printed: its param server writes two warnings per
+    parameter set ("Update existing params!", "Sending not extended message") — 900 lines on the
+    console for one 300-parameter run. Errors are still printed, to stderr."""
+
+    def __init__(self):
+        self.counts = {"debug": 0, "info": 0, "warn": 0, "error": 0}
+
+    def _on_line(self, level, message, file, line) -> bool:
+        name = level.name.lower()
+        self.counts[name] = self.counts.get(name, 0) + 1
+        if name == "error":
+            print(f"mavsdk: {message} ({file}:{line})", file=sys.stderr)
+        return True                          # handled: MAVSDK prints nothing itself
+
+    def subscribe(self) -> None:
+        from mavsdk.logging import log_subscribe
+        log_subscribe(self._on_line)
+
+    def unsubscribe(self) -> None:
+        from mavsdk.logging import log_unsubscribe
+        log_unsubscribe()
+
+
 def bench_params_upload(n: int = 300, window: int = 16) -> dict:
     """Upload n parameters (half INT32, half REAL32, every value changed) to a MAVSDK autopilot.
 
-    Returns {"n", "discover_s", "fetch_s", "write_s", "total_s", "confirmed", "messages_sent"}.
+    Returns {"n", "discover_s", "fetch_s", "write_s", "total_s", "confirmed", "messages_sent",
+    "mavsdk_log": lines of MAVSDK's own log by level (counted, not printed; errors go to stderr)}.
     MAVSDK writes under HOME: HOME points at a temporary directory for the run.
     """
     from mavsdk.asyncio import Configuration, Mavsdk
@@ -44,6 +69,7 @@ def bench_params_upload(n: int = 300, window: int = 16) -> dict:
     from famdq_link.mavlink import open_connection
     from famdq_tools.params_client import GCS_COMPID, GCS_SYSID, ParamClient
 
+    mavsdk_log = _MavsdkLogCounter()
     old_home = os.environ.get("HOME")
     home = tempfile.TemporaryDirectory(prefix="famdq-bench-")
     os.environ["HOME"] = home.name
@@ -72,6 +98,7 @@ def bench_params_upload(n: int = 300, window: int = 16) -> dict:
 
     mav = None
     try:
+        mavsdk_log.subscribe()
         call(start())
         mav = open_connection(f"udpout:127.0.0.1:{port}", source_system=GCS_SYSID, source_component=GCS_COMPID)
         client = ParamClient(mav, window=window)
@@ -85,7 +112,7 @@ def bench_params_upload(n: int = 300, window: int = 16) -> dict:
         t3 = time.perf_counter()
         return {"n": n, "discover_s": t1 - t0, "fetch_s": t2 - t1, "write_s": t3 - t2, "total_s": t3 - t0,
                 "fetch_and_write_s": t3 - t1, "confirmed": len(res.confirmed), "failed": len(res.failed),
-                "messages_sent": res.messages_sent}
+                "messages_sent": res.messages_sent, "mavsdk_log": dict(mavsdk_log.counts)}
     finally:
         if mav is not None:
             mav.close()
@@ -94,6 +121,7 @@ def bench_params_upload(n: int = 300, window: int = 16) -> dict:
         finally:
             loop.call_soon_threadsafe(loop.stop)
             thread.join(5)
+            mavsdk_log.unsubscribe()
             if old_home is None:
                 os.environ.pop("HOME", None)
             else:
@@ -107,7 +135,8 @@ def bench_figures() -> dict:
     r = bench_params_upload(300)
     return {"upload_300_s": (r["fetch_and_write_s"], "s"), "write_300_s": (r["write_s"], "s"),
             "fetch_300_s": (r["fetch_s"], "s"), "discover_s": (r["discover_s"], "s"),
-            "confirmed": (float(r["confirmed"]), "params"), "messages_sent": (float(r["messages_sent"]), "msgs")}
+            "confirmed": (float(r["confirmed"]), "params"), "messages_sent": (float(r["messages_sent"]), "msgs"),
+            "mavsdk_warnings": (float(r["mavsdk_log"]["warn"]), "lines")}
 
 
 if __name__ == "__main__":
