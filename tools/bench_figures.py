@@ -311,7 +311,7 @@ def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0, fly_args:
     between its main thread (the loop) and its other threads (NatNet server / mocap reader / relays),
     the 1-minute load average at the start (a shared machine: read the numbers with it), and fly's
     mocap-frame-received → setpoints-written latency from its --summary-json. fly's outcome line goes
-    to stderr when it did not exit 0 (a --duration run lands after the limit: exit 1 is expected)."""
+    to stderr when it did not exit 0, except for the expected exit 1 of a landing at --duration."""
     import shutil
     p1, p2, natnet = _free_udp_port(), _free_udp_port(), _free_udp_port(pair=True)
     tmp = tempfile.mkdtemp(prefix="famdq-bench-proc-")
@@ -349,8 +349,9 @@ def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0, fly_args:
         if fly.returncode != 0:
             fly_err.seek(0)
             tail = fly_err.read().decode(errors="replace").strip().splitlines()[-1:]
-            print(f"process_cpu: famdq fly exited {fly.returncode}: {tail[0] if tail else '(no output)'}",
-                  file=sys.stderr)
+            if not (tail and "--duration reached: landed" in tail[0]):     # that one is the bench's own cut
+                print(f"process_cpu: famdq fly exited {fly.returncode}: {tail[0] if tail else '(no output)'}",
+                      file=sys.stderr)
     finally:
         for p in (fly, serve):
             if p is not None:
