@@ -240,3 +240,24 @@ def test_a_datagram_of_two_frames_is_logged_as_two_records(tmp_path):
     assert [m.get_type() for _, m in read_tlog(tmp_path / "two.tlog")] == ["HEARTBEAT", "TIMESYNC"]
     assert w.stats.outgoing == 2
     conn.close()
+
+
+def test_pymavlinks_mavlogdump_tool_reads_the_log(exchange):
+    """What a user runs on a flight log: pymavlink's own `mavlogdump.py` script, as a process."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    path, _, _ = exchange
+    tool = Path(sys.executable).parent / "mavlogdump.py"
+    r = subprocess.run([sys.executable, str(tool), "--types", "SET_ATTITUDE_TARGET", "--format", "csv", str(path)],
+                       capture_output=True, text=True, timeout=60, env={**os.environ, "MAVLINK20": "1"})
+    assert r.returncode == 0, r.stderr
+    header, *rows = r.stdout.strip().splitlines()
+    assert header.startswith("timestamp,SET_ATTITUDE_TARGET.time_boot_ms,SET_ATTITUDE_TARGET.target_system")
+    stock = [m for m in _stock_read(path) if m.get_type() == "SET_ATTITUDE_TARGET"]
+    assert len(rows) == len(stock) > 100
+    assert {row.split(",")[2] for row in rows} == {"1", "2"}          # target_system: both modules
+    # the project's FAMDQ_MODULE_FF is not in pymavlink's dialects: the stock tools name it by its id
+    r = subprocess.run([sys.executable, str(tool), "--types", "UNKNOWN_52500", str(path)],
+                       capture_output=True, text=True, timeout=60, env={**os.environ, "MAVLINK20": "1"})
+    assert r.returncode == 0 and "UNKNOWN_52500" in r.stdout, r.stderr
