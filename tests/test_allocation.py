@@ -248,6 +248,17 @@ def test_never_nan_out(v, with_limits):
     (([0, 0, 1], 0, 0, L), {"thrust_limits_n": (1.0, 0.5)}, "thrust_limits_n"),
     (([0, 0, 1], 0, 0, L), {"phi_limit_rad": 2.0}, "phi_limit_rad"),
     (([0, 0, 1], 0, 0, L), {"theta_limits_rad": ((1, 0), (0, 1))}, "theta_limits_rad[0]"),
+    (([0, "x", 1], 0, 0, L), {}, "f_e[1]"),
+    ((None, 0, 0, L), {}, "f_e"),
+    (([0, 0, 1], 0, 0, L), {"limits": {"phi_limit_rad": 1.0}}, "limits"),
+    (([0, 0, 1], 0, 0, L), {"thrust_limits_n": (0.0, 1.0, 2.0)}, "thrust_limits_n"),
+    (([0, 0, 1], 0, 0, L), {"thrust_limits_n": (0.0, float("nan"))}, "thrust_limits_n[1]"),
+    (([0, 0, 1], 0, 0, L), {"theta_limits_rad": ((0, 1), (0, 1), (0, 1))}, "theta_limits_rad"),
+    (([0, 0, 1], 0, 0, L), {"theta_limits_rad": ((0, 1), (0, 1, 2))}, "theta_limits_rad[1]"),
+    (([0, 0, 1], 0, 0, L), {"cframe_limit_rad": 0.0}, "cframe_limit_rad"),
+    (([0, 0, 1], 0, 0, L, ((0, 0), (0,))), {}, "current"),
+    (([0, 0, 1], 0, 0, L, ((0, 0), (1e308, 1e308))), {}, "current"),
+    (([1e308, 1e308, 1], 0, 0, L), {}, "too large"),
 ])
 def test_bad_input_is_refused_naming_the_argument(args, kwargs, name):
     with pytest.raises(ValueError, match=re.escape(name)):
