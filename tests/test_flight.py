@@ -269,6 +269,75 @@ def test_mocap_source_errors_are_counted_then_failsafe(tmp_path):
     assert body.p[2] == pytest.approx(Z_GROUND, abs=1e-6)
 
 
+def test_a_raising_controller_is_counted_refused_and_lands(tmp_path):
+    """The global controller raising (as it does on a non-finite state) is a controller error: counted, logged
+    with the reason a bounded number of times, nothing non-finite on the wire, and the nonfinite failsafe lands."""
+    ctrl = PDController()
+    rig = _rig(tmp_path, _config(), ctrl, mission=mission_from_dict(
+        {"kind": "hover", "point_m": [0.0, 0.0, 0.6], "duration_s": 30.0}))
+    clock, links, fcs, mocap, cc, _ = rig
+
+    def on_tick(cc, t):
+        if cc.phase == "track":
+            ctrl.fault = "raise"
+
+    body = _fly(rig, max_s=60.0, on_tick=on_tick)
+    n = cc.stats["counters"]["controller_errors"]
+    logged = [e for e in cc.events if e.kind == "controller_errors" and "non-finite state" in e.text]
+    assert n >= 2 and 1 <= len(logged) <= 3, (n, len(logged))
+    assert cc.stats["failsafes"] == ["nonfinite"] and cc.phase == "done"
+    assert all(fc.counters["rx_nonfinite"] == 0 for fc in fcs)
+    assert body.p[2] == pytest.approx(Z_GROUND) and not any(fc.armed for fc in fcs)
+
+
+def test_a_raising_telemetry_sink_never_stops_the_flight(tmp_path):
+    class BrokenSink:
+        def __init__(self):
+            self.calls = 0
+
+        def on_event(self, e):
+            raise RuntimeError("viewer gone")
+
+        def on_tick(self, cc):
+            self.calls += 1
+            raise RuntimeError("viewer gone")
+
+    rig = _rig(tmp_path, _config(), PDController())
+    clock, links, fcs, mocap, cc, _ = rig
+    cc.telemetry = sink = BrokenSink()
+    body = _fly(rig, max_s=40.0)
+    assert cc.finished and cc.phase == "done" and cc.stats["failsafes"] == []
+    # one error a tick: on_event raising first (ticks with new events) or else on_tick
+    assert cc.stats["counters"]["telemetry_errors"] == cc.stats["counters"]["ticks"] > sink.calls > 100
+    assert body.p[2] == pytest.approx(Z_GROUND) and not any(fc.armed for fc in fcs)
+
+
+def test_a_link_whose_sends_raise_is_a_counted_link_error_not_a_crash(tmp_path):
+    """Module-2's setpoint and odometry sends raising mid-track (a serial port yanked): counted as link
+    errors, logged, and the loop goes on; the FC stops hearing setpoints and leaves offboard (its own
+    failsafe), which the supervisor sees and lands on."""
+    rig = _rig(tmp_path, _config(), PDController(), mission=mission_from_dict(
+        {"kind": "hover", "point_m": [0.0, 0.0, 0.6], "duration_s": 30.0}))
+    clock, links, fcs, mocap, cc, _ = rig
+    cut = {}
+
+    def broken(*args, **kwargs):
+        raise OSError("write failed: device disconnected")
+
+    def on_tick(cc, t):
+        if cc.phase == "track" and not cut:
+            cut["t"] = t
+            links[1].send_setpoint = broken
+            links[1].send_odometry = broken
+
+    _fly(rig, max_s=60.0, on_tick=on_tick)
+    text = "\n".join(f"{e.t_s:.2f} {e.kind}: {e.text}" for e in cc.events)
+    assert cut and cc.stats["counters"]["link_errors"] > 10, text
+    assert "module2 send: OSError('write failed: device disconnected')" in text
+    assert cc.finished and cc.stats["failsafes"] == ["offboard_lost"] and cc.phase == "done", text
+    assert not any(fc.armed for fc in fcs), text
+
+
 def test_expected_params_from_the_firmware_files(tmp_path):
     cfg = load_flight_config()
     cfg = replace(cfg, module1=replace(cfg.module1, params_file="../../firmware_params/module1.params"),
