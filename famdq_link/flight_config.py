@@ -92,7 +92,7 @@ class FailsafeConfig:
     blind_margin_s: float = param("s", default=0.5, min=0.0)           # thrust fades to zero over this after the predicted touchdown
     descent_gain_per_s: float = param("1/s", default=2.0, gt=0.0)      # vertical-speed loop of the coordinated descent
     roll_bandwidth_rad_s: float = param("rad/s", default=6.0, gt=0.0, max=50.0)  # rod-roll PID of the remaining module
-    landing_timeout_s: float = param("s", default=30.0, gt=0.0)        # any landing longer → disarm anyway
+    landing_timeout_s: float = param("s", default=30.0, gt=0.0)        # longer: disarm on the floor, else blind landing
 
 
 @dataclass(frozen=True)

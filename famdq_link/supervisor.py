@@ -365,6 +365,20 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
         self._touch_since = t if self._touch_since is None else self._touch_since
         return t - self._touch_since >= ld.touchdown_hold_s
 
+    def _landing_timeout(self, t, inp) -> Output:
+        """The closed-loop landing ran past landing_timeout_s. On the floor (only the touchdown test failed,
+        e.g. a jittery vertical speed): disarm. Still above it (the vehicle does not follow the descending
+        reference): idle would drop it from there — descend open-loop instead, as without mocap (blind
+        landing: planned level thrust, cut at the predicted touchdown or at ground contact)."""
+        tau, s = self._since(t), inp.state
+        height = float(s.p_w[2] - self._ground[2]) if s is not None and inp.fresh else None
+        if height is None or height <= self.cfg.landing.touchdown_height_m:
+            return self._to_disarm(t, f"landing timeout {tau:.1f} s")
+        self._failsafe(t, "landing_timeout", f"landing for {tau:.1f} s and still {height:.2f} m above the ground; "
+                                             "blind landing from here")
+        self._start_blind(t, inp, why="landing_timeout")
+        return self._fly(t, inp)
+
     def _to_disarm(self, t, why):
         self._event(t, "info", "landed", why)
         self._both("disarm")
@@ -439,7 +453,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
             # Measured from entering "land" (tau was taken before this tick's transitions: a track
             # phase longer than the timeout would otherwise end the landing at once, at altitude).
             if self._since(t) > self.cfg.failsafe.landing_timeout_s:
-                return self._to_disarm(t, f"landing timeout {self._since(t):.1f} s")
+                return self._landing_timeout(t, inp)
         if self.phase == "blind_land":
             pair, done = self._blind_thrust(t, inp)
             if done:

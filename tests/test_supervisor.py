@@ -304,6 +304,76 @@ def test_operator_hold_land_and_kill():
     assert not any(m.armed for m in k.mods)
 
 
+class StuckInLand(World):
+    """In the closed-loop landing the vehicle does not follow the descending reference (it stays where the
+    landing began: a wrong thrust curve, an updraft); everything else as World."""
+
+    def _dynamics(self, out):
+        if out.control == "track" and self.sup.phase == "land":
+            self.v = np.zeros(3)
+            return
+        super()._dynamics(out)
+
+
+class JitteryOnTheFloor(World):
+    """On the floor, the estimate's vertical speed alternates ±0.5 m/s: the touchdown test never holds."""
+
+    def state(self):
+        s = super().state()
+        if self.sup.phase == "land" and self.p[2] <= Z_GROUND + 1e-9:
+            s.v_w[2] = 0.5 if round(self.t / DT) % 2 else -0.5
+        return s
+
+
+def _land_timeout_world(cls, timeout_s):
+    cfg = replace(CFG, failsafe=replace(CFG.failsafe, landing_timeout_s=timeout_s))
+    w = cls(Supervisor(cfg, VEHICLE, HOVER))
+    assert w.run_until(lambda w: w.sup.phase == "land", 60), w.text()
+    return w
+
+
+def test_landing_timeout_in_the_air_lands_blind_instead_of_cutting_the_motors():
+    w = _land_timeout_world(StuckInLand, 3.0)
+    assert w.p[2] > 0.9
+    assert w.run_until(lambda w: w.sup.phase != "land", 5), w.text()
+    assert w.sup.phase == "blind_land" and w.sup.failsafes == ["landing_timeout"], w.text()
+    assert "still 0.95 m above the ground" in w.text()
+    assert w.outputs[-1].control == "level" and sum(w.outputs[-1].thrust_n) > 0.5 * VEHICLE.weight_n
+    vz = []
+    assert w.run_until(lambda w: (vz.append(w.v[2]) or w.sup.terminal), 30), w.text()
+    assert min(vz) > -1.0                                         # a planned descent, not a drop
+    assert w.sup.phase == "done" and not any(m.armed for m in w.mods) and w.p[2] == pytest.approx(Z_GROUND)
+
+
+def test_landing_timeout_on_the_floor_disarms():
+    w = _land_timeout_world(JitteryOnTheFloor, 12.0)              # the descent from 1 m takes ≈ 5 s
+    assert w.run_until(lambda w: w.sup.phase != "land", 20), w.text()
+    assert w.sup.phase == "disarm" and w.sup.failsafes == [] and "landing timeout 12.0 s" in w.text()
+    _ends_down_disarmed(w)
+
+
+def test_kill_keeps_forcing_a_module_that_stays_armed():
+    """Kill: force-disarm both; a module that stays armed (the command lost, or refused) is forced again
+    every 0.5 s until its heartbeat says disarmed."""
+    w = _fly_to_track(mission_from_dict({"kind": "hover", "point_m": [0, 0, 1], "duration_s": 30.0}),
+                      refuse={("force_disarm", 1): "busy"})
+    w.sup.request_kill()
+    w.step()
+    assert w.sup.phase == "killed" and not w.mods[0].armed and w.mods[1].armed
+    for _ in range(160):                                          # 1.6 s
+        w.step()
+    assert w.commands.count(("force_disarm", 1)) == 4            # at 0, 0.5+, 1.0+, 1.5+ s
+    assert w.commands.count(("force_disarm", 0)) == 1            # disarmed at once: asked once
+    del w.refuse[("force_disarm", 1)]
+    for _ in range(60):
+        w.step()
+    assert not w.mods[1].armed and w.sup.phase == "killed"
+    n = len(w.commands)
+    for _ in range(100):
+        w.step()
+    assert len(w.commands) == n                                   # both down: nothing more sent
+
+
 def test_level_split_is_the_rods_statics():
     """Two level modules, every body at the same vertical acceleration a = T/M − g: the hinge loads
     f_i − m_i T/M must be equal (the frame's and EE's mass sits on O_b), module-2's side carrying the C-frame."""
