@@ -116,7 +116,8 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
         self._t_mission = None
         self._climb = self._transfer = self._land = None
         self._blind = None                  # (t0, z0) of a blind descent
-        self._blind_why = ""                # "mocap" (may recover) | "nonfinite" | "" (descent)
+        self._blind_why = ""                # "mocap" (may recover) | "nonfinite" | "landing_timeout" | "" (descent)
+        self._descent_open_loop = False     # a coordinated descent past its timeout: the blind profile from there
         self._lost, self._roll_i, self._t_prev = 0, 0.0, 0.0   # coordinated descent: module out of our hands
         self._weak, self._vz_i, self._az = None, 0.0, None   # descent on both: the module short of thrust, ∫ e, a_z
         self._last_thrust = self._trim_seen = None   # the closed loop's last thrust pair and its trim
@@ -352,6 +353,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
         self._lost, self._roll_i, self._t_prev = lost, 0.0, t
         self._weak, self._vz_i, self._az = None, 0.0, None   # one module short: its index, ∫ speed error, a_z filter
         self._both_flown = False            # True: no module lost, the thrust is short (cannot hold altitude)
+        self._descent_open_loop = False
         self._start_blind(t, inp, "descent")
 
     # ---- references while flying ---------------------------------------------------------------
@@ -377,6 +379,18 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
         self._failsafe(t, "landing_timeout", f"landing for {tau:.1f} s and still {height:.2f} m above the ground; "
                                              "blind landing from here")
         self._start_blind(t, inp, why="landing_timeout")
+        return self._fly(t, inp)
+
+    def _descent_timeout(self, t, inp) -> Output:
+        """The coordinated descent's closed loop ran past landing_timeout_s: as `_landing_timeout`, disarm on
+        the floor; above it, fly the rest open-loop (the blind profile, planned from this height)."""
+        tau, s = self._since(t), inp.state
+        height = float(s.p_w[2] - self._ground[2])
+        if height <= self.cfg.landing.touchdown_height_m:
+            return self._to_disarm(t, "coordinated descent timeout")
+        self._failsafe(t, "landing_timeout", f"coordinated descent for {tau:.1f} s and still {height:.2f} m above "
+                                             "the ground; open-loop from here")
+        self._blind, self._touch_since, self._descent_open_loop = (t, float(s.p_w[2])), None, True
         return self._fly(t, inp)
 
     def _to_disarm(self, t, why):
@@ -469,7 +483,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
             return Output(self.phase, control="level", thrust_n=pair, tilt_rad=tilt)
         if self.phase == "descent":
             tilt = (0.0, 0.0)
-            if inp.fresh and inp.state is not None:
+            if inp.fresh and inp.state is not None and not self._descent_open_loop:
                 if self._touchdown(t, inp):
                     return self._to_disarm(t, "touchdown (coordinated descent)")
                 # the lower rod end (a rolled rod's feet touch that much earlier, thrust still on: SITL 76°)
@@ -482,7 +496,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
                 pair = self._descent_thrust(t, inp)
                 tilt = self._yaw_damping_tilt(inp, pair)
                 if self._since(t) > self.cfg.failsafe.landing_timeout_s:
-                    return self._to_disarm(t, "coordinated descent timeout")
+                    return self._descent_timeout(t, inp)
             else:
                 pair, done = self._blind_thrust(t, inp)
                 if done:

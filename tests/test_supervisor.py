@@ -352,6 +352,31 @@ def test_landing_timeout_on_the_floor_disarms():
     _ends_down_disarmed(w)
 
 
+class StuckInDescent(World):
+    """The coordinated descent's closed loop does not bring the vehicle down (held where it began)."""
+
+    def _dynamics(self, out):
+        if self.sup.phase == "descent" and not self.sup._descent_open_loop:
+            self.v = np.zeros(3)
+            return
+        super()._dynamics(out)
+
+
+def test_coordinated_descent_timeout_in_the_air_flies_the_rest_open_loop():
+    cfg = replace(CFG, failsafe=replace(CFG.failsafe, landing_timeout_s=3.0))
+    w = StuckInDescent(Supervisor(cfg, VEHICLE, mission_from_dict({"kind": "hover", "point_m": [0, 0, 1],
+                                                                   "duration_s": 30.0})))
+    assert w.run_until(lambda w: w.sup.phase == "track", 60), w.text()
+    w.mods[0].link_age_s = 1.0                                    # module-1's link lost: coordinated descent
+    assert w.run_until(lambda w: "landing_timeout" in w.sup.failsafes, 5), w.text()
+    assert w.sup.failsafes == ["link_loss", "landing_timeout"] and w.sup.phase == "descent"
+    assert w.p[2] > 0.9 and "open-loop from here" in w.text()
+    vz = []
+    assert w.run_until(lambda w: (vz.append(w.v[2]) or w.sup.terminal), 30), w.text()
+    assert min(vz) > -1.0 and w.p[2] == pytest.approx(Z_GROUND)
+    assert "coordinated descent: predicted touchdown passed" in w.text()
+
+
 def test_kill_keeps_forcing_a_module_that_stays_armed():
     """Kill: force-disarm both; a module that stays armed (the command lost, or refused) is forced again
     every 0.5 s until its heartbeat says disarmed."""
