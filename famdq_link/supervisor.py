@@ -64,6 +64,10 @@ Failsafes (each: an Event with the reason, a counter, a defined reaction):
                 module-2; touchdown (the lower rod end at the floor) → disarm. A module that then leaves offboard or
                 goes silent hands the descent over to the other (offboard_lost / link_loss).
   geofence      the estimate outside the box → land.
+  landing_timeout  `land` or a closed-loop `descent` lasting landing_timeout_s with the estimate still above
+                touchdown_height_m: the rest is flown open-loop (`blind_land`, or the descent's blind
+                profile), planned from that height — idling the motors there would drop the vehicle. On the
+                floor (only the touchdown test failed) → disarm, no failsafe.
 Operator: request_land() → land, request_hold() → hold at the current point, request_kill() →
 force-disarm both now (`killed`).
 """
