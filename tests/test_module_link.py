@@ -322,6 +322,35 @@ def test_foreign_sysid_and_nonfinite_telemetry_ignored_and_counted(rig):
         intruder.close()
 
 
+def test_frames_the_link_must_not_act_on_are_counted_by_reason(rig):
+    """From the right system but not for us or not asked for: another component's telemetry, an ACK for
+    another system or for a command we never sent, a NaN parameter value, a TIMESYNC reply to no request;
+    then a handler that raises. None changes the link's view; each has its counter; the link keeps working."""
+    _, link, peer, port = rig
+    camera = open_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=100)
+    try:
+        camera.mav.attitude_quaternion_send(0, 1, 0, 0, 0, 0, 0, 0)            # MAV_COMP_ID_CAMERA's attitude
+        peer.m.mav.command_ack_send(m.MAV_CMD_COMPONENT_ARM_DISARM, m.MAV_RESULT_ACCEPTED, 0, 0, 77, 1)
+        peer.m.mav.command_ack_send(m.MAV_CMD_DO_SET_MODE, m.MAV_RESULT_ACCEPTED, 0, 0, 0, 0)
+        peer.m.mav.param_value_send(b"MPC_XY_P", math.nan, m.MAV_PARAM_TYPE_REAL32, 1, 0)
+        peer.m.mav.timesync_send(5, 123456)
+        want = {"other_component": 1, "not_for_us": 1, "ack_unexpected": 1, "nonfinite": 1, "timesync_unmatched": 1}
+        assert pump(link, [peer], lambda: all(link.counters.get(k, 0) >= n for k, n in want.items())), link.counters
+        assert link.attitude is None and not link.armed
+        assert {k: link.counters.get(k, 0) for k in want} == want
+
+        def broken(self, msg, t_s):
+            raise RuntimeError("handler bug")
+        link._HANDLERS = {**ModuleLink._HANDLERS, "SYS_STATUS": broken}       # this link only
+        peer.m.mav.sys_status_send(0, 0, 0, 500, 12000, -1, -1, 0, 0, 0, 0, 0, 0)
+        assert pump(link, [peer], lambda: link.counters.get("handler_error", 0) == 1)
+        assert "SYS_STATUS: RuntimeError('handler bug')" in link.last_error
+        peer.m.mav.attitude_quaternion_send(100, 1, 0, 0, 0, 0.1, 0.2, 0.3)   # still working
+        assert pump(link, [peer], lambda: link.attitude is not None)
+    finally:
+        camera.close()
+
+
 def test_timesync_rtt_measured_on_the_link_clock(rig):
     clock, link, peer, _ = rig
     peer.timesync_reply = True
