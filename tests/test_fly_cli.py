@@ -38,6 +38,8 @@ def fly(argv, capsys):
     (["--sitl", "--mocap", "vrpn:127.0.0.1"], "--sitl: the SITL serves an OptiTrack NatNet stream"),
     (["--sync-mocap", "--fixed-rate"], "--fixed-rate: contradicts --sync-mocap"),
     (["--rt-priority", "0"], "--rt-priority: 0 must be a SCHED_FIFO priority 1..99"),
+    (["--module1", "/dev/ttyUSB0,57600"], "--module1: 57600 baud carries 5.8 kB/s; module1's stream needs ≈ 29.0 kB/s"),
+    (["--module2", "/dev/ttyUSB1,230400"], "--module2: 230400 baud carries 23.0 kB/s; module2's stream needs ≈ 26.8"),
 ])
 def test_bad_flags_exit_2_naming_the_flag(argv, needle, capsys):
     code, err = fly(argv, capsys)
@@ -62,6 +64,19 @@ def test_bad_files_exit_2_naming_file_and_key(tmp_path, capsys):
     mission.write_text('kind = "spiral"\n')
     code, err = fly(["--mission", str(mission)], capsys)
     assert code == 2 and str(mission) in err and "kind" in err
+
+
+def test_a_serial_link_too_slow_for_the_configured_stream_is_refused_by_config_file_and_key(tmp_path, capsys):
+    cfg = tmp_path / "flight.toml"
+    cfg.write_text('[module1]\nconnection = "udpin:127.0.0.1:14541"\nsystem_id = 1\n'
+                   '[module2]\nconnection = "/dev/ttyUSB1,115200"\nsystem_id = 2\n')
+    code, err = fly(["--config", str(cfg)], capsys)
+    assert code == 2 and f"{cfg}: module2.connection: 115200 baud carries 11.5 kB/s" in err, err
+    # the same radio with the rates lowered to what it carries: accepted (the check, not the device)
+    import argparse
+    args = argparse.Namespace(module1=None, module2=None, mocap=None, signing_key=None, rate=20.0, duration=None)
+    flown = apply_flags(load_flight_config(str(cfg)), args)
+    assert flown.module2.connection == "/dev/ttyUSB1,115200" and flown.rates.setpoint_hz == 20.0
 
 
 def test_nothing_opens_on_bad_input(capsys):

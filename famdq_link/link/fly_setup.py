@@ -103,7 +103,27 @@ def apply_flags(cfg, args):
                         servo_hz=min(rates.servo_hz, args.rate), odometry_hz=min(rates.odometry_hz, args.rate))
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise FlagError("--duration", f"{args.duration:g} s must be a positive number of seconds")
+    _check_serial_budgets((m1, m2), (args.module1, args.module2), rates, bool(signing.key_file), cfg.source_file)
     return replace(cfg, module1=m1, module2=m2, mocap=mocap, signing=signing, rates=rates)
+
+
+def _check_serial_budgets(modules, flag_values, rates, signed: bool, config_file: str) -> None:
+    """FlagError when a serial module link cannot carry its stream (famdq_link.link.link_budget): named by
+    the flag when it came from one, else by the config file and key."""
+    from famdq_link.link.link_budget import serial_budget_problem
+    from famdq_link.mavlink import parse_connection
+    from famdq_link.mavlink.connection import DEFAULT_SERIAL_BAUD
+    for i, (mc, flag_value) in enumerate(zip(modules, flag_values), start=1):
+        try:
+            kind, _, baud = parse_connection(mc.connection)
+        except ValueError:
+            continue                          # a config connection is checked where the link opens
+        if kind != "serial":
+            continue
+        problem = serial_budget_problem(baud or DEFAULT_SERIAL_BAUD, rates, i, signed)
+        if problem:
+            where = f"--module{i}" if flag_value is not None else f"{config_file or 'flight config'}: module{i}.connection"
+            raise FlagError(where, problem)
 
 
 def sitl_command(cfg, args) -> list[str]:

@@ -32,6 +32,9 @@ _NET = re.compile(r"^(udpin|udpout|udp|tcp|tcpin):([^:\s]+):(\d{1,5})$")
 _SERIAL = re.compile(r"^(/dev/[^\s,]+|COM\d+)(?:,(\d+))?$")
 
 
+DEFAULT_SERIAL_BAUD = 921600        # a serial connection string without ",BAUD" (SER_TEL1_BAUD in firmware_params/)
+
+
 def parse_connection(conn: str) -> tuple[str, str, int]:
     """Split a connection string into (kind, address, baud_or_port).
 
@@ -97,7 +100,7 @@ def open_connection(
     source_component: int = 1,
     signing_key: bytes | None = None,
     allow_unsigned: Iterable[str] = DEFAULT_ALLOW_UNSIGNED,
-    baud: int = 921600,
+    baud: int = DEFAULT_SERIAL_BAUD,
     input: bool = True,
     link_id: int = 0,
     signing_timestamp: int | None = None,
