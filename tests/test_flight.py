@@ -234,36 +234,33 @@ def test_link_outage_gives_a_level_descent_over_mavlink(tmp_path):
 
 # ---- fault handling with a fake controller --------------------------------------------------------
 
-def test_nonfinite_output_never_reaches_the_wire_and_lands_blind(tmp_path):
-    ctrl = PDController()
-    rig = _rig(tmp_path, _config(), ctrl, mission=mission_from_dict(
-        {"kind": "hover", "point_m": [0.0, 0.0, 0.6], "duration_s": 30.0}))
-    clock, links, fcs, mocap, cc, _ = rig
-    seen = {}
+LONG_HOVER = mission_from_dict({"kind": "hover", "point_m": [0.0, 0.0, 0.6], "duration_s": 30.0})
+
+
+def _fault_in_track(tmp_path, fault, controller=None):
+    """A long hover over MAVLink; `fault(rig)` is applied on each tick of the track phase (a setting that then
+    stays). Returns (rig, the point-mass body at the end)."""
+    rig = _rig(tmp_path, _config(), controller or PDController(), mission=LONG_HOVER)
 
     def on_tick(cc, t):
-        if cc.phase == "track" and "t" not in seen:
-            seen["t"] = t
-            ctrl.fault = "nan"
-        for fc in fcs:
-            assert fc.counters["rx_nonfinite"] == 0
+        if cc.phase == "track":
+            fault(rig)
 
-    body = _fly(rig, max_s=60.0, on_tick=on_tick)
+    return rig, _fly(rig, max_s=60.0, on_tick=on_tick)
+
+
+def test_nonfinite_output_never_reaches_the_wire_and_lands_blind(tmp_path):
+    ctrl = PDController()
+    (clock, links, fcs, mocap, cc, _), body = _fault_in_track(tmp_path, lambda rig: setattr(ctrl, "fault", "nan"),
+                                                              ctrl)
     assert cc.stats["counters"]["nonfinite_refused"] >= 2
     assert cc.stats["failsafes"] == ["nonfinite"] and cc.phase == "done"
+    assert all(fc.counters["rx_nonfinite"] == 0 for fc in fcs)       # never on the wire
     assert body.p[2] == pytest.approx(Z_GROUND) and not any(fc.armed for fc in fcs)
 
 
 def test_mocap_source_errors_are_counted_then_failsafe(tmp_path):
-    rig = _rig(tmp_path, _config(), PDController(), mission=mission_from_dict(
-        {"kind": "hover", "point_m": [0.0, 0.0, 0.6], "duration_s": 30.0}))
-    clock, links, fcs, mocap, cc, _ = rig
-
-    def on_tick(cc, t):
-        if cc.phase == "track":
-            mocap.fault = "raise"
-
-    body = _fly(rig, max_s=60.0, on_tick=on_tick)
+    (clock, links, fcs, mocap, cc, _), body = _fault_in_track(tmp_path, lambda rig: setattr(rig[3], "fault", "raise"))
     assert cc.stats["counters"]["mocap_errors"] > 10
     assert cc.stats["failsafes"] == ["mocap_stale"] and cc.phase == "done"
     assert body.p[2] == pytest.approx(Z_GROUND, abs=1e-6)
@@ -273,15 +270,8 @@ def test_a_raising_controller_is_counted_refused_and_lands(tmp_path):
     """The global controller raising (as it does on a non-finite state) is a controller error: counted, logged
     with the reason a bounded number of times, nothing non-finite on the wire, and the nonfinite failsafe lands."""
     ctrl = PDController()
-    rig = _rig(tmp_path, _config(), ctrl, mission=mission_from_dict(
-        {"kind": "hover", "point_m": [0.0, 0.0, 0.6], "duration_s": 30.0}))
-    clock, links, fcs, mocap, cc, _ = rig
-
-    def on_tick(cc, t):
-        if cc.phase == "track":
-            ctrl.fault = "raise"
-
-    body = _fly(rig, max_s=60.0, on_tick=on_tick)
+    (clock, links, fcs, mocap, cc, _), body = _fault_in_track(tmp_path, lambda rig: setattr(ctrl, "fault", "raise"),
+                                                              ctrl)
     n = cc.stats["counters"]["controller_errors"]
     logged = [e for e in cc.events if e.kind == "controller_errors" and "non-finite state" in e.text]
     assert n >= 2 and 1 <= len(logged) <= 3, (n, len(logged))
@@ -316,23 +306,15 @@ def test_a_link_whose_sends_raise_is_a_counted_link_error_not_a_crash(tmp_path):
     """Module-2's setpoint and odometry sends raising mid-track (a serial port yanked): counted as link
     errors, logged, and the loop goes on; the FC stops hearing setpoints and leaves offboard (its own
     failsafe), which the supervisor sees and lands on."""
-    rig = _rig(tmp_path, _config(), PDController(), mission=mission_from_dict(
-        {"kind": "hover", "point_m": [0.0, 0.0, 0.6], "duration_s": 30.0}))
-    clock, links, fcs, mocap, cc, _ = rig
-    cut = {}
-
     def broken(*args, **kwargs):
         raise OSError("write failed: device disconnected")
 
-    def on_tick(cc, t):
-        if cc.phase == "track" and not cut:
-            cut["t"] = t
-            links[1].send_setpoint = broken
-            links[1].send_odometry = broken
+    def unplug(rig):
+        rig[1][1].send_setpoint = rig[1][1].send_odometry = broken
 
-    _fly(rig, max_s=60.0, on_tick=on_tick)
+    (clock, links, fcs, mocap, cc, _), _ = _fault_in_track(tmp_path, unplug)
     text = "\n".join(f"{e.t_s:.2f} {e.kind}: {e.text}" for e in cc.events)
-    assert cut and cc.stats["counters"]["link_errors"] > 10, text
+    assert cc.stats["counters"]["link_errors"] > 10, text
     assert "module2 send: OSError('write failed: device disconnected')" in text
     assert cc.finished and cc.stats["failsafes"] == ["offboard_lost"] and cc.phase == "done", text
     assert not any(fc.armed for fc in fcs), text
