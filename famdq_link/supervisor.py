@@ -64,10 +64,8 @@ Failsafes (each: an Event with the reason, a counter, a defined reaction):
                 module-2; touchdown (the lower rod end at the floor) → disarm. A module that then leaves offboard or
                 goes silent hands the descent over to the other (offboard_lost / link_loss).
   geofence      the estimate outside the box → land.
-  landing_timeout  `land` or a closed-loop `descent` lasting landing_timeout_s with the estimate still above
-                touchdown_height_m: the rest is flown open-loop (`blind_land`, or the descent's blind
-                profile), planned from that height — idling the motors there would drop the vehicle. On the
-                floor (only the touchdown test failed) → disarm, no failsafe.
+  landing_timeout  `land` or a closed-loop `descent` past landing_timeout_s, still above the floor: the rest
+                open-loop from that height (`_landing_timeout`); on the floor → disarm, no failsafe.
 Operator: request_land() → land, request_hold() → hold at the current point, request_kill() →
 force-disarm both now (`killed`).
 """
@@ -372,29 +370,20 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
         return t - self._touch_since >= ld.touchdown_hold_s
 
     def _landing_timeout(self, t, inp) -> Output:
-        """The closed-loop landing ran past landing_timeout_s. On the floor (only the touchdown test failed,
-        e.g. a jittery vertical speed): disarm. Still above it (the vehicle does not follow the descending
-        reference): idle would drop it from there — descend open-loop instead, as without mocap (blind
-        landing: planned level thrust, cut at the predicted touchdown or at ground contact)."""
+        """`land` or a closed-loop `descent` ran past landing_timeout_s. On the floor (only the touchdown test
+        failed): disarm. Above it, idle would drop the vehicle: fly the rest open-loop from this height
+        (`blind_land`, or the descent's blind profile: cut at the predicted touchdown or at ground contact)."""
         tau, s = self._since(t), inp.state
         height = float(s.p_w[2] - self._ground[2]) if s is not None and inp.fresh else None
+        what = "landing" if self.phase == "land" else "coordinated descent"
         if height is None or height <= self.cfg.landing.touchdown_height_m:
-            return self._to_disarm(t, f"landing timeout {tau:.1f} s")
-        self._failsafe(t, "landing_timeout", f"landing for {tau:.1f} s and still {height:.2f} m above the ground; "
-                                             "blind landing from here")
-        self._start_blind(t, inp, why="landing_timeout")
-        return self._fly(t, inp)
-
-    def _descent_timeout(self, t, inp) -> Output:
-        """The coordinated descent's closed loop ran past landing_timeout_s: as `_landing_timeout`, disarm on
-        the floor; above it, fly the rest open-loop (the blind profile, planned from this height)."""
-        tau, s = self._since(t), inp.state
-        height = float(s.p_w[2] - self._ground[2])
-        if height <= self.cfg.landing.touchdown_height_m:
-            return self._to_disarm(t, "coordinated descent timeout")
-        self._failsafe(t, "landing_timeout", f"coordinated descent for {tau:.1f} s and still {height:.2f} m above "
-                                             "the ground; open-loop from here")
-        self._blind, self._touch_since, self._descent_open_loop = (t, float(s.p_w[2])), None, True
+            return self._to_disarm(t, f"{what} timeout {tau:.1f} s")
+        self._failsafe(t, "landing_timeout", f"{what} for {tau:.1f} s and still {height:.2f} m above the ground; "
+                                             "open-loop from here")
+        if self.phase == "land":
+            self._start_blind(t, inp, why="landing_timeout")
+        else:
+            self._blind, self._touch_since, self._descent_open_loop = (t, float(s.p_w[2])), None, True
         return self._fly(t, inp)
 
     def _to_disarm(self, t, why):
@@ -500,7 +489,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
                 pair = self._descent_thrust(t, inp)
                 tilt = self._yaw_damping_tilt(inp, pair)
                 if self._since(t) > self.cfg.failsafe.landing_timeout_s:
-                    return self._descent_timeout(t, inp)
+                    return self._landing_timeout(t, inp)
             else:
                 pair, done = self._blind_thrust(t, inp)
                 if done:
