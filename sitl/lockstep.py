@@ -320,6 +320,7 @@ def run_scenario(scenario: Scenario, *, out_dir=None, telemetry=None, progress=N
         metrics.completed = bool(sim.controller.mission_completed) and not metrics.crashed
         metrics.extra["final_phase"] = sim.controller.phase
         metrics.extra["landed"] = bool(sim.plant.truth().on_ground)
+        metrics.extra["crash_reason"] = sim.plant.crash_reason     # "" unless crashed: which part, when
         metrics.extra["counters"] = {"controller": dict(sim.controller.counters),
                                      "module1": dict(sim.fcs[0].counters), "module2": dict(sim.fcs[1].counters)}
         if close:

@@ -56,9 +56,10 @@ def run(args) -> int:
 
 def summary(m: dict, out: Path) -> str:
     fmt = lambda v: "[" + ", ".join(f"{x:.3f}" for x in v) + "]"  # noqa: E731
+    why = f" ({m['crash_reason']})" if m.get("crash_reason") else ""
     lines = [
         f"scenario {m['scenario']} (seed {m['seed']}): {'completed' if m['completed'] else 'NOT completed'}"
-        f"{', CRASHED' if m['crashed'] else ''}; final phase {m.get('final_phase', '?')}",
+        f"{', CRASHED' + why if m['crashed'] else ''}; final phase {m.get('final_phase', '?')}",
         f"  simulated {m['sim_time_s']:.1f} s in {m['wall_time_s']:.1f} s ({m['real_time_factor']}× real time)",
         f"  position error max {fmt(m['position_error_max_m'])} m, rms {fmt(m['position_error_rms_m'])} m",
         f"  EE attitude error max {fmt(m['attitude_error_max_deg'])} deg, rms {fmt(m['attitude_error_rms_deg'])} deg",

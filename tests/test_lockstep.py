@@ -26,7 +26,7 @@ def hover_scenario(**extra):
 def test_hover_takes_off_hovers_lands_and_disarms():
     metrics, sim = run_scenario(hover_scenario())
     m = metrics.to_json()
-    assert m["completed"] and not m["crashed"] and m["failsafes"] == []
+    assert m["completed"] and not m["crashed"] and m["failsafes"] == [] and m["crash_reason"] == ""
     assert m["final_phase"] == "done" and m["landed"]
     assert not any(fc.armed for fc in sim.fcs)
     assert m["window_samples"] >= 150                       # 2 s at the 100 Hz controller rate
@@ -35,6 +35,27 @@ def test_hover_takes_off_hovers_lands_and_disarms():
     # Real MAVLink crossed the links: both FCs saw setpoints and the feed-forward.
     for fc in sim.fcs:
         assert fc.counters["rx_setpoints"] > 500 and fc.counters["rx_ff"] > 500
+
+
+def test_a_crash_says_which_part_touched_and_when(tmp_path):
+    """The plant's crash reason reaches metrics.json and the printed summary (the randomized failsafe
+    sweep showed bare "CRASHED" lines): here the whole vehicle's thrust is cut in the hover."""
+    from famdq_sitl import faults as F
+    from famdq_sitl.lockstep import LockstepSim
+    from famdq_sitl.metrics import RunMetrics
+    from famdq_sitl.run_cmd import summary
+    sim = LockstepSim(hover_scenario())
+    try:
+        drops = [F.ThrustDrop(sim, t_s=7.0, scale=0.02)]              # both modules: a dead battery
+        while sim.t_s < 12.0 and not sim.plant.crashed:
+            sim.step()
+    finally:
+        sim.close()
+    assert drops and sim.plant.crashed and "touched the floor at t=" in sim.plant.crash_reason
+    m = RunMetrics("hover", 0, (0.0, 1.0))
+    m.crashed, m.extra["crash_reason"] = True, sim.plant.crash_reason
+    text = summary(m.to_json(), tmp_path)
+    assert f"CRASHED ({sim.plant.crash_reason})" in text.splitlines()[0]
 
 
 def test_same_seed_same_run_other_seed_differs():
