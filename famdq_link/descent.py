@@ -5,6 +5,10 @@ pure functions of the tick's inputs and time, no I/O.
 
 * `_split`: a total thrust shared by the rod's statics — module-2 also carries the C-frame (0.039 N more
   at hover); the closed loop's thrust trim flown level rolled the rod at 9.5°/s² in the SITL.
+* `_learn_hover`: `hover_scale`, the closed loop's averaged vertical thrust in steady flight over the
+  model's weight (battery sag, payload, thrust curve; PX4 learns MPC_THR_HOVER alike). The open-loop
+  laws below scale their thrust by it: with the plant's thrust 9 % short of the model, the blind
+  landing reached the floor too fast and tipped a module onto its propeller (SITL).
 * `_blind_thrust` / `_blind_pair`: the blind landing (no mocap): M(g − a) until the descent speed,
   then M g, fading to zero after the predicted touchdown; the rod's roll — unobservable from the
   modules, both hinges turn about x — flown on a model I θ̈ = L(f₂ − f₁) started from a fit of the
@@ -115,6 +119,10 @@ def level_impact_speed_mps(vehicle, module: int, fraction: float, drop_m: float,
     return math.sqrt(v0_mps * v0_mps + 2.0 * a * drop_m) if a > 0.0 else abs(v0_mps)
 
 
+HOVER_SCALE_LIMITS = (0.8, 1.25)   # chosen: the learned hover thrust / the model's weight is trusted within these
+HOVER_LEARN_PHASES = ("transfer", "track", "hold")   # closed-loop free flight after the take-off settled
+
+
 class DescentLaws:
     """Mixin: the level-mode thrust laws (see the module docstring)."""
 
@@ -155,6 +163,17 @@ class DescentLaws:
             delta = (last[1] - last[0]) - (trim[1] - trim[0])
             rate += (L / I) * delta * (veh.link.latency_s + veh.rotor.motor_time_constant_s)
         self._roll_pred = [roll, rate, t]
+
+    def _learn_hover(self, inp) -> None:
+        """hover_scale from the closed loop's averaged vertical thrust in steady free flight — what the model
+        misses (battery sag, payload, the thrust curve), as PX4's hover-thrust estimator learns MPC_THR_HOVER.
+        The open-loop laws (mocap hold, blind landing, the descent's feed-forward) multiply by it."""
+        s = inp.state
+        if inp.hover_thrust_n is None or self.phase not in HOVER_LEARN_PHASES or not inp.fresh or s is None \
+                or abs(float(s.v_w[2])) > 0.3:
+            return
+        lo, hi = HOVER_SCALE_LIMITS
+        self.hover_scale = min(hi, max(lo, inp.hover_thrust_n / self.vehicle.weight_n))
 
     def _blind_profile(self, t) -> tuple[float, float, float, float]:
         """The open-loop descent's plan at time t (s): (τ since its start, s; predicted touchdown τ, s;
@@ -206,6 +225,7 @@ class DescentLaws:
         total = M * (GRAVITY_MPS2 - fs.blind_accel_mps2) if tau < t_acc else M * GRAVITY_MPS2
         v_plan = fs.blind_descent_mps * min(1.0, max(0.0, tau) / t_acc) if tau <= t_touch else 0.0
         total -= self.vehicle.aero.drag_n_per_mps * v_plan    # the drag pushes up while descending
+        total *= self.hover_scale                     # the model's newtons → what the closed loop learned they take
         if tau > t_touch and fs.blind_margin_s > 0:   # past the predicted touchdown: thrust fades to zero
             total *= max(0.0, 1.0 - (tau - t_touch) / fs.blind_margin_s)
         return self._blind_pair(t, total, inp), tau > t_touch + fs.blind_margin_s
@@ -251,8 +271,8 @@ class DescentLaws:
     def _descent_thrust(self, t, inp) -> tuple[float, float]:
         """Coordinated descent with one module out of our hands (lost link, or it left offboard).
 
-        Both modules level. The nominal thrust f_n = ½M(g + k(−v_d − v_z)) is what a module that still
-        hears us should make. The rod's roll θ (rotation about x_b; θ > 0: module-2's end higher) obeys
+        Both modules level. The nominal thrust f_n = ½ s M(g + k(−v_d − v_z)) is what a module that still
+        hears us should make (s: the learned hover_scale). The rod's roll θ (rotation about x_b; θ > 0: module-2's end higher) obeys
         I θ̈ = L (f₂ − f₁) (MODEL.md τx = L(t₂z − t₁z)), and the lost module's thrust is its own (PX4
         Land), so the module we still fly keeps the rod level with a PID on θ:
         f_r = f_n ± (I/L)(k_p θ + k_d θ̇ + k_i ∫θ) — it gives up the descent-rate control to stay
@@ -261,7 +281,8 @@ class DescentLaws:
         fs, M, veh = self.cfg.failsafe, self.vehicle.total_mass_kg, self.vehicle
         s = inp.state
         L = veh.geometry.arm_length_m
-        f_n = 0.5 * M * (GRAVITY_MPS2 + fs.descent_gain_per_s * (-self.cfg.landing.descent_mps - float(s.v_w[2])))
+        f_n = 0.5 * M * self.hover_scale * (GRAVITY_MPS2 + fs.descent_gain_per_s * (-self.cfg.landing.descent_mps
+                                                                                      - float(s.v_w[2])))
         R = s.R_wb
         q_z = max(-1.0, min(1.0, float(R[2, 1])))            # rod direction y_b, its z component
         roll = math.asin(q_z)

@@ -63,6 +63,12 @@ def _total(x) -> float:
     return float(np.sum(x))
 
 
+def _axis_z(sp) -> float:
+    """The world-z component of a module setpoint's thrust axis (R_wi_d[2][2])."""
+    rows = getattr(sp, "R_wi_d_floats", None)
+    return rows[2][2] if rows is not None else float(sp.R_wi_d[2][2])
+
+
 def _finite_command(cmd) -> bool:
     """Every number of a GlobalCommand finite (one float sum: NaN and ±inf propagate through it)."""
     if cmd is None:
@@ -92,7 +98,7 @@ def _finite_command(cmd) -> bool:
 _MODULE_INPUTS_FIELDS = ("link_age_s", "heartbeat_seen", "heartbeat_t_s", "armed", "offboard", "signing", "params",
                          "params_done", "params_missing")
 _INPUTS_FIELDS = ("t_s", "modules", "state", "fresh", "results", "command_finite", "saturated", "module_yaw_rad",
-                  "trim_thrust_n", "last_thrust_n")
+                  "trim_thrust_n", "last_thrust_n", "hover_thrust_n")
 if (tuple(f.name for f in dataclasses.fields(ModuleInputs)) != _MODULE_INPUTS_FIELDS
         or tuple(f.name for f in dataclasses.fields(Inputs)) != _INPUTS_FIELDS):
     raise ImportError("famdq_link.flight: supervisor_io's ModuleInputs/Inputs fields changed; update _inputs")
@@ -142,6 +148,7 @@ class CentralController:
         self._finite, self._saturated = True, False
         self._trim = None
         self._last_f = None                # the last closed-loop thrust pair (None outside tracking)
+        self._hover_n = None               # vertical thrust of both, the same 1 s average: what holding the weight takes
         self._servo_rad = 0.0
         self._control_prev = "none"
         self._t_ctrl = None
@@ -271,7 +278,7 @@ class CentralController:
                                      bool(link.armed), bool(link.in_offboard), bool(getattr(link, "signing", False)),
                                      params, done, missing))
         return Inputs(t, (mods[0], mods[1]), state, health.fresh, self._results, self._finite, self._saturated,
-                      _NO_YAW, self._trim, self._last_f)
+                      _NO_YAW, self._trim, self._last_f, self._hover_n)
 
     def _params_view(self, i):
         """(params copy, done, missing) of module i's parameter read; the copy is made again only when the
@@ -359,6 +366,9 @@ class CentralController:
                 self._last_f = f
                 trim = self._trim
                 self._trim = f if trim is None else (trim[0] + k * (f[0] - trim[0]), trim[1] + k * (f[1] - trim[1]))
+                f_z = f[0] * _axis_z(cmd.modules[0]) + f[1] * _axis_z(cmd.modules[1])
+                hover = self._hover_n
+                self._hover_n = f_z if hover is None else hover + k * (f_z - hover)
             else:
                 self.counters["nonfinite_refused"] += 1
                 cmd = self._safe

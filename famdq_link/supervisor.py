@@ -123,6 +123,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
         self._lost, self._roll_i, self._t_prev = 0, 0.0, 0.0   # coordinated descent: module out of our hands
         self._weak, self._vz_i, self._az = None, 0.0, None   # descent on both: the module short of thrust, ∫ e, a_z
         self._last_thrust = self._trim_seen = None   # the closed loop's last thrust pair and its trim
+        self.hover_scale = 1.0              # the closed loop's hover thrust / the model's weight (descent._learn_hover)
         self._roll_hist = deque()           # (t, roll) of fresh states over ROLL_FIT_S (start of the blind roll model)
         self._roll_pred = None              # [roll, rate, t] of the blind roll model
         self._touch_since = None
@@ -192,6 +193,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
         self.motors_safe = safe
         if inp.last_thrust_n is not None and inp.command_finite:
             self._last_thrust, self._trim_seen = inp.last_thrust_n, inp.trim_thrust_n
+            self._learn_hover(inp)
         if inp.fresh and inp.state is not None:
             h = self._roll_hist
             h.append((t, self._roll_of(inp.state)[0]))
@@ -370,9 +372,8 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
         return t - self._touch_since >= ld.touchdown_hold_s
 
     def _landing_timeout(self, t, inp) -> Output:
-        """`land` or a closed-loop `descent` ran past landing_timeout_s. On the floor (only the touchdown test
-        failed): disarm. Above it, idle would drop the vehicle: fly the rest open-loop from this height
-        (`blind_land`, or the descent's blind profile: cut at the predicted touchdown or at ground contact)."""
+        """`land` or a closed-loop `descent` past landing_timeout_s: on the floor, disarm; above it (idle would drop
+        the vehicle), the rest open-loop from this height (`blind_land`, or the descent's blind profile)."""
         tau, s = self._since(t), inp.state
         height = float(s.p_w[2] - self._ground[2]) if s is not None and inp.fresh else None
         what = "landing" if self.phase == "land" else "coordinated descent"
@@ -445,7 +446,8 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
                 # closing the loop on a stale roll winds the pointing loop up (SITL: 25° in 0.4 s). Hold
                 # open-loop instead — both modules level at the weight share: no differential thrust, no
                 # roll torque — and resume the closed loop if the mocap returns within mocap_hold_s.
-                return Output(self.phase, control="level", thrust_n=self._blind_pair(t, self.vehicle.weight_n, inp))
+                weight_n = self.hover_scale * self.vehicle.weight_n      # what the closed loop found it takes
+                return Output(self.phase, control="level", thrust_n=self._blind_pair(t, weight_n, inp))
             ref = _hold(self._hold_p, self._hold_R)
         if self.phase == "land":
             t0, p0, R = self._land

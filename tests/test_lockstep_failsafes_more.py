@@ -211,6 +211,25 @@ def test_mocap_dropout_to_the_ground_from_half_a_metre_lands_level_and_cuts_at_c
     assert log.tilt_deg[-1] < 3.0                                                # measured 0.0°
 
 
+@pytest.mark.parametrize("thrust_scale", [0.91, 1.1])
+def test_blind_landing_on_a_plant_off_its_thrust_model_uses_the_learned_hover_thrust(thrust_scale):
+    """The plant's rotors 9 % weaker (a sagging battery) or 10 % stronger than the controller's model, the
+    mocap lost for good from 1 m: before, the open-loop landing flew the model's M g — 9 % short, it reached
+    the floor too fast and tipped module-1 onto a propeller (found by a randomized sweep). Now it flies the
+    closed loop's learned hover thrust (hover_scale ≈ 1 / thrust_scale) and lands upright."""
+    sim, log, _ = fly(scenario(mission={"kind": "hover", "point_m": [0.0, 0.0, 1.0], "duration_s": 8.0},
+                               plant={"thrust_scale": thrust_scale}, mocap={"dropouts": [[9.0, 40.0]]},
+                               duration_s=16.0), config=load_flight_config())
+    events = assert_safe_end(sim, log, "mocap_stale")
+    assert sim.controller.supervisor.hover_scale == pytest.approx(1.0 / thrust_scale, rel=0.03), events
+    assert "blind_land" in log.phase
+    # the descent as planned: its speed stays near blind_descent_mps, not the runaway of a thrust deficit
+    fs = load_flight_config().failsafe
+    t, z = np.array(log.t_s), np.array(log.z_m)
+    v = np.abs(np.diff(z) / np.diff(t))[t[1:] > 9.0]
+    assert v.max() < 1.6 * fs.blind_descent_mps, (v.max(), events)
+
+
 def test_too_heavy_to_lift_off_disarms_in_place():
     """Plant mass × 1.9 (8.3 N weight > the 7.84 N the rotors make): H10 saw it tip over on its feet at
     take-off. Now: the climb reference leaves it behind on the ground → "cannot lift off" → disarm in place."""
