@@ -64,6 +64,7 @@ Failsafes (each: an Event with the reason, a counter, a defined reaction):
                 module-2; touchdown (the lower rod end at the floor) → disarm. A module that then leaves offboard or
                 goes silent hands the descent over to the other (offboard_lost / link_loss).
   geofence      the estimate outside the box → land.
+Touchdown (touchdown.py): by height, or by thrust — well below the learned hover thrust, not sinking.
   landing_timeout  `land` or a closed-loop `descent` past landing_timeout_s, still above the floor: the rest
                 open-loop from that height (`_landing_timeout`); on the floor → disarm, no failsafe.
 Operator: request_land() → land, request_hold() → hold at the current point, request_kill() →
@@ -86,6 +87,7 @@ from famdq_link.vehicle import GRAVITY_MPS2
 from famdq_link.thrust_watch import ALT_LOSS_M, ALT_LOSS_MPS, ALT_LOSS_S, LIFTOFF_M, LIFTOFF_S, ROLL_LOSS_RAD, ThrustWatch  # noqa: F401
 from famdq_link.descent import ROLL_FIT_S, DescentLaws
 from famdq_link.preflight import PrearmSteps
+from famdq_link.touchdown import GROUND_THRUST_FRAC, TouchdownTests
 from famdq_link.disarming import DisarmPhase
 from famdq_link.supervisor_io import Event, Inputs, ModuleInputs, Output, _hold, _yaw_of  # noqa: F401 (re-exported)
 
@@ -95,7 +97,7 @@ TERMINAL = ("done", "aborted", "killed")
 DESCENT_CONTACT_M = 0.015   # chosen: a descent at 0.7 m/s covers it in 20 ms — motors off at the feet's contact
 
 
-class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
+class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTests):
     """The state machine. `expected_params[i]`: name → value the module must report (may be empty)."""
 
     def __init__(self, config: FlightConfig, vehicle, mission: Mission, expected_params=({}, {})):
@@ -126,7 +128,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
         self.hover_scale = 1.0              # the closed loop's hover thrust / the model's weight (descent._learn_hover)
         self._roll_hist = deque()           # (t, roll) of fresh states over ROLL_FIT_S (start of the blind roll model)
         self._roll_pred = None              # [roll, rate, t] of the blind roll model
-        self._touch_since = None
+        self._touch_since = self._pressed_since = None
         self._tilt_sent = (0.0, 0.0)        # the level modes' last module tilts, rad (blind contact cue)
         self._nonfinite_since = self._saturated_since = None
         self._alt_loss_since = None
@@ -341,7 +343,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
         p0 = np.array(s.p_w if s is not None else self._ref.p_w)
         R = self._ref.R_we if self._ref is not None else np.eye(3)
         self._land = (t, p0, R)
-        self._touch_since = None
+        self._touch_since = self._pressed_since = None
         self._enter(t, "land")
 
     def _start_blind(self, t, inp, phase="blind_land", why=""):
@@ -361,16 +363,6 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
         self._start_blind(t, inp, "descent")
 
     # ---- references while flying ---------------------------------------------------------------
-    def _touchdown(self, t, inp) -> bool:
-        ld, s = self.cfg.landing, inp.state
-        low = s is not None and inp.fresh and s.p_w[2] < self._ground[2] + ld.touchdown_height_m \
-            and abs(s.v_w[2]) < ld.touchdown_speed_mps
-        if not low:
-            self._touch_since = None
-            return False
-        self._touch_since = t if self._touch_since is None else self._touch_since
-        return t - self._touch_since >= ld.touchdown_hold_s
-
     def _landing_timeout(self, t, inp) -> Output:
         """`land` or a closed-loop `descent` past landing_timeout_s: on the floor, disarm; above it (idle would drop
         the vehicle), the rest open-loop from this height (`blind_land`, or the descent's blind profile)."""
@@ -459,6 +451,10 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase):
                             a_w=np.array([0.0, 0.0, az]), R_we=R)
             if self._touchdown(t, inp):
                 return self._to_disarm(t, "touchdown")
+            if self._pressed_on_ground(t, inp):
+                h = float(inp.state.p_w[2] - self._ground[2])
+                return self._to_disarm(t, f"touchdown by thrust: below {GROUND_THRUST_FRAC:.0%} of hover, not sinking "
+                                          f"(the estimate {h:.2f} m above the ground point)")
             # Measured from entering "land" (tau was taken before this tick's transitions: a track
             # phase longer than the timeout would otherwise end the landing at once, at altitude).
             if self._since(t) > self.cfg.failsafe.landing_timeout_s:

@@ -230,6 +230,32 @@ def test_blind_landing_on_a_plant_off_its_thrust_model_uses_the_learned_hover_th
     assert v.max() < 1.6 * fs.blind_descent_mps, (v.max(), events)
 
 
+@pytest.mark.parametrize("detector", [True, False])
+def test_a_height_offset_in_the_landing_is_caught_by_the_thrust(detector, monkeypatch):
+    """The mocap re-acquired 13 cm high (and 12 cm off in x) during the landing (found by the randomized
+    sweep): the height test never sees the floor. Without the thrust test the vehicle pressed on the floor,
+    motors on, until the landing timeout (in the sweep it tipped onto a propeller while correcting the x
+    offset); with it: touchdown by thrust within GROUND_HOLD_S of the contact, upright."""
+    from famdq_link import touchdown
+    if not detector:
+        monkeypatch.setattr(touchdown, "GROUND_HOLD_S", 1e9)
+    sim, log, _ = fly(scenario(mission={"kind": "hover", "point_m": [0.0, 0.0, 1.0], "duration_s": 2.0},
+                               mocap={"jump_at_s": 13.0, "jump_m": [0.12, 0.0, 0.13]}, duration_s=24.0),
+                      config=load_flight_config())
+    c, tr = sim.controller, sim.plant.truth()
+    events = [f"{e.t_s:.2f} {e.kind}: {e.text}" for e in c.events]
+    assert any(e.kind == "phase" and "→ land" in e.text and e.t_s < 13.0 for e in c.events), events   # jump in land
+    if detector:
+        assert not tr.crashed and c.phase == "done" and tr.on_ground, (tr.crash_reason, events)
+        cut = next(e for e in c.events if e.kind == "landed")
+        assert "touchdown by thrust" in cut.text and "0.13 m above the ground point" in cut.text, events
+        i = min(range(len(log.t_s)), key=lambda k: abs(log.t_s[k] - cut.t_s))
+        assert log.z_m[i] - log.z_m[-1] < 0.02, (log.z_m[i], log.z_m[-1])     # on the floor when it said so
+        assert log.tilt_deg[-1] < 5.0 and not any(fc.armed for fc in sim.fcs)
+    else:                                             # what the detector is for: motors on, pressing, for
+        assert tr.crashed or (c.phase == "land" and tr.on_ground), events   # seconds (in the sweep: tipped over)
+
+
 def test_too_heavy_to_lift_off_disarms_in_place():
     """Plant mass × 1.9 (8.3 N weight > the 7.84 N the rotors make): H10 saw it tip over on its feet at
     take-off. Now: the climb reference leaves it behind on the ground → "cannot lift off" → disarm in place."""

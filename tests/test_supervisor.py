@@ -377,6 +377,31 @@ def test_coordinated_descent_timeout_in_the_air_flies_the_rest_open_loop():
     assert "coordinated descent: predicted touchdown passed" in w.text()
 
 
+def test_touchdown_by_thrust_needs_low_thrust_and_no_sinking_for_the_hold_time():
+    from famdq_link.touchdown import GROUND_HOLD_S, GROUND_THRUST_FRAC
+    sup = Supervisor(CFG, VEHICLE, HOVER)
+    hover = VEHICLE.weight_n
+
+    def inp(t, v_z, thrust_frac, fresh=True):
+        s = VehicleState(t_s=t, p_w=np.array([0.0, 0.0, 0.3]), v_w=np.array([0.0, 0.0, v_z]), R_wb=np.eye(3),
+                         omega_b=np.zeros(3), R_we=np.eye(3), phi_rad=(0.0, 0.0), theta_rad=(0.0, 0.0))
+        f = 0.5 * thrust_frac * hover
+        return Inputs(t, (ModuleInputs(), ModuleInputs()), state=s, fresh=fresh, last_thrust_n=(f, f))
+
+    def held(v_z, frac, fresh=True, span=GROUND_HOLD_S + 0.05):
+        sup._pressed_since = None
+        return any(sup._pressed_on_ground(k * DT, inp(k * DT, v_z, frac, fresh)) for k in range(int(span / DT)))
+
+    low = GROUND_THRUST_FRAC - 0.05
+    assert held(0.0, low)                                       # on something: pressed, not sinking
+    assert not held(0.0, low, span=GROUND_HOLD_S - 0.05)        # … but only after the hold time
+    assert not held(-0.3, low)                                  # sinking: free air (the landing's descent)
+    assert not held(0.0, GROUND_THRUST_FRAC + 0.05)             # hovering thrust: in the air
+    assert not held(0.0, low, fresh=False)                      # no fresh estimate: no verdict
+    sup.hover_scale = 0.8                                       # a lighter vehicle than the model: its own hover
+    assert not held(0.0, 0.8 * GROUND_THRUST_FRAC + 0.02) and held(0.0, 0.8 * GROUND_THRUST_FRAC - 0.02)
+
+
 def test_kill_keeps_forcing_a_module_that_stays_armed():
     """Kill: force-disarm both; a module that stays armed (the command lost, or refused) is forced again
     every 0.5 s until its heartbeat says disarmed."""
