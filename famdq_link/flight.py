@@ -63,6 +63,14 @@ def _total(x) -> float:
     return float(np.sum(x))
 
 
+def _latency_s(link) -> float:
+    """A link's one-way latency from its TIMESYNC round trips (mean / 2), s; NaN when none was measured."""
+    try:
+        return 0.5 * float(link.stats.rtt_mean_s)
+    except (AttributeError, TypeError, ValueError):
+        return math.nan
+
+
 def _axis_z(sp) -> float:
     """The world-z component of a module setpoint's thrust axis (R_wi_d[2][2])."""
     rows = getattr(sp, "R_wi_d_floats", None)
@@ -96,7 +104,7 @@ def _finite_command(cmd) -> bool:
 
 # CentralController._inputs builds these positionally (≈ 0.5 µs less each than by keyword): the order it uses.
 _MODULE_INPUTS_FIELDS = ("link_age_s", "heartbeat_seen", "heartbeat_t_s", "armed", "offboard", "signing", "params",
-                         "params_done", "params_missing")
+                         "params_done", "params_missing", "latency_s")
 _INPUTS_FIELDS = ("t_s", "modules", "state", "fresh", "results", "command_finite", "saturated", "module_yaw_rad",
                   "trim_thrust_n", "last_thrust_n", "hover_thrust_n")
 if (tuple(f.name for f in dataclasses.fields(ModuleInputs)) != _MODULE_INPUTS_FIELDS
@@ -276,7 +284,7 @@ class CentralController:
             # positional, in _MODULE_INPUTS_FIELDS order (checked at import): every tick, twice
             mods.append(ModuleInputs(age if age == age else inf, hb is not None, hb.t_s if hb else -inf,
                                      bool(link.armed), bool(link.in_offboard), bool(getattr(link, "signing", False)),
-                                     params, done, missing))
+                                     params, done, missing, _latency_s(link)))
         return Inputs(t, (mods[0], mods[1]), state, health.fresh, self._results, self._finite, self._saturated,
                       _NO_YAW, self._trim, self._last_f, self._hover_n)
 

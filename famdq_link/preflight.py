@@ -1,8 +1,9 @@
 """The supervisor's steps before arming: preflight checks, offboard and coordinated arming (H7b).
 
 A mixin of `famdq_link.supervisor.Supervisor`: connect (both modules heard) → preflight (parameters
-read from each module equal the firmware_params files, signing as configured, mocap fresh, estimate
-sane: finite, upright, at rest, inside the geofence) → stream (idle setpoints ≥ 0.5 s) → offboard on
+read from each module equal the firmware_params files, signing as configured, each link's latency
+(TIMESYNC) within preflight.max_link_latency_s — the gains' margin, measured in lock-step — mocap fresh,
+estimate sane: finite, upright, at rest, inside the geofence) → stream (idle setpoints ≥ 0.5 s) → offboard on
 both → arm both, or neither: a refusal or a timeout of either disarms the other and aborts with the
 module's reason (COMMAND_ACK result + STATUSTEXT). Nothing flies after an abort.
 """
@@ -33,6 +34,7 @@ class PrearmSteps:
 
     def _preflight_problems(self, inp: Inputs) -> list[str]:
         pf, problems = self.cfg.preflight, []
+        t_wait = inp.t_s - self.t_phase                 # in preflight since
         for i, m in enumerate(inp.modules):
             name = f"module{i + 1}"
             want = self.expected[i]
@@ -46,6 +48,11 @@ class PrearmSteps:
                         got = m.params.get(key)
                         if got is None or abs(got - value) > pf.param_tolerance * max(1.0, abs(value)):
                             problems.append(f"{name}: parameter {key} = {got}, the file says {value}")
+            if m.latency_s > pf.max_link_latency_s:
+                problems.append(f"{name}: link latency {1000 * m.latency_s:.0f} ms (TIMESYNC round trip / 2) > "
+                                f"preflight.max_link_latency_s = {1000 * pf.max_link_latency_s:.0f} ms")
+            elif m.latency_s != m.latency_s and t_wait < pf.latency_wait_s:      # NaN: no answer yet
+                problems.append(f"{name}: link latency not measured yet (no TIMESYNC answer)")
             expect_signing = bool(self.cfg.signing.key_file)
             if m.signing != expect_signing:
                 problems.append(f"{name}: signing {'off' if expect_signing else 'on'}, configured "
@@ -86,7 +93,11 @@ class PrearmSteps:
         if self.phase == "preflight":
             problems = self._preflight_problems(inp)
             if not problems:
-                self._event(t, "info", "preflight", "passed: parameters, signing, mocap, estimate")
+                for i, m in enumerate(inp.modules):
+                    if m.latency_s != m.latency_s:
+                        self._event(t, "warning", "preflight", f"module{i + 1}: no TIMESYNC answer in "
+                                                               f"{pf.latency_wait_s:g} s: link latency unchecked")
+                self._event(t, "info", "preflight", "passed: parameters, signing, mocap, estimate, link latency")
                 if self._docked:                 # hold the pose the fixture holds: measured now, before arming
                     self.mission.anchor(inp.state.p_w, inp.state.R_we, self.vehicle, float(inp.state.theta_rad[0]))
                 self._enter(t, "stream")

@@ -34,6 +34,7 @@ class ModuleInputs:
     params: dict | None = None          # name → value read so far (None: no read started)
     params_done: bool = False
     params_missing: tuple = ()
+    latency_s: float = math.nan          # one-way link latency: TIMESYNC round trip / 2 (mean), s; NaN: not measured
 
 
 @dataclass

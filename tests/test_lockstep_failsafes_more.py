@@ -256,6 +256,17 @@ def test_a_height_offset_in_the_landing_is_caught_by_the_thrust(detector, monkey
         assert tr.crashed or (c.phase == "land" and tr.on_ground), events   # seconds (in the sweep: tipped over)
 
 
+def test_a_link_slower_than_the_gains_allow_is_refused_before_arming():
+    """50 ms one-way on module-2's link (a slow radio): in the lock-step circle 50 ms crashed, 40 ms gave 4.4°
+    of EE pitch error. Preflight measures it (TIMESYNC) and aborts before anything arms."""
+    sim, log, _ = fly(scenario(links={"module2": {"latency_s": 0.05}}, duration_s=12.0), config=load_flight_config())
+    c = sim.controller
+    events = [f"{e.t_s:.2f} {e.kind}: {e.text}" for e in c.events]
+    assert c.phase == "aborted" and not any(any(a) for a in log.armed), events
+    assert any("module2: link latency" in e and "> preflight.max_link_latency_s = 30 ms" in e for e in events), events
+    assert not any("module1: link latency" in e for e in events), events
+
+
 def test_too_heavy_to_lift_off_disarms_in_place():
     """Plant mass × 1.9 (8.3 N weight > the 7.84 N the rotors make): H10 saw it tip over on its feet at
     take-off. Now: the climb reference leaves it behind on the ground → "cannot lift off" → disarm in place."""

@@ -158,6 +158,24 @@ def test_preflight_signing_and_stale_mocap():
     assert w.sup.phase == "aborted" and "no fresh pose" in w.text() and w.t > CFG.preflight.timeout_s
 
 
+def test_preflight_judges_each_links_measured_latency():
+    pf = CFG.preflight
+    w = flown()
+    w.mods[0].latency_s, w.mods[1].latency_s = 0.012, 0.015                 # measured: passes at once
+    assert w.run_until(lambda w: w.sup.phase == "stream", 5) and w.t < 0.2, w.text()
+    w = flown()
+    w.mods[0].latency_s, w.mods[1].latency_s = 0.012, pf.max_link_latency_s + 0.015
+    assert w.run_until(lambda w: w.sup.terminal, 20)
+    assert w.sup.phase == "aborted" and not any(m.armed for m in w.mods) and ("arm", 0) not in w.commands
+    assert f"module2: link latency 45 ms (TIMESYNC round trip / 2) > preflight.max_link_latency_s = 30 ms" \
+        in w.text(), w.text()
+    w = flown()                                                             # never answered: waits, then warns
+    w.mods[0].latency_s = 0.012
+    assert w.run_until(lambda w: w.sup.phase == "stream", 10), w.text()
+    assert w.t == pytest.approx(pf.latency_wait_s, abs=0.05)
+    assert "module2: no TIMESYNC answer in 2.5 s: link latency unchecked" in w.text()
+
+
 def test_no_heartbeat_aborts():
     w = flown()
     w.mods[1].link_age_s = math.inf
