@@ -272,9 +272,9 @@ class DescentLaws:
         """Coordinated descent with one module out of our hands (lost link, or it left offboard).
 
         Both modules level. The nominal thrust f_n = ½ s M(g + k(−v_d − v_z)) is what a module that still
-        hears us should make (s: the learned hover_scale). The rod's roll θ (rotation about x_b; θ > 0: module-2's end higher) obeys
-        I θ̈ = L (f₂ − f₁) (MODEL.md τx = L(t₂z − t₁z)), and the lost module's thrust is its own (PX4
-        Land), so the module we still fly keeps the rod level with a PID on θ:
+        hears us should make (s: the learned hover_scale). The rod's roll θ (rotation about x_b; θ > 0:
+        module-2's end higher) obeys I θ̈ = L (f₂ − f₁) (MODEL.md τx = L(t₂z − t₁z)), and the lost module's
+        thrust is its own (PX4 Land), so the module we still fly keeps the rod level with a PID on θ:
         f_r = f_n ± (I/L)(k_p θ + k_d θ̇ + k_i ∫θ) — it gives up the descent-rate control to stay
         upright when the two differ (vertical speed then follows the lost module's Land thrust).
         """

@@ -122,7 +122,8 @@ def _check_serial_budgets(modules, flag_values, rates, signed: bool, config_file
             continue
         problem = serial_budget_problem(baud or DEFAULT_SERIAL_BAUD, rates, i, signed)
         if problem:
-            where = f"--module{i}" if flag_value is not None else f"{config_file or 'flight config'}: module{i}.connection"
+            where = (f"--module{i}" if flag_value is not None
+                     else f"{config_file or 'flight config'}: module{i}.connection")
             raise FlagError(where, problem)
 
 
