@@ -133,7 +133,7 @@ class PreflightConfig:
     command_timeout_s: float = param("s", default=3.0, gt=0.0)        # offboard / arm / disarm answers
     max_tilt_deg: float = param("deg", default=20.0, gt=0.0, max=90.0)  # estimate sane: frame upright
     max_speed_mps: float = param("m/s", default=0.3, gt=0.0)          # estimate sane: at rest
-    max_link_latency_s: float = param("s", default=0.03, gt=0.0)      # TIMESYNC round trip / 2 of each module link
+    max_link_latency_s: float = param("s", default=0.04, gt=0.0)      # TIMESYNC round trip / 2 of each module link
     latency_wait_s: float = param("s", default=2.5, min=0.0)          # wait this long for a TIMESYNC answer
 
 

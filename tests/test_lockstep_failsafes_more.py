@@ -263,7 +263,7 @@ def test_a_link_slower_than_the_gains_allow_is_refused_before_arming():
     c = sim.controller
     events = [f"{e.t_s:.2f} {e.kind}: {e.text}" for e in c.events]
     assert c.phase == "aborted" and not any(any(a) for a in log.armed), events
-    assert any("module2: link latency" in e and "> preflight.max_link_latency_s = 30 ms" in e for e in events), events
+    assert any("module2: link latency" in e and "> preflight.max_link_latency_s = 40 ms" in e for e in events), events
     assert not any("module1: link latency" in e for e in events), events
 
 

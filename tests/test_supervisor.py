@@ -167,7 +167,7 @@ def test_preflight_judges_each_links_measured_latency():
     w.mods[0].latency_s, w.mods[1].latency_s = 0.012, pf.max_link_latency_s + 0.015
     assert w.run_until(lambda w: w.sup.terminal, 20)
     assert w.sup.phase == "aborted" and not any(m.armed for m in w.mods) and ("arm", 0) not in w.commands
-    assert f"module2: link latency 45 ms (TIMESYNC round trip / 2) > preflight.max_link_latency_s = 30 ms" \
+    assert f"module2: link latency 55 ms (TIMESYNC round trip / 2) > preflight.max_link_latency_s = 40 ms" \
         in w.text(), w.text()
     w = flown()                                                             # never answered: waits, then warns
     w.mods[0].latency_s = 0.012
