@@ -181,12 +181,10 @@ class LockstepSim:
     @truth.setter
     def truth(self, tr) -> None:
         self._truth = tr
-        self._landed = tr.on_ground
 
     def invalidate_truth(self) -> None:
-        """The plant moved on (or may have): `truth` is rebuilt when next asked; the feet are read now."""
+        """The plant moved on (or may have): `truth` is rebuilt when next asked."""
         self._truth = None
-        self._landed = self.plant.on_ground()
 
     # ---- stepping --------------------------------------------------------------------------------
     def step(self) -> None:
@@ -207,6 +205,9 @@ class LockstepSim:
             self.clock.set(t)
             if k % me == 0:
                 dt_mod = me * dt
+                landed = plant.on_ground()     # the FCs' land detector, at their own rate: never when someone
+                for fc in fcs:                 # happened to read the truth (an observer changed the flight)
+                    fc.set_landed(landed)
                 for i, fc in enumerate(fcs):
                     fc.service()
                     R_wi, omega_i = plant.imu_lists(i)
@@ -227,9 +228,6 @@ class LockstepSim:
                 self.controller.step()
                 for fn in self.hooks.on_controller_tick:
                     fn(self)
-            landed = self._landed
-            for fc in fcs:
-                fc.set_landed(landed)
             # Next event on the physics grid: module tick, controller tick, mocap capture, or the end.
             k_next = min(k_end, (k // me + 1) * me, (k // ce + 1) * ce, self._k_mocap)
             plant.step(k_next - k)

@@ -137,3 +137,29 @@ def test_sim_truth_is_the_plants_and_hooks_see_the_tick_instant():
         assert tr is sim.plant.truth() and tr.on_ground == sim.plant.on_ground()
     finally:
         sim.close()
+
+
+def test_reading_the_truth_from_a_hook_never_changes_the_flight():
+    """An observer (metrics, a truth log, a test) must not change the simulation. Before: the FCs' land detector
+    was fed from whichever truth was read last, so a hook reading the truth at each controller tick moved the
+    lift-off by a few ms and the flight by 1.1 cm within 10 s (found by the fault sweep's replays)."""
+    import numpy as np
+
+    from famdq_sitl.lockstep import LockstepSim
+
+    def fly(observe: bool):
+        sim = LockstepSim(hover_scenario())
+        if observe:
+            def look(s):
+                s.truth = s.plant.truth()
+            sim.hooks.on_controller_tick.append(look)
+        try:
+            while sim.t_s < 9.0:                      # through the lift-off and the climb
+                sim.step()
+            tr = sim.plant.truth()
+            return np.array(tr.p_w), np.array(tr.v_w), sim.controller.phase
+        finally:
+            sim.close()
+
+    (p0, v0, ph0), (p1, v1, ph1) = fly(False), fly(True)
+    assert ph0 == ph1 and np.array_equal(p0, p1) and np.array_equal(v0, v1), float(np.max(np.abs(p0 - p1)))
