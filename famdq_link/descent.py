@@ -119,6 +119,24 @@ def level_impact_speed_mps(vehicle, module: int, fraction: float, drop_m: float,
     return math.sqrt(v0_mps * v0_mps + 2.0 * a * drop_m) if a > 0.0 else abs(v0_mps)
 
 
+BLIND_SINK_LIMITS_MPS = (-1.0, 3.0)   # chosen: the start speed (down +) the blind plan accepts
+BLIND_FRESH_MAX_S = 2.0               # chosen: an older last fresh estimate says nothing about now
+
+
+def blind_start(t: float, last_fresh, z_default: float) -> tuple[float, float, float]:
+    """(t0, z0, s0) of a blind descent starting at t: the last fresh estimate (t_f, z_f, v_z) carried to t at
+    its vertical speed — the mocap hold before it flies level at the learned weight, so the speed stays —
+    and that speed, down positive. The estimator's own prediction is no use here: it lets the speed decay,
+    and a plan from rest had a vehicle sinking at 0.48 m/s reach the floor before the contact cue's window
+    (the sweep, case 5032: the estimate said 0.99 m and at rest, the truth 0.83 m; tipped over)."""
+    if last_fresh is None or not t - last_fresh[0] <= BLIND_FRESH_MAX_S:
+        return (t, z_default, 0.0)
+    t_f, z_f, v_z = last_fresh
+    lo, hi = BLIND_SINK_LIMITS_MPS
+    s0 = min(hi, max(lo, -v_z))
+    return (t, z_f - s0 * (t - t_f), s0)
+
+
 HOVER_SCALE_LIMITS = (0.8, 1.25)   # chosen: the learned hover thrust / the model's weight is trusted within these
 HOVER_LEARN_PHASES = ("transfer", "track", "hold")   # closed-loop free flight after the take-off settled
 
@@ -175,18 +193,31 @@ class DescentLaws:
         lo, hi = HOVER_SCALE_LIMITS
         self.hover_scale = min(hi, max(lo, inp.hover_thrust_n / self.vehicle.weight_n))
 
+    def _blind_speed_change(self) -> tuple[float, float, float]:
+        """(s0, sign, t_acc) of the plan: from the start's sink speed s0 to blind_descent_mps at blind_accel_mps2
+        — sign +1 speeds the sink up (thrust M(g − a)), −1 brakes it (M(g + a)) — taking t_acc s."""
+        fs = self.cfg.failsafe
+        s0, v = self._blind[2], fs.blind_descent_mps
+        return s0, (1.0 if s0 <= v else -1.0), abs(v - s0) / fs.blind_accel_mps2
+
     def _blind_profile(self, t) -> tuple[float, float, float, float]:
         """The open-loop descent's plan at time t (s): (τ since its start, s; predicted touchdown τ, s;
-        the drop h, m; the predicted height left above the ground point, m)."""
+        the drop h, m; the predicted height left above the ground point, m). The sink goes from s0 to v_d
+        at a (one constant-acceleration phase), then stays at v_d."""
         fs = self.cfg.failsafe
-        t0, z0 = self._blind
+        t0, z0 = self._blind[0], self._blind[1]
         tau = t - t0
         a, v = fs.blind_accel_mps2, fs.blind_descent_mps
-        t_acc = v / a
+        s0, sign, t_acc = self._blind_speed_change()
         h = max(0.0, z0 - float(self._ground[2]))
-        d_acc = 0.5 * v * t_acc
-        t_touch = t_acc + max(0.0, h - d_acc) / v
-        dist = 0.5 * a * tau * tau if tau < t_acc else d_acc + v * (tau - t_acc)
+        d_acc = 0.5 * (s0 + v) * t_acc
+        if h > d_acc:
+            t_touch = t_acc + (h - d_acc) / v
+        elif sign > 0:                   # the floor within the speed-up: s0 τ + ½ a τ² = h
+            t_touch = (-s0 + math.sqrt(s0 * s0 + 2.0 * a * h)) / a
+        else:                            # within the braking: s0 τ − ½ a τ² = h (its first root)
+            t_touch = (s0 - math.sqrt(max(0.0, s0 * s0 - 2.0 * a * h))) / a
+        dist = s0 * tau + sign * 0.5 * a * tau * tau if tau < t_acc else d_acc + v * (tau - t_acc)
         return tau, t_touch, h, max(0.0, h - dist)
 
     def _blind_contact(self, t, inp) -> str:
@@ -221,9 +252,11 @@ class DescentLaws:
         fading to zero over blind_margin_s after the predicted touchdown; (pair, done)."""
         fs, M = self.cfg.failsafe, self.vehicle.total_mass_kg
         tau, t_touch, _, _ = self._blind_profile(t)
-        t_acc = fs.blind_descent_mps / fs.blind_accel_mps2
-        total = M * (GRAVITY_MPS2 - fs.blind_accel_mps2) if tau < t_acc else M * GRAVITY_MPS2
-        v_plan = fs.blind_descent_mps * min(1.0, max(0.0, tau) / t_acc) if tau <= t_touch else 0.0
+        s0, sign, t_acc = self._blind_speed_change()
+        v = fs.blind_descent_mps
+        total = M * (GRAVITY_MPS2 - sign * fs.blind_accel_mps2) if tau < t_acc else M * GRAVITY_MPS2
+        ramp = min(1.0, max(0.0, tau) / t_acc) if t_acc > 0.0 else 1.0
+        v_plan = s0 + (v - s0) * ramp if tau <= t_touch else 0.0
         total -= self.vehicle.aero.drag_n_per_mps * v_plan    # the drag pushes up while descending
         total *= self.hover_scale                     # the model's newtons → what the closed loop learned they take
         if tau > t_touch and fs.blind_margin_s > 0:   # past the predicted touchdown: thrust fades to zero

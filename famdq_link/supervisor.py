@@ -85,7 +85,7 @@ from famdq_link.mission import Mission, Reference
 from famdq_link import trajectories as tj
 from famdq_link.vehicle import GRAVITY_MPS2
 from famdq_link.thrust_watch import ALT_LOSS_M, ALT_LOSS_MPS, ALT_LOSS_S, LIFTOFF_M, LIFTOFF_S, ROLL_LOSS_RAD, ThrustWatch  # noqa: F401
-from famdq_link.descent import ROLL_FIT_S, DescentLaws
+from famdq_link.descent import ROLL_FIT_S, DescentLaws, blind_start
 from famdq_link.preflight import PrearmSteps
 from famdq_link.touchdown import GROUND_THRUST_FRAC, TouchdownTests
 from famdq_link.disarming import DisarmPhase
@@ -119,7 +119,8 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
         self._resume = None                 # phase to resume after mocap_hold
         self._t_mission = None
         self._climb = self._transfer = self._land = None
-        self._blind = None                  # (t0, z0) of a blind descent
+        self._blind = None                  # (t0, z0, sink speed s0) of a blind descent (descent.blind_start)
+        self._last_fresh = None             # (t, z, v_z) of the last fresh estimate
         self._blind_why = ""                # "mocap" (may recover) | "nonfinite" | "landing_timeout" | "" (descent)
         self._descent_open_loop = False     # a coordinated descent past its timeout: the blind profile from there
         self._lost, self._roll_i, self._t_prev = 0, 0.0, 0.0   # coordinated descent: module out of our hands
@@ -199,6 +200,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
         if inp.fresh and inp.state is not None:
             h = self._roll_hist
             h.append((t, self._roll_of(inp.state)[0]))
+            self._last_fresh = (t, float(inp.state.p_w[2]), float(inp.state.v_w[2]))
             while h and t - h[0][0] > ROLL_FIT_S:
                 h.popleft()
         if self._t_start is None:
@@ -350,8 +352,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
         self._blind_why = why
         if phase == "blind_land" and self._roll_pred is None:
             self._start_roll_prediction(t)
-        z0 = float(inp.state.p_w[2]) if inp.state is not None else float(self._ground[2]) + self.cfg.takeoff.altitude_m
-        self._blind = (t, z0)
+        self._blind = blind_start(t, self._last_fresh, float(self._ground[2]) + self.cfg.takeoff.altitude_m)
         self._touch_since = None
         self._enter(t, phase)
 
@@ -376,7 +377,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
         if self.phase == "land":
             self._start_blind(t, inp, why="landing_timeout")
         else:
-            self._blind, self._touch_since, self._descent_open_loop = (t, float(s.p_w[2])), None, True
+            self._blind, self._touch_since, self._descent_open_loop = blind_start(t, self._last_fresh, 0.0), None, True
         return self._fly(t, inp)
 
     def _to_disarm(self, t, why):

@@ -420,6 +420,38 @@ def test_touchdown_by_thrust_needs_low_thrust_and_no_sinking_for_the_hold_time()
     assert not held(0.0, 0.8 * GROUND_THRUST_FRAC + 0.02) and held(0.0, 0.8 * GROUND_THRUST_FRAC - 0.02)
 
 
+def test_blind_plan_starts_from_the_last_fresh_height_and_sink_speed():
+    """The blind descent's plan: from the last fresh estimate carried to now at its vertical speed (not from
+    rest at the estimator's decaying prediction), then from that sink s0 to v_d at a — closed forms."""
+    from famdq_link.descent import BLIND_FRESH_MAX_S, blind_start
+    fs = CFG.failsafe
+    a, v = fs.blind_accel_mps2, fs.blind_descent_mps
+    assert blind_start(10.0, (9.5, 1.0, -0.4), 9.9) == pytest.approx((10.0, 0.8, 0.4))
+    assert blind_start(10.0, (10.0 - BLIND_FRESH_MAX_S - 0.1, 1.0, -0.4), 0.9) == (10.0, 0.9, 0.0)   # too old
+    assert blind_start(10.0, None, 0.9) == (10.0, 0.9, 0.0)
+    sup = Supervisor(CFG, VEHICLE, HOVER)
+    sup._ground = np.zeros(3)
+    h = 1.0
+    for s0 in (0.0, v, 0.2, 0.9):                       # from rest, already at v_d, slower, faster (brakes)
+        sup._blind = (0.0, h, s0)
+        t_acc = abs(v - s0) / a
+        d_acc = 0.5 * (s0 + v) * t_acc
+        tau, t_touch, drop, left = sup._blind_profile(t_acc)
+        assert drop == h and left == pytest.approx(h - d_acc)
+        assert t_touch == pytest.approx(t_acc + (h - d_acc) / v)
+        _, _, _, left_end = sup._blind_profile(t_touch)
+        assert left_end == pytest.approx(0.0, abs=1e-9)
+        (f1, f2), _ = sup._blind_thrust(0.5 * t_acc) if t_acc > 0 else sup._blind_thrust(0.1)
+        M, g = VEHICLE.total_mass_kg, GRAVITY_MPS2
+        sign = 1.0 if s0 <= v else -1.0
+        want = M * (g - sign * a) if t_acc > 0 else M * g
+        v_plan = s0 + (v - s0) * 0.5 if t_acc > 0 else v
+        assert f1 + f2 == pytest.approx(want - VEHICLE.aero.drag_n_per_mps * v_plan, rel=1e-6)
+    sup._blind = (0.0, 0.05, 0.9)                       # the floor within the braking
+    t_touch = sup._blind_profile(0.0)[1]
+    assert 0.9 * t_touch - 0.5 * a * t_touch ** 2 == pytest.approx(0.05)
+
+
 def test_kill_keeps_forcing_a_module_that_stays_armed():
     """Kill: force-disarm both; a module that stays armed (the command lost, or refused) is forced again
     every 0.5 s until its heartbeat says disarmed."""
