@@ -16,7 +16,7 @@ A mixin of `famdq_link.supervisor.Supervisor` (it reads the supervisor's config,
 from __future__ import annotations
 
 GROUND_THRUST_FRAC = 0.9    # chosen: below this share of the hover thrust and not sinking → on the ground
-GROUND_HOLD_S = 0.4         # chosen: in free air, 0.1 g for 0.4 s is ≈ 0.4 m/s — far past touchdown_speed_mps
+GROUND_HOLD_S = 0.25        # chosen: in free air, 0.1 g for 0.25 s is ≈ 0.25 m/s — past touchdown_speed_mps
 
 
 class TouchdownTests:
