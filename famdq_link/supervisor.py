@@ -64,9 +64,9 @@ Failsafes (each: an Event with the reason, a counter, a defined reaction):
                 module-2; touchdown (the lower rod end at the floor) → disarm. A module that then leaves offboard or
                 goes silent hands the descent over to the other (offboard_lost / link_loss).
   geofence      the estimate outside the box → land.
-Touchdown (touchdown.py): by height, or by thrust — well below the learned hover thrust, not sinking.
   landing_timeout  `land` or a closed-loop `descent` past landing_timeout_s, still above the floor: the rest
                 open-loop from that height (`_landing_timeout`); on the floor → disarm, no failsafe.
+Touchdown (touchdown.py): by height, or by thrust — well below the learned hover thrust, not sinking.
 Operator: request_land() → land, request_hold() → hold at the current point, request_kill() →
 force-disarm both now (`killed`).
 """

@@ -19,6 +19,13 @@ GROUND_THRUST_FRAC = 0.9    # chosen: below this share of the hover thrust and n
 GROUND_HOLD_S = 0.25        # chosen: in free air, 0.1 g for 0.25 s is ≈ 0.25 m/s — past touchdown_speed_mps
 
 
+def _held_since(since: float | None, holds: bool, t: float) -> float | None:
+    """The time a condition has held since: kept while it holds, started at t when it begins, None when not."""
+    if not holds:
+        return None
+    return t if since is None else since
+
+
 class TouchdownTests:
     """Mixin: `_touchdown(t, inp)`, `_pressed_on_ground(t, inp)` (see the module docstring)."""
 
@@ -26,19 +33,13 @@ class TouchdownTests:
         ld, s = self.cfg.landing, inp.state
         low = s is not None and inp.fresh and s.p_w[2] < self._ground[2] + ld.touchdown_height_m \
             and abs(s.v_w[2]) < ld.touchdown_speed_mps
-        if not low:
-            self._touch_since = None
-            return False
-        self._touch_since = t if self._touch_since is None else self._touch_since
-        return t - self._touch_since >= ld.touchdown_hold_s
+        self._touch_since = _held_since(self._touch_since, low, t)
+        return low and t - self._touch_since >= ld.touchdown_hold_s
 
     def _pressed_on_ground(self, t, inp) -> bool:
         s, f = inp.state, inp.last_thrust_n
         low = s is not None and inp.fresh and f is not None and inp.command_finite \
             and abs(float(s.v_w[2])) < self.cfg.landing.touchdown_speed_mps \
             and f[0] + f[1] < GROUND_THRUST_FRAC * self.hover_scale * self.vehicle.weight_n
-        if not low:
-            self._pressed_since = None
-            return False
-        self._pressed_since = t if self._pressed_since is None else self._pressed_since
-        return t - self._pressed_since >= GROUND_HOLD_S
+        self._pressed_since = _held_since(self._pressed_since, low, t)
+        return low and t - self._pressed_since >= GROUND_HOLD_S
