@@ -52,6 +52,7 @@ import time
 from pathlib import Path
 
 from famdq_link.config import ConfigError
+from famdq_link.gc_pacing import GcPacer
 from famdq_link.operator import Operator, command_list
 from famdq_link.link.fly_setup import (MOCAP_FORMS, FlagError, MocapLatency, MocapSpec,  # noqa: F401
                                        _telemetry_event, apply_flags, build_links, build_mocap, build_telemetry,
@@ -123,6 +124,7 @@ def run(args) -> int:
     cpu = {}                     # CPU time of this process over the flight loop (issue 4: ≤ 25 % of a core at 200 Hz)
     timing = LoopTiming(cfg.rates.controller_hz)
     latency = MocapLatency()
+    gc_pacer = GcPacer()
     loop_mode = {"mode": None, "why": ""}
     outcome, code = "", EXIT_RUNTIME
     try:
@@ -200,6 +202,7 @@ def run(args) -> int:
                 for ev in events[printed[0]:]:
                     print(f"famdq fly: [{ev.t_s:8.3f} s] {ev.level}: {ev.kind}: {ev.text}", file=sys.stderr)
                 printed[0] = len(events)
+            gc_pacer.after_tick()             # the setpoints are out: collect now, not inside the next tick
 
         def should_stop() -> bool:
             nonlocal outcome
@@ -241,6 +244,7 @@ def run(args) -> int:
             return False
 
         set_callback = getattr(mocap, "set_frame_callback", None)
+        gc_pacer.start()
         if mode == "mocap" and set_callback is not None:
             # tick on the reader thread as the frame arrives: no wake-up of this thread on the path
             run_on_input(step, clock, timing, should_stop, is_new, set_callback)
@@ -281,6 +285,7 @@ def run(args) -> int:
                 pass
         return EXIT_RUNTIME
     finally:
+        gc_pacer.stop()
         operator.restore()
         operator.stop_console()
         report = timing.report()
@@ -290,7 +295,7 @@ def run(args) -> int:
             cpu_fraction = (time.process_time() - cpu["cpu0_s"]) / wall_s if wall_s > 0 else math.nan
         mocap_latency = latency.report()
         summary = {"outcome": outcome, "exit_code": code, "loop": report.as_dict(), "cpu_fraction": cpu_fraction,
-                   "mocap_to_setpoint": mocap_latency, "loop_mode": loop_mode,
+                   "mocap_to_setpoint": mocap_latency, "loop_mode": loop_mode, "gc": gc_pacer.report(),
                    "cpus": sorted(cpus) if cpus is not None else None,
                    "sitl_cpus": sorted(sitl_cpus) if sitl_cpus is not None and child_cmd is not None else None,
                    "links": {link.name: link_summary(link) for link in links},
@@ -301,7 +306,8 @@ def run(args) -> int:
                   f"(threads included)", file=sys.stderr)
         if mocap_latency.get("samples"):
             print(f"famdq fly: mocap frame received → setpoints written: median "
-                  f"{mocap_latency['median_s'] * 1e6:.0f} µs, p99 {mocap_latency['p99_s'] * 1e6:.0f} µs "
+                  f"{mocap_latency['median_s'] * 1e6:.0f} µs, p99 {mocap_latency['p99_s'] * 1e6:.0f} µs, "
+                  f"p99.9 {mocap_latency['p999_s'] * 1e6:.0f} µs, max {mocap_latency['max_s'] * 1e6:.0f} µs "
                   f"({mocap_latency['samples']} frames; waiting for the tick: median "
                   f"{mocap_latency['wait_median_s'] * 1e6:.0f} µs, p99 {mocap_latency['wait_p99_s'] * 1e6:.0f} µs; "
                   f"to the tick's end: median {mocap_latency.get('tick_end_median_s', math.nan) * 1e6:.0f} µs, p99 "

@@ -372,6 +372,9 @@ def test_fly_process_ctrl_c_lands_and_second_ctrl_c_kills(make_rig):
     assert not any(fc.armed for fc in rig["fcs"]), err
     summary = json.loads(rig["summary"].read_text())
     assert summary["mocap_to_setpoint"]["samples"] > 20 and summary["mocap_to_setpoint"]["median_s"] < 0.1
+    assert summary["mocap_to_setpoint"]["p99_s"] <= summary["mocap_to_setpoint"]["p999_s"]
+    # collections ran between ticks (≈ 1 s of 250 Hz ticks allocates far past gen 0's threshold of 700)
+    assert summary["gc"]["gen0"] + summary["gc"]["gen1"] + summary["gc"]["gen2"] > 0, summary["gc"]
     tel = summary["telemetry"]
     assert tel["errors"] == 0 and tel["sink"]["frames_logged"] > 10 and tel["sink"]["events_logged"] > 5
     assert rrd.stat().st_size > 1000
@@ -598,6 +601,7 @@ def test_mocap_latency_counts_each_frame_once():
     r = lat.report()
     assert r["samples"] == 100
     assert r["median_s"] == pytest.approx(0.003) and r["max_s"] == pytest.approx(0.005)
+    assert r["p999_s"] == pytest.approx(0.005)                  # 1 sample in 1000 of 100: the largest
     assert "wait_median_s" not in r                             # no tick starts given: no split
 
 

@@ -378,7 +378,7 @@ def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0, fly_args:
     if isinstance(data.get("cpu_fraction"), (int, float)) and math.isfinite(data["cpu_fraction"]):
         figs["fly_cpu_fraction_own_report"] = (float(data["cpu_fraction"]), "core")
     m2s = data.get("mocap_to_setpoint") or {}
-    for key in ("median", "p99", "max"):           # the summary's seconds, shown in ms (3 decimals in the table)
+    for key in ("median", "p99", "p999", "max"):           # the summary's seconds, shown in ms (3 decimals in the table)
         if isinstance(m2s.get(f"{key}_s"), (int, float)):
             figs[f"fly_mocap_to_setpoint_{key}_ms"] = (1000.0 * float(m2s[f"{key}_s"]), "ms")
     for key in ("wait_median", "wait_p99"):

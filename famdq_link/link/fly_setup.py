@@ -221,7 +221,7 @@ class MocapLatency:
             return v[len(v) // 2], v[min(len(v) - 1, int(0.99 * len(v)))]
         a = sorted(self.samples)
         out = {"samples": len(a), "median_s": a[len(a) // 2], "p99_s": a[min(len(a) - 1, int(0.99 * len(a)))],
-               "max_s": a[-1]}
+               "p999_s": a[min(len(a) - 1, int(0.999 * len(a)))], "max_s": a[-1]}
         if len(self.waits) == len(self.samples):
             out["wait_median_s"], out["wait_p99_s"] = med_p99(self.waits)
             out["work_median_s"], out["work_p99_s"] = med_p99([s - x for s, x in zip(self.samples, self.waits)])
