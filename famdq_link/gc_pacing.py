@@ -2,9 +2,9 @@
 
 CPython's cyclic collector runs whenever enough container objects were allocated, wherever that happens:
 in the middle of a tick, before the setpoints are written, or on another thread while the tick waits for
-the GIL. Measured here (2-core VM) in a `famdq fly` process: a full (generation 2) pass over the ≈ 47,000
-objects the program holds after start-up costs 11.8 ms, a generation 1 pass in flight ≈ 1.4 ms — far past
-a 240 Hz frame's 4.2 ms and the 2 ms latency budget.
+the GIL. Measured here (2-core VM): a full (generation 2) pass over the ≈ 47,000 objects a process holds
+once `famdq fly`'s modules are imported costs 11.8 ms; a generation 1 pass during a lock-step flight of the
+same controller ≈ 1.4 ms on average — against a 240 Hz frame's 4.2 ms and the 2 ms latency budget.
 
 So, for the flight loop: everything built before the loop is moved out of the collector's reach
 (`gc.freeze`: start-up objects live until exit anyway, and a frozen object is never scanned), automatic
