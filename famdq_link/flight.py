@@ -27,11 +27,13 @@ import math
 import numpy as np
 
 from famdq_link.config import ConfigError, find_line
+from famdq_link.control.drive_torque import ee_weight_moment_nm
 from famdq_link.estimator import Estimator
 from famdq_link.frames import E3
 from famdq_link.state import GlobalCommand, ModuleSetpoint
 from famdq_link.supervisor import TERMINAL, Event, Inputs, ModuleInputs, Supervisor
 from famdq_link.thrust_curve import normalized_from_newtons
+from famdq_link.vehicle import GRAVITY_MPS2
 
 
 def expected_params(config) -> tuple[dict, dict]:
@@ -141,6 +143,7 @@ class CentralController:
             from famdq_link.control import GlobalController
             controller = GlobalController(vehicle, gains)
         self.controller = controller
+        self._ee_moment_nm = vehicle.mass.end_effector_kg * GRAVITY_MPS2 * vehicle.mass.end_effector_cg_x_m
         self.estimator = Estimator(config.estimator, config.mocap)
         self.supervisor = Supervisor(config, vehicle, mission, expected if expected is not None else expected_params(config))
         self.events: list[Event] = []
@@ -320,9 +323,10 @@ class CentralController:
             except Exception as exc:
                 self._count_error("link_errors", self.clock.now_s(), f"module{i + 1} {name}: {exc!r}")
 
-    def _level_setpoints(self, state, thrust_pair, tilt=(0.0, 0.0)) -> tuple[ModuleSetpoint, ModuleSetpoint]:
+    def _level_setpoints(self, state, thrust_pair, tilt=(0.0, 0.0), ee_weight_share=0.0) -> tuple[ModuleSetpoint, ModuleSetpoint]:
         """Both modules level at their current yaw (z up), with the given thrusts, N; `tilt` pitches a
-        module about its own y (the supervisor's yaw damping in a coordinated descent), rad.
+        module about its own y (the supervisor's yaw damping in a coordinated descent), rad; module-1's τ_d1
+        carries ee_weight_share of the EE weight's moment about the rod (the lift-off's hand-over, liftoff.py).
         R_d = R_z(yaw) R_y(tilt) written out, the setpoints built from floats (ModuleSetpoint.from_floats:
         the link encodes the floats, an ndarray is made only if someone reads it) — this runs every tick
         of a spool-up or a landing."""
@@ -350,7 +354,12 @@ class CentralController:
                 R_d = ((cy * ct, -sy, cy * st), (sy * ct, cy, sy * st), (-st, 0.0, ct))
             else:
                 R_d = ((cy, -sy, 0.0), (sy, cy, 0.0), (0.0, 0.0, 1.0))
-            sps.append(ModuleSetpoint.from_floats(R_d, f, normalized_from_newtons(f, f_max), 0.0, z_c))
+            tau_ff = 0.0
+            if i == 0 and ee_weight_share > 0.0 and state is not None:
+                R_we, R_wb = state.R_we, state.R_wb
+                tau_ff = -ee_weight_share * ee_weight_moment_nm(self._ee_moment_nm, (R_we[0, 0], R_we[1, 0], R_we[2, 0]),
+                                                                (R_wb[0, 1], R_wb[1, 1], R_wb[2, 1]))
+            sps.append(ModuleSetpoint.from_floats(R_d, f, normalized_from_newtons(f, f_max), tau_ff, z_c))
         return sps[0], sps[1]
 
     def _drive(self, t, out, state):
@@ -361,6 +370,9 @@ class CentralController:
             dt = self._period if self._t_ctrl is None else min(0.1, max(1e-4, t - self._t_ctrl))
             self._t_ctrl = t
             cmd = None
+            phase_inputs = getattr(self.controller, "set_phase_inputs", None)
+            if phase_inputs is not None:            # the lift-off ramp and the EE weight's feed-forward (liftoff.py)
+                phase_inputs(out.liftoff_ramp_mps3, out.ee_weight_share)
             try:
                 if state is not None:
                     cmd = self.controller.update(state, out.reference, dt)
@@ -393,7 +405,8 @@ class CentralController:
                 self._servo_rad = 0.0       # on the ground: servo neutral (EE in line with the frame)
             if control in ("idle", "level"):
                 pair = out.thrust_n if control == "level" else (0.0, 0.0)
-                sps = self._level_setpoints(state, pair, getattr(out, "tilt_rad", (0.0, 0.0)))
+                sps = self._level_setpoints(state, pair, getattr(out, "tilt_rad", (0.0, 0.0)),
+                                            getattr(out, "ee_weight_share", 0.0))
                 self.last_command = GlobalCommand(t_s=t, modules=sps, servo_angle_rad=self._servo_rad)
                 self._send(t, sps)
         self._control_prev = control

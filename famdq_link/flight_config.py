@@ -113,6 +113,9 @@ class TakeoffConfig:
     transfer_speed_mps: float = param("m/s", default=0.5, gt=0.0, max=5.0)  # take-off point → mission start
     settle_s: float = param("s", default=1.0, min=0.0)                # hold at altitude before the transfer
     spool_s: float = param("s", default=0.5, min=0.0)                 # armed at idle before climbing
+    liftoff_ramp_mps3: float = param("m/s³", default=3.0, min=0.0, max=20.0)   # vertical integrator rise until airborne
+    liftoff_height_m: float = param("m", default=0.02, gt=0.0, max=0.5)  # estimate this far above the ground point = airborne
+    liftoff_lag_m: float = param("m", default=0.01, min=0.0, max=0.5)   # ramp only while the climb is this far ahead
 
 
 @dataclass(frozen=True)

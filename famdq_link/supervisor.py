@@ -7,12 +7,12 @@ and saturated. The output says which phase it is, how to drive the modules (`con
 reference to track, the commands to send, and the events (with reasons) that happened. No clock,
 no I/O: every transition is testable with plain numbers.
 
-Normal sequence (issue 4): connect (both heartbeats) → preflight (parameters match the files,
-mocap fresh, estimate sane, signing as configured) → stream (idle setpoints ≥ 0.5 s; PX4 needs a
-stream before offboard) → offboard (both) → arm (both or neither: a refusal disarms the other and
-reports the reason) → takeoff (spool at idle, quintic climb at the climb rate, settle) → transfer
-(to the mission's first reference) → track → land (descent at the descent rate; touchdown from the
-estimate) → disarm → done. Pre-arm failures end in `aborted` (nothing flew).
+Normal sequence (issue 4): connect (both heartbeats) → preflight (parameters match the files, mocap fresh,
+estimate sane, signing as configured) → stream (idle setpoints ≥ 0.5 s; PX4 needs a stream before offboard) →
+offboard (both) → arm (both or neither: a refusal disarms the other and reports the reason) → takeoff (spool
+at idle, quintic climb with the lift-off ramp, settle) → transfer (to the mission's first reference) → track
+→ land (descent at the descent rate; touchdown from the estimate) → disarm → done. Pre-arm failures end in
+`aborted` (nothing flew).
 Docked missions (`mission.docked`: famdq_link/interaction.py, the torque dock and the screw) start attached:
 the mission is anchored at the pose measured when preflight passes, the stream carries its zero-support
 reference (so the servo is commanded where the fixture holds it), arming leads to `interact` instead of
@@ -89,6 +89,7 @@ from famdq_link.descent import ROLL_FIT_S, DescentLaws, blind_start
 from famdq_link.preflight import PrearmSteps
 from famdq_link.touchdown import GROUND_THRUST_FRAC, TouchdownTests
 from famdq_link.disarming import DisarmPhase
+from famdq_link.liftoff import LiftoffInputs
 from famdq_link.supervisor_io import Event, Inputs, ModuleInputs, Output, _hold, _yaw_of  # noqa: F401 (re-exported)
 
 FLYING = ("takeoff", "transfer", "track", "hold", "land", "mocap_hold", "blind_land", "descent", "interact")
@@ -97,7 +98,7 @@ TERMINAL = ("done", "aborted", "killed")
 DESCENT_CONTACT_M = 0.015   # chosen: a descent at 0.7 m/s covers it in 20 ms — motors off at the feet's contact
 
 
-class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTests):
+class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTests, LiftoffInputs):
     """The state machine. `expected_params[i]`: name → value the module must report (may be empty)."""
 
     def __init__(self, config: FlightConfig, vehicle, mission: Mission, expected_params=({}, {})):
@@ -108,9 +109,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
         self.failsafes: list[str] = []
         self.counters: dict[str, int] = {}
         self.mission_completed = False
-        self._events: list[Event] = []
-        self._cmds: list = []
-        self._requests: set[str] = set()
+        self._events, self._cmds, self._requests = [], [], set()    # this tick's events and commands; operator requests
         self._t_start = None
         self._ground = None                 # ground point at arming (p_w)
         self._ground_R = np.eye(3)          # EE attitude for take-off: level, the yaw at arming
@@ -131,8 +130,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
         self._roll_pred = None              # [roll, rate, t] of the blind roll model
         self._touch_since = self._pressed_since = None
         self._tilt_sent = (0.0, 0.0)        # the level modes' last module tilts, rad (blind contact cue)
-        self._nonfinite_since = self._saturated_since = None
-        self._alt_loss_since = None
+        self._nonfinite_since = self._saturated_since = self._alt_loss_since = None
         self._both_flown = False            # a descent on both modules (saturation), not a lost one
         self._redisarm: dict[int, float] = {}
         self._t_disarm0 = math.inf
@@ -206,6 +204,8 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
         if self._t_start is None:
             self._t_start = self.t_phase = t
         out = self._step(t, inp)
+        if out.control == "level":          # the EE weight's hand-over goes on (liftoff.py)
+            out.ee_weight_share = self._ee_weight_share(t)
         if out.control == "idle" and self.phase == "disarm" and self._docked:
             # Attached: level setpoints at zero thrust, but not "idle" — the glue puts the servo to 0 at
             # idle on the ground, which on a fixture would swing the frame 90° about the rod (screw: tool down).
@@ -495,4 +495,4 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
                     return self._to_disarm(t, "coordinated descent: predicted touchdown passed")
             return Output(self.phase, control="level", thrust_n=pair, tilt_rad=tilt)
         self._ref = ref
-        return Output(self.phase, control="track", reference=ref)
+        return Output(self.phase, control="track", reference=ref, **self._liftoff_inputs(t, inp))

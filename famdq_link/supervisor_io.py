@@ -59,6 +59,8 @@ class Output:
     reference: Reference | None = None
     thrust_n: tuple[float, float] | None = None
     tilt_rad: tuple[float, float] = (0.0, 0.0)      # level modes: each module pitched about its own y by this
+    liftoff_ramp_mps3: float = 0.0                    # track: the position loop's vertical integrator rises this fast (lift-off)
+    ee_weight_share: float = 0.0                      # track: share of the EE weight's moment τ_d1 feeds forward (liftoff.py)
     commands: list = field(default_factory=list)     # [(name, i)]: offboard, arm, disarm, force_disarm, land, read_params
     events: list = field(default_factory=list)
 

@@ -46,6 +46,7 @@ class Mass:
     module_inertia_kgm2: tuple[float, ...] = param("kg·m²", length=3, gt=0.0)
     cframe_inertia_kgm2: tuple[float, ...] = param("kg·m²", length=3, gt=0.0)
     end_effector_inertia_kgm2: tuple[float, ...] = param("kg·m²", length=3, gt=0.0)
+    end_effector_cg_x_m: float = param("m", min=-0.5, max=0.5)      # the EE's mass centre along x_e from O_b
 
     def validate(self):
         parts = self.frame_kg + 2 * self.module_kg + self.cframe_kg + self.end_effector_kg

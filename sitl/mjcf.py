@@ -74,10 +74,10 @@ class PlantOverrides:
     thr_mdl_fac: float | None = None
     ee_cg_x_m: float | None = None
 
-    # ee_cg_x_m: the EE's centre of mass along x_e from O_b, m. Default (None): half the tool length
-    # (tool_tip_x_m / 2; the vehicle file models the EE as "a 0.1 m tool along x_e"). Its weight then pitches
-    # frame + module-1 + EE about the rod by m_EE·g·x_cg ≈ 0.02 N·m, which module-1 must hold; 0.0 puts the
-    # EE's mass on the rod axis, as the controller's rigid-body model assumes.
+    # ee_cg_x_m: the EE's centre of mass along x_e from O_b, m. Default (None): the vehicle file's
+    # mass.end_effector_cg_x_m (0.05 m, half the 0.1 m tool). Its weight pitches frame + module-1 + EE about the
+    # rod by m_EE·g·x_cg ≈ 0.02 N·m, which module-1 holds (fed forward in τ_d1 at lift-off: liftoff.py); another
+    # value flies a plant whose EE differs from the model (0.0: the EE's mass on the rod axis).
 
     def __post_init__(self):
         for name in ("mass_scale", "inertia_scale", "thrust_scale", "servo_speed_scale",
@@ -210,7 +210,7 @@ def build_mjcf(vehicle: Vehicle, overrides: PlantOverrides | None = None, fixtur
       </body>
       <body name="end_effector">
         <joint name="servo" type="hinge" axis="0 -1 0" limited="true" range="{f(-s.range_rad, s.range_rad)}"/>
-        {_inertial((tip / 2 if ov.ee_cg_x_m is None else ov.ee_cg_x_m, 0, 0), m.end_effector_kg, m.end_effector_inertia_kgm2, ov)}
+        {_inertial((m.end_effector_cg_x_m if ov.ee_cg_x_m is None else ov.ee_cg_x_m, 0, 0), m.end_effector_kg, m.end_effector_inertia_kgm2, ov)}
         <geom name="tool" class="hull" type="capsule" size="{f(TOOL_RADIUS_M)}" fromto="{f(0.012, 0, 0, tip - TOOL_RADIUS_M, 0, 0)}"/>
         <site name="tool_tip" pos="{f(tip, 0, 0)}" size="0.003"/>
         <site name="end_effector_origin"/>

@@ -22,7 +22,7 @@ MAVLink behaviour is PX4's (see fc_modes, fc_params, fc_telemetry for the detail
   * Signing (signing_key): everything sent is signed; unsigned / wrongly signed / replayed input is dropped
     and counted (HEARTBEAT and RADIO_STATUS may pass unsigned).
 Attitude loop: famdq_link.module_control with k_R = FDQ_ATT_KR, k_ω = FDQ_ATT_KW and a clamped integral
-k_I = ATT_KI_PER_S·k_R (integrated only when airborne; reset on disarm and on the ground).
+k_I = ATT_KI_PER_S·k_R (integrated only when airborne, held on the ground and at idle, reset on disarm: PX4).
 Land (failsafe or NAV_LAND) descends at LAND_THRUST_FRACTION of the module's hover share, attitude
 level, heading kept; once the land detector (`set_landed`) says landed: idle, and auto-disarm after
 COM_DISARM_LAND (< 0 disables it, as PX4).
@@ -470,10 +470,12 @@ class ModuleFC:
             tau_ff_i = (a00 * tx + a10 * ty + a20 * tz, a01 * tx + a11 * ty + a21 * tz, a02 * tx + a12 * ty + a22 * tz)
         else:
             z_c_i, tau_ff_i = (0.0, 0.0, 1.0), None                   # stale: project out own body z
-        # integrate only when the module can act on its attitude (not on the ground, not at idle)
+        # Integrate only when the module can act on its attitude (not on the ground, not at idle); there the
+        # integral is held, not reset — PX4 resets its rate integrals on disarm only (above) and freezes them while
+        # (maybe) landed. A reset at touchdown dropped the EE weight's moment module-1 was holding (0.02 N·m) while
+        # the vehicle was still light on its feet: it pitched over on them (fault sweep cases 6008, 6022, 6029 tipped
+        # after touchdown; 6022 had pitched 14° on its feet before the disarm — held, ≤ 1° and all three land).
         airborne = cm.landed is not True and thrust_n >= 0.3 * self._hover_share_n
-        if not airborne:
-            self.ctrl.reset_integral()
         tau = self.ctrl.torque(Rl, wl, Rd, omega_d, z_c_i, tau_ff_i, dt_s if airborne else 0.0)
         thrusts, saturated, _, _ = mix_scalar(thrust_n, tau[0], tau[1], tau[2], self.mixer)
         if saturated and thrust_n > 0.0:     # idle on the ground always clips: not news

@@ -20,6 +20,7 @@ VEHICLE = load_vehicle()
 GAINS = load_gains()
 W = VEHICLE.weight_n
 L = VEHICLE.geometry.arm_length_m
+EE_MOMENT = VEHICLE.mass.end_effector_kg * 9.81 * VEHICLE.mass.end_effector_cg_x_m   # ≈ 0.0196 N·m
 
 
 def _state(p=(0, 0, 1), v=(0, 0, 0), R_we=None, theta=(0.0, 0.0), phi=(0.0, 0.0), omega=(0, 0, 0)):
@@ -38,7 +39,10 @@ def test_hover_equilibrium():
         np.testing.assert_allclose(m.R_wi_d, np.eye(3), atol=1e-12)
         assert m.thrust_norm == pytest.approx(normalized_from_newtons(W / 2, VEHICLE.rotor.max_thrust_n))
         np.testing.assert_allclose(m.z_c_w, [0, 0, 1], atol=1e-15)
-    assert m1.tau_ff_nm == 0.0 and m2.tau_ff_nm == 0.0
+    assert m1.tau_ff_nm == 0.0 and m2.tau_ff_nm == 0.0      # the paper's τ_d1: nothing for the EE's weight …
+    c.set_phase_inputs(ee_weight_share=1.0)                  # … unless asked (around lift-off: liftoff.py)
+    m1 = c.update(_state(), Reference.hover((0, 0, 1)), 0.005).modules[0]
+    assert m1.tau_ff_nm == pytest.approx(-EE_MOMENT, abs=1e-15)     # its mass centre ahead of the rod: nose down
     assert cmd.servo_angle_rad == 0.0 and not cmd.saturated and cmd.t_s == 1.0
 
 
@@ -105,6 +109,33 @@ def test_drive_torque_follows_the_pitch_error_and_the_constraint_term():
     theta1_d = c.last.allocation.theta_rad[0]
     expected = Jy * (fp.kp_per_s2 * theta1_d - 0.5 * c.drive.phi1_rate_rad_s)
     assert cmd.modules[0].tau_ff_nm == pytest.approx(expected, rel=1e-6)
+
+
+@pytest.mark.parametrize("yaw", [0.0, 0.7, -2.0])
+@pytest.mark.parametrize("pitch", [0.0, 0.4, -1.0, math.pi / 2])
+def test_drive_torque_holds_the_ee_weight_about_the_rod(yaw, pitch):
+    """τ_d1's gravity part (when fed: ee_weight_share) is −m_EE g x_cg cos(EE pitch) about the rod whatever the
+    heading: the EE's mass centre lies along x_e, its weight's lever about the rod is its horizontal distance;
+    pointing straight down (pitch 90°) it has none. Closed form against the controller, the frame-pitch PD
+    term (the allocation's θ1,d against θ1 = 0) taken out."""
+    c = GlobalController(VEHICLE, GAINS)
+    c.set_phase_inputs(ee_weight_share=1.0)
+    R_we = rot_z(yaw) @ rot_y(pitch)
+    cmd = c.update(_state(R_we=R_we), Reference.hover((0, 0, 1), R_we), 0.005)
+    theta1_d = c.last.allocation.theta_rad[0]
+    Jy = vehicle_inertias(VEHICLE)[1][1]
+    pd = Jy * GAINS.frame_pitch.kp_per_s2 * math.atan2(math.sin(theta1_d), math.cos(theta1_d))
+    assert cmd.modules[0].tau_ff_nm - pd == pytest.approx(-EE_MOMENT * math.cos(pitch), abs=1e-12)
+    # the same from the moment itself: r_cg × (−m g e3), along the rod
+    r = VEHICLE.mass.end_effector_cg_x_m * R_we[:, 0]
+    tau_g = np.cross(r, [0.0, 0.0, -VEHICLE.mass.end_effector_kg * 9.81]) @ R_we[:, 1]
+    assert cmd.modules[0].tau_ff_nm - pd == pytest.approx(-tau_g, abs=1e-12)
+    # a share of it (the hand-over to module-1's integral), and none
+    for share in (0.25, 0.0):
+        c.reset()
+        c.set_phase_inputs(ee_weight_share=share)
+        cmd = c.update(_state(R_we=R_we), Reference.hover((0, 0, 1), R_we), 0.005)
+        assert cmd.modules[0].tau_ff_nm - pd == pytest.approx(-share * EE_MOMENT * math.cos(pitch), abs=1e-12)
 
 
 def test_pointing_error_gives_roll_torque_of_the_right_sign():

@@ -5,6 +5,7 @@ jitter, mocap noise and latency, IMU noise and motor lag (sitl/scenarios/circle.
 """
 
 import json
+import re
 import subprocess
 import sys
 
@@ -39,19 +40,20 @@ def test_hover_takes_off_hovers_lands_and_disarms():
 
 def test_a_crash_says_which_part_touched_and_when(tmp_path):
     """The plant's crash reason reaches metrics.json and the printed summary (the randomized failsafe
-    sweep showed bare "CRASHED" lines): here the whole vehicle's thrust is cut in the hover."""
+    sweep showed bare "CRASHED" lines): here module-1's thrust is cut near the top of the climb — it rolls over.
+    (Both modules cut there, it now falls 1.1 m flat onto its feet, upright.)"""
     from famdq_sitl import faults as F
     from famdq_sitl.lockstep import LockstepSim
     from famdq_sitl.metrics import RunMetrics
     from famdq_sitl.run_cmd import summary
     sim = LockstepSim(hover_scenario())
     try:
-        drops = [F.ThrustDrop(sim, t_s=7.0, scale=0.02)]              # both modules: a dead battery
+        drops = [F.ThrustDrop(sim, t_s=7.0, scale=0.02, module=0)]    # module-1 dead at 1 m: it rolls over
         while sim.t_s < 12.0 and not sim.plant.crashed:
             sim.step()
     finally:
         sim.close()
-    assert drops and sim.plant.crashed and "touched the floor at t=" in sim.plant.crash_reason
+    assert drops and sim.plant.crashed and re.fullmatch(r"tilt > 80° at t=\d+\.\d{3} s", sim.plant.crash_reason)
     m = RunMetrics("hover", 0, (0.0, 1.0))
     m.crashed, m.extra["crash_reason"] = True, sim.plant.crash_reason
     text = summary(m.to_json(), tmp_path)

@@ -271,7 +271,7 @@ def test_diverged_physics_is_a_crash_not_a_log_file(vehicle, tmp_path, monkeypat
 
 def test_ee_cg_override_moves_only_the_ee_mass(vehicle):
     nominal, on_axis = Plant(vehicle), Plant(vehicle, overrides=PlantOverrides(ee_cg_x_m=0.0))
-    assert math.isclose(nominal.model.body("end_effector").ipos[0], vehicle.geometry.tool_tip_x_m / 2)
+    assert math.isclose(nominal.model.body("end_effector").ipos[0], vehicle.mass.end_effector_cg_x_m)
     assert np.allclose(on_axis.model.body("end_effector").ipos, 0.0)
     assert math.isclose(on_axis.model.body("end_effector").mass[0], vehicle.mass.end_effector_kg)
     # With the EE's mass on the rod axis, equal module thrusts (C-frame trim only) hover level.

@@ -6,7 +6,9 @@ One tick, `GlobalController.update(state, ref, dt_s) -> GlobalCommand`:
   2. pointing (control/pointing.py): τx^e, τz^e from the rod direction error (+ ref.tau_ff_e);
   3. allocation (famdq_link.allocation.allocate, closed form, vehicle limits, branch closest to the
      measured joint angles);
-  4. module-1's driving torque τ_d1 (control/drive_torque.py) toward the allocation's θ1;
+  4. module-1's driving torque τ_d1 (control/drive_torque.py) toward the allocation's θ1, plus the share
+     `set_phase_inputs` gives of the moment the EE's weight exerts about the rod (its mass centre is off
+     the axis; the paper's model omits it);
   5. per-module setpoints: R_wi,d = R_we R_y(θi) R_x(φi) (allocation's angles), thrust in N and
      normalised through the thrust curve, the constrained axis z_c in F_w (module-1: z_b = R_wb e3;
      module-2: the C-frame's z, R_wb R_y(θ2 − θ1) e3 with the measured angles), τ_d1 for module-1;
@@ -35,7 +37,7 @@ from famdq_link.control.position import PositionController, PositionOutput
 from famdq_link.control.reference import Reference
 from famdq_link.gains import Gains
 from famdq_link.state import GlobalCommand, ModuleSetpoint, VehicleState
-from famdq_link.vehicle import Vehicle
+from famdq_link.vehicle import GRAVITY_MPS2, Vehicle
 
 _INF = math.inf
 
@@ -116,7 +118,9 @@ class GlobalController:
         self.inertia_b_kgm2, self.inertia_frame_ee_b_kgm2 = vehicle_inertias(vehicle)
         self.position = PositionController(vehicle.total_mass_kg, gains.position, gains.velocity)
         self.pointing = PointingController(gains.pointing, self.inertia_b_kgm2)
-        self.drive = DriveTorque(gains.frame_pitch, self.inertia_frame_ee_b_kgm2)
+        self.drive = DriveTorque(gains.frame_pitch, self.inertia_frame_ee_b_kgm2,
+                                 vehicle.mass.end_effector_kg * GRAVITY_MPS2 * vehicle.mass.end_effector_cg_x_m)
+        self.ee_weight_share = 0.0         # set_phase_inputs
         self.servo_range_rad = max(0.0, vehicle.servo.range_rad - gains.servo.range_margin_rad)
         self.rotor_max_thrust_n = vehicle.rotor.max_thrust_n
         self._last_raw: tuple | TickDebug | None = None
@@ -128,6 +132,13 @@ class GlobalController:
         self.pointing.reset()
         self.drive.reset()
         self.last = None
+
+    def set_phase_inputs(self, liftoff_ramp_mps3: float = 0.0, ee_weight_share: float = 0.0) -> None:
+        """What the supervisor's phase changes in the loops, for the next ticks: the take-off's lift-off ramp
+        of the vertical integrator (m/s³, 0 = none; control/position.py), and the share (0–1) of the EE weight's
+        moment about the rod that τ_d1 feeds forward (control/drive_torque.py; 0 = the paper's τ_d1)."""
+        self.position.integrator_ramp_z_mps3 = float(liftoff_ramp_mps3)
+        self.ee_weight_share = min(1.0, max(0.0, float(ee_weight_share)))
 
     def update(self, state: VehicleState, ref: Reference, dt_s: float) -> GlobalCommand:
         """One controller tick: state estimate + reference → both modules' setpoints and the servo angle.
@@ -173,8 +184,13 @@ class GlobalController:
         a_th1, a_th2 = alloc.theta_rad
         a_ph1, a_ph2 = alloc.phi_rad
         f1, f2 = alloc.thrust_n
-        # 4. Module-1's driving torque toward the allocation's θ1.
-        tau_d1 = self.drive.update(a_th1, th1, phi[0], omega_b, dt)
+        # 4. Module-1's driving torque toward the allocation's θ1, with the EE weight's moment about the rod.
+        share = self.ee_weight_share
+        if share > 0.0:
+            tau_d1 = self.drive.update(a_th1, th1, phi[0], omega_b, dt, (e00, e10, e20),
+                                       (R_wb[0][1], R_wb[1][1], R_wb[2][1]), share)
+        else:
+            tau_d1 = self.drive.update(a_th1, th1, phi[0], omega_b, dt)
         # 5. Setpoints: R_wi,d = R_we R_y(θi) R_x(φi); z_c in F_w (module-1: z_b = R_wb e3, module-2:
         #    R_wb R_y(θ2 − θ1) e3 = R_wb (sin Δ, 0, cos Δ)); thrust normalised through the thrust curve.
         (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = R_wb

@@ -5,6 +5,8 @@
     a    = a_ref + kv e_v + I + kd·D(e_v)               limited: |a_xy| ≤ max_xy, −max_descent ≤ a_z ≤ max_climb
     İ    = ki e_v   (conditional integration: an axis that is saturated and pushed further stops integrating;
                      |I_k| ≤ integrator_limit per axis)
+    İ_z += r        while the caller sets integrator_ramp_z_mps3 = r > 0 (lift-off: the supervisor's take-off
+                    ramp, so that thrust passes the vehicle's true weight at a known rate whatever the model's error)
     f^w  = M (a + g e3)
 D(·) is a first-order-filtered derivative (time constant derivative_filter_s); it starts at zero.
 All vectors in the world frame F_w (z up), SI units. Pure: the state is the integrator and the
@@ -46,6 +48,7 @@ class PositionController:
         self._d_filt = [0.0, 0.0, 0.0]
         self._e_v_prev: tuple[float, float, float] | None = None
         self.hold_integrator = False           # set by the caller when the allocation gave up force
+        self.integrator_ramp_z_mps3 = 0.0      # set by the caller while lifting off (see the module docstring)
 
     def update(self, p_w, v_w, p_ref_w, v_ref_w, a_ref_w, dt_s: float) -> PositionOutput:
         """One tick. Inputs are 3-sequences of floats in F_w (m, m/s, m/s²); dt_s > 0 in s."""
@@ -111,6 +114,11 @@ class PositionController:
             if not (sat_z and pushed_z):
                 i2 = I[2] + ki * ez * dt_s
                 I[2] = lo if i2 < lo else (lim if i2 > lim else i2)
+        ramp = self.integrator_ramp_z_mps3
+        if ramp > 0.0 and not self.hold_integrator and not (sat_z and az > 0.0):
+            i2 = I[2] + ramp * dt_s
+            lim = vg.integrator_limit_mps2
+            I[2] = lim if i2 > lim else i2
 
         m = self.mass_kg
         return PositionOutput((ax, ay, az), (m * ax, m * ay, m * (az + self.g)), (vx, vy, vz), saturated)
