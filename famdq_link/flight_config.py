@@ -121,10 +121,19 @@ class TakeoffConfig:
 @dataclass(frozen=True)
 class LandingConfig:
     descent_mps: float = param("m/s", default=0.3, gt=0.0, max=2.0)
+    slow_height_m: float = param("m", default=0.25, min=0.0, max=5.0)  # the last this far above the ground point …
+    final_descent_mps: float = param("m/s", default=0.15, gt=0.0, max=2.0)  # … at this speed (touch down slowly)
     touchdown_height_m: float = param("m", default=0.05, gt=0.0)      # above the ground point
     touchdown_speed_mps: float = param("m/s", default=0.1, gt=0.0)
     touchdown_hold_s: float = param("s", default=0.1, min=0.0)
     below_ground_m: float = param("m", default=0.15, min=0.0)         # reference ends this far below the ground
+
+    def validate(self):
+        if self.final_descent_mps > self.descent_mps:
+            raise ValueError("final_descent_mps", f"must be ≤ landing.descent_mps ({self.descent_mps} m/s): it is the slow part")
+        if self.final_descent_mps <= self.touchdown_speed_mps:
+            raise ValueError("final_descent_mps", f"must be > landing.touchdown_speed_mps ({self.touchdown_speed_mps} m/s), "
+                                                  "or the touchdown test fires while still descending")
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ Normal sequence (issue 4): connect (both heartbeats) → preflight (parameters m
 estimate sane, signing as configured) → stream (idle setpoints ≥ 0.5 s; PX4 needs a stream before offboard) →
 offboard (both) → arm (both or neither: a refusal disarms the other and reports the reason) → takeoff (spool
 at idle, quintic climb with the lift-off ramp, settle) → transfer (to the mission's first reference) → track
-→ land (descent at the descent rate; touchdown from the estimate) → disarm → done. Pre-arm failures end in
+→ land (the last slow_height_m slower; touchdown from the estimate) → disarm → done. Pre-arm failures end in
 `aborted` (nothing flew).
 Docked missions (`mission.docked`: famdq_link/interaction.py, the torque dock and the screw) start attached:
 the mission is anchored at the pose measured when preflight passes, the stream carries its zero-support
@@ -444,7 +444,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
             ref = _hold(self._hold_p, self._hold_R)
         if self.phase == "land":
             t0, p0, R = self._land
-            dist = tj.ramped_phase(t - t0, ld.descent_mps, 0.5, 1e6)
+            dist = tj.two_rate_descent(t - t0, p0[2] - self._ground[2] - ld.slow_height_m, ld.descent_mps, ld.final_descent_mps)
             floor = float(self._ground[2]) - ld.below_ground_m
             z = max(p0[2] - dist[0], floor)
             vz, az = (-dist[1], -dist[2]) if z > floor else (0.0, 0.0)

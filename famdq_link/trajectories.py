@@ -75,6 +75,31 @@ def ramped_phase(t: float, rate: float, ramp_s: float, total: float) -> tuple[fl
     return rate * ramp_s * 0.5 + rate * (t - ramp_s), rate, 0.0
 
 
+def two_rate_descent(t: float, fast_m: float, rate: float, slow_rate: float,
+                     ramp_s: float = 0.5) -> tuple[float, float, float]:
+    """Distance (s, ṡ, s̈) of a descent that starts at rest, ramps up to `rate` over ramp_s, and slows to
+    `slow_rate` so that the blend ends exactly `fast_m` down; it goes on at slow_rate without end (the caller
+    stops it at the floor). The speed blends are the smoothstep of `ramped_phase`. When fast_m is too short
+    for both blends (less than (2·rate + slow_rate)·ramp_s / 2), the whole descent is at slow_rate.
+    PX4's landing does the same for the same reason (MPC_LAND_ALT2 → MPC_LAND_CRWL): touch down slowly."""
+    if t <= 0.0:
+        return 0.0, 0.0, 0.0
+    r = ramp_s
+    d_up, d_blend = rate * r * 0.5, (rate + slow_rate) * r * 0.5
+    if rate <= slow_rate or r <= 0.0 or fast_m < d_up + d_blend:
+        return ramped_phase(t, slow_rate, r, math.inf) if r > 0.0 else (slow_rate * t, slow_rate, 0.0)
+    t1 = r + (fast_m - d_up - d_blend) / rate           # the slow-down starts here
+    if t < t1:
+        return ramped_phase(t, rate, r, math.inf)
+    s1 = d_up + rate * (t1 - r)
+    u = (t - t1) / r
+    h, dh, H = _smoothstep(u)
+    dv = rate - slow_rate
+    if u < 1.0:
+        return s1 + rate * r * u - dv * r * H, rate - dv * h, -dv * dh / r
+    return fast_m + slow_rate * (t - t1 - r), slow_rate, 0.0
+
+
 def ramped_duration(rate: float, ramp_s: float, total: float) -> float:
     """End time of `ramped_phase`: cruise time total/rate − ramp_s plus two ramps."""
     return total / rate + ramp_s

@@ -47,6 +47,8 @@ def test_minimal_file_takes_defaults(tmp_path):
     ("[mocap]\nkind = \"kinect\"\n", "mocap.kind", "one of"),
     ("[takeoff]\naltitude = 1.0\n", "takeoff.altitude", "unknown key"),
     ("[preflight]\nstream_before_offboard_s = 0.1\n", "preflight.stream_before_offboard_s", "≥ 0.5"),
+    ("[landing]\nfinal_descent_mps = 0.5\n", "landing.final_descent_mps", "≤ landing.descent_mps"),
+    ("[landing]\nfinal_descent_mps = 0.08\n", "landing.final_descent_mps", "touchdown_speed_mps"),
     ("[takeoff]\nliftoff_ramp_mps3 = -1.0\n", "takeoff.liftoff_ramp_mps3", "≥ 0"),
 ])
 def test_bad_values_name_file_key_and_line(tmp_path, extra, key, words):

@@ -45,6 +45,26 @@ def test_quintic_and_ramped_phase_closed_forms():
     assert tj.ramped_phase(end - 1e-9, rate, ramp, total)[0] == pytest.approx(total)
 
 
+@pytest.mark.parametrize("fast_m", [0.75, 2.0, 0.2, 0.0])
+def test_two_rate_descent_closed_forms(fast_m):
+    """Ramp up to `rate`, blend down to `slow_rate` ending exactly fast_m down, then slow for good; continuous
+    distance and speed everywhere (the speed is the integral's derivative); a short descent is slow throughout."""
+    rate, slow, ramp = 0.3, 0.15, 0.5
+    ts = np.arange(0.0, 12.0, 0.001)
+    s, v, a = np.array([tj.two_rate_descent(t, fast_m, rate, slow, ramp) for t in ts]).T
+    assert np.all(np.diff(s) >= 0.0) and v.max() <= rate + 1e-12 and v[-1] == slow
+    np.testing.assert_allclose(np.diff(s) / 0.001, 0.5 * (v[1:] + v[:-1]), atol=2e-4)     # ṡ integrates to s
+    np.testing.assert_allclose(np.diff(v) / 0.001, 0.5 * (a[1:] + a[:-1]), atol=5e-3)     # s̈ integrates to ṡ
+    if fast_m < (2 * rate + slow) * ramp / 2:                                             # 0.1875 m here
+        assert v.max() == pytest.approx(slow)
+        return
+    assert v.max() == pytest.approx(rate)
+    k = int(np.argmax((v == slow) & (ts > ramp)))             # the blend's end: slow from here on, fast_m down
+    assert s[k] == pytest.approx(fast_m, abs=2e-4) and np.allclose(v[k:], slow)
+    t_end = ramp + (fast_m - rate * ramp / 2 - (rate + slow) * ramp / 2) / rate + ramp
+    assert ts[k] == pytest.approx(t_end, abs=2e-3)
+
+
 def test_circle_matches_the_closed_form():
     m = mission_from_dict({"kind": "circle", "center_m": [0.5, -0.2, 1.0], "radius_m": 0.75, "period_s": 8.0,
                            "laps": 2, "ramp_s": 4.0})
