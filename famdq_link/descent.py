@@ -139,6 +139,8 @@ def blind_start(t: float, last_fresh, z_default: float) -> tuple[float, float, f
 
 HOVER_SCALE_LIMITS = (0.8, 1.25)   # chosen: the learned hover thrust / the model's weight is trusted within these
 HOVER_LEARN_PHASES = ("transfer", "track", "hold")   # closed-loop free flight after the take-off settled
+HOVER_LEARN_AIRBORNE_S = 1.0       # … and the climb, from this long after lift-off (the 1 s thrust average has left the
+                                   # floor and the lift-off ramp behind; the climb's own acceleration is ≤ 3 % of g)
 
 
 class DescentLaws:
@@ -185,10 +187,14 @@ class DescentLaws:
     def _learn_hover(self, inp) -> None:
         """hover_scale from the closed loop's averaged vertical thrust in steady free flight — what the model
         misses (battery sag, payload, the thrust curve), as PX4's hover-thrust estimator learns MPC_THR_HOVER.
-        The open-loop laws (mocap hold, blind landing, the descent's feed-forward) multiply by it."""
+        The open-loop laws (mocap hold, blind landing, the descent's feed-forward) multiply by it. Learned from
+        HOVER_LEARN_AIRBORNE_S after lift-off on: a mocap loss late in the climb of a plant 20 % stronger than the
+        model had the blind landing fly the model's weight and climb to 4.4 m at 2.8 m/s (sweep case 5013)."""
         s = inp.state
-        if inp.hover_thrust_n is None or self.phase not in HOVER_LEARN_PHASES or not inp.fresh or s is None \
-                or abs(float(s.v_w[2])) > 0.3:
+        climbing = self.phase == "takeoff" and self._lifted_at is not None \
+            and inp.t_s - self._lifted_at >= HOVER_LEARN_AIRBORNE_S
+        if inp.hover_thrust_n is None or not (climbing or self.phase in HOVER_LEARN_PHASES) or not inp.fresh \
+                or s is None or abs(float(s.v_w[2])) > 0.3:
             return
         lo, hi = HOVER_SCALE_LIMITS
         self.hover_scale = min(hi, max(lo, inp.hover_thrust_n / self.vehicle.weight_n))

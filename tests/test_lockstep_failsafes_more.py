@@ -324,3 +324,22 @@ def test_module1_below_the_hover_fraction_lands_down_upright(scale):
     assert sim.controller.supervisor._weak is None           # module-1 weak: not the matched law
     assert log.max_tilt_deg(T_FAULT) < 20.0                  # measured 16.2°, 14.2°
     assert log.tilt_deg[-1] < 10.0                           # measured 0.5°, 0.7°
+
+
+def test_a_mocap_loss_in_the_climb_lands_blind_on_the_hover_thrust_learned_in_it():
+    """A plant 20 % stronger than the model (mass × 0.9, thrust × 1.085) loses the mocap for good late in its
+    climb (found by the randomized sweep, case 5013): the hover thrust was learned only after the take-off, so
+    the blind landing flew the model's weight and climbed to 4.4 m at 2.8 m/s. Now it is learned from 1 s after
+    lift-off on, the blind landing flies ≈ 0.84 of the model's weight and comes down (learning only after the
+    take-off, this flight climbed to 4.1 m before its blind landing cut the motors there)."""
+    sim, log, _ = fly(scenario(plant={"mass_scale": 0.9, "thrust_scale": 1.085},
+                               mocap={"dropouts": [[4.2, 40.0]]}, duration_s=14.0))   # the short take-off (0.5 m)
+    c = sim.controller
+    events = [f"{e.t_s:.2f} {e.kind}: {e.text}" for e in c.events]
+    assert log.first_time("takeoff") is not None and "mocap_stale" in c.supervisor.failsafes, events
+    assert any("→ mocap_hold" in e for e in events if float(e.split()[0]) < 4.5), events   # lost in the take-off
+    assert c.supervisor.hover_scale == pytest.approx(0.9 / 1.085, rel=0.04), events       # measured 0.842
+    i_loss = min(range(len(log.t_s)), key=lambda k: abs(log.t_s[k] - 4.2))
+    assert log.max_z_m(4.2) < log.z_m[i_loss] + 0.15, events                             # it never climbed away
+    assert not sim.plant.truth().crashed and c.phase == "done", events
+    assert log.tilt_deg[-1] < 10.0 and not any(fc.armed for fc in sim.fcs)
