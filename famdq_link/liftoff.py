@@ -21,8 +21,8 @@ whatever the model's error (3 m/s³: 10 % of g in ≈ 0.33 s), up to the integra
 integrator keeps the value it reached, which is the model's weight error, and the ordinary loop trims it.
 
 Why 2: the EE's mass centre sits 5 cm ahead of the rod, so its weight pitches the frame about the rod by
-0.02 N·m. On the floor the feet carry that; module-1's attitude integral is reset there (as PX4 resets its
-rate integrals while landed), so at every lift-off module-1 pitched 14–19° until the integral caught up, and
+0.02 N·m. On the floor the feet carry that; module-1's attitude integral starts empty at every take-off (reset
+on disarm, as PX4 resets its rate integrals), so at every lift-off module-1 pitched 14–19° until it caught up, and
 the differential tilt that made yawed the rod by 14° (lock-step SITL, nominal hover; fed forward: ≤ 1.5°,
 ≤ 1.3°). Why hand it over rather than feed it for good: measured — fed for the whole flight (tracking ticks
 only), the randomized fault sweep crashed 31 of 80 cases instead of 5: entering a failsafe's level setpoints
@@ -63,7 +63,8 @@ class LiftoffInputs:
                 self._event(t, "info", "takeoff", f"airborne {t - self._climb[0]:.2f} s into the climb")
             elif s is not None and inp.fresh and self._ref.p_w[2] - s.p_w[2] > self.cfg.takeoff.liftoff_lag_m:
                 # still on the floor with the climb ahead: a vehicle that follows its climb needs no ramp (it
-                # would leave the ramp's excess in the integrator: +1.4 m/s² at lift-off on the nominal plant);
+                # would leave the ramp's rise in the integrator: 3 m/s³ × 0.46 s, the median time to lift-off
+                # with the ramp from the climb's start over the sweep's plants, is +1.4 m/s²);
                 # no fresh height, no ramp either (the mocap failsafe decides)
                 ramp = self.cfg.takeoff.liftoff_ramp_mps3
         return {"liftoff_ramp_mps3": ramp, "ee_weight_share": self._ee_weight_share(t)}

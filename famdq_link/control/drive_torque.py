@@ -13,8 +13,9 @@ about the rod: its mass centre sits x_cg along x_e (vehicle mass.end_effector_cg
     τ_g = m_EE g x_cg (x_e × (−e3)) · q = m_EE g x_cg (x_e,x q_y − x_e,y q_x)   (x_e, q = y_b in F_w);
 level, it is +m_EE g x_cg: a mass centre ahead of the rod pitches the nose down (+y_b), so τ_d1 gets −τ_g.
 The paper's model puts every mass centre on the rod axis and leaves τ_g out. With it out (0.02 N·m here),
-module-1's own attitude loop has to find it, with its integral, which PX4-style resets on the ground: so it
-pitched 14–19° at every lift-off, where the feet stop carrying the moment, before the integral caught up —
+module-1's own attitude loop has to find it, with its integral, which starts empty at every take-off (reset on
+disarm, as PX4): so it pitched 14–19° at every lift-off, where the feet stop carrying the moment, before the
+integral caught up —
 and the differential module tilt that made yawed the rod by 14° (lock-step SITL, nominal hover). Fed
 forward, the lift-off pitches ≤ 1.5° and yaws ≤ 1.3°. The caller says how much of it to feed
 (`weight_share`): the supervisor feeds it around lift-off and hands it over to module-1's integral
