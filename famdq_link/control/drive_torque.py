@@ -17,7 +17,7 @@ module-1's own attitude loop has to find it, with its integral, which starts emp
 disarm, as PX4): so it pitched 14–19° at every lift-off, where the feet stop carrying the moment, before the
 integral caught up —
 and the differential module tilt that made yawed the rod by 14° (lock-step SITL, nominal hover). Fed
-forward, the lift-off pitches ≤ 1.5° and yaws ≤ 1.3°. The caller says how much of it to feed
+forward, the first 1.2 s of the climb pitch ≤ 1.5° and yaw ≤ 1.9°. The caller says how much of it to feed
 (`weight_share`): the supervisor feeds it around lift-off and hands it over to module-1's integral
 afterwards (famdq_link/liftoff.py), so that a lost feed-forward (a link loss, a failsafe's level
 setpoints) never drops 0.02 N·m on a module whose integral is empty.
