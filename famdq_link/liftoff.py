@@ -24,8 +24,9 @@ Why 2: the EE's mass centre sits 5 cm ahead of the rod, so its weight pitches th
 0.02 N·m. On the floor the feet carry that; module-1's attitude integral starts empty at every take-off (reset
 on disarm, as PX4 resets its rate integrals), so at every lift-off module-1 pitched 14–19° until it caught up, and
 the differential tilt that made yawed the rod by 14° (lock-step SITL, nominal hover; fed forward, the first
-1.2 s of the climb pitch ≤ 1.5° and yaw ≤ 1.9°). Why hand it over rather than feed it for good: measured — fed for the whole flight (tracking ticks
-only), the randomized fault sweep crashed 31 of 80 cases instead of 5: entering a failsafe's level setpoints
+1.2 s of the climb pitch ≤ 1.5° and yaw ≤ 1.9°). Why hand it over rather than feed it for good: measured —
+fed for the whole flight (tracking ticks only), the randomized fault sweep crashed 31 of 80 cases instead of
+5: entering a failsafe's level setpoints
 (no τ_d1 then) dropped 0.02 N·m on a module whose integral was empty, and the frame pitched 15–20° within
 0.3 s (cases 5030, 5032). A lost module-1 link would do the same (the FC drops a stale feed-forward after
 FDQ_FF_TMO). Handed over, module-1's integral carries it in steady flight, as before; during the hand-over the
