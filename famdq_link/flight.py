@@ -323,7 +323,8 @@ class CentralController:
             except Exception as exc:
                 self._count_error("link_errors", self.clock.now_s(), f"module{i + 1} {name}: {exc!r}")
 
-    def _level_setpoints(self, state, thrust_pair, tilt=(0.0, 0.0), ee_weight_share=0.0) -> tuple[ModuleSetpoint, ModuleSetpoint]:
+    def _level_setpoints(self, state, thrust_pair, tilt=(0.0, 0.0),
+                         ee_weight_share=0.0) -> tuple[ModuleSetpoint, ModuleSetpoint]:
         """Both modules level at their current yaw (z up), with the given thrusts, N; `tilt` pitches a
         module about its own y (the supervisor's yaw damping in a coordinated descent), rad; module-1's τ_d1
         carries ee_weight_share of the EE weight's moment about the rod (the lift-off's hand-over, liftoff.py).
@@ -357,8 +358,8 @@ class CentralController:
             tau_ff = 0.0
             if i == 0 and ee_weight_share > 0.0 and state is not None:
                 R_we, R_wb = state.R_we, state.R_wb
-                tau_ff = -ee_weight_share * ee_weight_moment_nm(self._ee_moment_nm, (R_we[0, 0], R_we[1, 0], R_we[2, 0]),
-                                                                (R_wb[0, 1], R_wb[1, 1], R_wb[2, 1]))
+                ee_x, rod = (R_we[0, 0], R_we[1, 0], R_we[2, 0]), (R_wb[0, 1], R_wb[1, 1], R_wb[2, 1])
+                tau_ff = -ee_weight_share * ee_weight_moment_nm(self._ee_moment_nm, ee_x, rod)
             sps.append(ModuleSetpoint.from_floats(R_d, f, normalized_from_newtons(f, f_max), tau_ff, z_c))
         return sps[0], sps[1]
 

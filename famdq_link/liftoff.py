@@ -38,10 +38,11 @@ Airborne: the estimate at least liftoff_height_m above the ground point; an even
 from __future__ import annotations
 
 
-EE_WEIGHT_HANDOVER_S = 2.0   # chosen: 4 integral times of the module FC's attitude integral (0.5 s). Measured, lock-step
-                             # take-off sweep (50 cases): frame tilt median / max 2.7° / 4.1° at 2 s, 2.7° / 4.5° at 4 s,
-                             # 3.8° / 5.9° at 1 s; at 4 s the hand-over still ran when the failsafe tests' faults struck
-                             # (6 s) and 4 of their level descents tipped over at touchdown — at 2 s none do
+# Chosen: 4 integral times of the module FC's attitude integral (0.5 s). Measured, lock-step take-off sweep
+# (50 cases): frame tilt median / max 2.7° / 4.1° at 2 s, 2.7° / 4.5° at 4 s, 3.8° / 5.9° at 1 s; at 4 s the
+# hand-over still ran when the failsafe tests' faults struck (6 s) and 4 of their level descents tipped over
+# at touchdown — at 2 s none do.
+EE_WEIGHT_HANDOVER_S = 2.0
 
 
 class LiftoffInputs:
