@@ -27,13 +27,12 @@ import math
 import numpy as np
 
 from famdq_link.config import ConfigError, find_line
-from famdq_link.control.drive_torque import ee_weight_moment_nm
+from famdq_link.control.drive_torque import ee_weight_about_rod_nm
 from famdq_link.estimator import Estimator
 from famdq_link.frames import E3
 from famdq_link.state import GlobalCommand, ModuleSetpoint
 from famdq_link.supervisor import TERMINAL, Event, Inputs, ModuleInputs, Supervisor
 from famdq_link.thrust_curve import normalized_from_newtons
-from famdq_link.vehicle import GRAVITY_MPS2
 
 
 def expected_params(config) -> tuple[dict, dict]:
@@ -143,7 +142,6 @@ class CentralController:
             from famdq_link.control import GlobalController
             controller = GlobalController(vehicle, gains)
         self.controller = controller
-        self._ee_moment_nm = vehicle.mass.end_effector_kg * GRAVITY_MPS2 * vehicle.mass.end_effector_cg_x_m
         self.estimator = Estimator(config.estimator, config.mocap)
         self.supervisor = Supervisor(config, vehicle, mission, expected if expected is not None else expected_params(config))
         self.events: list[Event] = []
@@ -359,7 +357,7 @@ class CentralController:
             if i == 0 and ee_weight_share > 0.0 and state is not None:
                 R_we, R_wb = state.R_we, state.R_wb
                 ee_x, rod = (R_we[0, 0], R_we[1, 0], R_we[2, 0]), (R_wb[0, 1], R_wb[1, 1], R_wb[2, 1])
-                tau_ff = -ee_weight_share * ee_weight_moment_nm(self._ee_moment_nm, ee_x, rod)
+                tau_ff = -ee_weight_share * ee_weight_about_rod_nm(self.vehicle.ee_weight_moment_nm, ee_x, rod)
             sps.append(ModuleSetpoint.from_floats(R_d, f, normalized_from_newtons(f, f_max), tau_ff, z_c))
         return sps[0], sps[1]
 

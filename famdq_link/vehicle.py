@@ -124,6 +124,11 @@ class Vehicle:
         return self.mass.total_kg * GRAVITY_MPS2
 
     @property
+    def ee_weight_moment_nm(self) -> float:
+        """m_EE g x_cg: the EE's weight times its mass centre's distance along x_e from the rod, N·m."""
+        return self.mass.end_effector_kg * GRAVITY_MPS2 * self.mass.end_effector_cg_x_m
+
+    @property
     def module_max_thrust_n(self) -> float:
         """f_max of one module: four rotors at full thrust."""
         return 4 * self.rotor.max_thrust_n

@@ -37,10 +37,10 @@ import math
 from famdq_link.gains import FramePitchGains
 
 
-def ee_weight_moment_nm(ee_weight_moment_nm: float, ee_x_w, rod_w) -> float:
+def ee_weight_about_rod_nm(weight_moment_nm: float, ee_x_w, rod_w) -> float:
     """τ_g, the EE weight's moment about the rod, N·m (module docstring): m_EE g x_cg (x_e,x q_y − x_e,y q_x) with
-    ee_weight_moment_nm = m_EE g x_cg, ee_x_w the EE's x axis and rod_w = y_b, both in F_w."""
-    return ee_weight_moment_nm * (ee_x_w[0] * rod_w[1] - ee_x_w[1] * rod_w[0])
+    weight_moment_nm = m_EE g x_cg (Vehicle.ee_weight_moment_nm), ee_x_w the EE's x axis and rod_w = y_b, in F_w."""
+    return weight_moment_nm * (ee_x_w[0] * rod_w[1] - ee_x_w[1] * rod_w[0])
 
 
 class DriveTorque:
@@ -82,6 +82,6 @@ class DriveTorque:
         Jx, Jy, Jz = self.J
         tau = Jy * (acc - oz * self.phi1_rate_rad_s) + oz * ox * (Jx - Jz)
         if ee_x_w is not None and rod_w is not None:      # − τ_g (module docstring)
-            tau -= weight_share * ee_weight_moment_nm(self.ee_weight_moment_nm, ee_x_w, rod_w)
+            tau -= weight_share * ee_weight_about_rod_nm(self.ee_weight_moment_nm, ee_x_w, rod_w)
         lim = g.max_torque_nm
         return -lim if tau < -lim else (lim if tau > lim else tau)

@@ -37,7 +37,7 @@ from famdq_link.control.position import PositionController, PositionOutput
 from famdq_link.control.reference import Reference
 from famdq_link.gains import Gains
 from famdq_link.state import GlobalCommand, ModuleSetpoint, VehicleState
-from famdq_link.vehicle import GRAVITY_MPS2, Vehicle
+from famdq_link.vehicle import Vehicle
 
 _INF = math.inf
 
@@ -118,8 +118,7 @@ class GlobalController:
         self.inertia_b_kgm2, self.inertia_frame_ee_b_kgm2 = vehicle_inertias(vehicle)
         self.position = PositionController(vehicle.total_mass_kg, gains.position, gains.velocity)
         self.pointing = PointingController(gains.pointing, self.inertia_b_kgm2)
-        self.drive = DriveTorque(gains.frame_pitch, self.inertia_frame_ee_b_kgm2,
-                                 vehicle.mass.end_effector_kg * GRAVITY_MPS2 * vehicle.mass.end_effector_cg_x_m)
+        self.drive = DriveTorque(gains.frame_pitch, self.inertia_frame_ee_b_kgm2, vehicle.ee_weight_moment_nm)
         self.ee_weight_share = 0.0         # set_phase_inputs
         self.servo_range_rad = max(0.0, vehicle.servo.range_rad - gains.servo.range_margin_rad)
         self.rotor_max_thrust_n = vehicle.rotor.max_thrust_n
