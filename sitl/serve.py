@@ -76,6 +76,10 @@ def register(subparsers) -> None:
     s.add_argument("--rt-priority", type=int, metavar="PRIO",
                    help="run at SCHED_FIFO priority PRIO (1..99; root or CAP_SYS_NICE): frames and datagrams on "
                         "time on a busy machine")
+    s.add_argument("--sched", choices=("batch", "normal"), default="batch",
+                   help="batch (default): the SITL runs under SCHED_BATCH, so that it never preempts the flight "
+                        "loop on a machine it shares with `famdq fly` (the module FCs it stands for have CPUs of "
+                        "their own); normal: the default policy. --rt-priority overrides both")
     s.set_defaults(handler=serve)
     p.set_defaults(handler=lambda args: (p.print_help(), 2)[1])
 
@@ -93,7 +97,8 @@ def serve(args) -> int:
             raise ConfigError(None, flag, str(exc)) from None
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         raise ConfigError(None, "--duration", f"must be a positive number of seconds, got {args.duration}")
-    from famdq_link.link.fly_setup import FlagError, check_rt_priority, set_realtime_priority
+    from famdq_link.link.fly_setup import (FlagError, check_rt_priority, sched_policy_name, set_realtime_priority,
+                                           yield_to_flight)
     try:
         check_rt_priority("--rt-priority", args.rt_priority)
     except FlagError as exc:
@@ -105,6 +110,10 @@ def serve(args) -> int:
     why = set_realtime_priority(getattr(args, "rt_priority", None))
     if why:
         print(f"famdq sitl serve: warning: --rt-priority: {why}; running at normal priority", file=sys.stderr)
+    if getattr(args, "sched", "batch") == "batch":     # before any thread starts: they inherit it
+        why = yield_to_flight()
+        if why:
+            print(f"famdq sitl serve: warning: --sched batch: {why}; running at normal priority", file=sys.stderr)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *a: stop.set())
     signal.signal(signal.SIGINT, lambda *a: stop.set())
@@ -130,6 +139,7 @@ def serve(args) -> int:
             profiler.disable()
             profiler.dump_stats(profile_path)
         report = sitl.close()
+        report["sched"] = sched_policy_name()
     print("famdq sitl serve: " + ", ".join(f"{k}={v}" for k, v in report.items()), flush=True)
     return 0
 

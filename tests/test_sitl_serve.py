@@ -82,6 +82,7 @@ def test_serve_and_fly_over_udp_take_off_hover_land(tmp_path, env):
         stop(serve)
     text = serve.stdout.read()
     assert "natnet_frames=" in text and "ticks=" in text, text
+    assert "sched=batch" in text, text          # by default the SITL never preempts the flier (--sched)
     assert serve.returncode == 0, text
 
 
@@ -92,6 +93,29 @@ def test_serve_refuses_bad_flags_with_exit_2(env):
     r = subprocess.run(FAMDQ + ["sitl", "serve", "--config", "/nonexistent/scenario.toml"],
                        capture_output=True, text=True, timeout=30, env=env)
     assert r.returncode == 2 and "/nonexistent/scenario.toml" in r.stderr
+    r = subprocess.run(FAMDQ + ["sitl", "serve", "--sched", "fastest", "--duration", "1"],
+                       capture_output=True, text=True, timeout=30, env=env)
+    assert r.returncode == 2 and "--sched" in r.stderr and "fastest" in r.stderr
+
+
+_POLICY_PROBE = """
+import os, sys
+from famdq_link.link.fly_setup import sched_policy_name, yield_to_flight
+if sys.argv[1] == "idle":
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+before = sched_policy_name()
+why = yield_to_flight()
+print(before, sched_policy_name(), repr(why))
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="Linux scheduling policies")
+@pytest.mark.parametrize("start, expected", [("other", "batch"), ("idle", "idle")])
+def test_yield_to_flight_moves_only_the_normal_policy_to_batch(start, expected):
+    # In a child process: the policy is the process's own; the test process keeps its own.
+    r = subprocess.run([sys.executable, "-c", _POLICY_PROBE, start], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == [start, expected, "''"]
 
 
 def test_link_relay_polled_delays_from_the_kernel_arrival_and_holds_the_fc_side():

@@ -305,6 +305,7 @@ def _load_1min() -> float:
 def bench_process_cpu(duration_s: float = 10.0, settle_s: float = 4.0, fly_args: tuple[str, ...] = (),
                       rt_priority: int | None = None) -> dict:
     """`famdq sitl serve` + `famdq fly` over loopback for ≈ duration_s; CPU of each over the steady part.
+    serve runs with its defaults (`--sched batch`: it never preempts fly when it wakes), as a user starts it.
 
     fly_args: extra `famdq fly` flags (e.g. ("--fixed-rate",); fly's default ticks on each frame of the
     serve's 240 Hz NatNet stream). rt_priority: both processes at SCHED_FIFO (`--rt-priority`). Besides each process's CPU, the split

@@ -295,6 +295,35 @@ def set_realtime_priority(priority: int | None) -> str:
     return ""
 
 
+def sched_policy_name() -> str:
+    """The calling thread's scheduling policy: "other", "batch", "idle", "fifo", "rr" (or "unknown")."""
+    import os
+    if not hasattr(os, "sched_getscheduler"):
+        return "unknown"
+    names = {getattr(os, n): n[6:].lower() for n in ("SCHED_OTHER", "SCHED_BATCH", "SCHED_IDLE", "SCHED_FIFO",
+                                                     "SCHED_RR") if hasattr(os, n)}
+    return names.get(os.sched_getscheduler(0), "unknown")
+
+
+def yield_to_flight() -> str:
+    """Put the calling thread (and the threads it starts afterwards) under SCHED_BATCH when it runs under the
+    normal policy (SCHED_OTHER); an inherited or chosen real-time policy is kept. Returns '' or why not.
+    For `famdq sitl serve`: the SITL stands in for module FCs that have microcontrollers of their own, so
+    on a machine it shares with `famdq fly` it must not take the CPU from the flight loop. A SCHED_BATCH
+    thread that wakes does not preempt a running one (sched(7)); it runs as soon as a CPU is free, with the
+    same share of CPU. Measured (2-core VM, serve + fly unpinned, 3 runs each): fly's mocap→setpoints p99
+    1.78-2.05 ms with serve under SCHED_OTHER, 1.48-1.55 ms under SCHED_BATCH. Needs no privilege."""
+    import os
+    if not hasattr(os, "SCHED_BATCH"):
+        return "this OS has no SCHED_BATCH"
+    try:
+        if os.sched_getscheduler(0) == os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    except OSError as exc:
+        return f"SCHED_BATCH: {exc.strerror or exc}"
+    return ""
+
+
 def parse_cpus(flag: str, text: str) -> frozenset[int]:
     """`--cpus` LIST → CPU numbers: "1", "0,2", "2-3", "0-1,3". FlagError(flag, …) unless the list is well
     formed and every CPU is one this process may run on (os.sched_getaffinity)."""
