@@ -42,6 +42,7 @@ class LockstepRig:
         self.gcs = open_connection(b, source_system=255, source_component=190, signing_key=gcs_signing_key)
         self.sysid = sysid
         self.R, self.w = np.eye(3), np.zeros(3)
+        self.v_up = None                    # the module's vertical speed handed to control_step (Land), m/s
         self.inbox = []
         self.bad = []
 
@@ -52,7 +53,7 @@ class LockstepRig:
             if setpoint is not None and k % every == 0:
                 setpoint()
             self.fc.service()
-            out = self.fc.control_step(self.R, self.w, self.dt_s)
+            out = self.fc.control_step(self.R, self.w, self.dt_s, self.v_up)
             self.clock.advance(self.dt_s)
             self.drain()
         return out

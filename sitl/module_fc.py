@@ -23,9 +23,11 @@ MAVLink behaviour is PX4's (see fc_modes, fc_params, fc_telemetry for the detail
     and counted (HEARTBEAT and RADIO_STATUS may pass unsigned).
 Attitude loop: famdq_link.module_control with k_R = FDQ_ATT_KR, k_ω = FDQ_ATT_KW and a clamped integral
 k_I = ATT_KI_PER_S·k_R (integrated only when airborne, held on the ground and at idle, reset on disarm: PX4).
-Land (failsafe or NAV_LAND) descends at LAND_THRUST_FRACTION of the module's hover share, attitude
-level, heading kept; once the land detector (`set_landed`) says landed: idle, and auto-disarm after
-COM_DISARM_LAND (< 0 disables it, as PX4).
+Land (failsafe or NAV_LAND): attitude level, heading kept, descending at MPC_LAND_SPEED on the vertical
+speed the simulator hands `control_step` (PX4's vertical-velocity loop, fc_land.py; without one, an
+open-loop LAND_THRUST_FRACTION of the module's hover share, as PX4 descends without an altitude estimate);
+once the land detector (`set_landed`) says landed: idle, and auto-disarm after COM_DISARM_LAND (< 0
+disables it, as PX4).
 """
 
 from __future__ import annotations
@@ -48,13 +50,14 @@ from famdq_link.module_control import Mixer, ModuleAttitudeController, mix_scala
 from famdq_link.thrust_curve import newtons_from_normalized  # noqa: E402
 from famdq_sitl import fc_telemetry as tm  # noqa: E402
 from famdq_sitl.fc_commands import handle_command  # noqa: E402
+from famdq_sitl.fc_land import LandDescent  # noqa: E402
 from famdq_sitl.fc_modes import AutoSub, Commander, Main  # noqa: E402
 from famdq_sitl.fc_params import ParamProtocol, ParamStore  # noqa: E402
 from famdq_sitl.imu import ImuModel  # noqa: E402
 
 MAX_RX_PER_SERVICE = 256        # bound the work of one service() call
 MAYBE_LANDED_THRUST_FRACTION = 0.15  # offboard thrust below this share of hover: "maybe landed" (disarm allowed)
-LAND_THRUST_FRACTION = 0.93     # of the module's hover share: ≈ −0.7 m/s² descent, a gentle PX4-like land
+LAND_THRUST_FRACTION = 0.93     # of the module's hover share: Land without a vertical speed (≈ −0.7 m/s², open loop)
 MAX_TAU_FF_NM = 5.0             # |τ_d1| beyond this is out of range (≈ 5× the vehicle's attainable torque)
 MAX_RATE_RAD_S = 40.0           # body-rate setpoints beyond this are out of range
 ATT_KI_PER_S = 2.0              # k_I = 2/s · k_R: integral time 0.5 s (chosen; no PX4 parameter carries it)
@@ -135,6 +138,10 @@ class ModuleFC:
         self._ff_tau_list = [0.0, 0.0, 0.0]
         self._rotor_max_n = float(vehicle.rotor.max_thrust_n)
         self._hover_share_n = 0.5 * float(vehicle.weight_n)
+        self.land = LandDescent(self._hover_share_n, self.params["MPC_LAND_SPEED"], self.params["MPC_Z_VEL_P_ACC"],
+                                self.params["MPC_Z_VEL_I_ACC"], seed=int(seed) * 7919 + 101 * self.sysid,
+                                noise=imu_noise)
+        self._in_land = False
         self._cache_params()
         for w in self.params.load_warnings:
             self.statustext(4, w)
@@ -400,6 +407,9 @@ class ModuleFC:
         self._ff_timeout_s = float(self.params["FDQ_FF_TMO"])
         self._thr_mdl_fac = float(self.params["THR_MDL_FAC"])
         self._mav_type_generic = int(self.params["MAV_TYPE"]) == 0
+        if hasattr(self, "land"):
+            self.land.set_gains(self.params["MPC_LAND_SPEED"], self.params["MPC_Z_VEL_P_ACC"],
+                                self.params["MPC_Z_VEL_I_ACC"])
 
     def _on_param_change(self, name: str, value) -> None:
         if name in ("FDQ_ATT_KR", "FDQ_ATT_KW"):
@@ -424,10 +434,18 @@ class ModuleFC:
         return 1000.0 + 1000.0 * self.u4
 
     # ---- the 250 Hz attitude loop ---------------------------------------------------------------
-    def control_step(self, R_wi, omega_i, dt_s: float) -> np.ndarray:
+    @property
+    def wants_vertical_speed(self) -> bool:
+        """In Land and airborne: the next `control_step` flies the vertical-speed loop, so the simulator hands it
+        the module's true vertical speed (the FC adds its estimator's error). Otherwise none is needed."""
+        cm = self.commander
+        return cm.armed and cm.main == _AUTO and cm.sub == _LAND and cm.landed is not True
+
+    def control_step(self, R_wi, omega_i, dt_s: float, v_up_mps: float | None = None) -> np.ndarray:
         """True module attitude R_wi (z-up world ← FLU) and rates omega_i (rad/s, F_i), time step dt_s (s)
         → motor commands u4 ∈ [0, 1] (PX4 thrust model, THR_MDL_FAC). Zeros when disarmed.
-        R_wi / omega_i: arrays, or nested lists / lists of floats (Plant.imu_lists: no conversion)."""
+        R_wi / omega_i: arrays, or nested lists / lists of floats (Plant.imu_lists: no conversion).
+        v_up_mps: the module's true vertical speed (m/s, up), used in Land (`wants_vertical_speed`)."""
         now = self.clock.now_s()
         c = self._c
         c["control_steps"] += 1
@@ -454,14 +472,24 @@ class ModuleFC:
             Rd = self._sp_R_list if self._sp_R_list is not None else Rl
             omega_d = self._sp_omega_list
             thrust_n = self.sp_thrust_n
+            self._in_land = False
         else:
             hover_share_n = self._hover_share_n
             yaw = math.atan2(Rl[1][0], Rl[0][0])                    # level, keep heading (frames.rot_z)
             cy, sy = math.cos(yaw), math.sin(yaw)
             Rd = [[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]
             if main == _AUTO and cm.sub == _LAND:      # touched down: idle (PX4 land detector)
-                thrust_n = 0.0 if cm.landed is True else LAND_THRUST_FRACTION * hover_share_n
+                if not self._in_land:
+                    self._in_land = True
+                    self.land.reset()
+                if cm.landed is True:
+                    thrust_n = 0.0
+                elif v_up_mps is not None and math.isfinite(v_up_mps):
+                    thrust_n = self.land.thrust_n(v_up_mps, dt_s)
+                else:
+                    thrust_n = LAND_THRUST_FRACTION * hover_share_n
             else:                                                    # Hold: idle on the ground, hover share aloft
+                self._in_land = False
                 thrust_n = hover_share_n if cm.landed is False else 0.0
         if self.ff_t_s is not None and now - self.ff_t_s <= self._ff_timeout_s:
             (zx, zy, zz), (tx, ty, tz) = self._ff_z_c_list, self._ff_tau_list     # world → F_i: Rᵀ v
@@ -476,6 +504,8 @@ class ModuleFC:
         # the vehicle was still light on its feet: it pitched over on them (fault sweep cases 6008, 6022, 6029 tipped
         # after touchdown; 6022 had pitched 14° on its feet before the disarm — held, ≤ 1° and all three land).
         airborne = cm.landed is not True and thrust_n >= 0.3 * self._hover_share_n
+        if airborne and main == _OFFBOARD:
+            self.land.learn_hover(thrust_n, dt_s)       # PX4's hover-thrust estimator (fc_land.py)
         tau = self.ctrl.torque(Rl, wl, Rd, omega_d, z_c_i, tau_ff_i, dt_s if airborne else 0.0)
         thrusts, saturated, _, _ = mix_scalar(thrust_n, tau[0], tau[1], tau[2], self.mixer)
         if saturated and thrust_n > 0.0:     # idle on the ground always clips: not news

@@ -95,6 +95,10 @@ _DEFS: list[ParamDef] = [
     ParamDef("COM_DISARM_LAND", REAL32, 2.0, -1.0, 20.0, "s",
              "Auto-disarm after landing detected (≤ 0 disables)"),
     ParamDef("COM_DISARM_PRFLT", REAL32, 10.0, -1.0, 60.0, "s", "Auto-disarm if no take-off after arming (< 0 disables)"),
+    # ---- Land (mc_pos_control's vertical-velocity loop, sitl/fc_land.py) ---------------------
+    ParamDef("MPC_LAND_SPEED", REAL32, 0.7, 0.6, None, "m/s", "Landing descend rate"),
+    ParamDef("MPC_Z_VEL_P_ACC", REAL32, 4.0, 2.0, 15.0, "", "Proportional gain for vertical velocity error"),
+    ParamDef("MPC_Z_VEL_I_ACC", REAL32, 2.0, 0.2, 3.0, "", "Integral gain for vertical velocity error"),
     # ---- attitude control (mc_att_control) -------------------------------------------------
     ParamDef("MC_ROLL_P", REAL32, 4.0, 0.0, 12.0, "1/s", "Roll P gain: rate setpoint (rad/s) per rad of error"),
     ParamDef("MC_PITCH_P", REAL32, 4.0, 0.0, 12.0, "1/s", "Pitch P gain"),
