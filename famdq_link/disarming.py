@@ -12,22 +12,43 @@ import math
 from famdq_link.supervisor_io import Inputs, Output
 
 
+def lost_module_text(i: int, params: dict | None) -> str:
+    """What becomes of module i (0/1) left armed with its link lost, from its COM_DISARM_LAND as read in preflight:
+    PX4 lands it in its own failsafe (COM_OF_LOSS_T → COM_OBL_RC_ACT), and disarms it after touchdown only when
+    COM_DISARM_LAND ≥ 0. The FAM-DQ files set −1 (a docked tool looks landed to PX4's land detector), so such a
+    module idles armed on the floor until its link returns or it is powered off: the operator must be told."""
+    v = (params or {}).get("COM_DISARM_LAND")
+    head = f"module{i + 1}: link lost, disarm not confirmed; "
+    if v is None:
+        return head + "it relies on its own failsafe (COM_OF_LOSS_T → Land; auto-disarm only if COM_DISARM_LAND ≥ 0)"
+    if v >= 0:
+        return head + f"its own failsafe lands it and disarms it {v:g} s after touchdown (COM_DISARM_LAND)"
+    return head + (f"COM_DISARM_LAND is {v:g}: it lands in its own failsafe but STAYS ARMED at idle until its "
+                   "link returns or it is powered off — approach with care")
+
+
 class DisarmPhase:
     """`_disarming(t, inp) -> Output`: one tick of the disarm phase (done/aborted once confirmed)."""
+
+    disarm_unconfirmed: tuple = ()      # modules (0/1) the phase ended without a confirmed disarm (link lost)
 
     def _disarming(self, t, inp: Inputs) -> Output:
         # Disarmed only by heartbeats newer than the request: an older one may predate an arm in flight.
         # A module whose link is lost cannot confirm: after the command timeout it is left to its own
-        # failsafe (COM_OF_LOSS_T → Land → auto-disarm), reported as an error.
+        # failsafe (COM_OF_LOSS_T → Land, auto-disarm if COM_DISARM_LAND ≥ 0), reported as an error.
         lost = [i for i, m in enumerate(inp.modules) if m.link_age_s > self.cfg.failsafe.link_loss_s]
         waited = t - self._t_disarm0 > self.cfg.preflight.command_timeout_s
         if all((not m.armed and m.heartbeat_t_s >= self._t_disarm0) or (i in lost and waited)
                for i, m in enumerate(inp.modules)):
-            for i in lost:
-                self._event(t, "error", "disarm", f"module{i + 1}: link lost, disarm not confirmed; "
-                                                  "it relies on its own failsafe (COM_OF_LOSS_T → Land → auto-disarm)")
+            unconfirmed = [i for i, m in enumerate(inp.modules) if m.armed or m.heartbeat_t_s < self._t_disarm0]
+            self.disarm_unconfirmed = tuple(unconfirmed)
+            for i in unconfirmed:
+                self._event(t, "error", "disarm", lost_module_text(i, inp.modules[i].params))
             if self._abort_reason:
                 self._enter(t, "aborted", self._abort_reason)
+            elif unconfirmed:
+                self._enter(t, "done", " and ".join(f"module{i + 1}" for i in unconfirmed)
+                            + " not confirmed disarmed: link lost")
             else:
                 self._enter(t, "done", "both disarmed")
             return Output(self.phase)

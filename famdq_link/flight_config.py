@@ -138,7 +138,8 @@ class LandingConfig:
 
 @dataclass(frozen=True)
 class PreflightConfig:
-    params: list[str] = param("", default=["COM_OF_LOSS_T", "MAV_SYS_ID", "THR_MDL_FAC"])
+    params: list[str] = param("", default=["COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_LAND", "MPC_LAND_SPEED",
+                                           "MAV_SYS_ID", "THR_MDL_FAC"])
     param_tolerance: float = param("", default=1e-4, min=0.0)         # relative
     timeout_s: float = param("s", default=10.0, gt=0.0)               # whole preflight
     stream_before_offboard_s: float = param("s", default=0.5, min=0.5)  # PX4 needs a stream before the switch

@@ -254,7 +254,9 @@ def run(args) -> int:
         else:
             run_fixed_rate(step, clock, timing, should_stop)
         finished = bool(getattr(controller, "finished", False))
-        down = "both disarmed" if finished else "disarm NOT confirmed by both modules"
+        unconfirmed = getattr(getattr(controller, "supervisor", None), "disarm_unconfirmed", ())
+        down = ("both disarmed" if not unconfirmed else " and ".join(f"module{i + 1}" for i in unconfirmed)
+                + " NOT confirmed disarmed (link lost)") if finished else "disarm NOT confirmed by both modules"
         if state["kill_t"] is not None:
             outcome = f"killed by the operator: {down}"
         elif operator.presses or operator.taken:

@@ -481,8 +481,8 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
                 # the lower rod end (a rolled rod's feet touch that much earlier, thrust still on: SITL 76°)
                 if inp.state.p_w[2] - self.vehicle.geometry.arm_length_m * abs(float(inp.state.R_wb[2, 1])) \
                         < self._ground[2] + DESCENT_CONTACT_M:
-                    # Touchdown by height alone: this descent arrives at 0.7–1 m/s (the lost module's Land
-                    # is open-loop) and bounces, and thrust on the floor (the yaw-damping tilt) pitched
+                    # Touchdown by height alone: this descent arrives at the lost module's MPC_LAND_SPEED
+                    # (≥ 0.6 m/s in PX4) and bounces, and thrust on the floor (the yaw-damping tilt) pitched
                     # the vehicle over before it came to rest (SITL: 20° in 0.2 s).
                     return self._to_disarm(t, "touchdown (coordinated descent): at the floor")
                 pair = self._descent_thrust(t, inp)

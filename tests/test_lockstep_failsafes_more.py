@@ -343,3 +343,27 @@ def test_a_mocap_loss_in_the_climb_lands_blind_on_the_hover_thrust_learned_in_it
     assert log.max_z_m(4.2) < log.z_m[i_loss] + 0.15, events                             # it never climbed away
     assert not sim.plant.truth().crashed and c.phase == "done", events
     assert log.tilt_deg[-1] < 10.0 and not any(fc.armed for fc in sim.fcs)
+
+
+def test_a_module_lost_for_good_is_reported_armed_not_disarmed():
+    """Module-2's link lost at 6 s and never back: it lands in its own Land, but the FAM-DQ files disable PX4's
+    auto-disarm (COM_DISARM_LAND −1), so it idles armed on the floor. The supervisor ends the flight (module-1
+    disarmed) and says so — before, its last word was "both disarmed" and that the module would auto-disarm."""
+    from test_lockstep_failsafes import fly, scenario
+    sim, log, _ = fly(scenario(duration_s=14.0, links={"module2": {"outages": [[6.0, 60.0]]}}))
+    c, tr = sim.controller, sim.plant.truth()
+    events = [f"{e.t_s:.2f} {e.kind}: {e.text}" for e in c.events]
+    assert not tr.crashed and tr.on_ground and c.finished and c.phase == "done", events
+    assert not sim.fcs[0].armed and sim.fcs[1].armed and sim.fcs[1].mode_name == "AUTO.LAND"
+    assert c.supervisor.disarm_unconfirmed == (1,)
+    assert any(e.level == "error" and "module2" in e.text and "STAYS ARMED" in e.text for e in c.events), events
+    assert any(e.kind == "phase" and "module2 not confirmed disarmed" in e.text for e in c.events), events
+    assert not any("both disarmed" in e.text for e in c.events), events
+
+
+def test_lost_module_text_follows_its_com_disarm_land():
+    from famdq_link.disarming import lost_module_text
+    assert "STAYS ARMED" in lost_module_text(1, {"COM_DISARM_LAND": -1.0})
+    assert "disarms it 2 s after touchdown" in lost_module_text(0, {"COM_DISARM_LAND": 2.0})
+    assert lost_module_text(0, None).startswith("module1: link lost") and "only if COM_DISARM_LAND ≥ 0" in \
+        lost_module_text(0, None)
