@@ -367,3 +367,24 @@ def test_lost_module_text_follows_its_com_disarm_land():
     assert "disarms it 2 s after touchdown" in lost_module_text(0, {"COM_DISARM_LAND": 2.0})
     assert lost_module_text(0, None).startswith("module1: link lost") and "only if COM_DISARM_LAND ≥ 0" in \
         lost_module_text(0, None)
+
+
+def test_the_preflight_reads_its_parameters_through_a_lossy_link():
+    """Fault-sweep case 6007: module-2's link loses 10 % each way; with three tries per parameter the preflight's
+    read of COM_OF_LOSS_T went unanswered thrice and the flight was refused (1.52 s). Six tries read all six."""
+    from famdq_sitl.lockstep import LockstepSim
+    from famdq_sitl.scenario import scenario_from_dict
+    scen = scenario_from_dict({"name": "lossy", "seed": 6007, "duration_s": 5.0,
+                               "window": {"start_s": 0.0, "end_s": 1.0},
+                               "mission": {"kind": "hover", "point_m": [0, 0, 1], "duration_s": 1.0},
+                               "links": {"module1": {"latency_s": 0.009, "jitter_s": 0.003, "loss": 0.02},
+                                         "module2": {"latency_s": 0.003, "jitter_s": 0.003, "loss": 0.1}}})
+    sim = LockstepSim(scen)
+    try:
+        while sim.controller.phase in ("connect", "preflight") and sim.t_s < 5.0:
+            sim.run_until(sim.k + 10)
+        events = [f"{e.t_s:.2f} {e.kind}: {e.text}" for e in sim.controller.events]
+        assert sim.controller.phase not in ("aborted", "preflight", "connect"), events
+        assert any("preflight: passed" in e for e in events), events
+    finally:
+        sim.close()

@@ -487,11 +487,12 @@ def test_param_read_int32_float_and_missing(rig):
     assert pump(link, [peer], lambda: len(read.values) == 2)
     assert read.values["MAV_TYPE"] == 2 and isinstance(read.values["MAV_TYPE"], int)
     assert read.values["FDQ_ATT_KR"] == pytest.approx(0.06)
-    for _ in range(3):
+    assert read.max_tries == 6                    # ModuleLink's default (a lossy radio: see read_params)
+    for _ in range(read.max_tries):
         clock.advance(0.5)
         pump(link, [peer], lambda: False, timeout_s=0.05)
     assert read.done and read.missing == ["NO_SUCH_P"]
-    assert requests.count("NO_SUCH_P") == 3
+    assert requests.count("NO_SUCH_P") == read.max_tries
 
 
 def test_signing_drops_unsigned_and_wrong_key(tmp_path):
@@ -612,7 +613,7 @@ def test_module_fc_receives_setpoint_ff_servo_and_we_get_its_attitude(fc_rig):
 def test_module_fc_params_timesync_and_counters(fc_rig):
     r, link = fc_rig, fc_rig.link
     read = link.read_params(["MAV_SYS_ID", "COM_OF_LOSS_T", "NO_SUCH_PARAM"])
-    assert r.run(lambda: read.done, sim_s=3.0)
+    assert r.run(lambda: read.done, sim_s=read.max_tries * 0.5 + 1.0)     # an unknown name: every try unanswered
     assert read.values["MAV_SYS_ID"] == 1 and isinstance(read.values["MAV_SYS_ID"], int)
     assert read.values["COM_OF_LOSS_T"] > 0
     assert read.missing == ["NO_SUCH_PARAM"]

@@ -420,8 +420,11 @@ class ModuleLink(ModuleSender):
                                          (0, FORCE_MAGIC if force else 0, 0, 0, 0, 0, 0)),
                              effect=lambda hb: not hb.armed)
 
-    def read_params(self, names, *, max_tries: int = 3, retry_s: float = 0.5) -> ParamRead:
-        """Start reading parameters by name (PARAM_REQUEST_READ); non-blocking, see ParamRead."""
+    def read_params(self, names, *, max_tries: int = 6, retry_s: float = 0.5) -> ParamRead:
+        """Start reading parameters by name (PARAM_REQUEST_READ); non-blocking, see ParamRead. Six tries: on a
+        link losing 10 % each way a request goes unanswered 19 % of the time, so three tries left one of the
+        preflight's six parameters unread in ≈ 4 % of flights (fault sweep case 6007 aborted so); six, 3 s of
+        the preflight's 10 s, leave ≈ 3·10⁻⁴."""
         read = ParamRead(names, self.clock.now_s(), max_tries=max_tries, retry_s=retry_s)
         self._param_reads.append(read)
         for name in read.due(self.clock.now_s()):
