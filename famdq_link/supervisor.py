@@ -90,6 +90,7 @@ from famdq_link.preflight import PrearmSteps
 from famdq_link.touchdown import GROUND_THRUST_FRAC, TouchdownTests
 from famdq_link.disarming import DisarmPhase
 from famdq_link.liftoff import LiftoffInputs
+from famdq_link.reclaim import Reclaim
 from famdq_link.supervisor_io import Event, Inputs, ModuleInputs, Output, _hold, _yaw_of  # noqa: F401 (re-exported)
 
 FLYING = ("takeoff", "transfer", "track", "hold", "land", "mocap_hold", "blind_land", "descent", "interact")
@@ -98,7 +99,7 @@ TERMINAL = ("done", "aborted", "killed")
 DESCENT_CONTACT_M = 0.015   # chosen: a descent at 0.7 m/s covers it in 20 ms — motors off at the feet's contact
 
 
-class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTests, LiftoffInputs):
+class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTests, LiftoffInputs, Reclaim):
     """The state machine. `expected_params[i]`: name → value the module must report (may be empty)."""
 
     def __init__(self, config: FlightConfig, vehicle, mission: Mission, expected_params=({}, {})):
@@ -251,13 +252,13 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
     def _watch(self, t, inp: Inputs):
         fs = self.cfg.failsafe
         if self.phase == "descent" and not self._both_flown:
-            return                          # a module is out of our hands already: committed
+            return self._reclaim(t, inp)    # a module out of our hands: committed, unless it is heard again
         for i, m in enumerate(inp.modules):  # (a descent on both modules still hands one over if it goes)
             if m.link_age_s > fs.link_loss_s:
                 self._failsafe(t, "link_loss", f"nothing heard from module{i + 1} for {m.link_age_s:.2f} s; "
                                                "coordinated level descent, module relies on COM_OF_LOSS_T → Land")
-                return self._start_descent(t, inp, lost=i)
-            if not (m.offboard and m.armed):
+                return self._start_descent(t, inp, lost=i, reclaim=True)
+            if not ((m.offboard or self._offboard_by_ack(i, m, t)) and m.armed):      # reclaim.py
                 what = "disarmed" if not m.armed else "left offboard"
                 self._failsafe(t, "offboard_lost", f"module{i + 1} {what} in flight; the other descends level")
                 self._cmds.append(("land", i))
@@ -356,8 +357,8 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
         self._touch_since = None
         self._enter(t, phase)
 
-    def _start_descent(self, t, inp, lost: int):
-        self._lost, self._roll_i, self._t_prev = lost, 0.0, t
+    def _start_descent(self, t, inp, lost: int, reclaim: bool = False):
+        self._lost, self._roll_i, self._t_prev, self._reclaim_ok = lost, 0.0, t, reclaim   # reclaim.py
         self._weak, self._vz_i, self._az = None, 0.0, None   # one module short: its index, ∫ speed error, a_z filter
         self._both_flown = False            # True: no module lost, the thrust is short (cannot hold altitude)
         self._descent_open_loop = False

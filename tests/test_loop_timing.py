@@ -81,7 +81,7 @@ def test_ticks_run_on_the_reader_thread_once_per_frame_then_fall_back_on_the_loo
     late = [t for t in fallback if t[0] > t_last_frame]
     assert len(late) >= 5                                   # 0.45 s without frames at 1.5 periods: ~30
     gaps = [b[0] - a[0] for a, b in zip(late, late[1:])]
-    assert min(gaps) >= 0.0149
+    assert min(gaps) >= 0.014       # 15 ms less the jitter of taking each tick's time (0.13 ms seen, loaded machine)
     assert busy["overlaps"] == 0                            # should_stop never ran inside step
     assert stream.calls[0] is not None and stream.calls[-1] is None    # the callback is removed at the end
 
