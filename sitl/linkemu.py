@@ -443,7 +443,8 @@ def main(argv: list[str] | None = None) -> int:
     UdpLinkProxy until Ctrl-C (e.g. `famdq sitl serve --module1 udpout:127.0.0.1:14641` and this
     relaying 14641 → `famdq fly`'s udpin:127.0.0.1:14541). Exit 0, or 2 on bad arguments."""
     import argparse
-    import time
+    import signal
+    import threading
 
     parser = argparse.ArgumentParser(prog="python -m famdq_sitl.linkemu", description="Loopback UDP link emulator")
     parser.add_argument("--listen", required=True, help="HOST:PORT the near side sends to")
@@ -460,12 +461,14 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    # Ctrl-C and SIGTERM stop it, with handlers of its own: started in the background by a non-interactive shell,
+    # a process inherits SIGINT ignored, and this tool's only way to stop would be lost (as famdq fly and serve do).
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *a: stop.set())
+    signal.signal(signal.SIGTERM, lambda *a: stop.set())
     with proxy:
         print(f"relaying {proxy.listen_address[0]}:{proxy.listen_address[1]} <-> {args.forward} with {spec}", flush=True)
-        try:
-            while True:
-                time.sleep(1.0)
-        except KeyboardInterrupt:
+        while not stop.wait(0.5):
             pass
     print(f"counters: {proxy.counters()}")
     return 0

@@ -75,6 +75,7 @@ def test_stop_console_ends_the_reader_while_input_is_open():
 
 
 def test_sigusr1_holds_and_sigint_counts_presses():
+    before = signal.getsignal(signal.SIGINT)     # Python's default_int_handler, or SIG_IGN when started in the background
     op = Operator()
     op.install()
     try:
@@ -86,7 +87,7 @@ def test_sigusr1_holds_and_sigint_counts_presses():
         assert signal.getsignal(signal.SIGTTIN) is signal.SIG_IGN     # a background read fails, never stops us
     finally:
         op.restore()
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before                   # put back as it was
 
 
 def test_console_readable_for_files_pipes_and_terminals(tmp_path):
