@@ -22,6 +22,7 @@ import numpy as np  # noqa: E402
 from famdq_link.clock import SimClock  # noqa: E402
 from famdq_link.frames import quat_enu_flu_to_ned_frd, rot_to_quat  # noqa: E402
 from famdq_link.mavlink.connection import open_connection  # noqa: E402
+from famdq_link.mavlink.famdq import MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_DO_SET_MODE  # noqa: E402
 
 
 class LockstepRig:
@@ -81,6 +82,15 @@ class LockstepRig:
         assert len(acks) == 1, f"expected one ACK for {cmd}, got {acks}"
         assert acks[0].target_system == 255 and acks[0].target_component == 190
         return acks[0].result
+
+    def offboard_and_arm(self, thrust: float = 0.05) -> tuple[int | None, int | None]:
+        """Stream level setpoints at 50 Hz for 0.3 s, then DO_SET_MODE OFFBOARD and arm, a setpoint before each (as a
+        companion does). Returns the two COMMAND_ACK results (mode, arm)."""
+        self.step(0.3, setpoint=lambda: self.setpoint(thrust=thrust), every=5)
+        self.setpoint(thrust=thrust)
+        mode = self.command(MAV_CMD_DO_SET_MODE, 1, 6, 0)
+        self.setpoint(thrust=thrust)
+        return mode, self.command(MAV_CMD_COMPONENT_ARM_DISARM, 1)
 
     def setpoint(self, R_wi_d=None, thrust: float = 0.1, mask: int = 0b111, rates=(0.0, 0.0, 0.0)) -> None:
         q = quat_enu_flu_to_ned_frd(rot_to_quat(np.eye(3) if R_wi_d is None else R_wi_d))

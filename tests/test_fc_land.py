@@ -124,11 +124,7 @@ def _set(rig, name, value):
 
 def _into_land(rig):
     """Offboard, armed, airborne, then the setpoint stream stops: COM_OF_LOSS_T later the FC is in Land."""
-    rig.step(0.3, setpoint=lambda: rig.setpoint(thrust=0.05), every=5)
-    rig.setpoint(thrust=0.05)
-    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
-    rig.setpoint(thrust=0.05)
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert rig.offboard_and_arm() == (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_ACCEPTED)
     rig.fc.set_landed(False)
     rig.step(0.5, setpoint=lambda: rig.setpoint(thrust=0.5), every=5)
     assert not rig.fc.wants_vertical_speed                  # offboard: the FC flies the setpoint's thrust

@@ -140,11 +140,7 @@ def test_offboard_needs_a_stream_then_fails_safe_to_land(rig):
     rig.step(0.2)
     assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_DENIED
     assert any("Offboard" in t for t in rig.texts())
-    rig.step(0.3, setpoint=lambda: rig.setpoint(thrust=0.05), every=5)    # 50 Hz
-    rig.setpoint(thrust=0.05)
-    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
-    rig.setpoint(thrust=0.05)
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert rig.offboard_and_arm() == (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_ACCEPTED)       # after 0.3 s of a 50 Hz stream
     rig.fc.set_landed(False)
     rig.step(1.0, setpoint=lambda: rig.setpoint(thrust=0.6), every=5)
     hb = rig.take("HEARTBEAT")[-1]
@@ -178,11 +174,7 @@ def test_offboard_needs_a_stream_then_fails_safe_to_land(rig):
 
 def test_offboard_loss_disarm_action(rig):
     _set(rig, "COM_OBL_RC_ACT", 7, mavlink.MAV_PARAM_TYPE_INT32)
-    rig.step(0.3, setpoint=lambda: rig.setpoint(thrust=0.05), every=5)
-    rig.setpoint(thrust=0.05)
-    assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_ACCEPTED
-    rig.setpoint(thrust=0.05)
-    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+    assert rig.offboard_and_arm() == (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_ACCEPTED)
     rig.step(rig.fc.params["COM_OF_LOSS_T"] + 0.1)
     assert not rig.fc.armed and any("Disarm" in t for t in rig.texts())
 
