@@ -54,9 +54,34 @@ class LandDescent:
         self._err = float(self._rng.normal(0.0, VZ_ERROR_MPS)) if self.noise else 0.0
         self.integral_mps2 = 0.0
         self.v_est_mps = math.nan
+        self._t_last_s = -math.inf             # the last step in Land (thrust_in_land)
+
+    @classmethod
+    def from_params(cls, hover_share_n: float, params, seed: int = 0, noise: bool = True) -> "LandDescent":
+        """Gains from the FC's parameters (MPC_LAND_SPEED, MPC_Z_VEL_P_ACC, MPC_Z_VEL_I_ACC)."""
+        law = cls(hover_share_n, 0.0, 0.0, 0.0, seed=seed, noise=noise)
+        law.set_params(params)
+        return law
 
     def set_gains(self, speed_mps: float, kp: float, ki: float) -> None:
         self.speed_mps, self.kp, self.ki = float(speed_mps), float(kp), float(ki)
+
+    def set_params(self, params) -> None:
+        """The gains again from the FC's parameters (after a PARAM_SET)."""
+        self.set_gains(params["MPC_LAND_SPEED"], params["MPC_Z_VEL_P_ACC"], params["MPC_Z_VEL_I_ACC"])
+
+    def thrust_in_land(self, now_s: float, landed: bool, v_up_mps, dt_s: float, open_loop_n: float) -> float:
+        """The module's thrust (N) for one control step in Land: idle once landed; the loop on v_up_mps when the
+        simulator handed one; else open_loop_n (PX4 without an altitude estimate). A step more than two steps
+        after the previous one in Land is a new entry into it: the integral starts empty (`reset`)."""
+        if not now_s - self._t_last_s <= 2.0 * dt_s + 1e-9:
+            self.reset()
+        self._t_last_s = now_s
+        if landed:
+            return 0.0
+        if v_up_mps is not None and math.isfinite(v_up_mps):
+            return self.thrust_n(v_up_mps, dt_s)
+        return open_loop_n
 
     def learn_hover(self, thrust_n: float, dt_s: float) -> None:
         """One step of the hover-thrust estimate: the commanded thrust (N) low-passed over HOVER_TAU_S."""

@@ -9,7 +9,7 @@ It never touches the plant: the simulator hands it an IMU sample and takes rotor
     u4 = fc.control_step(R_wi, omega_i, dt_s)     # 250 Hz attitude loop → motor commands [0, 1]
     plant.set_servo_target(fc.servo_target_rad)   # module-1's EE servo (AUX1)
 
-MAVLink behaviour is PX4's (see fc_modes, fc_params, fc_telemetry for the details):
+MAVLink behaviour is PX4's (see fc_setpoints, fc_modes, fc_params, fc_telemetry for the details):
   * SET_ATTITUDE_TARGET: type_mask bits 0–2 ignore body rates, bit 6 thrust, bit 7 attitude;
     quaternion NED←FRD, thrust [0, 1] (1 = four rotors at max). Non-finite or out-of-range fields →
     the whole setpoint is dropped and counted (rx_nonfinite / rx_out_of_range). MAV_TYPE 0 (generic)
@@ -51,6 +51,7 @@ from famdq_link.thrust_curve import newtons_from_normalized  # noqa: E402
 from famdq_sitl import fc_telemetry as tm  # noqa: E402
 from famdq_sitl.fc_commands import handle_command  # noqa: E402
 from famdq_sitl.fc_land import LandDescent  # noqa: E402
+from famdq_sitl.fc_setpoints import on_ff, on_setpoint  # noqa: E402
 from famdq_sitl.fc_modes import AutoSub, Commander, Main  # noqa: E402
 from famdq_sitl.fc_params import ParamProtocol, ParamStore  # noqa: E402
 from famdq_sitl.imu import ImuModel  # noqa: E402
@@ -58,11 +59,8 @@ from famdq_sitl.imu import ImuModel  # noqa: E402
 MAX_RX_PER_SERVICE = 256        # bound the work of one service() call
 MAYBE_LANDED_THRUST_FRACTION = 0.15  # offboard thrust below this share of hover: "maybe landed" (disarm allowed)
 LAND_THRUST_FRACTION = 0.93     # of the module's hover share: Land without a vertical speed (≈ −0.7 m/s², open loop)
-MAX_TAU_FF_NM = 5.0             # |τ_d1| beyond this is out of range (≈ 5× the vehicle's attainable torque)
-MAX_RATE_RAD_S = 40.0           # body-rate setpoints beyond this are out of range
 ATT_KI_PER_S = 2.0              # k_I = 2/s · k_R: integral time 0.5 s (chosen; no PX4 parameter carries it)
 ATT_I_LIMIT_NM = 0.04           # integral torque clamp per axis, ≈ half a module's roll/pitch authority
-IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE, IGNORE_THRUST, IGNORE_ATTITUDE = 1, 2, 4, 64, 128
 E3 = np.array([0.0, 0.0, 1.0])
 _OFFBOARD, _AUTO, _LAND = int(Main.OFFBOARD), int(Main.AUTO), int(AutoSub.LAND)   # plain ints: no enum look-ups at 250 Hz
 # The frames that arrive at rate (2 × 200 Hz). Unsigned, they skip the mavfile's post_message bookkeeping
@@ -70,15 +68,6 @@ _OFFBOARD, _AUTO, _LAND = int(Main.OFFBOARD), int(Main.AUTO), int(AutoSub.LAND) 
 # calls recv_match on it; grep of sitl/, tools/, tests/), and it cost ≈ 5 µs a frame. Signed frames are
 # posted (pymavlink adopts their link id for the FC's replies), and so is everything while a message hook is set.
 _UNPOSTED = frozenset(("SET_ATTITUDE_TARGET", "FAMDQ_MODULE_FF"))
-
-
-def _enu_flu_from_ned_frd_quat(w: float, x: float, y: float, z: float) -> list:
-    """Unit quaternion NED←FRD → R_enu_flu as nested lists: R_ned from q, then frames' T R B
-    (rows 0↔1 swapped, row 2 negated; columns 1, 2 negated), written out for the hot path."""
-    r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
-    r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
-    r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
-    return [[r10, -r11, -r12], [r00, -r01, -r02], [-r20, r21, r22]]
 
 
 class ModuleFC:
@@ -138,10 +127,8 @@ class ModuleFC:
         self._ff_tau_list = [0.0, 0.0, 0.0]
         self._rotor_max_n = float(vehicle.rotor.max_thrust_n)
         self._hover_share_n = 0.5 * float(vehicle.weight_n)
-        self.land = LandDescent(self._hover_share_n, self.params["MPC_LAND_SPEED"], self.params["MPC_Z_VEL_P_ACC"],
-                                self.params["MPC_Z_VEL_I_ACC"], seed=int(seed) * 7919 + 101 * self.sysid,
-                                noise=imu_noise)
-        self._in_land = False
+        self.land = LandDescent.from_params(self._hover_share_n, self.params, seed=int(seed) * 7919 + 101 * self.sysid,
+                                            noise=imu_noise)
         self._cache_params()
         for w in self.params.load_warnings:
             self.statustext(4, w)
@@ -342,56 +329,6 @@ class ModuleFC:
             self.mav.timesync_send(int(self.clock.now_s() * 1e9), msg.ts1)
             self.tx_count += 1
 
-    def _on_setpoint(self, msg, now: float) -> None:
-        # Plain floats, one pass (2 × 200 Hz): the checks and the frame change of the previous version, unrolled.
-        mask = int(msg.type_mask)
-        use_att, use_thrust = not mask & IGNORE_ATTITUDE, not mask & IGNORE_THRUST
-        r0 = 0.0 if mask & IGNORE_ROLL_RATE else msg.body_roll_rate       # ignored axes track zero rate
-        r1 = 0.0 if mask & IGNORE_PITCH_RATE else msg.body_pitch_rate
-        r2 = 0.0 if mask & IGNORE_YAW_RATE else msg.body_yaw_rate
-        qw, qx, qy, qz = msg.q
-        thrust = msg.thrust
-        check = r0 + r1 + r2 + (qw + qx + qy + qz if use_att else 0.0) + (thrust if use_thrust else 0.0)
-        if not math.isfinite(check):                                   # NaN/Inf in any used field
-            self._c["rx_nonfinite"] += 1
-            return
-        qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        if (use_att and abs(qn - 1.0) > 0.1) or (use_thrust and not 0.0 <= thrust <= 1.0) \
-                or abs(r0) > MAX_RATE_RAD_S or abs(r1) > MAX_RATE_RAD_S or abs(r2) > MAX_RATE_RAD_S:
-            self._c["rx_out_of_range"] += 1
-            return
-        self._c["rx_setpoints"] += 1
-        self.commander.note_setpoint(now)
-        self._sp_R_list = _enu_flu_from_ned_frd_quat(qw / qn, qx / qn, qy / qn, qz / qn) if use_att else None
-        # FRD body rates → FLU (B = diag(1, −1, −1))
-        self._sp_omega_list = [float(r0), -float(r1), -float(r2)]
-        if use_thrust:
-            if self._mav_type_generic:
-                self._c["thrust_dropped_generic"] += 1
-                if not self._generic_warned:
-                    self._generic_warned = True
-                    self.statustext(4, "MAV_TYPE is generic (0): attitude setpoint thrust ignored")
-            else:
-                self.sp_thrust_norm = t = float(thrust)
-                # thrust_curve.newtons_from_normalized (t is already checked to lie in [0, 1])
-                self.sp_thrust_n = t * 4.0 * self._rotor_max_n
-
-    def _on_ff(self, msg, now: float) -> None:
-        # Plain floats (2 × 200 Hz): numpy's small-array calls cost more than the arithmetic.
-        (ax, ay, az), (zx, zy, zz), tau = msg.tau_axis_ned, msg.z_c_ned, msg.tau_ff_nm
-        if not math.isfinite(tau + ax + ay + az + zx + zy + zz):     # NaN/Inf in any field poisons the sum
-            self._c["rx_nonfinite"] += 1
-            return
-        tau = float(tau)
-        na, nz = math.sqrt(ax * ax + ay * ay + az * az), math.sqrt(zx * zx + zy * zy + zz * zz)
-        if abs(tau) > MAX_TAU_FF_NM or not 0.5 < nz < 1.5 or (tau != 0.0 and not 0.5 < na < 1.5):
-            self._c["rx_out_of_range"] += 1
-            return
-        self._c["rx_ff"] += 1
-        self.ff_t_s = now
-        self._ff_z_c_list = [zy / nz, zx / nz, -zz / nz]                       # NED → z-up: [y, x, −z]
-        self._ff_tau_list = [ay / na * tau, ax / na * tau, -az / na * tau] if na > 0 else [0.0, 0.0, 0.0]
-
     @property
     def ff_z_c_w(self) -> np.ndarray:
         """The last feed-forward's constrained axis z_c, z-up world (unit)."""
@@ -408,8 +345,7 @@ class ModuleFC:
         self._thr_mdl_fac = float(self.params["THR_MDL_FAC"])
         self._mav_type_generic = int(self.params["MAV_TYPE"]) == 0
         if hasattr(self, "land"):
-            self.land.set_gains(self.params["MPC_LAND_SPEED"], self.params["MPC_Z_VEL_P_ACC"],
-                                self.params["MPC_Z_VEL_I_ACC"])
+            self.land.set_params(self.params)
 
     def _on_param_change(self, name: str, value) -> None:
         if name in ("FDQ_ATT_KR", "FDQ_ATT_KW"):
@@ -472,24 +408,15 @@ class ModuleFC:
             Rd = self._sp_R_list if self._sp_R_list is not None else Rl
             omega_d = self._sp_omega_list
             thrust_n = self.sp_thrust_n
-            self._in_land = False
         else:
             hover_share_n = self._hover_share_n
             yaw = math.atan2(Rl[1][0], Rl[0][0])                    # level, keep heading (frames.rot_z)
             cy, sy = math.cos(yaw), math.sin(yaw)
             Rd = [[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]
             if main == _AUTO and cm.sub == _LAND:      # touched down: idle (PX4 land detector)
-                if not self._in_land:
-                    self._in_land = True
-                    self.land.reset()
-                if cm.landed is True:
-                    thrust_n = 0.0
-                elif v_up_mps is not None and math.isfinite(v_up_mps):
-                    thrust_n = self.land.thrust_n(v_up_mps, dt_s)
-                else:
-                    thrust_n = LAND_THRUST_FRACTION * hover_share_n
+                thrust_n = self.land.thrust_in_land(now, cm.landed is True, v_up_mps, dt_s,
+                                                    LAND_THRUST_FRACTION * hover_share_n)
             else:                                                    # Hold: idle on the ground, hover share aloft
-                self._in_land = False
                 thrust_n = hover_share_n if cm.landed is False else 0.0
         if self.ff_t_s is not None and now - self.ff_t_s <= self._ff_timeout_s:
             (zx, zy, zz), (tx, ty, tz) = self._ff_z_c_list, self._ff_tau_list     # world → F_i: Rᵀ v
@@ -517,5 +444,5 @@ class ModuleFC:
 
 
 # Message type → handler(fc, msg, now) for ModuleFC._handle (PARAM_* go to the parameter protocol).
-_HANDLERS = {"SET_ATTITUDE_TARGET": ModuleFC._on_setpoint, "FAMDQ_MODULE_FF": ModuleFC._on_ff,
+_HANDLERS = {"SET_ATTITUDE_TARGET": on_setpoint, "FAMDQ_MODULE_FF": on_ff,
              "COMMAND_LONG": handle_command, "COMMAND_INT": handle_command, "TIMESYNC": ModuleFC._on_timesync}

@@ -364,7 +364,7 @@ def test_realtime_over_pseudo_terminal_pair(tmp_path):
 
 def test_hot_path_quaternion_conversion_equals_frames():
     from famdq_link.frames import rot_ned_frd_to_enu_flu
-    from famdq_sitl.module_fc import _enu_flu_from_ned_frd_quat
+    from famdq_sitl.fc_setpoints import _enu_flu_from_ned_frd_quat
     rng = np.random.default_rng(11)
     for _ in range(200):
         q = rng.normal(size=4)
