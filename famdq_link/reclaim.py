@@ -8,11 +8,10 @@ Why: a radio that drops out for a second used to commit the vehicle to the coord
 down — the lost module landing itself at MPC_LAND_SPEED (≥ 0.6 m/s in PX4), the rod kept level by the other,
 nothing braking the drift — although the link was back while it was still high up (fault sweep case 8029,
 with the emulated FC's former open-loop Land: the link back at 0.72 m, touchdown at 1.14 m/s drifting at
-0.58 m/s, tipped over). The module's own
-failsafe put it in AUTO.LAND; PX4 leaves it there until told otherwise, and accepts OFFBOARD again once
-setpoints stream (they do: the descent keeps sending the speed loop's level setpoint to the module that may
-hear us). Taken back, the closed-loop landing brings the vehicle down from where it is, at the landing's
-slower rates, with the position loop braking the drift.
+0.58 m/s, tipped over). The module's own failsafe put it in AUTO.LAND; PX4 leaves it there until told
+otherwise, and accepts OFFBOARD again once setpoints stream (they do: the descent keeps sending the speed
+loop's level setpoint to the module that may hear us). Taken back, the closed-loop landing brings the
+vehicle down from where it is, at the landing's slower rates, with the position loop braking the drift.
 
 When: a descent started by a link loss (not a module that left offboard or disarmed on its own — that was
 its FC's or its pilot's decision), the module heard again (link age under link_loss_s), armed, the mocap
@@ -65,10 +64,10 @@ class Reclaim:
             self._event(t, "info", "recovered", f"module{i + 1} back in offboard at {height:.2f} m; "
                                                 "closed-loop landing")
             return self._start_land(t, inp)
-        if self._reclaim_asked == -math.inf and height < self.cfg.landing.slow_height_m:
+        if asked == -math.inf and height < self.cfg.landing.slow_height_m:
             return None
         if t - self._reclaim_last >= RECLAIM_RETRY_S:
-            if self._reclaim_asked == -math.inf:
+            if asked == -math.inf:
                 self._reclaim_asked = t
                 self._event(t, "info", "reclaim", f"module{i + 1} heard again at {height:.2f} m: asking it back "
                                                   "into offboard")

@@ -311,8 +311,8 @@ def yield_to_flight() -> str:
     For `famdq sitl serve`: the SITL stands in for module FCs that have microcontrollers of their own, so
     on a machine it shares with `famdq fly` it must not take the CPU from the flight loop. A SCHED_BATCH
     thread that wakes does not preempt a running one (sched(7)); it runs as soon as a CPU is free, with the
-    same share of CPU. Measured (2-core VM, serve + fly unpinned, 3 runs each): fly's mocap→setpoints p99
-    1.78-2.05 ms with serve under SCHED_OTHER, 1.48-1.55 ms under SCHED_BATCH. Needs no privilege."""
+    same share of CPU. Measured (2-core VM, serve + fly unpinned, 5 runs each): fly's mocap→setpoints p99
+    1.72-2.27 ms with serve under SCHED_OTHER, 1.40-1.56 ms under SCHED_BATCH. Needs no privilege."""
     import os
     if not hasattr(os, "SCHED_BATCH"):
         return "this OS has no SCHED_BATCH"
