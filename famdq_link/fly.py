@@ -255,8 +255,12 @@ def run(args) -> int:
             run_fixed_rate(step, clock, timing, should_stop)
         finished = bool(getattr(controller, "finished", False))
         unconfirmed = getattr(getattr(controller, "supervisor", None), "disarm_unconfirmed", ())
-        down = ("both disarmed" if not unconfirmed else " and ".join(f"module{i + 1}" for i in unconfirmed)
-                + " NOT confirmed disarmed (link lost)") if finished else "disarm NOT confirmed by both modules"
+        if not finished:
+            down = "disarm NOT confirmed by both modules"
+        elif unconfirmed:
+            down = " and ".join(f"module{i + 1}" for i in unconfirmed) + " NOT confirmed disarmed (link lost)"
+        else:
+            down = "both disarmed"
         if state["kill_t"] is not None:
             outcome = f"killed by the operator: {down}"
         elif operator.presses or operator.taken:

@@ -38,11 +38,12 @@ INTEGRAL_LIMIT_MPS2 = 0.3 * GRAVITY_MPS2  # its integral's share of it: a hover 
 
 
 class LandDescent:
-    """Thrust (N) of one module in Land: `thrust_n(v_up_mps, dt_s)` each control step, `reset()` on entering Land,
-    `learn_hover(thrust_n, dt_s)` each step of offboard flight in the air.
+    """Thrust (N) of one module in Land: `thrust_in_land(…)` each control step in Land (it resets the integral on
+    a new entry), `learn_hover(thrust_n, dt_s)` each step of offboard flight in the air.
 
-    hover_share_n: the module's share of the vehicle's weight in its model (N), the hover estimate's start; speed_mps, kp, ki: MPC_LAND_SPEED,
-    MPC_Z_VEL_P_ACC, MPC_Z_VEL_I_ACC (set with `set_gains`); noise: the EKF2-grade error on the vertical speed."""
+    hover_share_n: the module's share of the vehicle's weight in its model (N), the hover estimate's start;
+    speed_mps, kp, ki: MPC_LAND_SPEED, MPC_Z_VEL_P_ACC, MPC_Z_VEL_I_ACC (`set_gains`, `set_params`); noise: the
+    EKF2-grade error on the vertical speed."""
 
     def __init__(self, hover_share_n: float, speed_mps: float, kp: float, ki: float, seed: int = 0,
                  noise: bool = True):
@@ -53,15 +54,7 @@ class LandDescent:
         self._rng = np.random.default_rng(seed)
         self._err = float(self._rng.normal(0.0, VZ_ERROR_MPS)) if self.noise else 0.0
         self.integral_mps2 = 0.0
-        self.v_est_mps = math.nan
         self._t_last_s = -math.inf             # the last step in Land (thrust_in_land)
-
-    @classmethod
-    def from_params(cls, hover_share_n: float, params, seed: int = 0, noise: bool = True) -> "LandDescent":
-        """Gains from the FC's parameters (MPC_LAND_SPEED, MPC_Z_VEL_P_ACC, MPC_Z_VEL_I_ACC)."""
-        law = cls(hover_share_n, 0.0, 0.0, 0.0, seed=seed, noise=noise)
-        law.set_params(params)
-        return law
 
     def set_gains(self, speed_mps: float, kp: float, ki: float) -> None:
         self.speed_mps, self.kp, self.ki = float(speed_mps), float(kp), float(ki)
@@ -104,9 +97,7 @@ class LandDescent:
 
     def thrust_n(self, v_up_mps: float, dt_s: float) -> float:
         """The module's thrust (N, ≥ 0) for this step: hover estimate × (g + a)/g, a = P e + I ∫e, e = −speed − v̂."""
-        v = self.estimate(float(v_up_mps), dt_s)
-        self.v_est_mps = v
-        e = -self.speed_mps - v
+        e = -self.speed_mps - self.estimate(float(v_up_mps), dt_s)
         a = self.kp * e + self.integral_mps2
         if abs(a) < ACCEL_LIMIT_MPS2 or a * e < 0.0:     # anti-windup: no integrating further into the limit
             lim = INTEGRAL_LIMIT_MPS2

@@ -127,8 +127,8 @@ class ModuleFC:
         self._ff_tau_list = [0.0, 0.0, 0.0]
         self._rotor_max_n = float(vehicle.rotor.max_thrust_n)
         self._hover_share_n = 0.5 * float(vehicle.weight_n)
-        self.land = LandDescent.from_params(self._hover_share_n, self.params, seed=int(seed) * 7919 + 101 * self.sysid,
-                                            noise=imu_noise)
+        self.land = LandDescent(self._hover_share_n, 0.0, 0.0, 0.0, seed=int(seed) * 7919 + 101 * self.sysid,
+                                noise=imu_noise)       # its gains from the parameters: _cache_params
         self._cache_params()
         for w in self.params.load_warnings:
             self.statustext(4, w)
@@ -344,8 +344,7 @@ class ModuleFC:
         self._ff_timeout_s = float(self.params["FDQ_FF_TMO"])
         self._thr_mdl_fac = float(self.params["THR_MDL_FAC"])
         self._mav_type_generic = int(self.params["MAV_TYPE"]) == 0
-        if hasattr(self, "land"):
-            self.land.set_params(self.params)
+        self.land.set_params(self.params)
 
     def _on_param_change(self, name: str, value) -> None:
         if name in ("FDQ_ATT_KR", "FDQ_ATT_KW"):
