@@ -211,6 +211,14 @@ class ModuleAttitudeController:
         """Zero the integral torque (on disarm, on the ground: PX4 resets its rate integrators when landed)."""
         self.tau_I = [0.0, 0.0, 0.0]
 
+    def shift_integral(self, delta_nm) -> tuple:
+        """Add a torque (N·m, F_i) to the integral, each axis kept within ±integral_limit_nm; returns the part
+        that was added (the clamp may take some). A bumpless hand-over between a feed-forward and the integral."""
+        lim = self.integral_limit_nm
+        old = self.tau_I
+        self.tau_I = [min(lim, max(-lim, a + b)) for a, b in zip(old, delta_nm)]
+        return tuple(a - b for a, b in zip(self.tau_I, old))
+
     def update(self, R_wi, omega_i, R_wi_d, omega_d_i=None, z_c_i=None, tau_ff_i=None) -> np.ndarray:
         """Body torque τ_i (N·m, F_i).
 

@@ -14,7 +14,8 @@ MAVLink behaviour is PX4's (see fc_setpoints, fc_modes, fc_params, fc_telemetry 
     quaternion NED←FRD, thrust [0, 1] (1 = four rotors at max). Non-finite or out-of-range fields →
     the whole setpoint is dropped and counted (rx_nonfinite / rx_out_of_range). MAV_TYPE 0 (generic)
     → thrust dropped, as PX4 does.
-  * FAMDQ_MODULE_FF: constrained axis z_c and τ_d1 (NED); older than FDQ_FF_TMO → project out own body z.
+  * FAMDQ_MODULE_FF: constrained axis z_c and τ_d1 (NED); older than FDQ_FF_TMO → project out own body z,
+    the attitude integral takes over the last τ_d1 (bumpless; a fresh one takes it back).
   * COMMAND_LONG/COMMAND_INT: every one answered by COMMAND_ACK (ACCEPTED / DENIED / UNSUPPORTED /
     TEMPORARILY_REJECTED), a refusal with a STATUSTEXT saying why.
   * Servo (module-1, AUX1): DO_SET_SERVO (instance 9, 1000–2000 µs ↦ ±servo.range_rad), DO_SET_ACTUATOR
@@ -125,6 +126,8 @@ class ModuleFC:
         self._sp_omega_list = [0.0, 0.0, 0.0]
         self._ff_z_c_list = [0.0, 0.0, 1.0]
         self._ff_tau_list = [0.0, 0.0, 0.0]
+        self._ff_last_i = None          # the feed-forward of the last step it was fresh (F_i), None once handed over
+        self._ff_in_integral = None     # the part of it the integral took over when it went stale (F_i)
         self._rotor_max_n = float(vehicle.rotor.max_thrust_n)
         self._hover_share_n = 0.5 * float(vehicle.weight_n)
         self.land = LandDescent(self._hover_share_n, 0.0, 0.0, 0.0, seed=int(seed) * 7919 + 101 * self.sysid,
@@ -397,6 +400,7 @@ class ModuleFC:
         cm.last_attitude_s = now
         if not cm.armed:
             self.ctrl.reset_integral()
+            self._ff_last_i = self._ff_in_integral = None
             self.u4 = u = np.zeros(4)
             self._torque = (0.0, 0.0, 0.0)
             self.battery.step(0.0, dt_s)
@@ -422,8 +426,18 @@ class ModuleFC:
             (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = Rl
             z_c_i = (a00 * zx + a10 * zy + a20 * zz, a01 * zx + a11 * zy + a21 * zz, a02 * zx + a12 * zy + a22 * zz)
             tau_ff_i = (a00 * tx + a10 * ty + a20 * tz, a01 * tx + a11 * ty + a21 * tz, a02 * tx + a12 * ty + a22 * tz)
+            if self._ff_in_integral is not None:         # fresh again: the integral gives back what it took over
+                self.ctrl.shift_integral([-a for a in self._ff_in_integral])
+                self._ff_in_integral = None
+            self._ff_last_i = tau_ff_i
         else:
             z_c_i, tau_ff_i = (0.0, 0.0, 1.0), None                   # stale: project out own body z
+            if self._ff_last_i is not None:
+                # Bumpless: the integral takes over the last feed-forward (within its clamp), which it would
+                # otherwise have to learn from the error — module-1's link lost in the EE weight's hand-over
+                # after lift-off (liftoff.py) dropped 0.02 N·m and the frame pitched 15° (lock-step SITL).
+                self._ff_in_integral = self.ctrl.shift_integral(self._ff_last_i)
+                self._ff_last_i = None
         # Integrate only when the module can act on its attitude (not on the ground, not at idle); there the
         # integral is held, not reset — PX4 resets its rate integrals on disarm only (above) and freezes them while
         # (maybe) landed. A reset at touchdown dropped the EE weight's moment module-1 was holding (0.02 N·m) while

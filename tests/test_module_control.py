@@ -214,6 +214,15 @@ def test_integral_removes_steady_error_of_a_constant_disturbance():
     assert clamped.tau_I == [0.0, 0.0, 0.0]
 
 
+def test_shift_integral_adds_within_the_clamp_and_returns_what_it_added():
+    ctrl = ModuleAttitudeController(VEH, 0.3, 0.012, k_I=1.0, integral_limit_nm=0.04)
+    assert ctrl.shift_integral((0.01, -0.03, 0.0)) == pytest.approx((0.01, -0.03, 0.0))
+    added = ctrl.shift_integral((0.05, -0.05, 0.02))                 # x and y clip at ±0.04
+    assert ctrl.tau_I == pytest.approx([0.04, -0.04, 0.02]) and added == pytest.approx((0.03, -0.01, 0.02))
+    ctrl.shift_integral(tuple(-a for a in added))                     # the same part back
+    assert ctrl.tau_I == pytest.approx([0.01, -0.03, 0.0])
+
+
 def test_integral_does_not_wind_up_about_the_constrained_axis():
     ctrl = ModuleAttitudeController(VEH, 0.3, 0.012, k_I=1.0)
     z = [0.0, 0.0, 1.0]

@@ -261,6 +261,37 @@ def test_feed_forward_sets_constrained_axis_and_goes_stale(rig):
     assert rig.fc.torque_i[0] > 0                                             # still turning towards rot_x(0.2)
 
 
+def test_a_stale_feed_forward_is_handed_to_the_integral_and_back(rig):
+    """Bumpless: when the feed-forward goes stale (FDQ_FF_TMO) the attitude integral takes over its last value
+    (within ATT_I_LIMIT_NM), and gives it back when a fresh one arrives. Before, the output dropped it at once:
+    module-1's link lost during the EE weight's hand-over after lift-off pitched the frame 15° (lock-step SITL)."""
+    from famdq_sitl.module_fc import ATT_I_LIMIT_NM
+    level = lambda: rig.setpoint(thrust=0.3)                   # noqa: E731 — R = I = R_d: no attitude error
+    assert rig.offboard_and_arm() == (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_ACCEPTED)
+    y_ned, z_ned = list(vec_enu_to_ned(np.array([0.0, 1.0, 0.0]))), list(vec_enu_to_ned(np.array([0.0, 0.0, 1.0])))
+
+    def ff(tau_nm):                                                       # (float32 on the wire: within 1e-6)
+        rig.gcs.mav.famdq_module_ff_send(0, 1, 1, tau_nm, y_ned, z_ned)   # about y, constrained axis the own z
+    ff(0.03)
+    rig.step(0.1, setpoint=level, every=5)
+    assert rig.fc.torque_i[1] == pytest.approx(0.03, abs=1e-6)          # the feed-forward, no integral yet
+    tmo = rig.fc.params["FDQ_FF_TMO"]
+    rig.step(tmo + 0.05, setpoint=level, every=5)                         # stale now
+    assert rig.fc.ctrl.tau_I[1] == pytest.approx(0.03, abs=1e-6)        # carried by the integral …
+    assert rig.fc.torque_i[1] == pytest.approx(0.03, abs=1e-6)          # … so the output did not jump
+    ff(0.03)                                                              # fresh again
+    rig.step(0.02, setpoint=level, every=5)
+    assert rig.fc.ctrl.tau_I[1] == pytest.approx(0.0, abs=1e-6)         # given back: not counted twice
+    assert rig.fc.torque_i[1] == pytest.approx(0.03, abs=1e-6)
+    ff(0.1)                                                               # more than the clamp
+    rig.step(0.02, setpoint=level, every=5)
+    rig.step(tmo + 0.05, setpoint=level, every=5)
+    assert rig.fc.ctrl.tau_I[1] == pytest.approx(ATT_I_LIMIT_NM, abs=1e-6)   # the integral takes what it may
+    ff(0.1)
+    rig.step(0.02, setpoint=level, every=5)
+    assert rig.fc.ctrl.tau_I[1] == pytest.approx(0.0, abs=1e-6) and rig.fc.torque_i[1] == pytest.approx(0.1, abs=1e-6)
+
+
 def test_message_intervals_and_requests(rig):
     att = mavlink.MAVLINK_MSG_ID_ATTITUDE
     assert rig.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, att, 100000) == mavlink.MAV_RESULT_ACCEPTED
