@@ -111,6 +111,7 @@ class TakeoffConfig:
     altitude_m: float = param("m", default=1.0, gt=0.0, max=10.0)     # above the ground point at arming
     climb_mps: float = param("m/s", default=0.4, gt=0.0, max=3.0)     # peak climb rate
     transfer_speed_mps: float = param("m/s", default=0.5, gt=0.0, max=5.0)  # take-off point → mission start
+    transfer_accel_mps2: float = param("m/s²", default=1.0, gt=0.0, max=10.0)  # … and its peak acceleration
     settle_s: float = param("s", default=1.0, min=0.0)                # hold at altitude before the transfer
     spool_s: float = param("s", default=0.5, min=0.0)                 # armed at idle before climbing
     liftoff_ramp_mps3: float = param("m/s³", default=3.0, min=0.0, max=20.0)   # vertical integrator rise until airborne

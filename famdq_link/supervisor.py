@@ -408,7 +408,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
                 start, goal = self.mission.reference(0.0), self._climb[2]
                 d = float(np.linalg.norm(start.p_w - goal))
                 ang = rotation_angle(self._ground_R, start.R_we)
-                T = max(tj.quintic_duration(d, to.transfer_speed_mps), 1.875 * ang / 0.5, 0.5)
+                T = max(tj.quintic_duration(d, to.transfer_speed_mps, to.transfer_accel_mps2), 1.875 * ang / 0.5, 0.5)
                 self._transfer = (t, goal, start, T, logm_so3(self._ground_R.T @ start.R_we).tolist())
             t0, a, goal, T, (wx, wy, wz) = self._transfer
             p, v, acc = tj.segment(a, goal.p_w, t - t0, T)

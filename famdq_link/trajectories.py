@@ -34,9 +34,17 @@ def quintic(t: float, T: float) -> tuple[float, float, float]:
     return s, ds, dds
 
 
-def quintic_duration(distance: float, peak_speed: float) -> float:
-    """Duration of a quintic move of `distance` whose peak speed is `peak_speed` (1.875 d / v)."""
-    return 1.875 * abs(distance) / peak_speed if peak_speed > 0.0 else 0.0
+QUINTIC_PEAK_ACCEL = 10.0 / math.sqrt(3.0)   # the quintic's peak |s''| × T² (at u = ½ ∓ √3/6)
+
+
+def quintic_duration(distance: float, peak_speed: float, peak_accel: float | None = None) -> float:
+    """Duration of a quintic move of `distance` whose peak speed is at most `peak_speed` (1.875 d / v) and,
+    when given, whose peak acceleration is at most `peak_accel` (√(10/√3 · d / a))."""
+    d = abs(distance)
+    T = 1.875 * d / peak_speed if peak_speed > 0.0 else 0.0
+    if peak_accel is not None and peak_accel > 0.0:
+        T = max(T, math.sqrt(QUINTIC_PEAK_ACCEL * d / peak_accel))
+    return T
 
 
 def _smoothstep(u: float) -> tuple[float, float, float]:

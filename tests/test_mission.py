@@ -45,6 +45,26 @@ def test_quintic_and_ramped_phase_closed_forms():
     assert tj.ramped_phase(end - 1e-9, rate, ramp, total)[0] == pytest.approx(total)
 
 
+@pytest.mark.parametrize("d, v, a", [(0.12, 0.5, 1.0), (2.0, 0.5, 1.0), (1.0, 0.5, None), (0.0, 0.5, 1.0)])
+def test_quintic_duration_meets_the_peak_speed_and_the_peak_acceleration(d, v, a):
+    """T = max(1.875 d / v, √(10/√3 · d / a)): the quintic's peak speed and peak acceleration, found by sampling
+    it, stay within both bounds, and the binding one is met exactly (a short move is acceleration-bound)."""
+    T = tj.quintic_duration(d, v, a)
+    if d == 0.0:
+        assert T == 0.0
+        return
+    us = np.linspace(0.0, T, 20001)
+    _, ds, dds = np.array([tj.quintic(u, T) for u in us]).T
+    v_peak, a_peak = d * ds.max(), d * np.abs(dds).max()
+    assert v_peak <= v * (1 + 1e-9) and (a is None or a_peak <= a * (1 + 1e-6))
+    # the crossover: 1.875 d / v = √(10/√3 · d / a) at d = 10/√3 · v² / (1.875² a) = 0.41 m here
+    accel_bound = a is not None and d < 10 / math.sqrt(3) * v * v / (1.875 ** 2 * a)
+    if accel_bound:                              # 12 cm at 0.5 m/s alone: 0.45 s, 3.4 m/s²
+        assert a_peak == pytest.approx(a, rel=1e-6) and v_peak < v
+    else:
+        assert v_peak == pytest.approx(v, rel=1e-6)
+
+
 @pytest.mark.parametrize("fast_m", [0.75, 2.0, 0.2, 0.0])
 def test_two_rate_descent_closed_forms(fast_m):
     """Ramp up to `rate`, blend down to `slow_rate` ending exactly fast_m down, then slow for good; continuous
