@@ -5,10 +5,11 @@ pure functions of the tick's inputs and time, no I/O.
 
 * `_split`: a total thrust shared by the rod's statics — module-2 also carries the C-frame (0.039 N more
   at hover); the closed loop's thrust trim flown level rolled the rod at 9.5°/s² in the SITL.
-* `_learn_hover`: `hover_scale`, the closed loop's averaged vertical thrust in steady flight over the
-  model's weight (battery sag, payload, thrust curve; PX4 learns MPC_THR_HOVER alike). The open-loop
-  laws below scale their thrust by it: with the plant's thrust 9 % short of the model, the blind
-  landing reached the floor too fast and tipped a module onto its propeller (SITL).
+* `_learn_hover`: `hover_scale`, the closed loop's vertical thrust in free flight — its mean over the last
+  second less what the mean acceleration took — over the model's weight (battery sag, payload, thrust
+  curve; PX4 learns MPC_THR_HOVER alike). The open-loop laws below scale their thrust by it: with the
+  plant's thrust 9 % short of the model, the blind landing reached the floor too fast and tipped a module
+  onto its propeller (SITL).
 * `_blind_thrust` / `_blind_pair`: the blind landing (no mocap): M(g − a) until the descent speed,
   then M g, fading to zero after the predicted touchdown; the rod's roll — unobservable from the
   modules, both hinges turn about x — flown on a model I θ̈ = L(f₂ − f₁) started from a fit of the
@@ -139,8 +140,25 @@ def blind_start(t: float, last_fresh, z_default: float) -> tuple[float, float, f
 
 HOVER_SCALE_LIMITS = (0.8, 1.25)   # chosen: the learned hover thrust / the model's weight is trusted within these
 HOVER_LEARN_PHASES = ("transfer", "track", "hold")   # closed-loop free flight after the take-off settled
-HOVER_LEARN_AIRBORNE_S = 1.0       # … and the climb, from this long after lift-off (the 1 s thrust average has left the
-                                   # floor and the lift-off ramp behind; the climb's own acceleration is ≤ 3 % of g)
+HOVER_LEARN_AIRBORNE_S = 1.0       # … and the climb, from this long after lift-off (the lift-off ramp behind it)
+# The estimate: the mean vertical thrust over the last HOVER_WINDOW_S of consecutive qualified ticks, less M times
+# their mean vertical acceleration (from the heights), once they span HOVER_MIN_SPAN_S. Chosen. Before, a 1 s exponential average of
+# the thrust alone: a transfer's quintic (≤ 1 m/s²) left it 1 % high, and a blind landing flown on it ran 27 cm
+# behind its plan and dropped from there at the planned touchdown (SITL, mocap lost as a transfer ended).
+HOVER_WINDOW_S, HOVER_MIN_SPAN_S = 1.0, 0.5
+HOVER_FIT_EVERY_S = 0.1            # the estimate is refitted this often (≈ 50 µs)
+HOVER_END_S = 0.1                  # the speed at each end of the window: the height's slope over this long there
+
+
+
+
+def _line_fit(points) -> tuple[float, float]:
+    """(mean t, slope) of the least-squares line through [(t, z)] (at least two distinct t)."""
+    n = len(points)
+    tm = sum(a for a, _ in points) / n
+    zm = sum(z for _, z in points) / n
+    stt = sum((a - tm) * (a - tm) for a, _ in points)
+    return tm, sum((a - tm) * (z - zm) for a, z in points) / stt
 
 
 class DescentLaws:
@@ -185,19 +203,41 @@ class DescentLaws:
         self._roll_pred = [roll, rate, t]
 
     def _learn_hover(self, inp) -> None:
-        """hover_scale from the closed loop's averaged vertical thrust in steady free flight — what the model
+        """hover_scale from the closed loop's vertical thrust in free flight (HOVER_WINDOW_S) — what the model
         misses (battery sag, payload, the thrust curve), as PX4's hover-thrust estimator learns MPC_THR_HOVER.
         The open-loop laws (mocap hold, blind landing, the descent's feed-forward) multiply by it. Learned from
         HOVER_LEARN_AIRBORNE_S after lift-off on: a mocap loss late in the climb of a plant 20 % stronger than the
         model had the blind landing fly the model's weight and climb to 4.4 m at 2.8 m/s (sweep case 5013)."""
-        s = inp.state
+        s, t, f = inp.state, inp.t_s, inp.vertical_thrust_n
         climbing = self.phase == "takeoff" and self._lifted_at is not None \
-            and inp.t_s - self._lifted_at >= HOVER_LEARN_AIRBORNE_S
-        if inp.hover_thrust_n is None or not (climbing or self.phase in HOVER_LEARN_PHASES) or not inp.fresh \
-                or s is None or abs(float(s.v_w[2])) > 0.3:
+            and t - self._lifted_at >= HOVER_LEARN_AIRBORNE_S
+        win = self._hover_win
+        if f is None or not (climbing or self.phase in HOVER_LEARN_PHASES) or not inp.fresh or s is None:
+            win.clear()                     # the window holds consecutive qualified ticks only
+            self._hover_fit_t = -math.inf
             return
+        win.append((t, f, float(s.p_w[2])))
+        while t - win[0][0] > HOVER_WINDOW_S:
+            win.popleft()
+        t0 = win[0][0]
+        if t - t0 < HOVER_MIN_SPAN_S or t - self._hover_fit_t < HOVER_FIT_EVERY_S:
+            return
+        self._hover_fit_t = t
+        # The mean thrust less what the mean acceleration took, M Δv / Δt — exact whatever the acceleration did in
+        # between (a quintic's is not linear). The speeds at the window's ends are slopes of lines fitted to the
+        # height over HOVER_END_S there: the estimate's own speed (its noise ≈ 0.1–0.25 m/s in a hover), differenced,
+        # left the hover thrust 0.6 % off in a hover, a quadratic fitted to the whole window's height 3 % in a
+        # transfer (SITL; this way within 0.15 %). Not the model's drag at the mean speed: subtracted too, the
+        # estimate moved 0.3 % away from the plant's in a transfer.
+        head = [(a, z) for a, _, z in win if a <= t0 + HOVER_END_S]
+        tail = [(a, z) for a, _, z in win if a >= t - HOVER_END_S]
+        if len(head) < 3 or len(tail) < 3:  # ticks too sparse for the end speeds: keep the last estimate
+            return
+        (ta, va), (tb, vb) = _line_fit(head), _line_fit(tail)
+        between = [f for a, f, _ in win if ta < a <= tb]
+        hover_n = sum(between) / len(between) - self.vehicle.total_mass_kg * (vb - va) / (tb - ta)
         lo, hi = HOVER_SCALE_LIMITS
-        self.hover_scale = min(hi, max(lo, inp.hover_thrust_n / self.vehicle.weight_n))
+        self.hover_scale = min(hi, max(lo, hover_n / self.vehicle.weight_n))
 
     def _blind_speed_change(self) -> tuple[float, float, float]:
         """(s0, sign, t_acc) of the plan: from the start's sink speed s0 to blind_descent_mps at blind_accel_mps2

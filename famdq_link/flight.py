@@ -107,7 +107,7 @@ def _finite_command(cmd) -> bool:
 _MODULE_INPUTS_FIELDS = ("link_age_s", "heartbeat_seen", "heartbeat_t_s", "armed", "offboard", "signing", "params",
                          "params_done", "params_missing", "latency_s")
 _INPUTS_FIELDS = ("t_s", "modules", "state", "fresh", "results", "command_finite", "saturated", "module_yaw_rad",
-                  "trim_thrust_n", "last_thrust_n", "hover_thrust_n")
+                  "trim_thrust_n", "last_thrust_n", "vertical_thrust_n")
 if (tuple(f.name for f in dataclasses.fields(ModuleInputs)) != _MODULE_INPUTS_FIELDS
         or tuple(f.name for f in dataclasses.fields(Inputs)) != _INPUTS_FIELDS):
     raise ImportError("famdq_link.flight: supervisor_io's ModuleInputs/Inputs fields changed; update _inputs")
@@ -157,7 +157,7 @@ class CentralController:
         self._finite, self._saturated = True, False
         self._trim = None
         self._last_f = None                # the last closed-loop thrust pair (None outside tracking)
-        self._hover_n = None               # vertical thrust of both, the same 1 s average: what holding the weight takes
+        self._vertical_n = None            # vertical thrust of both at the last closed-loop tick (hover learning)
         self._servo_rad = 0.0
         self._control_prev = "none"
         self._t_ctrl = None
@@ -287,7 +287,7 @@ class CentralController:
                                      bool(link.armed), bool(link.in_offboard), bool(getattr(link, "signing", False)),
                                      params, done, missing, _latency_s(link)))
         return Inputs(t, (mods[0], mods[1]), state, health.fresh, self._results, self._finite, self._saturated,
-                      _NO_YAW, self._trim, self._last_f, self._hover_n)
+                      _NO_YAW, self._trim, self._last_f, self._vertical_n)
 
     def _params_view(self, i):
         """(params copy, done, missing) of module i's parameter read; the copy is made again only when the
@@ -385,9 +385,7 @@ class CentralController:
                 self._last_f = f
                 trim = self._trim
                 self._trim = f if trim is None else (trim[0] + k * (f[0] - trim[0]), trim[1] + k * (f[1] - trim[1]))
-                f_z = f[0] * _axis_z(cmd.modules[0]) + f[1] * _axis_z(cmd.modules[1])
-                hover = self._hover_n
-                self._hover_n = f_z if hover is None else hover + k * (f_z - hover)
+                self._vertical_n = f[0] * _axis_z(cmd.modules[0]) + f[1] * _axis_z(cmd.modules[1])
             else:
                 self.counters["nonfinite_refused"] += 1
                 cmd = self._safe
@@ -399,7 +397,7 @@ class CentralController:
             self.last_command = cmd
         else:
             self._t_ctrl = None
-            self._finite, self._saturated, self._last_f = True, False, None
+            self._finite, self._saturated, self._last_f, self._vertical_n = True, False, None, None
             if control == "idle" and out.phase in ("disarm", "takeoff", "aborted", "done"):
                 self._servo_rad = 0.0       # on the ground: servo neutral (EE in line with the frame)
             if control in ("idle", "level"):

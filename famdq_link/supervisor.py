@@ -127,6 +127,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
         self._weak, self._vz_i, self._az = None, 0.0, None   # descent on both: the module short of thrust, ∫ e, a_z
         self._last_thrust = self._trim_seen = None   # the closed loop's last thrust pair and its trim
         self.hover_scale = 1.0              # the closed loop's hover thrust / the model's weight (descent._learn_hover)
+        self._hover_win, self._hover_fit_t = deque(), -math.inf   # its window (t, vertical thrust, z), last fit
         self._roll_hist = deque()           # (t, roll) of fresh states over ROLL_FIT_S (start of the blind roll model)
         self._roll_pred = None              # [roll, rate, t] of the blind roll model
         self._touch_since = self._pressed_since = None

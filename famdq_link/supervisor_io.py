@@ -49,7 +49,7 @@ class Inputs:
     module_yaw_rad: tuple[float, float] = (0.0, 0.0)
     trim_thrust_n: tuple[float, float] | None = None   # the modules' thrusts averaged over the last closed-loop second
     last_thrust_n: tuple[float, float] | None = None   # the closed loop's last thrust pair (None when not tracking)
-    hover_thrust_n: float | None = None  # vertical part of both modules' thrusts averaged over the last closed-loop second
+    vertical_thrust_n: float | None = None  # vertical part of both modules' thrusts at the last closed-loop tick, N
 
 
 @dataclass

@@ -221,7 +221,8 @@ def test_blind_landing_on_a_plant_off_its_thrust_model_uses_the_learned_hover_th
                                plant={"thrust_scale": thrust_scale}, mocap={"dropouts": [[9.0, 40.0]]},
                                duration_s=16.0), config=load_flight_config())
     events = assert_safe_end(sim, log, "mocap_stale")
-    assert sim.controller.supervisor.hover_scale == pytest.approx(1.0 / thrust_scale, rel=0.03), events
+    # within 1 %: a 1 % error had the blind landing 27 cm behind its plan at the planned touchdown (measured 0.2 %)
+    assert sim.controller.supervisor.hover_scale == pytest.approx(1.0 / thrust_scale, rel=0.01), events
     assert "blind_land" in log.phase
     # the descent as planned: its speed stays near blind_descent_mps, not the runaway of a thrust deficit
     fs = load_flight_config().failsafe
@@ -338,7 +339,8 @@ def test_a_mocap_loss_in_the_climb_lands_blind_on_the_hover_thrust_learned_in_it
     events = [f"{e.t_s:.2f} {e.kind}: {e.text}" for e in c.events]
     assert log.first_time("takeoff") is not None and "mocap_stale" in c.supervisor.failsafes, events
     assert any("→ mocap_hold" in e for e in events if float(e.split()[0]) < 4.5), events   # lost in the take-off
-    assert c.supervisor.hover_scale == pytest.approx(0.9 / 1.085, rel=0.04), events       # measured 0.842
+    assert c.supervisor.hover_scale == pytest.approx(0.9 / 1.085, rel=0.02), events       # measured 0.841, 1.4 %
+    # high (0.842 before): learned in the climb's last 0.5 s, rising at up to 0.5 m/s (its drag is not taken off)
     i_loss = min(range(len(log.t_s)), key=lambda k: abs(log.t_s[k] - 4.2))
     assert log.max_z_m(4.2) < log.z_m[i_loss] + 0.15, events                             # it never climbed away
     assert not sim.plant.truth().crashed and c.phase == "done", events

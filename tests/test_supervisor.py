@@ -45,14 +45,19 @@ class World:
         self.events = []
         self.outputs = []
         self.max_tilt = 0.0
+        self.R_wb, self.omega_b = np.eye(3), np.zeros(3)
+        self.weight_scale = None          # set: the closed loop's vertical thrust is M (s g + a) (hover learning)
+        self.vertical_n = None
 
     def state(self):
-        return VehicleState(t_s=self.t, p_w=self.p.copy(), v_w=self.v.copy(), R_wb=np.eye(3), omega_b=np.zeros(3),
-                            R_we=np.eye(3), phi_rad=(0.0, 0.0), theta_rad=(0.0, 0.0))
+        return VehicleState(t_s=self.t, p_w=self.p.copy(), v_w=self.v.copy(), R_wb=self.R_wb.copy(),
+                            omega_b=self.omega_b.copy(), R_we=np.eye(3), phi_rad=(0.0, 0.0), theta_rad=(0.0, 0.0))
 
     def step(self):
         inp = Inputs(self.t, tuple(replace(m) for m in self.mods), state=self.state(), fresh=self.fresh,
-                     results=dict(self.results), command_finite=self.finite, saturated=self.saturated)
+                     results=dict(self.results), command_finite=self.finite, saturated=self.saturated,
+                     vertical_thrust_n=self.vertical_n,
+                     last_thrust_n=None if self.vertical_n is None else (0.5 * self.vertical_n, 0.5 * self.vertical_n))
         out = self.sup.update(inp)
         self.outputs.append(out)
         self.events += out.events
@@ -80,9 +85,14 @@ class World:
         return out
 
     def _dynamics(self, out):
+        self.vertical_n = None
         if out.control == "track":
+            v0 = self.v[2]
             self.v = (out.reference.p_w - self.p) / DT if self.t > 0 else out.reference.v_w
             self.p = out.reference.p_w.copy()
+            if self.weight_scale is not None:
+                a = (self.v[2] - v0) / DT
+                self.vertical_n = VEHICLE.total_mass_kg * (self.weight_scale * GRAVITY_MPS2 + a)
         elif out.control == "level":
             a = sum(out.thrust_n) / VEHICLE.total_mass_kg - GRAVITY_MPS2
             self.v = self.v + np.array([0, 0, a]) * DT
@@ -552,3 +562,15 @@ def test_blind_thrust_split_keeps_the_statics_and_brakes_the_predicted_roll():
         out = w.sup.update(Inputs(w.t, tuple(w.mods), state=w.state(), fresh=False, trim_thrust_n=(2.0, 2.4)))
     roll, roll_rate, _ = w.sup._roll_pred
     assert abs(roll) < 0.01 and abs(roll_rate) < 0.01
+
+
+@pytest.mark.parametrize("scale", [0.9, 1.1])
+def test_hover_thrust_is_learned_without_the_bias_of_the_references_acceleration(scale):
+    """A vehicle needing `scale` × the model's weight, tracking a take-off and a 0.35 m transfer down exactly: the
+    learned hover_scale is `scale` right after the transfer (the window's mean thrust less M × its mean
+    acceleration). The thrust's 1 s exponential average, the estimate before, is 1.6 % high here (its plain mean
+    over the last second 3.6 %)."""
+    w = flown(mission_from_dict({"kind": "hover", "point_m": [0.0, 0.0, 0.7], "duration_s": 3.0}))
+    w.weight_scale = scale
+    assert w.run_until(lambda w: w.sup.phase == "track", 60), w.text()
+    assert w.sup.hover_scale == pytest.approx(scale, rel=1e-3)
