@@ -34,6 +34,7 @@ import math
 
 import numpy as np
 
+from famdq_link.supervisor_io import Output
 from famdq_link.vehicle import GRAVITY_MPS2
 
 ROLL_FIT_S = 0.25       # chosen: window of the roll-rate fit at a mocap loss (noise ≈ 1 mrad → ≈ 0.5°/s)
@@ -150,6 +151,14 @@ HOVER_FIT_EVERY_S = 0.1            # the estimate is refitted this often (≈ 50
 HOVER_END_S = 0.1                  # the speed at each end of the window: the height's slope over this long there
 
 
+DESCENT_CONTACT_M = 0.015   # chosen: a descent at 0.7 m/s covers it in 20 ms — motors off at the feet's contact
+# The last this far (the lower rod end above the ground point, m) both modules fly level: no yaw-damping tilt.
+# A module still tilted at touchdown strikes the floor on one corner first at the lost module's MPC_LAND_SPEED:
+# module-1 (rigid to the frame in pitch) kicked it to 4 rad/s about the rod and over its feet (SITL). Chosen
+# (0.17 s at 0.6 m/s) from lock-step link cuts 3–6 s into the failsafe tests' flight (either module, every 0.2 s,
+# seeds 3–6: 128 cases): 29 tipped without it, 8 with 0.1 m; seeds 3–4: 11 with 0.05 m, 7 with 0.15 m (0.1 m: 2);
+# seeds 5–6: 6 with 0.08 m, 7 with 0.12 m (0.1 m: 6).
+DESCENT_LEVEL_M = 0.10
 
 
 def _line_fit(points) -> tuple[float, float]:
@@ -163,6 +172,32 @@ def _line_fit(points) -> tuple[float, float]:
 
 class DescentLaws:
     """Mixin: the level-mode thrust laws (see the module docstring)."""
+
+    def _descent_tick(self, t, inp):
+        """One tick of the `descent` phase: touchdown (estimate, or the lower rod end at the floor) → disarm;
+        else the level thrust pair, the yaw damped by a tilt above DESCENT_LEVEL_M; open-loop without mocap."""
+        tilt = (0.0, 0.0)
+        if inp.fresh and inp.state is not None and not self._descent_open_loop:
+            if self._touchdown(t, inp):
+                return self._to_disarm(t, "touchdown (coordinated descent)")
+            # the lower rod end (a rolled rod's feet touch that much earlier, thrust still on: SITL 76°)
+            low_end_m = inp.state.p_w[2] - self.vehicle.geometry.arm_length_m * abs(float(inp.state.R_wb[2, 1])) \
+                - self._ground[2]
+            if low_end_m < DESCENT_CONTACT_M:
+                # Touchdown by height alone: this descent arrives at the lost module's MPC_LAND_SPEED
+                # (≥ 0.6 m/s in PX4) and bounces, and thrust on the floor (the yaw-damping tilt) pitched
+                # the vehicle over before it came to rest (SITL: 20° in 0.2 s).
+                return self._to_disarm(t, "touchdown (coordinated descent): at the floor")
+            pair = self._descent_thrust(t, inp)
+            if low_end_m >= DESCENT_LEVEL_M:
+                tilt = self._yaw_damping_tilt(inp, pair)
+            if self._since(t) > self.cfg.failsafe.landing_timeout_s:
+                return self._landing_timeout(t, inp)
+        else:
+            pair, done = self._blind_thrust(t, inp)
+            if done:
+                return self._to_disarm(t, "coordinated descent: predicted touchdown passed")
+        return Output(self.phase, control="level", thrust_n=pair, tilt_rad=tilt)
 
     @staticmethod
     def _roll_of(s) -> tuple[float, float]:

@@ -40,12 +40,14 @@ Failsafes (each: an Event with the reason, a counter, a defined reaction):
                 cue from the modules' own telemetry (module-1's gyro, a module off level) cuts the thrust
                 at once → disarm (thrust on the floor pitched the frame over its feet). Mocap back →
                 closed-loop `land`.
-  link_loss     nothing (heartbeat or attitude telemetry) from module i for link_loss_s: `descent` — both
-                modules level; the one that may still hear us gets the vertical-speed loop's thrust, the
-                one we still fly keeps the rod level with a roll PID (its thrust matches the lost one's
-                own Land thrust) and damps the yaw by tilting (τz = L t_x); the lost module relies on its
-                own COM_OF_LOSS_T → Land. Touchdown (or the blind time without mocap) → disarm; a module
-                that cannot confirm the disarm is reported and left to its auto-disarm.
+  link_loss     nothing (heartbeat or attitude telemetry) from module i for link_loss_s — or the roll or
+                altitude lost while it is silent for LINK_QUIET_S (thrust_watch.py: its link, not a thrust
+                loss): `descent` — both modules level; the one that may still hear us gets the vertical-speed
+                loop's thrust, the one we still fly keeps the rod level with a roll PID (its thrust matches the
+                lost one's own Land thrust) and damps the yaw by tilting (τz = L t_x) until the last
+                DESCENT_LEVEL_M; the lost module relies on its own COM_OF_LOSS_T → Land. Touchdown (or the
+                blind time without mocap) → disarm; a module that cannot confirm the disarm is reported and
+                left to its auto-disarm.
   offboard_lost a module leaves offboard or disarms in flight: it is sent AUTO.LAND, the other flies the
                 same `descent`. Refusals before arming: offboard refused → aborted; arm refused →
                 disarm the other, aborted, the reason (ACK + STATUSTEXT) in the event.
@@ -96,7 +98,6 @@ from famdq_link.supervisor_io import Event, Inputs, ModuleInputs, Output, _hold,
 FLYING = ("takeoff", "transfer", "track", "hold", "land", "mocap_hold", "blind_land", "descent", "interact")
 PREARM = ("connect", "preflight", "stream", "offboard", "arm")
 TERMINAL = ("done", "aborted", "killed")
-DESCENT_CONTACT_M = 0.015   # chosen: a descent at 0.7 m/s covers it in 20 ms — motors off at the feet's contact
 
 
 class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTests, LiftoffInputs, Reclaim):
@@ -305,7 +306,10 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
             self._to_disarm(t, "cannot lift off")
             return
         roll_lost = self._roll_lost(t, s)
-        if roll_lost or self._altitude_lost(t, s):
+        lost = roll_lost or self._altitude_lost(t, s)
+        if lost and self._quiet_module(inp) is not None:   # thrust_watch.py: its link, not its thrust
+            return self._quiet_link_descent(t, inp, s, "roll" if roll_lost else "altitude")
+        if lost:
             ref = self._ref
             if roll_lost:
                 self._failsafe(t, "saturation", f"cannot hold the roll: {math.degrees(self.roll_error_rad(s)):.1f}° "
@@ -476,25 +480,6 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
             self._tilt_sent = tilt
             return Output(self.phase, control="level", thrust_n=pair, tilt_rad=tilt)
         if self.phase == "descent":
-            tilt = (0.0, 0.0)
-            if inp.fresh and inp.state is not None and not self._descent_open_loop:
-                if self._touchdown(t, inp):
-                    return self._to_disarm(t, "touchdown (coordinated descent)")
-                # the lower rod end (a rolled rod's feet touch that much earlier, thrust still on: SITL 76°)
-                if inp.state.p_w[2] - self.vehicle.geometry.arm_length_m * abs(float(inp.state.R_wb[2, 1])) \
-                        < self._ground[2] + DESCENT_CONTACT_M:
-                    # Touchdown by height alone: this descent arrives at the lost module's MPC_LAND_SPEED
-                    # (≥ 0.6 m/s in PX4) and bounces, and thrust on the floor (the yaw-damping tilt) pitched
-                    # the vehicle over before it came to rest (SITL: 20° in 0.2 s).
-                    return self._to_disarm(t, "touchdown (coordinated descent): at the floor")
-                pair = self._descent_thrust(t, inp)
-                tilt = self._yaw_damping_tilt(inp, pair)
-                if self._since(t) > self.cfg.failsafe.landing_timeout_s:
-                    return self._landing_timeout(t, inp)
-            else:
-                pair, done = self._blind_thrust(t, inp)
-                if done:
-                    return self._to_disarm(t, "coordinated descent: predicted touchdown passed")
-            return Output(self.phase, control="level", thrust_n=pair, tilt_rad=tilt)
+            return self._descent_tick(t, inp)               # descent.py
         self._ref = ref
         return Output(self.phase, control="track", reference=ref, **self._liftoff_inputs(t, inp))

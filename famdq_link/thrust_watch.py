@@ -20,6 +20,11 @@ ALT_LOSS_M, ALT_LOSS_MPS, ALT_LOSS_S = 0.05, 0.3, 0.05
 # 4°, not 6°: 20 ms earlier, the rod's roll rate then ≈ 50 instead of 70°/s (module-2 × 0.5: level at the
 # floor instead of −14°, SITL).
 ROLL_LOSS_RAD, ROLL_LOSS_S = math.radians(4.0), 0.03
+# A module silent this long (5 of its 50 Hz attitude telemetry messages) may be a link going: a thrust-loss
+# judgment then starts the link-loss descent instead. Chosen: a module-2 link cut in the hand-over to tracking
+# rolled the rod 6° in 0.27 s; "cannot hold the roll" flew a descent on both modules, one of which could not
+# hear it: it sank at 1.5 m/s and tipped (SITL); waiting for link_loss_s let the rod roll to 42°.
+LINK_QUIET_S = 0.1
 LIFTOFF_M, LIFTOFF_S = 0.1, 0.2   # chosen: the reference this far above a vehicle still on the ground (within
                                   # touchdown_height_m), this long → cannot lift off (a normal climb lags ≈ 5 cm)
 
@@ -53,6 +58,23 @@ class ThrustWatch:
             return t - self._alt_loss_since >= ALT_LOSS_S
         self._alt_loss_since = None
         return False
+
+    @staticmethod
+    def _quiet_module(inp):
+        """The module (0/1) silent the longest, if more than LINK_QUIET_S (s); else None."""
+        i = max((0, 1), key=lambda k: inp.modules[k].link_age_s)
+        return i if inp.modules[i].link_age_s > LINK_QUIET_S else None
+
+    def _quiet_link_descent(self, t, inp, s, what: str):
+        """The roll or the altitude (`what`) lost while a module is quiet: its link is going — it flies its last
+        setpoint (until COM_OF_LOSS_T) deaf to the loop, so the loop cannot hold the rod. Not a thrust loss (that
+        descent would fly the quiet module): the link-loss descent at once, the other module keeping the rod level."""
+        i = self._quiet_module(inp)
+        lost = (f"the rod {math.degrees(self.roll_error_rad(s)):.1f}° off its roll" if what == "roll" else
+                f"{self._ref.p_w[2] - s.p_w[2]:.2f} m below the reference")
+        self._failsafe(t, "link_loss", f"module{i + 1} silent for {inp.modules[i].link_age_s:.2f} s and {lost}: its "
+                                       "link is going; coordinated level descent, module relies on COM_OF_LOSS_T → Land")
+        return self._start_descent(t, inp, lost=i, reclaim=True)
 
     def roll_error_rad(self, s) -> float:
         """The rod's roll (asin of y_b's z component, rad; > 0: module-2's end higher) of the estimate s less

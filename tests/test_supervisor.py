@@ -564,6 +564,44 @@ def test_blind_thrust_split_keeps_the_statics_and_brakes_the_predicted_roll():
     assert abs(roll) < 0.01 and abs(roll_rate) < 0.01
 
 
+def test_a_roll_lost_while_a_module_is_silent_is_its_link_not_a_thrust_loss():
+    """The rod rolls 6° off while module-2 has been silent for 0.2 s (a link going: it flies its last setpoint,
+    deaf): the link-loss descent at once, on module-1 alone — not "cannot hold the roll", whose descent flies the
+    silent module too (the SITL: it sank at 1.5 m/s and tipped). Both links fresh: the thrust-loss descent."""
+    roll = math.radians(6.0)
+    rolled = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(roll), -math.sin(roll)], [0.0, math.sin(roll), math.cos(roll)]])
+    for silent in (True, False):
+        w = _fly_to_track()
+        w.R_wb = rolled
+        if silent:
+            w.mods[1].link_age_s = 0.2              # above LINK_QUIET_S, below link_loss_s
+        assert w.run_until(lambda w: w.sup.phase == "descent", 0.2), w.text()
+        if silent:
+            assert w.sup.failsafes == ["link_loss"] and "module2 silent for 0.20 s" in w.text(), w.text()
+            assert w.sup._lost == 1 and not w.sup._both_flown
+        else:
+            assert w.sup.failsafes == ["saturation"] and "cannot hold the roll" in w.text(), w.text()
+            assert w.sup._both_flown
+
+
+def test_the_coordinated_descent_flies_level_near_the_floor():
+    """The yaw-damping tilt of the module we fly stops DESCENT_LEVEL_M above the floor (the lower rod end over the
+    ground point): a module tilted at touchdown struck on one corner first and tipped the frame over its feet (SITL)."""
+    from famdq_link.descent import DESCENT_LEVEL_M
+    w = _fly_to_track()
+    w.omega_b = np.array([0.0, 0.0, 0.5])          # yawing: the descent damps it by tilting module-2
+    w.mods[0].link_age_s = 1.0
+    seen = []                                       # (height of the estimate above the ground point, tilt)
+    while not w.sup.terminal and w.t < 60.0:
+        h = w.p[2] - Z_GROUND
+        out = w.step()
+        if out.phase == "descent":
+            seen.append((h, max(abs(a) for a in out.tilt_rad)))
+    high = [tilt for h, tilt in seen if h > DESCENT_LEVEL_M + 0.01]
+    low = [tilt for h, tilt in seen if h < DESCENT_LEVEL_M - 0.01]
+    assert high and low and min(high) > 0.01 and max(low) == 0.0, seen[-20:]
+
+
 @pytest.mark.parametrize("scale", [0.9, 1.1])
 def test_hover_thrust_is_learned_without_the_bias_of_the_references_acceleration(scale):
     """A vehicle needing `scale` × the model's weight, tracking a take-off and a 0.35 m transfer down exactly: the
