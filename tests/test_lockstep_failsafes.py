@@ -9,36 +9,20 @@ keys (mocap dropouts/jump, link outages) or from famdq_sitl.faults (one-way upli
 controller output, plant thrust loss). tests/test_flight.py covers the same failsafes on a fake plant.
 """
 
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
 from famdq_link.flight_config import load_flight_config
 from famdq_sitl import faults as F
 from famdq_sitl.lockstep import LockstepSim
-from famdq_sitl.scenario import bundled_scenario, load_scenario, scenario_from_dict
+from famdq_sitl.scenario import bundled_scenario, load_scenario
 
 T_FAULT = 6.0
 DISARM_WITHIN_S = 8.0       # landing begun → both FCs disarmed (measured 1.0–4.0 s; a lost module: forced after 3 s)
 LANDING = ("land", "descent", "blind_land", "disarm")
 MAX_TILT_IN_FLIGHT_DEG = 45.0   # the frame pitches to accelerate (it carries the thrust); measured ≤ 34° here
-HOVER = {"kind": "hover", "point_m": [0.0, 0.0, 0.5], "duration_s": 2.5}   # tracking 5.4 → 7.9 s
-
-
-def short_config(**geofence):
-    base = load_flight_config()
-    cfg = replace(base, takeoff=replace(base.takeoff, altitude_m=0.5, climb_mps=0.5, settle_s=0.5))
-    if geofence:
-        cfg = replace(cfg, geofence=replace(cfg.geofence, **geofence))
-    return cfg
-
-
-def scenario(mission=None, duration_s=16.0, **keys):
-    data = {"name": "failsafe", "seed": 3, "duration_s": duration_s,
-            "window": {"relative_to": "mission", "start_s": 0.2, "end_s": 0.5}, "mission": mission or HOVER}
-    data.update(keys)
-    return scenario_from_dict(data)
+# The template (take-off to 0.5 m, a hover at 0.5 m) lives with the link-cut grid that flies it too.
+from famdq_tools.link_cut_grid import scenario, short_config  # noqa: E402
 
 
 def fly(scen, setup=None, config=None):

@@ -3,7 +3,7 @@ lost: coordinated descent that keeps the vehicle upright"), lock-step on the MuJ
 tests/test_lockstep_failsafes.py (take-off to 0.5 m, hover). The link is cut both ways for 4 s.
 
 Found by cutting either module's link every 0.2 s from 3 to 6 s (lift-off is at 2.86 s) with seeds 3–6: 60 of
-those 128 flights tipped over before these changes, 6 after (the session-8 note has the table):
+those 128 flights tipped over before these changes, 7 after (python -m famdq_tools.link_cut_grid --seeds 3,4,5,6):
   * in the EE weight's hand-over after lift-off (liftoff.py) a lost module-1 dropped the weight's feed-forward
     after FDQ_FF_TMO and pitched the frame 15° — its FC now hands a stale feed-forward to its integral;
   * the rod rolled past "cannot hold the roll" before the link-loss timeout, and the thrust-loss descent flew
