@@ -143,11 +143,12 @@ HOVER_SCALE_LIMITS = (0.8, 1.25)   # chosen: the learned hover thrust / the mode
 HOVER_LEARN_PHASES = ("transfer", "track", "hold")   # closed-loop free flight after the take-off settled
 HOVER_LEARN_AIRBORNE_S = 1.0       # … and the climb, from this long after lift-off (the lift-off ramp behind it)
 # The estimate: the mean vertical thrust over the last HOVER_WINDOW_S of consecutive qualified ticks, less M times
-# their mean vertical acceleration (from the heights), once they span HOVER_MIN_SPAN_S. Chosen. Before, a 1 s exponential average of
-# the thrust alone: a transfer's quintic (≤ 1 m/s²) left it 1 % high, and a blind landing flown on it ran 27 cm
-# behind its plan and dropped from there at the planned touchdown (SITL, mocap lost as a transfer ended).
+# their mean vertical acceleration (from the heights), once they span HOVER_MIN_SPAN_S. Chosen. Before, a 1 s
+# exponential average of the thrust alone: a transfer's quintic (≤ 1 m/s²) left it 1 % high, and a blind landing
+# flown on it ran 27 cm behind its plan and dropped from there at the planned touchdown (SITL, mocap lost as a
+# transfer ended).
 HOVER_WINDOW_S, HOVER_MIN_SPAN_S = 1.0, 0.5
-HOVER_FIT_EVERY_S = 0.1            # the estimate is refitted this often (≈ 50 µs)
+HOVER_FIT_EVERY_S = 0.1            # the estimate is refitted this often (≈ 40 µs a fit)
 HOVER_END_S = 0.1                  # the speed at each end of the window: the height's slope over this long there
 
 
@@ -269,7 +270,7 @@ class DescentLaws:
         if len(head) < 3 or len(tail) < 3:  # ticks too sparse for the end speeds: keep the last estimate
             return
         (ta, va), (tb, vb) = _line_fit(head), _line_fit(tail)
-        between = [f for a, f, _ in win if ta < a <= tb]
+        between = [thrust for a, thrust, _ in win if ta < a <= tb]
         hover_n = sum(between) / len(between) - self.vehicle.total_mass_kg * (vb - va) / (tb - ta)
         lo, hi = HOVER_SCALE_LIMITS
         self.hover_scale = min(hi, max(lo, hover_n / self.vehicle.weight_n))
