@@ -70,6 +70,7 @@ class Commander:
         self.failsafe: str | None = None
         self._landed_since_s: float | None = None
         self._armed_since_s: float | None = None
+        self._took_off = False                                         # since this arming (COM_DISARM_PRFLT)
         self.counters = {"arm_denied": 0, "mode_denied": 0, "failsafe_offboard_loss": 0, "auto_disarm": 0}
 
     # ---- inputs --------------------------------------------------------------------------
@@ -84,6 +85,8 @@ class Commander:
         landed = bool(landed)
         if landed and self.landed is not True:
             self._landed_since_s = now_s
+        if not landed and self.armed:
+            self._took_off = True            # PX4's _have_taken_off_since_arming: ends the preflight auto-disarm
         self.landed = landed
 
     # ---- queries -------------------------------------------------------------------------
@@ -147,6 +150,7 @@ class Commander:
                 return TEMPORARILY_REJECTED, "Arming denied: " + reason
         self.armed = True
         self._armed_since_s = now_s
+        self._took_off = False
         self.failsafe = None
         return ACCEPTED, ""
 
@@ -187,7 +191,8 @@ class Commander:
                 self.disarm()
                 self.counters["auto_disarm"] += 1
                 events.append((6, "Disarmed by auto-disarm on land"))
-            elif self.main != Main.OFFBOARD and min(landed_for, armed_for) >= float(p["COM_DISARM_PRFLT"]) > 0:
+            elif self.main != Main.OFFBOARD and not self._took_off \
+                    and min(landed_for, armed_for) >= float(p["COM_DISARM_PRFLT"]) > 0:
                 self.disarm()
                 self.counters["auto_disarm"] += 1
                 events.append((6, "Disarmed by auto preflight disarming"))
