@@ -31,13 +31,22 @@ class DisarmPhase:
     """`_disarming(t, inp) -> Output`: one tick of the disarm phase (done/aborted once confirmed)."""
 
     disarm_unconfirmed: tuple = ()      # modules (0/1) the phase ended without a confirmed disarm (link lost)
+    _lost_wait_told = False             # the wait for a lost module's link was announced
 
     def _disarming(self, t, inp: Inputs) -> Output:
         # Disarmed only by heartbeats newer than the request: an older one may predate an arm in flight.
-        # A module whose link is lost cannot confirm: after the command timeout it is left to its own
+        # A module whose link is lost cannot confirm: it is asked again (the forced disarm below, every command
+        # timeout) for failsafe.lost_disarm_wait_s more — a link that returns gets it disarmed, where before the
+        # flight ended and left it armed at idle on the floor (COM_DISARM_LAND −1) — then left to its own
         # failsafe (COM_OF_LOSS_T → Land, auto-disarm if COM_DISARM_LAND ≥ 0), reported as an error.
         lost = [i for i, m in enumerate(inp.modules) if m.link_age_s > self.cfg.failsafe.link_loss_s]
-        waited = t - self._t_disarm0 > self.cfg.preflight.command_timeout_s
+        timeout, wait = self.cfg.preflight.command_timeout_s, self.cfg.failsafe.lost_disarm_wait_s
+        waited = t - self._t_disarm0 > timeout + wait
+        if lost and wait > 0 and not self._lost_wait_told and t - self._t_disarm0 > timeout \
+                and any(inp.modules[i].armed for i in lost):
+            self._lost_wait_told = True
+            self._event(t, "warning", "disarm", " and ".join(f"module{i + 1}" for i in lost) + ": link lost, still "
+                        f"armed; its disarm is asked for {wait:.0f} s more in case the link returns")
         if all((not m.armed and m.heartbeat_t_s >= self._t_disarm0) or (i in lost and waited)
                for i, m in enumerate(inp.modules)):
             unconfirmed = [i for i, m in enumerate(inp.modules) if m.armed or m.heartbeat_t_s < self._t_disarm0]

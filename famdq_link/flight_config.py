@@ -93,6 +93,7 @@ class FailsafeConfig:
     descent_gain_per_s: float = param("1/s", default=2.0, gt=0.0)      # vertical-speed loop of the coordinated descent
     roll_bandwidth_rad_s: float = param("rad/s", default=6.0, gt=0.0, max=50.0)  # rod-roll PID of the remaining module
     landing_timeout_s: float = param("s", default=30.0, gt=0.0)        # longer: disarm on the floor, else blind landing
+    lost_disarm_wait_s: float = param("s", default=30.0, min=0.0, max=3600.0)  # a lost module's disarm asked this much longer
 
 
 @dataclass(frozen=True)

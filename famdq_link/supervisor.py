@@ -46,8 +46,8 @@ Failsafes (each: an Event with the reason, a counter, a defined reaction):
                 loop's thrust, the one we still fly keeps the rod level with a roll PID (its thrust matches the
                 lost one's own Land thrust) and damps the yaw by tilting (τz = L t_x) until the last
                 DESCENT_LEVEL_M; the lost module relies on its own COM_OF_LOSS_T → Land. Touchdown (or the
-                blind time without mocap) → disarm; a module that cannot confirm the disarm is reported and
-                left to its auto-disarm.
+                blind time without mocap) → disarm; a module that cannot confirm the disarm is asked again for
+                lost_disarm_wait_s (its link may return), then reported and left to its auto-disarm.
   offboard_lost a module leaves offboard or disarms in flight: it is sent AUTO.LAND, the other flies the
                 same `descent`. Refusals before arming: offboard refused → aborted; arm refused →
                 disarm the other, aborted, the reason (ACK + STATUSTEXT) in the event.

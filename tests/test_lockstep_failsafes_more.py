@@ -349,18 +349,37 @@ def test_a_mocap_loss_in_the_climb_lands_blind_on_the_hover_thrust_learned_in_it
 
 def test_a_module_lost_for_good_is_reported_armed_not_disarmed():
     """Module-2's link lost at 6 s and never back: it lands in its own Land, but the FAM-DQ files disable PX4's
-    auto-disarm (COM_DISARM_LAND −1), so it idles armed on the floor. The supervisor ends the flight (module-1
-    disarmed) and says so — before, its last word was "both disarmed" and that the module would auto-disarm."""
+    auto-disarm (COM_DISARM_LAND −1), so it idles armed on the floor. The supervisor asks for its disarm for
+    lost_disarm_wait_s more, then ends the flight (module-1 disarmed) and says so — before, its last word was
+    "both disarmed" and that the module would auto-disarm."""
     from test_lockstep_failsafes import fly, scenario
-    sim, log, _ = fly(scenario(duration_s=14.0, links={"module2": {"outages": [[6.0, 60.0]]}}))
+    wait = load_flight_config().failsafe.lost_disarm_wait_s
+    sim, log, _ = fly(scenario(duration_s=14.0 + wait, links={"module2": {"outages": [[6.0, 100.0]]}}))
     c, tr = sim.controller, sim.plant.truth()
     events = [f"{e.t_s:.2f} {e.kind}: {e.text}" for e in c.events]
     assert not tr.crashed and tr.on_ground and c.finished and c.phase == "done", events
+    told = next(e for e in c.events if e.kind == "disarm" and "asked for" in e.text)
+    ended = next(e for e in c.events if e.kind == "phase" and e.text.startswith("disarm → done"))
+    assert "module2: link lost, still armed" in told.text and ended.t_s - told.t_s == pytest.approx(wait, abs=0.1)
     assert not sim.fcs[0].armed and sim.fcs[1].armed and sim.fcs[1].mode_name == "AUTO.LAND"
     assert c.supervisor.disarm_unconfirmed == (1,)
     assert any(e.level == "error" and "module2" in e.text and "STAYS ARMED" in e.text for e in c.events), events
     assert any(e.kind == "phase" and "module2 not confirmed disarmed" in e.text for e in c.events), events
     assert not any("both disarmed" in e.text for e in c.events), events
+
+
+def test_a_lost_module_whose_link_returns_after_the_landing_is_disarmed():
+    """Module-2's link lost at 6 s and back at 14 s, the vehicle down by 8 s: the disarm asked again while the
+    flight waits for it (lost_disarm_wait_s) reaches it — before, the flight had ended at ≈ 11 s and left it
+    armed at idle on the floor."""
+    from test_lockstep_failsafes import fly, scenario
+    sim, log, _ = fly(scenario(duration_s=30.0, links={"module2": {"outages": [[6.0, 14.0]]}}))
+    c = sim.controller
+    events = [f"{e.t_s:.2f} {e.kind}: {e.text}" for e in c.events]
+    assert c.phase == "done" and not any(fc.armed for fc in sim.fcs), events
+    assert c.supervisor.disarm_unconfirmed == () and any("both disarmed" in e.text for e in c.events), events
+    done = next(e for e in c.events if e.kind == "phase" and e.text.startswith("disarm → done"))
+    assert 14.0 < done.t_s < 14.0 + load_flight_config().preflight.command_timeout_s + 1.0, events
 
 
 def test_lost_module_text_follows_its_com_disarm_land():
