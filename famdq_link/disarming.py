@@ -40,10 +40,10 @@ class DisarmPhase:
         # flight ended and left it armed at idle on the floor (COM_DISARM_LAND −1) — then left to its own
         # failsafe (COM_OF_LOSS_T → Land, auto-disarm if COM_DISARM_LAND ≥ 0), reported as an error.
         lost = [i for i, m in enumerate(inp.modules) if m.link_age_s > self.cfg.failsafe.link_loss_s]
-        timeout, wait = self.cfg.preflight.command_timeout_s, self.cfg.failsafe.lost_disarm_wait_s
-        waited = t - self._t_disarm0 > timeout + wait
-        if lost and wait > 0 and not self._lost_wait_told and t - self._t_disarm0 > timeout \
-                and any(inp.modules[i].armed for i in lost):
+        timeout = self.cfg.preflight.command_timeout_s
+        wait = self.cfg.failsafe.lost_disarm_wait_s if any(inp.modules[i].armed for i in lost) else 0.0
+        waited = t - self._t_disarm0 > timeout + wait            # (last heard disarmed: no wait)
+        if wait > 0 and not self._lost_wait_told and t - self._t_disarm0 > timeout:
             self._lost_wait_told = True
             self._event(t, "warning", "disarm", " and ".join(f"module{i + 1}" for i in lost) + ": link lost, still "
                         f"armed; its disarm is asked for {wait:.0f} s more in case the link returns")

@@ -612,3 +612,22 @@ def test_hover_thrust_is_learned_without_the_bias_of_the_references_acceleration
     w.weight_scale = scale
     assert w.run_until(lambda w: w.sup.phase == "track", 60), w.text()
     assert w.sup.hover_scale == pytest.approx(scale, rel=1e-3)
+
+
+@pytest.mark.parametrize("last_heard_armed", [True, False])
+def test_the_disarm_phase_waits_for_a_lost_module_only_if_it_was_last_heard_armed(last_heard_armed):
+    """A lost module last heard armed is asked for failsafe.lost_disarm_wait_s more (its link may return); one
+    last heard disarmed is not waited for (nothing to ask); either way module-1's confirmed disarm counts."""
+    sup = Supervisor(CFG, VEHICLE, HOVER)
+    sup._to_disarm(0.0, "test")
+    timeout, wait = CFG.preflight.command_timeout_s, CFG.failsafe.lost_disarm_wait_s
+    mods = (ModuleInputs(link_age_s=0.0, heartbeat_seen=True, heartbeat_t_s=1.0, armed=False),
+            ModuleInputs(link_age_s=10.0, heartbeat_seen=True, heartbeat_t_s=-9.0, armed=last_heard_armed))
+    inp = lambda t: Inputs(t, mods, state=None, fresh=False)      # noqa: E731
+    sup._disarming(timeout + 0.1, inp(timeout + 0.1))
+    assert sup.phase == ("disarm" if last_heard_armed else "done")
+    if last_heard_armed:
+        sup._disarming(timeout + wait - 0.1, inp(timeout + wait - 0.1))
+        assert sup.phase == "disarm"
+        sup._disarming(timeout + wait + 0.1, inp(timeout + wait + 0.1))
+        assert sup.phase == "done" and sup.disarm_unconfirmed == (1,)
