@@ -631,3 +631,17 @@ def test_the_disarm_phase_waits_for_a_lost_module_only_if_it_was_last_heard_arme
         assert sup.phase == "disarm"
         sup._disarming(timeout + wait + 0.1, inp(timeout + wait + 0.1))
         assert sup.phase == "done" and sup.disarm_unconfirmed == (1,)
+
+
+def test_the_transfer_keeps_to_its_peak_speed_and_acceleration():
+    """Take-off point → mission start (0.2 m down here): a quintic bounded by takeoff.transfer_speed_mps and
+    takeoff.transfer_accel_mps2 — a short move is acceleration-bound (at the peak speed alone this one would
+    take 2.1 m/s²; 12 cm in 0.5 s took 2.8 m/s²: the thrust dipped 30 % and the frame pitched 11°, SITL)."""
+    w = flown(mission_from_dict({"kind": "hover", "point_m": [0.2, -0.1, 0.85], "duration_s": 3.0}))
+    assert w.run_until(lambda w: w.sup.phase == "track", 60), w.text()
+    refs = [o.reference for o in w.outputs if o.phase == "transfer" and o.reference is not None]
+    a_peak = max(float(np.linalg.norm(r.a_w)) for r in refs)
+    v_peak = max(float(np.linalg.norm(r.v_w)) for r in refs)
+    to = CFG.takeoff
+    assert a_peak <= to.transfer_accel_mps2 * 1.001 and v_peak <= to.transfer_speed_mps * 1.001
+    assert a_peak == pytest.approx(to.transfer_accel_mps2, rel=0.02)          # the bound that binds
