@@ -398,7 +398,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
         tau = self._since(t)
         ref = None
         if self.phase == "takeoff":
-            if tau < to.spool_s:
+            if self._climb is None and tau < to.spool_s:   # (re-entered from mocap_hold: in the air, no spool)
                 return Output(self.phase, control="idle")
             if self._climb is None:
                 top = self._ground + np.array([0.0, 0.0, to.altitude_m])

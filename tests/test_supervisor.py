@@ -239,6 +239,25 @@ def test_short_mocap_dropout_holds_then_resumes():
     _ends_down_disarmed(w)
 
 
+def test_a_mocap_dropout_during_the_climb_resumes_the_climb_not_the_spool_up():
+    """Re-entering take-off from mocap_hold must not start its idle spool-up again: the vehicle is in the air.
+    (The randomized fault sweep, cases 5037 and 8038: a dropout in the climb's settle, and on resuming the
+    motors went to idle at 1.1 m; it fell to the floor.)"""
+    w = flown()
+    assert w.run_until(lambda w: w.sup.phase == "takeoff" and w.p[2] > Z_GROUND + 0.5, 60), w.text()
+    w.fresh = False
+    for _ in range(10):                                    # 0.1 s < mocap_hold_s
+        w.step()
+    assert w.sup.phase == "mocap_hold"
+    w.fresh = True
+    z = w.p[2]
+    for _ in range(int(CFG.takeoff.spool_s / DT) + 5):     # as long as the spool-up lasts, and more
+        out = w.step()
+        assert out.phase == "takeoff" and out.control == "track", w.text()
+    assert w.p[2] >= z - 0.01
+    _ends_down_disarmed(w)
+
+
 def test_long_mocap_loss_lands_blind_and_disarms():
     w = _fly_to_track()
     w.fresh = False
