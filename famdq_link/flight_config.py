@@ -128,6 +128,7 @@ class LandingConfig:
     touchdown_height_m: float = param("m", default=0.05, gt=0.0)      # above the ground point
     touchdown_speed_mps: float = param("m/s", default=0.1, gt=0.0)
     touchdown_hold_s: float = param("s", default=0.1, min=0.0)
+    touchdown_ramp_s: float = param("s", default=0.4, min=0.0, max=5.0)  # then the thrust ramps to zero (0: at once)
     below_ground_m: float = param("m", default=0.15, min=0.0)         # reference ends this far below the ground
 
     def validate(self):

@@ -11,7 +11,8 @@ Normal sequence (issue 4): connect (both heartbeats) → preflight (parameters m
 estimate sane, signing as configured) → stream (idle setpoints ≥ 0.5 s; PX4 needs a stream before offboard) →
 offboard (both) → arm (both or neither: a refusal disarms the other and reports the reason) → takeoff (spool
 at idle, quintic climb with the lift-off ramp, settle) → transfer (to the mission's first reference) → track
-→ land (the last slow_height_m slower; touchdown from the estimate) → disarm → done. Pre-arm failures end in
+→ land (the last slow_height_m slower; touchdown from the estimate) → maybe_landed (level, the thrust ramped
+to zero; sinking instead refutes the height: back to land, ended by thrust — touchdown.py) → disarm → done. Pre-arm failures end in
 `aborted` (nothing flew).
 Docked missions (`mission.docked`: famdq_link/interaction.py, the torque dock and the screw) start attached:
 the mission is anchored at the pose measured when preflight passes, the stream carries its zero-support
@@ -95,7 +96,9 @@ from famdq_link.liftoff import LiftoffInputs
 from famdq_link.reclaim import Reclaim
 from famdq_link.supervisor_io import Event, Inputs, ModuleInputs, Output, _hold, _yaw_of  # noqa: F401 (re-exported)
 
-FLYING = ("takeoff", "transfer", "track", "hold", "land", "mocap_hold", "blind_land", "descent", "interact")
+LANDING = ("land", "maybe_landed")           # the closed-loop landing: no geofence or saturation landing restarts it
+FLYING = ("takeoff", "transfer", "track", "hold", "land", "maybe_landed", "mocap_hold", "blind_land", "descent",
+          "interact")
 PREARM = ("connect", "preflight", "stream", "offboard", "arm")
 TERMINAL = ("done", "aborted", "killed")
 
@@ -297,7 +300,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
             self._event(t, "info", "recovered", "mocap fresh again; closed-loop landing")
             return self._start_land(t, inp)
         s = inp.state
-        if not self._inside(s.p_w) and self.phase != "land":
+        if not self._inside(s.p_w) and self.phase not in LANDING:
             self._failsafe(t, "geofence", f"estimate {np.round(s.p_w, 2).tolist()} outside the box; landing")
             return self._start_land(t, inp)
         if self._cannot_lift_off(t, s):
@@ -329,7 +332,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
             return
         if inp.saturated and self.phase != "interact":   # an interaction ramp saturates by design (its bound)
             self._saturated_since = t if self._saturated_since is None else self._saturated_since
-            if t - self._saturated_since > fs.saturation_s and self.phase != "land":
+            if t - self._saturated_since > fs.saturation_s and self.phase not in LANDING:
                 self._failsafe(t, "saturation", f"thrust saturated for {t - self._saturated_since:.2f} s; landing")
                 return self._start_land(t, inp)
         else:
@@ -342,7 +345,8 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
         if "land" in self._requests:
             self._requests.discard("land")
             self._event(t, "info", "operator", "land now")
-            self._start_land(t, inp)
+            if self.phase != "maybe_landed":        # (already down, the thrust ramping to zero)
+                self._start_land(t, inp)
 
     def _start_land(self, t, inp):
         if self.phase == "interact":            # attached: nothing to land; release in place
@@ -395,6 +399,10 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
 
     def _fly(self, t, inp: Inputs) -> Output:
         to, ld = self.cfg.takeoff, self.cfg.landing
+        if self.phase == "maybe_landed":
+            out = self._maybe_landed(t, inp)
+            if out is not None:
+                return out                  # (None: refuted, back in `land` — flown below)
         tau = self._since(t)
         ref = None
         if self.phase == "takeoff":
@@ -451,13 +459,14 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
         if self.phase == "land":
             t0, p0, R = self._land
             dist = tj.two_rate_descent(t - t0, p0[2] - self._ground[2] - ld.slow_height_m, ld.descent_mps, ld.final_descent_mps)
-            floor = float(self._ground[2]) - ld.below_ground_m
+            # (the height proved off — touchdown.py: the floor is lower than the ground point; press twice as deep)
+            floor = float(self._ground[2]) - ld.below_ground_m * (2.0 if self._height_cue_off else 1.0)
             z = max(p0[2] - dist[0], floor)
             vz, az = (-dist[1], -dist[2]) if z > floor else (0.0, 0.0)
             ref = Reference(p_w=np.array([p0[0], p0[1], z]), v_w=np.array([0.0, 0.0, vz]),
                             a_w=np.array([0.0, 0.0, az]), R_we=R)
             if self._touchdown(t, inp):
-                return self._to_disarm(t, "touchdown")
+                return self._start_maybe_landed(t, inp)          # touchdown.py: thrust ramps down, then disarm
             if self._pressed_on_ground(t, inp):
                 h = float(inp.state.p_w[2] - self._ground[2])
                 return self._to_disarm(t, f"touchdown by thrust: below {GROUND_THRUST_FRAC:.0%} of hover, not sinking "

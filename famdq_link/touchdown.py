@@ -11,12 +11,24 @@ A mixin of `famdq_link.supervisor.Supervisor` (it reads the supervisor's config,
   is on something. It catches a height estimate that is off: a mocap offset re-acquired in flight (the
   randomized sweep: 13 cm high, the landing pressed on the floor for seconds and the controller's lateral
   correction tipped the vehicle onto a propeller), a floor higher than the take-off point.
+* `_maybe_landed`: the height test alone does not cut the motors (PX4's land detector has the same stages:
+  ground contact → maybe landed → landed). Both modules level, the closed loop's last thrust pair ramps to
+  zero over landing.touchdown_ramp_s, then disarm. A vehicle still in the air sinks at once: sinking faster
+  than touchdown_speed_mps and REFUTE_DROP_M below where the ramp began means the height estimate is off (a mocap offset below jump_m is
+  accepted as motion: the randomized sweep, case 5038 — an 11 cm drop of the mocap's z during a landing, the
+  height test fired 8 cm above the floor, the motors were cut and the frame fell and tipped over). Then the
+  landing goes on closed-loop from where it is, and for the rest of the flight only the thrust test
+  (`_pressed_on_ground`) ends it.
 """
 
 from __future__ import annotations
 
+from famdq_link.supervisor_io import Output
+
 GROUND_THRUST_FRAC = 0.9    # chosen: below this share of the hover thrust and not sinking → on the ground
 GROUND_HOLD_S = 0.25        # chosen: in free air, 0.1 g for 0.25 s is ≈ 0.25 m/s — past touchdown_speed_mps
+REFUTE_DROP_M = 0.02        # chosen: maybe_landed is refuted by sinking this far (not a settle of the last cm onto
+                            # the feet: SITL, a cue 1 cm above the floor sank 0.12 m/s onto it), ≈ 0.17 s into a 0.4 s ramp
 
 
 def _held_since(since: float | None, holds: bool, t: float) -> float | None:
@@ -27,9 +39,16 @@ def _held_since(since: float | None, holds: bool, t: float) -> float | None:
 
 
 class TouchdownTests:
-    """Mixin: `_touchdown(t, inp)`, `_pressed_on_ground(t, inp)` (see the module docstring)."""
+    """Mixin: `_touchdown(t, inp)`, `_pressed_on_ground(t, inp)`, `_start_maybe_landed(t, inp)` and the
+    phase's tick `_maybe_landed(t, inp)` (see the module docstring)."""
+
+    _height_cue_off = False     # the height test proved wrong this flight (sank in maybe_landed): thrust test only
+    _settle_pair = (0.0, 0.0)   # the thrust pair maybe_landed ramps down from, N …
+    _settle_z = None            # … and the estimate's height then, m
 
     def _touchdown(self, t, inp) -> bool:
+        if self._height_cue_off:
+            return False
         ld, s = self.cfg.landing, inp.state
         low = s is not None and inp.fresh and s.p_w[2] < self._ground[2] + ld.touchdown_height_m \
             and abs(s.v_w[2]) < ld.touchdown_speed_mps
@@ -43,3 +62,31 @@ class TouchdownTests:
             and f[0] + f[1] < GROUND_THRUST_FRAC * self.hover_scale * self.vehicle.weight_n
         self._pressed_since = _held_since(self._pressed_since, low, t)
         return low and t - self._pressed_since >= GROUND_HOLD_S
+
+    def _start_maybe_landed(self, t, inp) -> Output:
+        f = inp.last_thrust_n
+        if f is None or not inp.command_finite:       # (the closed loop's last pair; else the weight, shared)
+            f = (0.5 * self.hover_scale * self.vehicle.weight_n,) * 2
+        self._settle_pair = (float(f[0]), float(f[1]))
+        self._settle_z = float(inp.state.p_w[2]) if inp.state is not None else None
+        self._enter(t, "maybe_landed", f"at the ground point by height: thrust to zero over "
+                                       f"{self.cfg.landing.touchdown_ramp_s:.2f} s")
+        return self._maybe_landed(t, inp)
+
+    def _maybe_landed(self, t, inp) -> Output:
+        ld, s, tau = self.cfg.landing, inp.state, self._since(t)
+        z0 = self._settle_z
+        if inp.fresh and s is not None and z0 is not None and float(s.v_w[2]) < -ld.touchdown_speed_mps \
+                and float(s.p_w[2]) < z0 - REFUTE_DROP_M:
+            self._height_cue_off = True
+            self.counters["touchdown_refuted"] = self.counters.get("touchdown_refuted", 0) + 1
+            self._event(t, "warning", "touchdown", f"not on the ground: sinking at {-float(s.v_w[2]):.2f} m/s "
+                        f"{tau:.2f} s into the thrust ramp (the height estimate is off); landing on closed-loop, "
+                        "touchdown by thrust only")
+            self._start_land(t, inp)
+            return None                 # the caller flies this tick in `land`
+        share = 1.0 - tau / ld.touchdown_ramp_s if ld.touchdown_ramp_s > 0.0 else 0.0
+        if share <= 0.0:
+            return self._to_disarm(t, "touchdown")
+        f1, f2 = self._settle_pair
+        return Output(self.phase, control="level", thrust_n=(share * f1, share * f2))

@@ -78,7 +78,7 @@ def test_mocap_dropout_longer_than_the_hold_lands():
     events = assert_safe_end(sim, log, "mocap_stale")
     assert not sim.controller.mission_completed
     order = [p for i, p in enumerate(log.phase) if i == 0 or p != log.phase[i - 1]]
-    assert order[order.index("mocap_hold"):][:4] == ["mocap_hold", "blind_land", "land", "disarm"], order
+    assert order[order.index("mocap_hold"):][:5] == ["mocap_hold", "blind_land", "land", "maybe_landed", "disarm"], order
     hold = log.first_time("blind_land") - log.first_time("mocap_hold")
     assert hold == pytest.approx(sim.config.failsafe.mocap_hold_s, abs=0.03)
     assert any(e.kind == "recovered" and "closed-loop landing" in e.text for e in sim.controller.events), events

@@ -257,6 +257,36 @@ def test_a_height_offset_in_the_landing_is_caught_by_the_thrust(detector, monkey
         assert tr.crashed or (c.phase == "land" and tr.on_ground), events   # seconds (in the sweep: tipped over)
 
 
+@pytest.mark.parametrize("ramp", [True, False])
+def test_a_height_too_low_in_the_landing_is_refuted_by_the_thrust_ramp(ramp):
+    """The mocap's z drops 10 cm during the landing, below jump_m, so the estimate takes it as motion (the
+    randomized sweep, case 5038: 11 cm). The height test then fires 10 cm above the floor. Cutting the motors
+    there dropped the frame, which tipped over. With touchdown_ramp_s the thrust ramps down instead, the
+    vehicle sinks, the supervisor says the height is off, lands on closed-loop and ends by the thrust test
+    on the floor, upright."""
+    from dataclasses import replace
+    cfg = load_flight_config()
+    if not ramp:
+        cfg = replace(cfg, landing=replace(cfg.landing, touchdown_ramp_s=0.0))
+    # at 14.3 s the landing is 13 cm above the floor: the jump puts the estimate in the height test's band
+    sim, log, _ = fly(scenario(mission={"kind": "hover", "point_m": [0.0, 0.0, 1.0], "duration_s": 2.0},
+                               mocap={"jump_at_s": 14.3, "jump_m": [0.0, 0.0, -0.10]}, duration_s=22.0), config=cfg)
+    c, tr = sim.controller, sim.plant.truth()
+    events = [f"{e.t_s:.2f} {e.kind}: {e.text}" for e in c.events]
+    assert any(e.kind == "phase" and "→ land" in e.text and e.t_s < 14.3 for e in c.events), events   # jump in land
+    cut = next(e for e in c.events if e.kind == "landed")
+    i = min(range(len(log.t_s)), key=lambda k: abs(log.t_s[k] - cut.t_s))
+    if ramp:
+        assert any(e.kind == "touchdown" and "not on the ground" in e.text for e in c.events), events
+        assert not tr.crashed and c.phase == "done" and tr.on_ground, (tr.crash_reason, events)
+        assert "touchdown by thrust" in cut.text and cut.t_s < 17.0, events     # measured 16.21 (pressed 1.5 s)
+        assert log.z_m[i] - log.z_m[-1] < 0.02, (log.z_m[i], log.z_m[-1])     # on the floor when it said so
+        assert log.max_tilt_deg(14.0) < 15.0 and not any(fc.armed for fc in sim.fcs), events   # measured 10.6°
+        assert log.tilt_deg[-1] < 3.0                                         # measured 0.0°
+    else:                                             # what the ramp is for: the motors cut ≈ 11 cm up
+        assert log.z_m[i] - log.z_m[-1] > 0.06, (log.z_m[i], log.z_m[-1], events)
+
+
 def test_a_link_slower_than_the_gains_allow_is_refused_before_arming():
     """50 ms one-way on module-2's link (a slow radio): in the lock-step circle 50 ms crashed, 40 ms gave 4.4°
     of EE pitch error. Preflight measures it (TIMESYNC) and aborts before anything arms."""

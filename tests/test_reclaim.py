@@ -32,7 +32,7 @@ def test_the_module_heard_again_is_taken_back_and_lands_closed_loop(back_s):
                                links={"module2": {"outages": [[T_FAULT, T_FAULT + back_s]]}}))
     events = assert_safe_end(sim, log, "link_loss")
     order = _order(log)
-    assert order[order.index("descent"):][:3] == ["descent", "land", "disarm"], order
+    assert order[order.index("descent"):][:4] == ["descent", "land", "maybe_landed", "disarm"], order
     assert any("reclaim: module2 heard again" in e for e in events), events
     recovered = [e for e in sim.controller.events if e.kind == "recovered"]
     assert len(recovered) == 1 and "module2 back in offboard" in recovered[0].text, events

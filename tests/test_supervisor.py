@@ -129,7 +129,7 @@ def test_normal_flight_from_connect_to_done():
     w = flown(CIRCLE)
     assert w.run_until(lambda w: w.sup.terminal), w.text()
     assert w.phases == ["connect", "preflight", "stream", "offboard", "arm", "takeoff", "transfer", "track",
-                        "land", "disarm", "done"], w.phases
+                        "land", "maybe_landed", "disarm", "done"], w.phases
     assert w.sup.mission_completed and w.sup.failsafes == []
     assert not any(m.armed for m in w.mods)
     assert w.p[2] == pytest.approx(Z_GROUND)
