@@ -14,21 +14,29 @@ A mixin of `famdq_link.supervisor.Supervisor` (it reads the supervisor's config,
 * `_maybe_landed`: the height test alone does not cut the motors (PX4's land detector has the same stages:
   ground contact → maybe landed → landed). Both modules level, the closed loop's last thrust pair ramps to
   zero over landing.touchdown_ramp_s, then disarm. A vehicle still in the air sinks at once: sinking faster
-  than touchdown_speed_mps and REFUTE_DROP_M below where the ramp began means the height estimate is off (a mocap offset below jump_m is
+  than REFUTE_SPEED_MPS and REFUTE_DROP_M below where the ramp began means the height estimate is off (a mocap offset below jump_m is
   accepted as motion: the randomized sweep, case 5038 — an 11 cm drop of the mocap's z during a landing, the
   height test fired 8 cm above the floor, the motors were cut and the frame fell and tipped over). Then the
   landing goes on closed-loop from where it is, and for the rest of the flight only the thrust test
-  (`_pressed_on_ground`) ends it.
+  (`_pressed_on_ground`) ends it. A frame pitched on its feet at the cue (RAMP_MAX_TILT_DEG) is down: no ramp.
 """
 
 from __future__ import annotations
+
+import math
 
 from famdq_link.supervisor_io import Output
 
 GROUND_THRUST_FRAC = 0.9    # chosen: below this share of the hover thrust and not sinking → on the ground
 GROUND_HOLD_S = 0.25        # chosen: in free air, 0.1 g for 0.25 s is ≈ 0.25 m/s — past touchdown_speed_mps
-REFUTE_DROP_M = 0.02        # chosen: maybe_landed is refuted by sinking this far (not a settle of the last cm onto
-                            # the feet: SITL, a cue 1 cm above the floor sank 0.12 m/s onto it), ≈ 0.17 s into a 0.4 s ramp
+REFUTE_SPEED_MPS = 0.2      # chosen: maybe_landed is refuted by sinking this fast and …
+REFUTE_DROP_M = 0.02        # … this far (not a settle of the last cm onto the feet: SITL, a cue 1 cm above the floor
+                            # sank 0.12 m/s onto it, a bounce after a hard blind landing 0.13 m/s); in the air ≈ 0.2 s
+                            # into a 0.4 s ramp (sweep case 5038: at 0.30 m/s)
+RAMP_MAX_TILT_DEG = 6.0     # chosen: a frame pitched more than this at the cue rests on its feet (in the air the closed
+                            # loop holds it within ≈ 1.5°): disarm at once — level setpoints ramped on a tilted frame
+                            # fight the floor (sweep cases 5035, 8006: 11° at the cue after a hard blind landing, tipped
+                            # over with the ramp, down upright without)
 
 
 def _held_since(since: float | None, holds: bool, t: float) -> float | None:
@@ -64,6 +72,11 @@ class TouchdownTests:
         return low and t - self._pressed_since >= GROUND_HOLD_S
 
     def _start_maybe_landed(self, t, inp) -> Output:
+        s = inp.state
+        cos_tilt = float(s.R_wb[2, 2]) if s is not None else 1.0
+        if cos_tilt < math.cos(math.radians(RAMP_MAX_TILT_DEG)):
+            return self._to_disarm(t, f"touchdown (the frame pitched {math.degrees(math.acos(max(-1.0, cos_tilt))):.0f}° "
+                                      "on its feet: no thrust ramp)")
         f = inp.last_thrust_n
         if f is None or not inp.command_finite:       # (the closed loop's last pair; else the weight, shared)
             f = (0.5 * self.hover_scale * self.vehicle.weight_n,) * 2
@@ -76,7 +89,7 @@ class TouchdownTests:
     def _maybe_landed(self, t, inp) -> Output:
         ld, s, tau = self.cfg.landing, inp.state, self._since(t)
         z0 = self._settle_z
-        if inp.fresh and s is not None and z0 is not None and float(s.v_w[2]) < -ld.touchdown_speed_mps \
+        if inp.fresh and s is not None and z0 is not None and float(s.v_w[2]) < -REFUTE_SPEED_MPS \
                 and float(s.p_w[2]) < z0 - REFUTE_DROP_M:
             self._height_cue_off = True
             self.counters["touchdown_refuted"] = self.counters.get("touchdown_refuted", 0) + 1

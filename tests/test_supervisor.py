@@ -664,3 +664,20 @@ def test_the_transfer_keeps_to_its_peak_speed_and_acceleration():
     to = CFG.takeoff
     assert a_peak <= to.transfer_accel_mps2 * 1.001 and v_peak <= to.transfer_speed_mps * 1.001
     assert a_peak == pytest.approx(to.transfer_accel_mps2, rel=0.02)          # the bound that binds
+
+
+@pytest.mark.parametrize("pitch_deg", [3.0, 10.0])
+def test_a_frame_pitched_on_its_feet_at_the_height_test_disarms_without_the_thrust_ramp(pitch_deg):
+    """The height test with the frame pitched 10° (resting on its feet after a hard landing): disarm at once;
+    at 3° (as in the air): the thrust ramps down first (maybe_landed). Sweep cases 5035, 8006 tipped over
+    when level setpoints were ramped on a frame pitched 11° on its feet."""
+    w = flown()
+    assert w.run_until(lambda w: w.sup.phase == "land", 60), w.text()
+    a = math.radians(pitch_deg)
+    w.R_wb = np.array([[1.0, 0.0, 0.0], [0.0, math.cos(a), -math.sin(a)], [0.0, math.sin(a), math.cos(a)]])
+    assert w.run_until(lambda w: w.sup.phase == "disarm", 30), w.text()
+    landed = [e.text for e in w.events if e.kind == "landed"]
+    if pitch_deg > 6.0:
+        assert "maybe_landed" not in w.phases and landed == ["touchdown (the frame pitched 10° on its feet: no thrust ramp)"]
+    else:
+        assert "maybe_landed" in w.phases and landed == ["touchdown"], w.text()
