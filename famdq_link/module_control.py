@@ -81,20 +81,24 @@ class MixResult:
     roll_pitch_scale: float        # fraction of the demanded roll/pitch torque kept, [0, 1]
 
 
-def mix(thrust_n: float, torque_i, mixer) -> MixResult:
+def mix(thrust_n: float, torque_i, mixer, airmode: bool = True) -> MixResult:
     """Collective thrust (N, along z_i) and body torque (N·m, F_i) → 4 rotor thrusts (N), saturated.
 
-    mixer: a Mixer, or a Vehicle (its Mixer is built). Priorities (PX4 airmode off): roll/pitch,
-    then thrust, yaw last. When nothing saturates, A @ result == [thrust_n, *torque_i] exactly.
+    mixer: a Mixer, or a Vehicle (its Mixer is built). Priorities: roll/pitch, then thrust, yaw last.
+    airmode True (PX4 MC_AIRMODE 1, roll/pitch): the collective is shifted, up or down, as little as
+    fits the roll/pitch demand. False (PX4's default MC_AIRMODE 0): the collective is never raised —
+    at low thrust the roll/pitch demand is scaled down until it fits instead, so at zero thrust every
+    rotor idles (no attitude authority: on the floor the module does not push on its feet).
+    When nothing saturates, A @ result == [thrust_n, *torque_i] exactly.
     """
     if not isinstance(mixer, Mixer):
         mixer = Mixer.from_vehicle(mixer)
     tx, ty, tz = (float(v) for v in torque_i)
-    out, saturated, k, rp_scale = mix_scalar(float(thrust_n), tx, ty, tz, mixer)
+    out, saturated, k, rp_scale = mix_scalar(float(thrust_n), tx, ty, tz, mixer, airmode)
     return MixResult(np.array(out), saturated, k, rp_scale)
 
 
-def mix_scalar(f: float, tx: float, ty: float, tz: float, mixer: Mixer):
+def mix_scalar(f: float, tx: float, ty: float, tz: float, mixer: Mixer, airmode: bool = True):
     """`mix` on Python floats (the FC's 250 Hz path): → (4 rotor thrusts list, saturated, yaw_scale, rp_scale)."""
     lo, hi = mixer.min_thrust_n, mixer.max_thrust_n
     if not math.isfinite(f + tx + ty + tz):
@@ -112,13 +116,28 @@ def mix_scalar(f: float, tx: float, ty: float, tz: float, mixer: Mixer):
         rp_scale = (hi - lo) / spread
         r0, r1, r2, r3 = r0 * rp_scale, r1 * rp_scale, r2 * rp_scale, r3 * rp_scale
         saturated = True
+    if not airmode:
+        # Never raise the collective: scale roll/pitch down until the lowest rotor is at idle (PX4 airmode off
+        # reduces roll, then pitch: the same at zero thrust, where both go; a joint scale otherwise).
+        q = 1.0
+        for a, r in ((a0, r0), (a1, r1), (a2, r2), (a3, r3)):
+            if r < 0.0 and a * f + r < lo:
+                g = (a * f - lo) / -r
+                q = g if g < q else q
+        if q < 1.0:
+            q = 0.0 if q < 0.0 else q
+            r0, r1, r2, r3 = r0 * q, r1 * q, r2 * q, r3 * q
+            rp_scale *= q
+            saturated = True
     c0, c1, c2, c3 = a0 * f + r0, a1 * f + r1, a2 * f + r2, a3 * f + r3
     # Shift the collective (the least amount) so that thrust + roll/pitch fits: base + s·d, d = pure collective.
     s_lo = max((lo - c0) / a0, (lo - c1) / a1, (lo - c2) / a2, (lo - c3) / a3)
     s_hi = min((hi - c0) / a0, (hi - c1) / a1, (hi - c2) / a2, (hi - c3) / a3)
     shift = 0.0
-    if s_lo > 0.0:
+    if s_lo > 0.0 and airmode:
         shift = s_lo if s_hi >= s_lo else 0.5 * (s_lo + s_hi)
+    elif s_lo > 1e-12:                  # airmode off, the collective below idle: the rotors clip up to it
+        saturated = True
     elif s_hi < 0.0:
         shift = s_hi
     if shift != 0.0:

@@ -24,6 +24,8 @@ MAVLink behaviour is PX4's (see fc_setpoints, fc_modes, fc_params, fc_telemetry 
     and counted (HEARTBEAT and RADIO_STATUS may pass unsigned).
 Attitude loop: famdq_link.module_control with k_R = FDQ_ATT_KR, k_ω = FDQ_ATT_KW and a clamped integral
 k_I = ATT_KI_PER_S·k_R (integrated only when airborne, held on the ground and at idle, reset on disarm: PX4).
+Mixer: MC_AIRMODE as PX4 — 0 (default, and the FAM-DQ files) never raises the thrust for roll/pitch, so a
+zero-thrust setpoint idles every rotor; 1 or 2 shift the collective up to keep attitude control.
 Land (failsafe or NAV_LAND): attitude level, heading kept, descending at MPC_LAND_SPEED on the vertical
 speed the simulator hands `control_step` (PX4's vertical-velocity loop, fc_land.py; without one, an
 open-loop LAND_THRUST_FRACTION of the module's hover share, as PX4 descends without an altitude estimate);
@@ -346,6 +348,7 @@ class ModuleFC:
         """Parameters the 250 Hz loop reads, as floats (refreshed on every PARAM_SET)."""
         self._ff_timeout_s = float(self.params["FDQ_FF_TMO"])
         self._thr_mdl_fac = float(self.params["THR_MDL_FAC"])
+        self._airmode = int(self.params["MC_AIRMODE"]) != 0     # PX4's default 0: thrust never raised (mix)
         self._mav_type_generic = int(self.params["MAV_TYPE"]) == 0
         self.land.set_params(self.params)
 
@@ -447,7 +450,7 @@ class ModuleFC:
         if airborne and main == _OFFBOARD:
             self.land.learn_hover(thrust_n, dt_s)       # PX4's hover-thrust estimator (fc_land.py)
         tau = self.ctrl.torque(Rl, wl, Rd, omega_d, z_c_i, tau_ff_i, dt_s if airborne else 0.0)
-        thrusts, saturated, _, _ = mix_scalar(thrust_n, tau[0], tau[1], tau[2], self.mixer)
+        thrusts, saturated, _, _ = mix_scalar(thrust_n, tau[0], tau[1], tau[2], self.mixer, self._airmode)
         if saturated and thrust_n > 0.0:     # idle on the ground always clips: not news
             c["mix_saturated"] += 1
         self._torque = tau

@@ -123,6 +123,8 @@ _DEFS: list[ParamDef] = [
     # ---- thrust model and control allocation -------------------------------------------
     ParamDef("THR_MDL_FAC", REAL32, 0.0, 0.0, 1.0, "",
              "Thrust model factor: thrust ∝ fac·u² + (1 − fac)·u, u the normalised command"),
+    _e("MC_AIRMODE", 0, "Multicopter air-mode: the mixer may raise the total thrust to keep attitude control",
+       {0: "Disabled", 1: "Roll/Pitch", 2: "Roll/Pitch/Yaw"}),
     _e("CA_AIRFRAME", 0, "Control allocation airframe", {0: "Multirotor"}),
     ParamDef("CA_ROTOR_COUNT", INT32, 0, 0, 8, "", "Total number of rotors"),
     *[ParamDef(f"CA_ROTOR{i}_{axis}", REAL32, 0.0, -100.0, 100.0, "m",

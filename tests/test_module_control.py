@@ -252,3 +252,36 @@ def test_mixer_always_within_bounds_and_keeps_what_it_can(f, tx, ty, tz):
         # roll/pitch keep their direction (scaled by roll_pitch_scale); yaw keeps its sign
         assert np.allclose(u[1:3], r.roll_pitch_scale * np.array([tx, ty]), atol=1e-9)
         assert u[3] * tz >= -1e-12
+
+
+def test_airmode_off_never_raises_the_thrust_and_idles_at_zero():
+    """PX4's default MC_AIRMODE 0 (the module FCs): at zero thrust a roll/pitch demand leaves every rotor at idle
+    (airmode on raises the collective to make it); at low thrust roll/pitch are scaled until the lowest rotor
+    is at idle and the collective is kept; at hover both policies agree."""
+    mixer = Mixer.from_vehicle(VEH)
+    lo = mixer.min_thrust_n
+    on, off = mix(0.0, [0.02, -0.01, 0.0], mixer), mix(0.0, [0.02, -0.01, 0.0], mixer, airmode=False)
+    assert (mixer.A @ on.rotor_thrust_n)[0] > 0.1                      # airmode on: thrust made for the torque
+    assert np.allclose(off.rotor_thrust_n, lo) and off.roll_pitch_scale == 0.0 and off.saturated
+    f = 4 * lo + 0.2                                                    # 0.05 N a rotor above idle
+    r = mix(f, [0.02, 0.0, 0.0], mixer, airmode=False)
+    u = mixer.A @ r.rotor_thrust_n
+    assert u[0] == pytest.approx(f, abs=1e-12) and 0.0 < r.roll_pitch_scale < 1.0   # collective kept, roll cut
+    assert u[1] == pytest.approx(r.roll_pitch_scale * 0.02, abs=1e-12)
+    assert r.rotor_thrust_n.min() == pytest.approx(lo, abs=1e-12)       # the most roll that fits
+    for fh in (1.0, 2.2, 3.0):
+        a, b = mix(fh, [0.01, -0.008, 0.001], mixer), mix(fh, [0.01, -0.008, 0.001], mixer, airmode=False)
+        assert np.allclose(a.rotor_thrust_n, b.rotor_thrust_n, atol=1e-15)
+
+
+@settings(max_examples=200, deadline=None)
+@given(f=st.floats(-5.0, 10.0), tx=st.floats(-1.0, 1.0), ty=st.floats(-1.0, 1.0), tz=st.floats(-0.2, 0.2))
+def test_airmode_off_within_bounds_and_the_thrust_never_above_the_demand(f, tx, ty, tz):
+    mixer = Mixer.from_vehicle(VEH)
+    r = mix(f, [tx, ty, tz], mixer, airmode=False)
+    th = r.rotor_thrust_n
+    assert np.all(th >= mixer.min_thrust_n - 1e-12) and np.all(th <= mixer.max_thrust_n + 1e-12)
+    u = mixer.A @ th
+    assert u[0] <= max(f, 4 * mixer.min_thrust_n) + 1e-9              # never raised (only idle clips it up)
+    if not r.saturated:
+        assert np.allclose(u, [f, tx, ty, tz], atol=1e-9)

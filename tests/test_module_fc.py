@@ -441,3 +441,23 @@ def test_control_step_takes_lists_or_arrays_alike(tmp_path):
         finally:
             r.close()
     assert all(np.array_equal(a, b) for a, b in zip(*outs)) and outs[0][-1].max() > 0.0
+
+
+@pytest.mark.parametrize("airmode", [0, 1])
+def test_zero_thrust_idles_every_rotor_with_airmode_off(tmp_path, airmode):
+    """PX4's MC_AIRMODE 0 (the default, and the FAM-DQ files): at zero thrust the mixer never raises the thrust
+    for attitude control, so a module pitched on the floor under a level zero-thrust setpoint idles. With
+    air-mode on the emulation pushed one side up (what tipped frames over after touchdown in the fault sweep)."""
+    r = Rig(tmp_path)
+    try:
+        assert r.offboard_and_arm() == (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_ACCEPTED)
+        assert _set(r, "MC_AIRMODE", airmode, mavlink.MAV_PARAM_TYPE_INT32)[-1].param_value is not None
+        r.R = rot_y(math.radians(10.0))                    # pitched 10°, the setpoint level at zero thrust
+        u = r.step(0.2, setpoint=lambda: r.setpoint(thrust=0.0), every=5)
+        idle = float(command_from_thrust(VEH.rotor.min_thrust_n, VEH.rotor.max_thrust_n, r.fc.params["THR_MDL_FAC"]))
+        if airmode == 0:
+            assert np.allclose(u, idle, atol=1e-9), u
+        else:
+            assert u.max() > idle + 0.05, u                # thrust raised to pitch back
+    finally:
+        r.close()

@@ -228,7 +228,7 @@ def floor_figures(rig: PlantFcsRig, rx_frames_per_s: float, tx_frames_per_s: flo
 
     def control():
         tau = ctl.torque(Rl, wl, Rd, None, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), 1.0 / MODULE_HZ)
-        thrusts, _, _, _ = mix_scalar(thrust_n, tau[0], tau[1], tau[2], mixer)
+        thrusts, _, _, _ = mix_scalar(thrust_n, tau[0], tau[1], tau[2], mixer, fc._airmode)   # as the FC mixes
         rotor_commands_scalar(thrusts, f_max, fac)
     ctl_ms = _cpu_of(control, ctrl_calls) / ctrl_calls * 2 * MODULE_HZ * 1000.0
 
