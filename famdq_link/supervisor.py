@@ -12,8 +12,8 @@ estimate sane, signing as configured) → stream (idle setpoints ≥ 0.5 s; PX4 
 offboard (both) → arm (both or neither: a refusal disarms the other and reports the reason) → takeoff (spool
 at idle, quintic climb with the lift-off ramp, settle) → transfer (to the mission's first reference) → track
 → land (the last slow_height_m slower; touchdown from the estimate) → maybe_landed (level, the thrust ramped
-to zero; sinking instead refutes the height: back to land, ended by thrust — touchdown.py) → disarm → done. Pre-arm failures end in
-`aborted` (nothing flew).
+to zero; sinking instead refutes the height: back to land, ended by thrust — touchdown.py) → disarm → done.
+Pre-arm failures end in `aborted` (nothing flew).
 Docked missions (`mission.docked`: famdq_link/interaction.py, the torque dock and the screw) start attached:
 the mission is anchored at the pose measured when preflight passes, the stream carries its zero-support
 reference (so the servo is commanded where the fixture holds it), arming leads to `interact` instead of

@@ -14,11 +14,12 @@ A mixin of `famdq_link.supervisor.Supervisor` (it reads the supervisor's config,
 * `_maybe_landed`: the height test alone does not cut the motors (PX4's land detector has the same stages:
   ground contact → maybe landed → landed). Both modules level, the closed loop's last thrust pair ramps to
   zero over landing.touchdown_ramp_s, then disarm. A vehicle still in the air sinks at once: sinking faster
-  than REFUTE_SPEED_MPS and REFUTE_DROP_M below where the ramp began means the height estimate is off (a mocap offset below jump_m is
-  accepted as motion: the randomized sweep, case 5038 — an 11 cm drop of the mocap's z during a landing, the
-  height test fired 8 cm above the floor, the motors were cut and the frame fell and tipped over). Then the
-  landing goes on closed-loop from where it is, and for the rest of the flight only the thrust test
-  (`_pressed_on_ground`) ends it. A frame pitched on its feet at the cue (RAMP_MAX_TILT_DEG) is down: no ramp.
+  than REFUTE_SPEED_MPS and REFUTE_DROP_M below where the ramp began means the height estimate is off (a
+  mocap offset below jump_m is accepted as motion: the randomized sweep, case 5038 — an 11 cm drop of the
+  mocap's z during a landing, the height test fired 8 cm above the floor, the motors were cut and the frame
+  fell and tipped over). Then the landing goes on closed-loop from where it is, and for the rest of the
+  flight only the thrust test (`_pressed_on_ground`) ends it. A frame pitched on its feet at the cue
+  (RAMP_MAX_TILT_DEG) is down: no ramp.
 """
 
 from __future__ import annotations

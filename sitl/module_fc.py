@@ -24,8 +24,9 @@ MAVLink behaviour is PX4's (see fc_setpoints, fc_modes, fc_params, fc_telemetry 
     and counted (HEARTBEAT and RADIO_STATUS may pass unsigned).
 Attitude loop: famdq_link.module_control with k_R = FDQ_ATT_KR, k_ω = FDQ_ATT_KW and a clamped integral
 k_I = ATT_KI_PER_S·k_R (integrated only when airborne, held on the ground and at idle, reset on disarm: PX4).
-Mixer: MC_AIRMODE as PX4 — 0 (default, and the FAM-DQ files) never raises the thrust for roll/pitch, so a
-zero-thrust setpoint idles every rotor; 1 or 2 shift the collective up to keep attitude control.
+Mixer: MC_AIRMODE as PX4 — 0 (PX4's default) never raises the thrust for roll/pitch, so a zero-thrust setpoint
+idles every rotor; 1 or 2 (the FAM-DQ files: 1, firmware_params/README.md) shift the collective up to keep
+attitude control.
 Land (failsafe or NAV_LAND): attitude level, heading kept, descending at MPC_LAND_SPEED on the vertical
 speed the simulator hands `control_step` (PX4's vertical-velocity loop, fc_land.py; without one, an
 open-loop LAND_THRUST_FRACTION of the module's hover share, as PX4 descends without an altitude estimate);
