@@ -59,7 +59,7 @@ def test_lockstep_rtf_counts_the_controller_ticks():
 
 @pytest.mark.timeout(180)
 def test_process_cpu_of_fly_and_serve_over_loopback():
-    figs = bf.bench_process_cpu(duration_s=3.0, settle_s=4.0)
+    figs = bf.bench_process_cpu(duration_s=2.0, settle_s=2.5)      # (short: the suite; `famdq bench` runs 10 s)
     _finite_positive(figs, ("window_s", "serve_cpu_fraction", "fly_cpu_fraction", "fly_rate_hz", "fly_ticks"))
     assert 0.0 < figs["serve_cpu_fraction"][0] < 2.0 and 0.0 < figs["fly_cpu_fraction"][0] < 2.0
     assert figs["fly_rate_hz"][0] > 20.0                 # fly's own summary: it ran its loop against the SITL
