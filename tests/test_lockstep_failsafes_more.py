@@ -382,9 +382,12 @@ def test_a_module_lost_for_good_is_reported_armed_not_disarmed():
     auto-disarm (COM_DISARM_LAND −1), so it idles armed on the floor. The supervisor asks for its disarm for
     lost_disarm_wait_s more, then ends the flight (module-1 disarmed) and says so — before, its last word was
     "both disarmed" and that the module would auto-disarm."""
-    from test_lockstep_failsafes import fly, scenario
-    wait = load_flight_config().failsafe.lost_disarm_wait_s
-    sim, log, _ = fly(scenario(duration_s=14.0 + wait, links={"module2": {"outages": [[6.0, 100.0]]}}))
+    from dataclasses import replace
+    from test_lockstep_failsafes import fly, scenario, short_config
+    cfg = short_config()                            # the wait shortened from its 30 s: the same mechanism, less to fly
+    cfg = replace(cfg, failsafe=replace(cfg.failsafe, lost_disarm_wait_s=5.0))
+    wait = cfg.failsafe.lost_disarm_wait_s
+    sim, log, _ = fly(scenario(duration_s=14.0 + wait, links={"module2": {"outages": [[6.0, 100.0]]}}), config=cfg)
     c, tr = sim.controller, sim.plant.truth()
     events = [f"{e.t_s:.2f} {e.kind}: {e.text}" for e in c.events]
     assert not tr.crashed and tr.on_ground and c.finished and c.phase == "done", events
