@@ -445,9 +445,10 @@ def test_control_step_takes_lists_or_arrays_alike(tmp_path):
 
 @pytest.mark.parametrize("airmode", [0, 1])
 def test_zero_thrust_idles_every_rotor_with_airmode_off(tmp_path, airmode):
-    """PX4's MC_AIRMODE 0 (the default, and the FAM-DQ files): at zero thrust the mixer never raises the thrust
-    for attitude control, so a module pitched on the floor under a level zero-thrust setpoint idles. With
-    air-mode on the emulation pushed one side up (what tipped frames over after touchdown in the fault sweep)."""
+    """PX4's MC_AIRMODE 0 (PX4's default): at zero thrust the mixer never raises the thrust for attitude control,
+    so a module pitched on the floor under a level zero-thrust setpoint idles. With 1 (the FAM-DQ files) the
+    thrust is raised to pitch it back level — what kept more frames upright after touchdown in the fault sweep
+    (firmware_params/README.md)."""
     r = Rig(tmp_path)
     try:
         assert r.offboard_and_arm() == (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_ACCEPTED)
