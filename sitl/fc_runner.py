@@ -43,7 +43,7 @@ class LockstepRig:
         self.gcs = open_connection(b, source_system=255, source_component=190, signing_key=gcs_signing_key)
         self.sysid = sysid
         self.R, self.w = np.eye(3), np.zeros(3)
-        self.v_up = None                    # the module's vertical speed handed to control_step (Land), m/s
+        self.motion = None                  # the module's (p_w, v_w) handed to control_step (Land): m, m/s
         self.inbox = []
         self.bad = []
 
@@ -54,7 +54,7 @@ class LockstepRig:
             if setpoint is not None and k % every == 0:
                 setpoint()
             self.fc.service()
-            out = self.fc.control_step(self.R, self.w, self.dt_s, self.v_up)
+            out = self.fc.control_step(self.R, self.w, self.dt_s, self.motion)
             self.clock.advance(self.dt_s)
             self.drain()
         return out

@@ -211,8 +211,8 @@ class LockstepSim:
                 for i, fc in enumerate(fcs):
                     fc.service()
                     R_wi, omega_i = plant.imu_lists(i)
-                    v_up = plant.module_vertical_speed(i) if fc.wants_vertical_speed else None   # Land only
-                    plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, dt_mod, v_up))
+                    motion = plant.module_motion(i) if fc.wants_motion else None   # Land only
+                    plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, dt_mod, motion))
                 plant.set_servo_target(fcs[0].servo_target_rad)
                 for fn in self.hooks.on_module_tick:
                     fn(self)

@@ -27,11 +27,12 @@ k_I = ATT_KI_PER_S·k_R (integrated only when airborne, held on the ground and a
 Mixer: MC_AIRMODE as PX4 — 0 (PX4's default) never raises the thrust for roll/pitch, so a zero-thrust setpoint
 idles every rotor; 1 or 2 (the FAM-DQ files: 1, firmware_params/README.md) shift the collective up to keep
 attitude control.
-Land (failsafe or NAV_LAND): attitude level, heading kept, descending at MPC_LAND_SPEED on the vertical
-speed the simulator hands `control_step` (PX4's vertical-velocity loop, fc_land.py; without one, an
-open-loop LAND_THRUST_FRACTION of the module's hover share, as PX4 descends without an altitude estimate);
-once the land detector (`set_landed`) says landed: idle, and auto-disarm after COM_DISARM_LAND (< 0
-disables it, as PX4).
+Land (failsafe or NAV_LAND): descending at MPC_LAND_SPEED on the vertical speed of the module's motion the
+simulator hands `control_step` (PX4's vertical-velocity loop, fc_land.py; without one, an open-loop
+LAND_THRUST_FRACTION of the module's hover share, as PX4 descends without an altitude estimate), heading kept;
+with a local position (ODOMETRY fused within EKF2_NOAID_TOUT, EKF2_EV_CTRL bit 0) it holds the engage point on
+its dead-reckoned estimate (PX4's Land, fc_land_hold.py), without one it flies level (PX4's Descend); once the
+land detector (`set_landed`) says landed: idle, and auto-disarm after COM_DISARM_LAND (< 0 disables it, as PX4).
 """
 
 from __future__ import annotations
@@ -55,6 +56,7 @@ from famdq_link.thrust_curve import newtons_from_normalized  # noqa: E402
 from famdq_sitl import fc_telemetry as tm  # noqa: E402
 from famdq_sitl.fc_commands import handle_command  # noqa: E402
 from famdq_sitl.fc_land import LandDescent  # noqa: E402
+from famdq_sitl.fc_land_hold import LandHold, tilted_attitude  # noqa: E402
 from famdq_sitl.fc_setpoints import on_ff, on_setpoint  # noqa: E402
 from famdq_sitl.fc_modes import AutoSub, Commander, Main  # noqa: E402
 from famdq_sitl.fc_params import ParamProtocol, ParamStore  # noqa: E402
@@ -114,7 +116,8 @@ class ModuleFC:
         self.load_permille = 0
         self._t0_s = clock.now_s()
         self._c = {k: 0 for k in ("rx_msgs", "rx_bad_crc", "rx_bad_data", "rx_unknown_cmd", "rx_nonfinite",
-                                  "rx_out_of_range", "rx_not_for_us", "rx_truncated", "rx_setpoints", "rx_ff", "imu_nonfinite",
+                                  "rx_out_of_range", "rx_not_for_us", "rx_truncated", "rx_setpoints", "rx_ff", "rx_vision", "imu_nonfinite",
+                                  "land_hold_steps", "land_level_steps",
                                   "mix_saturated", "thrust_dropped_generic", "control_steps")}
         # setpoint (z-up/FLU), feed-forward, estimate, outputs
         self.sp_thrust_n = 0.0
@@ -135,6 +138,8 @@ class ModuleFC:
         self._hover_share_n = 0.5 * float(vehicle.weight_n)
         self.land = LandDescent(self._hover_share_n, 0.0, 0.0, 0.0, seed=int(seed) * 7919 + 101 * self.sysid,
                                 noise=imu_noise)       # its gains from the parameters: _cache_params
+        self.land_hold = LandHold(seed=int(seed) * 7919 + 211 * self.sysid, noise=imu_noise)
+        self._descend_warned = False    # this Land's "no local position" STATUSTEXT went out
         self._cache_params()
         for w in self.params.load_warnings:
             self.statustext(4, w)
@@ -330,6 +335,15 @@ class ModuleFC:
         elif t.startswith("PARAM_"):
             self.param_proto.handle(msg)
 
+    def _on_odometry(self, msg, now: float) -> None:
+        """ODOMETRY in a local frame with a finite position: an external-vision sample EKF2 fuses (fc_land_hold)."""
+        if not math.isfinite(msg.x + msg.y + msg.z):
+            self._c["rx_nonfinite"] += 1
+            return
+        if msg.frame_id in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD):
+            self._c["rx_vision"] += 1
+            self.land_hold.vision(now)
+
     def _on_timesync(self, msg, now: float) -> None:
         if msg.tc1 == 0:                 # a request: answer with our time (ns), echo theirs
             self.mav.timesync_send(int(self.clock.now_s() * 1e9), msg.ts1)
@@ -352,6 +366,7 @@ class ModuleFC:
         self._airmode = int(self.params["MC_AIRMODE"]) != 0     # PX4's default 0: thrust never raised (mix)
         self._mav_type_generic = int(self.params["MAV_TYPE"]) == 0
         self.land.set_params(self.params)
+        self.land_hold.set_params(self.params)
 
     def _on_param_change(self, name: str, value) -> None:
         if name in ("FDQ_ATT_KR", "FDQ_ATT_KW"):
@@ -377,17 +392,18 @@ class ModuleFC:
 
     # ---- the 250 Hz attitude loop ---------------------------------------------------------------
     @property
-    def wants_vertical_speed(self) -> bool:
-        """In Land and airborne: the next `control_step` flies the vertical-speed loop, so the simulator hands it
-        the module's true vertical speed (the FC adds its estimator's error). Otherwise none is needed."""
+    def wants_motion(self) -> bool:
+        """In Land and airborne: the next `control_step` flies PX4's position controller, so the simulator hands it
+        the module's true position and velocity (the FC adds its estimator's error). Otherwise none is needed."""
         cm = self.commander
         return cm.armed and cm.main == _AUTO and cm.sub == _LAND and cm.landed is not True
 
-    def control_step(self, R_wi, omega_i, dt_s: float, v_up_mps: float | None = None) -> np.ndarray:
+    def control_step(self, R_wi, omega_i, dt_s: float, motion=None) -> np.ndarray:
         """True module attitude R_wi (z-up world ← FLU) and rates omega_i (rad/s, F_i), time step dt_s (s)
         → motor commands u4 ∈ [0, 1] (PX4 thrust model, THR_MDL_FAC). Zeros when disarmed.
         R_wi / omega_i: arrays, or nested lists / lists of floats (Plant.imu_lists: no conversion).
-        v_up_mps: the module's true vertical speed (m/s, up), used in Land (`wants_vertical_speed`)."""
+        motion: the module's true (p_w, v_w) — m and m/s, z-up world, Plant.module_motion — used in Land
+        (`wants_motion`)."""
         now = self.clock.now_s()
         c = self._c
         c["control_steps"] += 1
@@ -421,8 +437,20 @@ class ModuleFC:
             cy, sy = math.cos(yaw), math.sin(yaw)
             Rd = [[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]
             if main == _AUTO and cm.sub == _LAND:      # touched down: idle (PX4 land detector)
-                thrust_n = self.land.thrust_in_land(now, cm.landed is True, v_up_mps, dt_s,
-                                                    LAND_THRUST_FRACTION * hover_share_n)
+                thrust_n = self.land.thrust_in_land(now, cm.landed is True, None if motion is None else motion[1][2],
+                                                    dt_s, LAND_THRUST_FRACTION * hover_share_n)
+                if motion is not None and cm.landed is not True:
+                    a = self.land_hold.accel(now, motion[0], motion[1], dt_s)
+                    if a is not None:                  # PX4's Land: the engage point held on the local position
+                        c["land_hold_steps"] += 1
+                        Rd, cos_tilt = tilted_attitude(a[0], a[1], cy, sy)
+                        thrust_n /= cos_tilt
+                        self._descend_warned = False
+                    else:                              # PX4's Descend: level
+                        c["land_level_steps"] += 1
+                        if not self._descend_warned:
+                            self._descend_warned = True
+                            self.statustext(4, "Land: no local position, descending level")
             else:                                                    # Hold: idle on the ground, hover share aloft
                 thrust_n = hover_share_n if cm.landed is False else 0.0
         if self.ff_t_s is not None and now - self.ff_t_s <= self._ff_timeout_s:
@@ -462,4 +490,5 @@ class ModuleFC:
 
 # Message type → handler(fc, msg, now) for ModuleFC._handle (PARAM_* go to the parameter protocol).
 _HANDLERS = {"SET_ATTITUDE_TARGET": on_setpoint, "FAMDQ_MODULE_FF": on_ff,
-             "COMMAND_LONG": handle_command, "COMMAND_INT": handle_command, "TIMESYNC": ModuleFC._on_timesync}
+             "COMMAND_LONG": handle_command, "COMMAND_INT": handle_command, "TIMESYNC": ModuleFC._on_timesync,
+             "ODOMETRY": ModuleFC._on_odometry}

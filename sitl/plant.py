@@ -424,17 +424,19 @@ class Plant:
         return ([[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]],
                 [r00 * wx + r10 * wy + r20 * wz, r01 * wx + r11 * wy + r21 * wz, r02 * wx + r12 * wy + r22 * wz])
 
-    def module_vertical_speed(self, module_index: int) -> float:
-        """Vertical speed (m/s, up) of module i's body origin (0 or 1): what a baro-aided estimator on that module
-        tracks. MuJoCo's cvel is the body's spatial velocity at its tree's centre of mass: v_o = v_c + ω × (o − c)."""
+    def module_motion(self, module_index: int) -> tuple[tuple, tuple]:
+        """(p_w, v_w): position (m) and velocity (m/s) of module i's body origin (0 or 1), z-up world, plain floats —
+        what a module's estimator tracks (Land: fc_land, fc_land_hold). MuJoCo's cvel is the body's spatial velocity
+        at its tree's centre of mass c: v_o = v_c + ω × (o − c)."""
         if module_index not in (0, 1):
             raise IndexError(f"module_index must be 0 or 1, got {module_index!r}")
         self._refresh_kinematics()
         b = self._module_bids[module_index]
-        wx, wy, _, _, _, vz = self._cvel[b].tolist()
-        ox, oy, _ = self._xpos[b].tolist()
-        cx, cy, _ = self.data.subtree_com[self._tree0].tolist()
-        return vz + wx * (oy - cy) - wy * (ox - cx)
+        wx, wy, wz, vx, vy, vz = self._cvel[b].tolist()
+        ox, oy, oz = self._xpos[b].tolist()
+        cx, cy, cz = self.data.subtree_com[self._tree0].tolist()
+        rx, ry, rz = ox - cx, oy - cy, oz - cz
+        return (ox, oy, oz), (vx + wy * rz - wz * ry, vy + wz * rx - wx * rz, vz + wx * ry - wy * rx)
 
     def specific_force(self, module_index: int) -> np.ndarray:
         """Accelerometer of module i (0 or 1): specific force (acceleration minus gravity) in F_i, m/s², at rest

@@ -99,6 +99,14 @@ _DEFS: list[ParamDef] = [
     ParamDef("MPC_LAND_SPEED", REAL32, 0.7, 0.6, None, "m/s", "Landing descend rate"),
     ParamDef("MPC_Z_VEL_P_ACC", REAL32, 4.0, 2.0, 15.0, "", "Proportional gain for vertical velocity error"),
     ParamDef("MPC_Z_VEL_I_ACC", REAL32, 2.0, 0.2, 3.0, "", "Integral gain for vertical velocity error"),
+    # ---- Land, horizontally: the engage point held on the local position (sitl/fc_land_hold.py) ----------
+    ParamDef("MPC_XY_P", REAL32, 0.95, 0.0, 2.0, "", "Proportional gain for horizontal position error"),
+    ParamDef("MPC_XY_VEL_P_ACC", REAL32, 1.8, 1.2, 5.0, "", "Proportional gain for horizontal velocity error"),
+    ParamDef("MPC_XY_VEL_I_ACC", REAL32, 0.4, 0.0, 60.0, "", "Integral gain for horizontal velocity error"),
+    ParamDef("MPC_XY_VEL_D_ACC", REAL32, 0.2, 0.1, 2.0, "", "Differential gain for horizontal velocity error"),
+    ParamDef("MPC_XY_VEL_MAX", REAL32, 12.0, 0.0, 20.0, "m/s", "Maximum horizontal velocity"),
+    ParamDef("MPC_VELD_LP", REAL32, 5.0, 0.0, 10.0, "Hz", "Low pass filter cut frequency for numerical velocity derivative"),
+    ParamDef("MPC_TILTMAX_LND", REAL32, 12.0, 0.0, 180.0, "deg", "Maximum tilt during inertial landing"),
     # ---- attitude control (mc_att_control) -------------------------------------------------
     ParamDef("MC_ROLL_P", REAL32, 4.0, 0.0, 12.0, "1/s", "Roll P gain: rate setpoint (rad/s) per rad of error"),
     ParamDef("MC_PITCH_P", REAL32, 4.0, 0.0, 12.0, "1/s", "Pitch P gain"),
@@ -146,6 +154,8 @@ _DEFS: list[ParamDef] = [
     # ---- estimator: motion capture as external vision ----------------------------------
     ParamDef("EKF2_EV_CTRL", INT32, 0, 0, 15, "", "External vision aiding bits",
              bitmask={0: "Horizontal position", 1: "Vertical position", 2: "3D velocity", 3: "Yaw"}),
+    ParamDef("EKF2_NOAID_TOUT", INT32, 5000000, 500000, 10000000, "us",
+             "Maximum inertial dead-reckoning time: longer without aiding, the local position is invalid"),
     ParamDef("EKF2_EV_DELAY", REAL32, 0.0, 0.0, 300.0, "ms", "Vision delay relative to IMU measurements",
              reboot_required=True),
     _e("EKF2_HGT_REF", 1, "Height reference sensor",

@@ -234,8 +234,8 @@ class RealtimeSitl:
             for i, fc in enumerate(fcs):
                 fc.service()
                 R_wi, omega_i = plant.imu_lists(i)       # plain floats: the FC's float path (as lock-step)
-                v_up = plant.module_vertical_speed(i) if fc.wants_vertical_speed else None   # Land only
-                plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, self.module_dt_s, v_up))
+                motion = plant.module_motion(i) if fc.wants_motion else None   # Land only
+                plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, self.module_dt_s, motion))
             if clock.now_s() >= self._frame_due:  # a frame due mid-tick goes out now, not after the tick (jitter)
                 natnet.poll(commands=False)
             for line in lines:                # datagrams due by now (their wake-up merged into the tick)

@@ -127,9 +127,9 @@ def _into_land(rig):
     assert rig.offboard_and_arm() == (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_ACCEPTED)
     rig.fc.set_landed(False)
     rig.step(0.5, setpoint=lambda: rig.setpoint(thrust=0.5), every=5)
-    assert not rig.fc.wants_vertical_speed                  # offboard: the FC flies the setpoint's thrust
+    assert not rig.fc.wants_motion                  # offboard: the FC flies the setpoint's thrust
     rig.step(rig.fc.params["COM_OF_LOSS_T"] + 0.1)
-    assert rig.fc.mode_name == "AUTO.LAND" and rig.fc.wants_vertical_speed
+    assert rig.fc.mode_name == "AUTO.LAND" and rig.fc.wants_motion
 
 
 def _thrust(rig) -> float:
@@ -146,24 +146,24 @@ def test_fc_land_flies_its_vertical_speed_only_when_handed_one(tmp_path):
         offboard_n = float(newtons_from_normalized(0.5, VEH.rotor.max_thrust_n))
         hover = rig.fc.land.hover_n
         assert (hover - SHARE_N) / (offboard_n - SHARE_N) == pytest.approx(1.0 - math.exp(-0.5), abs=0.05)
-        rig.v_up = -0.6                                                     # at the land speed: the hover estimate
+        rig.motion = ((0.0, 0.0, 1.0), (0.0, 0.0, -0.6))   # at the land speed: the hover estimate
         assert _thrust(rig) == pytest.approx(hover, rel=1e-6)
-        rig.v_up = -1.0                                                     # sinking too fast: more thrust
+        rig.motion = ((0.0, 0.0, 1.0), (0.0, 0.0, -1.0))   # sinking too fast: more thrust
         assert _thrust(rig) > 1.1 * hover
         rig.fc.land.reset()
-        rig.v_up = 0.0                                                      # too slow: less
+        rig.motion = ((0.0, 0.0, 1.0), (0.0, 0.0, 0.0))   # too slow: less
         assert _thrust(rig) < 0.9 * hover
-        rig.v_up = None                                                     # no vertical speed: open loop
+        rig.motion = None                                       # no motion handed: open loop
         assert _thrust(rig) == pytest.approx(LAND_THRUST_FRACTION * SHARE_N, rel=1e-6)
         echo = _set(rig, "MPC_LAND_SPEED", 1.0)                             # PARAM_SET takes effect at once
         assert echo and echo[0].param_value == pytest.approx(1.0)
         rig.fc.land.reset()
-        rig.v_up = -1.0
+        rig.motion = ((0.0, 0.0, 1.0), (0.0, 0.0, -1.0))
         assert _thrust(rig) == pytest.approx(hover, rel=1e-6)               # Land does not learn the hover
         echo = _set(rig, "MPC_LAND_SPEED", 0.3)                             # below PX4's 0.6 minimum: refused
         assert echo[0].param_value == pytest.approx(1.0) and rig.fc.params["MPC_LAND_SPEED"] == pytest.approx(1.0)
         rig.fc.set_landed(True)                                             # on the floor: idle, nothing wanted
-        assert not rig.fc.wants_vertical_speed
+        assert not rig.fc.wants_motion
     finally:
         rig.close()
 
@@ -177,9 +177,9 @@ def test_plant_module_vertical_speed_in_free_fall():
     plant.step(300)
     t = plant.t_s
     for i in (0, 1):                                          # the ODE's closed form, as tests/test_plant.py
-        assert plant.module_vertical_speed(i) == pytest.approx(-GRAVITY_MPS2 / k * (1 - math.exp(-k * t)), abs=2e-3)
+        assert plant.module_motion(i)[1][2] == pytest.approx(-GRAVITY_MPS2 / k * (1 - math.exp(-k * t)), abs=2e-3)
     with pytest.raises(IndexError):
-        plant.module_vertical_speed(2)
+        plant.module_motion(2)
 
 
 def test_plant_module_vertical_speed_includes_the_rotation():
@@ -196,8 +196,8 @@ def test_plant_module_vertical_speed_includes_the_rotation():
     v_c = d.cvel[plant._tree0, 5]
     for i in (0, 1):
         o = d.xpos[plant._module_bids[i]]
-        assert plant.module_vertical_speed(i) == pytest.approx(v_c + 2.0 * (o[1] - c[1]), abs=1e-9)
-    assert abs(plant.module_vertical_speed(0) - plant.module_vertical_speed(1)) > 0.5   # the ends move opposite
+        assert plant.module_motion(i)[1][2] == pytest.approx(v_c + 2.0 * (o[1] - c[1]), abs=1e-9)
+    assert abs(plant.module_motion(0)[1][2] - plant.module_motion(1)[1][2]) > 0.5   # the ends move opposite
 
 
 def test_link_loss_descent_follows_the_lost_module_down_at_its_land_speed():

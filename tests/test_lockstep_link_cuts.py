@@ -12,7 +12,10 @@ those 128 flights tipped over before these changes, 7 after (python -m famdq_too
     MPC_LAND_SPEED — the descent flies level for its last DESCENT_LEVEL_M;
   * the transfer to the mission's start dipped the thrust 30 % (12 cm in 0.5 s) and pitched the frame 11°, a
     module cut then stayed frozen at that thrust — the transfer's acceleration is now bounded
-    (takeoff.transfer_accel_mps2).
+    (takeoff.transfer_accel_mps2);
+  * the lost module's Land flew level, so its end kept its speed across the rod to the floor. It now holds its
+    engage point on its dead-reckoned position, as PX4's Land does (sitl/fc_land_hold.py). That took the hover
+    grid from 7 of 128 tipped to 1, and a circle grid (seeds 3–4, cuts at 6–8.8 s) from 13 of 32 to 3.
 """
 
 import dataclasses
@@ -56,3 +59,18 @@ def test_a_link_cut_in_the_hover_is_judged_by_the_silence_not_as_a_thrust_loss(m
     first = next(e for e in sim.controller.events if e.kind == "failsafe")
     assert first.text.startswith(f"link_loss: {module} silent for"), events
     assert "saturation" not in sim.controller.supervisor.failsafes, events
+
+
+@pytest.mark.parametrize("module, t0_s", [("module1", 8.0), ("module2", 8.4)])
+def test_a_module_lost_in_the_circle_holds_its_engage_point_and_lands_upright(module, t0_s):
+    """Cut in the circle (0.47 m/s): the lost module's Land holds the point where it was engaged on its dead-reckoned
+    position (PX4's Land, sitl/fc_land_hold.py). When it flew level, this end kept its speed across the rod to the floor:
+    0.67 and 0.63 m/s at touchdown, and both tipped over. With the hold: 0.10 m/s each, down upright. The circle
+    grid (seeds 3–4, cuts 6–8.8 s) went from 13 of 32 tipped to 3."""
+    from famdq_tools.link_cut_grid import fly_cut
+    r = fly_cut(3, module, t0_s, mission="circle")
+    assert not r["crashed"], r
+    assert r["final_phase"] == "done" and r["first_failsafe"].startswith("link_loss"), r
+    assert r["touchdown"] is not None and r["touchdown"][1] < 0.3, r          # across the floor, m/s
+    held, level = r["lost_land_steps"]
+    assert held > 100 and level == 0, r                                        # its Land held, never level

@@ -12,7 +12,8 @@ prints one line per case (outcome, touchdown's horizontal and vertical speed, th
 count. Exit 0 when none tipped over, 1 when one did, 2 on bad arguments. Session 8 (the same flights, flown
 by a script before this tool): 60 of the 128 hover cuts (seeds 3–6, 3–6 s) tipped over at touchdown before
 its fixes, 7 after (tests/test_lockstep_link_cuts.py); in the circle (seeds 3–4, 6–8.8 s) 12 of 32 before,
-13 after — the drift across the rod at touchdown, not fixed.
+13 after, for the drift across the rod at touchdown. Session 10: the lost module's Land holds its engage point on
+its dead-reckoned position, as PX4's Land does (sitl/fc_land_hold.py). Hover 1 of 128 tipped, circle 3 of 32.
 """
 
 from __future__ import annotations
@@ -47,7 +48,8 @@ def scenario(mission=None, duration_s=16.0, **keys):
 
 def fly_cut(seed: int, module: str, t0_s: float, mission: str = "hover", outage_s: float = 4.0,
             duration_s: float = 25.0) -> dict:
-    """One case: the outcome and the first touchdown after the cut (speeds from the plant's truth)."""
+    """One case: the outcome, the first touchdown after the cut (speeds from the plant's truth) and the cut module's
+    control steps in Land holding its engage point and flying level (its FC's land_hold_steps, land_level_steps)."""
     from famdq_sitl.lockstep import LockstepSim
     sc = replace(scenario(HOVER if mission == "hover" else CIRCLE, duration_s=duration_s,
                           links={module: {"outages": [[t0_s, t0_s + outage_s]]}}), seed=seed)
@@ -66,8 +68,10 @@ def fly_cut(seed: int, module: str, t0_s: float, mission: str = "hover", outage_
         sim.close()
     tr = sim.plant.truth()
     first = next((e.text for e in sim.controller.events if e.kind == "failsafe"), "")
+    lost = sim.fcs[0 if module == "module1" else 1].counters_raw
     return {"seed": seed, "module": module, "t0_s": t0_s, "crashed": bool(tr.crashed), "crash_reason": tr.crash_reason,
-            "final_phase": sim.controller.phase, "touchdown": touchdown, "first_failsafe": first}
+            "final_phase": sim.controller.phase, "touchdown": touchdown, "first_failsafe": first,
+            "lost_land_steps": (lost["land_hold_steps"], lost["land_level_steps"])}
 
 
 def _fly_cut_args(a):
