@@ -442,3 +442,26 @@ def test_the_preflight_reads_its_parameters_through_a_lossy_link():
         assert any("preflight: passed" in e for e in events), events
     finally:
         sim.close()
+
+
+@pytest.mark.parametrize("cue", [True, False])
+def test_a_height_too_high_in_the_coordinated_descent_ends_by_the_stopped_sink(cue, monkeypatch):
+    """Module-2's link lost at 6 s, and at 7 s the mocap's z jumps 8.5 cm up, below jump_m (the randomized sweep,
+    case 8036). The vehicle reaches the floor with the estimate still 9 cm up. By height alone the descent flew on,
+    its yaw-damping tilt on, and the frame tipped over. Now the descent sank at the lost module's MPC_LAND_SPEED and
+    stopped near the floor, so it is down: measured 0.13 s after the feet touched, upright."""
+    import famdq_link.descent as descent
+    if not cue:
+        monkeypatch.setattr(descent, "DESCENT_STALL_M", -1.0)      # the cue off: only the height tests
+    sim, log, _ = fly(scenario(links={"module2": {"outages": [[6.0, 10.0]]}},
+                               mocap={"jump_at_s": 7.0, "jump_m": [0.0, 0.0, 0.085]}, duration_s=20.0))
+    c, tr = sim.controller, sim.plant.truth()
+    events = [f"{e.t_s:.2f} {e.kind}: {e.text}" for e in c.events]
+    assert "link_loss" in c.supervisor.failsafes, events
+    if cue:
+        landed = next(e for e in c.events if e.kind == "landed")
+        assert "stopped sinking" in landed.text and 7.2 < landed.t_s < 7.8, events     # measured 7.48 s
+        assert not tr.crashed and c.phase == "done" and tr.on_ground, (tr.crash_reason, events)
+        assert log.max_tilt_deg(6.0) < 20.0 and log.tilt_deg[-1] < 3.0, events       # measured 11.4°, 0.0°
+    else:                                                 # pressing on the floor with the tilt on: over it goes
+        assert tr.crashed or c.phase == "descent", events
