@@ -24,7 +24,8 @@ pure functions of the tick's inputs and time, no I/O.
   loop), the strong one matched to what the weak delivers, s_s M (g + a_z), plus the roll PID.
 * `level_share`, `level_hover_fraction`, `level_impact_speed_mps`: the rod's statics and the physical limit of
   a one-module loss (below s* = (m_w + m₀/2) g / f_max no strategy holds it level and stops the fall).
-* `_yaw_damping_tilt`: yaw damping by tilting the module we fly (τz = L(t₁ₓ − t₂ₓ), MODEL.md); both ours:
+* `_yaw_damping_tilt`: yaw damping by tilting the module we fly (τz = L(t₁ₓ − t₂ₓ), MODEL.md), in the descent
+  plus a brake on that module's end across the rod (DESCENT_BRAKE_PER_S); both ours:
   module-2 (free in pitch on its C-frame; module-1 tilted pitches the frame).
 """
 
@@ -169,6 +170,13 @@ DESCENT_LEVEL_M = 0.10
 # DESCENT_LEVEL_M by the estimate). It tipped over 1 s later, or it sat in `descent` for the rest of the run. Chosen.
 DESCENT_SANK_MPS = 0.3
 DESCENT_STALL_M = 0.25
+# The descent's tilt also brakes the flown module's end across the rod: its end decelerated at this rate times its
+# speed. The lost module's Land holds its own point (PX4, sitl/fc_land_hold.py), so the flown end was the one left
+# sliding at touchdown. Chosen from the link-cut grid, circle, cuts at 6–8.8 s; tipped over, without / 0.5 / 1 / 2:
+# seeds 3–4, of 32: 3 / 2 / 1 / -; seeds 5–8, of 64: 6 / 4 / 3 / -. Sweep seeds 5000/6000/8000 × 40: 1 / 1 / 2 / 4
+# (k = 1: 6009 and 8026, both compound). Sweep seeds 7000/9000 × 40: 1 at 0 and at 1 (7004). The hover grid: 1 of
+# 128 each.
+DESCENT_BRAKE_PER_S = 1.0
 
 
 def _line_fit(points) -> tuple[float, float]:
@@ -206,7 +214,7 @@ class DescentLaws:
                                           f"{low_end_m:.2f} m above the floor (the height estimate is off)")
             pair = self._descent_thrust(t, inp)
             if low_end_m >= DESCENT_LEVEL_M:
-                tilt = self._yaw_damping_tilt(inp, pair)
+                tilt = self._yaw_damping_tilt(inp, pair, brake=True)
             if self._since(t) > self.cfg.failsafe.landing_timeout_s:
                 return self._landing_timeout(t, inp)
         else:
@@ -474,13 +482,16 @@ class DescentLaws:
         # (f₁, f₂) = (f_n + u/2, f_n − u/2) with u ∋ (I/L)·0.3 ω_n³ ∫θ
         return max(-0.5, min(0.5, -(float(pair[1]) - float(pair[0])) / ((I / L) * 0.3 * wn ** 3)))
 
-    def _yaw_damping_tilt(self, inp, pair) -> tuple[float, float]:
+    def _yaw_damping_tilt(self, inp, pair, brake: bool = False) -> tuple[float, float]:
         """Coordinated descent: damp the vehicle's yaw with the module we still fly.
 
         Neither module can yaw the vehicle by itself (each FC projects out its constrained axis), and
         level modules make no τz = L(t₁ₓ − t₂ₓ) (MODEL.md): an undamped yaw spun up to 150°/s in the
         SITL and tipped the vehicle at touchdown. The remaining module tilts about its y axis so that
         t_ix = ±τz_d / L with τz_d = −I_z k ω_z (k = roll_bandwidth/2), at most ±15°.
+        brake (the descent, mocap fresh): plus −k_b u / (1/M + L²/I_z), u its end's speed along x_b — a force
+        there accelerates that end at (1/M + L²/I_z) per N; k_b = DESCENT_BRAKE_PER_S. Not without mocap: the
+        prediction's speed is no measurement (sweep case 5035 tipped over with the brake in the blind landing).
         """
         veh, s = self.vehicle, inp.state
         L = veh.geometry.arm_length_m
@@ -493,5 +504,12 @@ class DescentLaws:
         r = 1 if getattr(self, "_both_flown", False) and self.phase == "descent" else 1 - self._lost
         f = max(pair[r], 1e-3)
         sign = 1.0 if r == 0 else -1.0                       # τz = L t₁ₓ, or −L t₂ₓ
-        tilt = math.asin(max(-0.26, min(0.26, sign * tau / (L * f))))
+        t_x = sign * tau / L
+        if brake:                                            # module-1 at y_b = −L, module-2 at +L (MODEL.md)
+            y_end = -L if r == 0 else L
+            R, w = s.R_wb, s.omega_b
+            v_end = s.v_w + R @ np.array([-w[2] * y_end, 0.0, w[0] * y_end])     # v + R (ω × (0, y, 0))
+            u = float(R[:, 0] @ v_end)
+            t_x -= DESCENT_BRAKE_PER_S * u / (1.0 / veh.total_mass_kg + L * L / I_z)
+        tilt = math.asin(max(-0.26, min(0.26, t_x / f)))
         return (tilt, 0.0) if r == 0 else (0.0, tilt)

@@ -226,7 +226,9 @@ def test_link_outage_gives_a_level_descent_over_mavlink(tmp_path):
     text = "\n".join(f"{e.t_s:.2f} {e.kind}: {e.text}" for e in cc.events)
     assert cc.stats["failsafes"] == ["link_loss"], text
     assert "descent" in text and body.p[2] == pytest.approx(Z_GROUND)
-    assert len(tilts) > 50 and max(tilts[5:]) < 1e-3          # level (after the 10 ms link latency)
+    # level (after the 10 ms link latency), but for the brake on the flown end's slide (descent.DESCENT_BRAKE_PER_S;
+    # 0.21° measured here: the body drifting ≈ 4 cm/s across)
+    assert len(tilts) > 50 and max(tilts[5:]) < 1.0
     assert cc.finished and "link lost, disarm not confirmed" in text
     assert cc.stats["counters"]["link_errors"] > 10
     assert not fcs[0].armed

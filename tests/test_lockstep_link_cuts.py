@@ -61,16 +61,19 @@ def test_a_link_cut_in_the_hover_is_judged_by_the_silence_not_as_a_thrust_loss(m
     assert "saturation" not in sim.controller.supervisor.failsafes, events
 
 
-@pytest.mark.parametrize("module, t0_s", [("module1", 8.0), ("module2", 8.4)])
-def test_a_module_lost_in_the_circle_holds_its_engage_point_and_lands_upright(module, t0_s):
+@pytest.mark.parametrize("module, t0_s, across_max_mps", [("module1", 8.0, 0.3), ("module2", 8.4, 0.3),
+                                                         ("module1", 7.6, 0.4)])
+def test_a_module_lost_in_the_circle_holds_its_engage_point_and_lands_upright(module, t0_s, across_max_mps):
     """Cut in the circle (0.47 m/s): the lost module's Land holds the point where it was engaged on its dead-reckoned
     position (PX4's Land, sitl/fc_land_hold.py). When it flew level, this end kept its speed across the rod to the floor:
     0.67 and 0.63 m/s at touchdown, and both tipped over. With the hold: 0.10 m/s each, down upright. The circle
-    grid (seeds 3–4, cuts 6–8.8 s) went from 13 of 32 tipped to 3."""
+    grid (seeds 3–4, cuts 6–8.8 s) went from 13 of 32 tipped to 3. Module-1 lost at 7.6 s still tipped over with
+    the hold alone: the flown module-2's end slid at 0.38 m/s; the descent's brake on it (DESCENT_BRAKE_PER_S) lands
+    it upright, and the grid at 1 of 32."""
     from famdq_tools.link_cut_grid import fly_cut
     r = fly_cut(3, module, t0_s, mission="circle")
     assert not r["crashed"], r
     assert r["final_phase"] == "done" and r["first_failsafe"].startswith("link_loss"), r
-    assert r["touchdown"] is not None and r["touchdown"][1] < 0.3, r          # across the floor, m/s
+    assert r["touchdown"] is not None and r["touchdown"][1] < across_max_mps, r   # across the floor: 0.10, 0.10, 0.33
     held, level = r["lost_land_steps"]
     assert held > 100 and level == 0, r                                        # its Land held, never level

@@ -621,6 +621,23 @@ def test_the_coordinated_descent_flies_level_near_the_floor():
     assert high and low and min(high) > 0.01 and max(low) == 0.0, seen[-20:]
 
 
+def test_the_coordinated_descent_brakes_the_flown_modules_end_across_the_rod():
+    """Module-1 lost, module-2 flown, its end sliding along x_b at 0.3 m/s, no yaw: its tilt is the brake alone,
+    t₂ₓ = −k_b u / (1/M + L²/I_z) (DESCENT_BRAKE_PER_S), against the motion; module-1 (not ours) gets none."""
+    from famdq_link.descent import DESCENT_BRAKE_PER_S, DESCENT_LEVEL_M
+    w = _fly_to_track()
+    w.mods[0].link_age_s = 1.0
+    assert w.run_until(lambda w: w.sup.phase == "descent", 1.0), w.text()
+    w.v[0] = 0.3
+    out = w.step()
+    assert out.phase == "descent" and w.p[2] - Z_GROUND > DESCENT_LEVEL_M + 0.01
+    L = VEHICLE.geometry.arm_length_m
+    I_z = VEHICLE.mass.frame_inertia_kgm2[2] + 2 * VEHICLE.mass.module_kg * L * L
+    t_x = -DESCENT_BRAKE_PER_S * 0.3 / (1.0 / VEHICLE.total_mass_kg + L * L / I_z)
+    assert out.tilt_rad[0] == 0.0 and out.tilt_rad[1] == pytest.approx(math.asin(t_x / out.thrust_n[1]), rel=1e-6)
+    assert out.tilt_rad[1] < -0.01
+
+
 @pytest.mark.parametrize("scale", [0.9, 1.1])
 def test_hover_thrust_is_learned_without_the_bias_of_the_references_acceleration(scale):
     """A vehicle needing `scale` × the model's weight, tracking a take-off and a 0.35 m transfer down exactly: the
