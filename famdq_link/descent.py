@@ -36,7 +36,6 @@ import math
 import numpy as np
 
 from famdq_link.supervisor_io import Output
-from famdq_link.touchdown import _held_since
 from famdq_link.vehicle import GRAVITY_MPS2
 
 ROLL_FIT_S = 0.25       # chosen: window of the roll-rate fit at a mocap loss (noise ≈ 1 mrad → ≈ 0.5°/s)
@@ -162,14 +161,6 @@ DESCENT_CONTACT_M = 0.015   # chosen: a descent at 0.7 m/s covers it in 20 ms �
 # seeds 3–6: 128 cases): 29 tipped without it, 8 with 0.1 m; seeds 3–4: 11 with 0.05 m, 7 with 0.15 m (0.1 m: 2);
 # seeds 5–6: 6 with 0.08 m, 7 with 0.12 m (0.1 m: 6).
 DESCENT_LEVEL_M = 0.10
-# Touchdown by the descent stopping: it sank at least DESCENT_SANK_MPS (the lost module's Land sinks at MPC_LAND_SPEED
-# ≥ 0.6 m/s until its own feet touch) and then stopped (touchdown_speed_mps, for touchdown_hold_s) with the lower rod
-# end within DESCENT_STALL_M of the ground point. That catches a height estimate that is off. A mocap offset below
-# estimator.jump_m (0.15 m) is taken as motion. In the randomized sweep (case 8036) a jump of 8.5 cm up in the descent
-# left the vehicle on the floor, the estimate still 8.5 cm up. The descent flew on, the yaw-damping tilt on (above
-# DESCENT_LEVEL_M by the estimate). It tipped over 1 s later, or it sat in `descent` for the rest of the run. Chosen.
-DESCENT_SANK_MPS = 0.3
-DESCENT_STALL_M = 0.25
 # The descent's tilt also brakes the flown module's end across the rod: its end decelerated at this rate times its
 # speed. The lost module's Land holds its own point (PX4, sitl/fc_land_hold.py), so the flown end was the one left
 # sliding at touchdown. Chosen from the link-cut grid, circle, cuts at 6–8.8 s; tipped over, without / 0.5 / 1 / 2:
@@ -191,8 +182,6 @@ def _line_fit(points) -> tuple[float, float]:
 class DescentLaws:
     """Mixin: the level-mode thrust laws (see the module docstring)."""
 
-    _descent_sank = False       # this descent sank at DESCENT_SANK_MPS (set again by Supervisor._start_descent) …
-    _stall_since = None         # … and has stopped since (`_descent_stopped`)
 
     def _descent_tick(self, t, inp):
         """One tick of the `descent` phase: touchdown (estimate, or the lower rod end at the floor) → disarm;
@@ -222,16 +211,6 @@ class DescentLaws:
             if done:
                 return self._to_disarm(t, "coordinated descent: predicted touchdown passed")
         return Output(self.phase, control="level", thrust_n=pair, tilt_rad=tilt)
-
-    def _descent_stopped(self, t, v_z: float, low_end_m: float) -> bool:
-        """The descent sank (DESCENT_SANK_MPS) and has stopped within DESCENT_STALL_M of the floor for
-        touchdown_hold_s: on the floor, whatever the height estimate says."""
-        if v_z < -DESCENT_SANK_MPS:
-            self._descent_sank = True
-        ld = self.cfg.landing
-        stopped = self._descent_sank and abs(v_z) < ld.touchdown_speed_mps and low_end_m < DESCENT_STALL_M
-        self._stall_since = _held_since(self._stall_since, stopped, t)
-        return stopped and t - self._stall_since >= ld.touchdown_hold_s
 
     @staticmethod
     def _roll_of(s) -> tuple[float, float]:

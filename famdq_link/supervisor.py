@@ -370,7 +370,7 @@ class Supervisor(PrearmSteps, DescentLaws, ThrustWatch, DisarmPhase, TouchdownTe
         self._lost, self._roll_i, self._t_prev, self._reclaim_ok = lost, 0.0, t, reclaim   # reclaim.py
         self._weak, self._vz_i, self._az = None, 0.0, None   # one module short: its index, ∫ speed error, a_z filter
         self._both_flown = False            # True: no module lost, the thrust is short (cannot hold altitude)
-        self._descent_open_loop, self._descent_sank, self._stall_since = False, False, None   # descent.py
+        self._descent_open_loop, self._descent_sank, self._stall_since = False, False, None   # touchdown.py
         self._start_blind(t, inp, "descent")
 
     # ---- references while flying ---------------------------------------------------------------

@@ -20,6 +20,8 @@ A mixin of `famdq_link.supervisor.Supervisor` (it reads the supervisor's config,
   fell and tipped over). Then the landing goes on closed-loop from where it is, and for the rest of the
   flight only the thrust test (`_pressed_on_ground`) ends it. A frame pitched on its feet at the cue
   (RAMP_MAX_TILT_DEG) is down: no ramp.
+* `_descent_stopped`: the coordinated descent (descent.py) sank at the lost module's Land speed and has stopped near
+  the floor: down, whatever the height estimate says (DESCENT_SANK_MPS, DESCENT_STALL_M).
 """
 
 from __future__ import annotations
@@ -34,6 +36,15 @@ REFUTE_SPEED_MPS = 0.2      # chosen: maybe_landed is refuted by sinking this fa
 REFUTE_DROP_M = 0.02        # … this far (not a settle of the last cm onto the feet: SITL, a cue 1 cm above the floor
                             # sank 0.12 m/s onto it, a bounce after a hard blind landing 0.13 m/s); in the air ≈ 0.2 s
                             # into a 0.4 s ramp (sweep case 5038: at 0.30 m/s)
+# The coordinated descent's touchdown by stopping (`_descent_stopped`): it sank at least DESCENT_SANK_MPS (the lost
+# module's Land sinks at MPC_LAND_SPEED ≥ 0.6 m/s until its own feet touch) and then stopped (touchdown_speed_mps, for
+# touchdown_hold_s) with the lower rod end within DESCENT_STALL_M of the ground point. That catches a height estimate
+# that is off. A mocap offset below estimator.jump_m (0.15 m) is taken as motion. In the randomized sweep (case 8036) a
+# jump of 8.5 cm up in the descent left the vehicle on the floor, the estimate still 8.5 cm up. The descent flew on, the
+# yaw-damping tilt on (above DESCENT_LEVEL_M by the estimate). It tipped over 1 s later, or it sat in `descent` for the
+# rest of the run. Chosen.
+DESCENT_SANK_MPS = 0.3
+DESCENT_STALL_M = 0.25
 RAMP_MAX_TILT_DEG = 6.0     # chosen: a frame pitched more than this at the cue rests on its feet (in the air the closed
                             # loop holds it within ≈ 1.5°): disarm at once — level setpoints ramped on a tilted frame
                             # fight the floor (sweep cases 5035, 8006: 11° at the cue after a hard blind landing, tipped
@@ -48,9 +59,11 @@ def _held_since(since: float | None, holds: bool, t: float) -> float | None:
 
 
 class TouchdownTests:
-    """Mixin: `_touchdown(t, inp)`, `_pressed_on_ground(t, inp)`, `_start_maybe_landed(t, inp)` and the
-    phase's tick `_maybe_landed(t, inp)` (see the module docstring)."""
+    """Mixin: `_touchdown(t, inp)`, `_pressed_on_ground(t, inp)`, `_start_maybe_landed(t, inp)`, the
+    phase's tick `_maybe_landed(t, inp)` and `_descent_stopped(t, v_z, low_end_m)` (see the module docstring)."""
 
+    _descent_sank = False       # this descent sank at DESCENT_SANK_MPS (set again by Supervisor._start_descent) …
+    _stall_since = None         # … and has stopped since (`_descent_stopped`)
     _height_cue_off = False     # the height test proved wrong this flight (sank in maybe_landed): thrust test only
     _settle_pair = (0.0, 0.0)   # the thrust pair maybe_landed ramps down from, N …
     _settle_z = None            # … and the estimate's height then, m
@@ -104,3 +117,13 @@ class TouchdownTests:
             return self._to_disarm(t, "touchdown")
         f1, f2 = self._settle_pair
         return Output(self.phase, control="level", thrust_n=(share * f1, share * f2))
+
+    def _descent_stopped(self, t, v_z: float, low_end_m: float) -> bool:
+        """The descent sank (DESCENT_SANK_MPS) and has stopped within DESCENT_STALL_M of the floor for
+        touchdown_hold_s: on the floor, whatever the height estimate says."""
+        if v_z < -DESCENT_SANK_MPS:
+            self._descent_sank = True
+        ld = self.cfg.landing
+        stopped = self._descent_sank and abs(v_z) < ld.touchdown_speed_mps and low_end_m < DESCENT_STALL_M
+        self._stall_since = _held_since(self._stall_since, stopped, t)
+        return stopped and t - self._stall_since >= ld.touchdown_hold_s

@@ -450,9 +450,9 @@ def test_a_height_too_high_in_the_coordinated_descent_ends_by_the_stopped_sink(c
     case 8036). The vehicle reaches the floor with the estimate still 9 cm up. By height alone the descent flew on,
     its yaw-damping tilt on, and the frame tipped over. Now the descent sank at the lost module's MPC_LAND_SPEED and
     stopped near the floor, so it is down: measured 0.13 s after the feet touched, upright."""
-    import famdq_link.descent as descent
+    import famdq_link.touchdown as touchdown
     if not cue:
-        monkeypatch.setattr(descent, "DESCENT_STALL_M", -1.0)      # the cue off: only the height tests
+        monkeypatch.setattr(touchdown, "DESCENT_STALL_M", -1.0)    # the cue off: only the height tests
     sim, log, _ = fly(scenario(links={"module2": {"outages": [[6.0, 10.0]]}},
                                mocap={"jump_at_s": 7.0, "jump_m": [0.0, 0.0, 0.085]}, duration_s=20.0))
     c, tr = sim.controller, sim.plant.truth()
