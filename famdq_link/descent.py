@@ -163,10 +163,10 @@ DESCENT_CONTACT_M = 0.015   # chosen: a descent at 0.7 m/s covers it in 20 ms �
 DESCENT_LEVEL_M = 0.10
 # The descent's tilt also brakes the flown module's end across the rod: its end decelerated at this rate times its
 # speed. The lost module's Land holds its own point (PX4, sitl/fc_land_hold.py), so the flown end was the one left
-# sliding at touchdown. Chosen from the link-cut grid, circle, cuts at 6–8.8 s; tipped over, without / 0.5 / 1 / 2:
-# seeds 3–4, of 32: 3 / 2 / 1 / -; seeds 5–8, of 64: 6 / 4 / 3 / -. Sweep seeds 5000/6000/8000 × 40: 1 / 1 / 2 / 4
-# (k = 1: 6009 and 8026, both compound). Sweep seeds 7000/9000 × 40: 1 at 0 and at 1 (7004). The hover grid: 1 of
-# 128 each.
+# sliding at touchdown. Chosen from the link-cut grid, circle, cuts at 6–8.8 s; tipped over, without / 0.5 / 1:
+# seeds 3–4, of 32: 3 / 2 / 1; seeds 5–8, of 64: 6 / 4 / 3. Sweep seeds 5000/6000/8000 × 40: 1 / 1 / 2 (k = 1: 6009
+# and 8026, both compound). Sweep seeds 7000/9000 × 40: 1 at 0 and at 1 (7004). The hover grid: 1 of 128 each. k = 2,
+# measured only with the brake in the blind landing too: 4 of the 120 sweep flights.
 DESCENT_BRAKE_PER_S = 1.0
 
 
@@ -181,7 +181,6 @@ def _line_fit(points) -> tuple[float, float]:
 
 class DescentLaws:
     """Mixin: the level-mode thrust laws (see the module docstring)."""
-
 
     def _descent_tick(self, t, inp):
         """One tick of the `descent` phase: touchdown (estimate, or the lower rod end at the floor) → disarm;

@@ -15,7 +15,7 @@ cut starts its Land (COM_OF_LOSS_T later) on dead reckoning, and holds the engag
     per horizontal axis, drawn once per FC: it is that IMU's), integrated since the last fused sample:
     δv = b τ, δp = b τ²/2;
   * no vision bit, or EKF2_NOAID_TOUT passed: no local position, `accel` says None and the FC flies level;
-  * ground contact (PX4's land detector: descending in Land but not moving vertically, |v_z| below
+  * ground contact (PX4's land detector: descending in Land but not moving vertically, the true |v_z| below
     min(MPC_LAND_SPEED/2, LNDMC_Z_VEL_MAX), for GROUND_CONTACT_S): "the position controller turns off the thrust
     setpoint in body x and y" (PX4 land detector docs), so None too, the integral emptied. Without it, a module whose
     feet are on the floor while the other end still flies goes on tilting to hold its point; module-1's tilt about

@@ -116,8 +116,8 @@ class ModuleFC:
         self.load_permille = 0
         self._t0_s = clock.now_s()
         self._c = {k: 0 for k in ("rx_msgs", "rx_bad_crc", "rx_bad_data", "rx_unknown_cmd", "rx_nonfinite",
-                                  "rx_out_of_range", "rx_not_for_us", "rx_truncated", "rx_setpoints", "rx_ff", "rx_vision", "imu_nonfinite",
-                                  "land_hold_steps", "land_level_steps",
+                                  "rx_out_of_range", "rx_not_for_us", "rx_truncated", "rx_setpoints", "rx_ff",
+                                  "rx_vision", "imu_nonfinite", "land_hold_steps", "land_level_steps",
                                   "mix_saturated", "thrust_dropped_generic", "control_steps")}
         # setpoint (z-up/FLU), feed-forward, estimate, outputs
         self.sp_thrust_n = 0.0
