@@ -54,6 +54,7 @@ class LandDescent:
         self._rng = np.random.default_rng(seed)
         self._err = float(self._rng.normal(0.0, VZ_ERROR_MPS)) if self.noise else 0.0
         self.integral_mps2 = 0.0
+        self.v_est_mps = None                  # the last vertical-speed estimate (m/s, up) the loop flew on
         self._t_last_s = -math.inf             # the last step in Land (thrust_in_land)
 
     def set_gains(self, speed_mps: float, kp: float, ki: float) -> None:
@@ -97,7 +98,8 @@ class LandDescent:
 
     def thrust_n(self, v_up_mps: float, dt_s: float) -> float:
         """The module's thrust (N, ≥ 0) for this step: hover estimate × (g + a)/g, a = P e + I ∫e, e = −speed − v̂."""
-        e = -self.speed_mps - self.estimate(float(v_up_mps), dt_s)
+        self.v_est_mps = v_est = self.estimate(float(v_up_mps), dt_s)    # also the land detector's (fc_land_hold)
+        e = -self.speed_mps - v_est
         a = self.kp * e + self.integral_mps2
         if abs(a) < ACCEL_LIMIT_MPS2 or a * e < 0.0:     # anti-windup: no integrating further into the limit
             lim = INTEGRAL_LIMIT_MPS2

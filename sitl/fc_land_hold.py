@@ -15,9 +15,9 @@ cut starts its Land (COM_OF_LOSS_T later) on dead reckoning, and holds the engag
     per horizontal axis, drawn once per FC: it is that IMU's), integrated since the last fused sample:
     δv = b τ, δp = b τ²/2;
   * no vision bit, or EKF2_NOAID_TOUT passed: no local position, `accel` says None and the FC flies level;
-  * ground contact (PX4's land detector: descending in Land but not moving vertically, the true |v_z| below
-    min(MPC_LAND_SPEED/2, LNDMC_Z_VEL_MAX), for GROUND_CONTACT_S): "the position controller turns off the thrust
-    setpoint in body x and y" (PX4 land detector docs), so None too, the integral emptied. Without it, a module whose
+  * ground contact (PX4's land detector: descending in Land but not moving vertically, the FC's estimate of |v_z|
+    (fc_land) below min(MPC_LAND_SPEED/2, LNDMC_Z_VEL_MAX), for GROUND_CONTACT_S): "the position controller turns
+    off the thrust setpoint in body x and y" (PX4 land detector docs), so None too, the integral emptied. Without it, a module whose
     feet are on the floor while the other end still flies goes on tilting to hold its point; module-1's tilt about
     the rod pitches the whole frame.
 
@@ -92,9 +92,10 @@ class LandHold:
         h = 0.5 * tau * tau
         return p_w[0] + bx * h, p_w[1] + by * h, v_w[0] + bx * tau, v_w[1] + by * tau
 
-    def accel(self, now_s: float, p_w, v_w, dt_s: float):
+    def accel(self, now_s: float, p_w, v_w, dt_s: float, v_up_est_mps: float | None = None):
         """(a_x, a_y) m/s² for this step in Land, within the tilt limit; None without a local position or in ground
-        contact (level)."""
+        contact (level). v_up_est_mps: the FC's vertical-speed estimate for the ground-contact test (default: the
+        truth's v_w[2])."""
         if not self.valid(now_s):
             self._t_last_s = -math.inf
             return None
@@ -104,7 +105,8 @@ class LandHold:
             self.integral_mps2 = [0.0, 0.0]
             self._v_last, self._v_dot, self._still_since = None, [0.0, 0.0], None
         self._t_last_s = now_s
-        if abs(v_w[2]) < min(0.5 * self.land_speed_mps, LNDMC_Z_VEL_MAX_MPS):
+        v_up = v_w[2] if v_up_est_mps is None else v_up_est_mps
+        if abs(v_up) < min(0.5 * self.land_speed_mps, LNDMC_Z_VEL_MAX_MPS):
             self._still_since = now_s if self._still_since is None else self._still_since
             if now_s - self._still_since >= GROUND_CONTACT_S - 1e-9:   # ground contact: no xy thrust
                 self.integral_mps2 = [0.0, 0.0]

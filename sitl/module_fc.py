@@ -440,7 +440,7 @@ class ModuleFC:
                 thrust_n = self.land.thrust_in_land(now, cm.landed is True, None if motion is None else motion[1][2],
                                                     dt_s, LAND_THRUST_FRACTION * hover_share_n)
                 if motion is not None and cm.landed is not True:
-                    a = self.land_hold.accel(now, motion[0], motion[1], dt_s)
+                    a = self.land_hold.accel(now, motion[0], motion[1], dt_s, self.land.v_est_mps)
                     if a is not None:                  # PX4's Land: the engage point held on the local position
                         c["land_hold_steps"] += 1
                         Rd, cos_tilt = tilted_attitude(a[0], a[1], cy, sy)

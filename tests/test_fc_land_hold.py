@@ -118,6 +118,9 @@ def test_ground_contact_turns_the_horizontal_thrust_off():
     assert law.accel(0.5, (0.0, 0.0, 0.2), (0.3, 0.0, -0.5), DT) is not None   # sinking again: in the air
     law = hold(MPC_LAND_SPEED=0.6)
     assert all(law.accel(k * DT, (0.0, 0.0, 1.0), (0.3, 0.0, -0.31), DT) is not None for k in range(250))
+    law = hold(MPC_LAND_SPEED=0.6)                                      # the FC's estimate decides, when handed one
+    got = [law.accel(k * DT, (0.0, 0.0, 1.0), (0.3, 0.0, -0.6), DT, v_up_est_mps=-0.1) for k in range(125)]
+    assert got[0] is not None and got[-1] is None
 
 
 # ---- the FC ------------------------------------------------------------------------------------------
