@@ -100,7 +100,7 @@ class TouchdownTests:
                                        f"{self.cfg.landing.touchdown_ramp_s:.2f} s")
         return self._maybe_landed(t, inp)
 
-    def _maybe_landed(self, t, inp) -> Output:
+    def _maybe_landed(self, t, inp) -> Output | None:
         ld, s, tau = self.cfg.landing, inp.state, self._since(t)
         z0 = self._settle_z
         if inp.fresh and s is not None and z0 is not None and float(s.v_w[2]) < -REFUTE_SPEED_MPS \
