@@ -95,6 +95,15 @@ _DEFS: list[ParamDef] = [
     ParamDef("COM_DISARM_LAND", REAL32, 2.0, -1.0, 20.0, "s",
              "Auto-disarm after landing detected (≤ 0 disables)"),
     ParamDef("COM_DISARM_PRFLT", REAL32, 10.0, -1.0, 60.0, "s", "Auto-disarm if no take-off after arming (< 0 disables)"),
+    # ---- the land detector (land_detector, sitl/fc_land_detector.py) --------------------------
+    ParamDef("LNDMC_TRIG_TIME", REAL32, 1.0, 0.1, 10.0, "s", "Multicopter land detection trigger time (all three stages)"),
+    ParamDef("LNDMC_Z_VEL_MAX", REAL32, 0.25, 0.0, None, "m/s", "Multicopter vertical velocity threshold"),
+    ParamDef("LNDMC_XY_VEL_MAX", REAL32, 1.5, 0.0, None, "m/s", "Multicopter max horizontal velocity"),
+    ParamDef("LNDMC_ROT_MAX", REAL32, 20.0, 0.0, None, "deg/s", "Multicopter max rotational speed"),
+    ParamDef("MPC_THR_MIN", REAL32, 0.12, 0.05, 1.0, "norm", "Minimum collective thrust in climb rate controlled modes"),
+    ParamDef("MPC_MANTHR_MIN", REAL32, 0.08, 0.0, 1.0, "norm", "Minimum collective thrust in manual and attitude modes"),
+    ParamDef("MPC_THR_HOVER", REAL32, 0.5, 0.1, 0.8, "norm", "Vehicle thrust if altitude is held"),
+    _e("MPC_USE_HTE", 1, "Hover thrust source selector", {0: "use MPC_THR_HOVER", 1: "use hover thrust estimate"}),
     # ---- Land (mc_pos_control's vertical-velocity loop, sitl/fc_land.py) ---------------------
     ParamDef("MPC_LAND_SPEED", REAL32, 0.7, 0.6, None, "m/s", "Landing descend rate"),
     ParamDef("MPC_Z_VEL_P_ACC", REAL32, 4.0, 2.0, 15.0, "", "Proportional gain for vertical velocity error"),
