@@ -11,6 +11,10 @@ import math
 
 from famdq_link.supervisor_io import Inputs, Output
 
+# A refused disarm is asked again this often: PX4's land detector confirms "maybe landed" about 2/3 LNDMC_TRIG_TIME
+# after the thrust is cut and the vehicle is still (0.67 s at the default 1 s), so a 0.5 s cadence lost up to 0.5 s.
+REDISARM_S = 0.2
+
 
 def lost_module_text(i: int, params: dict | None) -> str:
     """What becomes of module i (0/1) left armed with its link lost, from its COM_DISARM_LAND as read in preflight:
@@ -67,7 +71,7 @@ class DisarmPhase:
             # a bounce at touchdown); at idle on the floor it accepts — ask again rather than wait to force.
             status = getattr(r, "status", "")
             if m.armed and (status == "refused" or (m.heartbeat_t_s >= self._t_disarm0 and status in ("done", "superseded"))) \
-                    and t - self._redisarm.get(i, -math.inf) > 0.5:
+                    and t - self._redisarm.get(i, -math.inf) > REDISARM_S:
                 self._redisarm[i] = t
                 self._cmds.append(("disarm", i))
         if self._since(t) > self.cfg.preflight.command_timeout_s:

@@ -59,7 +59,7 @@ def _arm(fc, p, now):
     if not _finite(p[0], p[1]) or p[0] not in (0.0, 1.0):
         return DENIED, f"Arming denied: param1 must be 1 (arm) or 0 (disarm), got {p[0]}"
     return fc.commander.request_arm(p[0] == 1.0, int(p[1]) == FORCE_MAGIC, now, fc.sp_thrust_norm,
-                                    maybe_landed=fc.thrust_at_idle())
+                                    maybe_landed=fc.maybe_landed)
 
 
 def _land(fc, p, now):

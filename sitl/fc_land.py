@@ -33,8 +33,13 @@ VZ_ERROR_TAU_S = 2.0       # chosen: its correlation time
 VZ_NOISE_MPS = 0.02        # chosen: σ of the white part per sample
 HOVER_TAU_S = 2.0          # chosen: the hover-thrust estimate's low-pass time constant
 HOVER_LIMITS = (0.7, 1.3)  # chosen: the estimate within these × the model's share
-ACCEL_LIMIT_MPS2 = 0.5 * GRAVITY_MPS2   # the loop's acceleration demand is kept within ±g/2 (PX4: MPC_ACC_*_MAX)
+ACCEL_LIMIT_MPS2 = 0.5 * GRAVITY_MPS2   # the loop's upward acceleration demand is kept within g/2 (PX4: MPC_ACC_UP_MAX)
 INTEGRAL_LIMIT_MPS2 = 0.3 * GRAVITY_MPS2  # its integral's share of it: a hover thrust 30 % off is still learned
+# Downward, PX4 bounds the loop by the thrust, not an acceleration: at least MPC_THR_MIN (`thrust_min_n`), the
+# integral within g, integrating stopped at the bound. On the floor the loop still asks to descend, so the thrust
+# winds down to MPC_THR_MIN, and the land detector's "maybe landed" (fc_land_detector: 10 % of the way from
+# MPC_THR_MIN to hover) can fire: bounded at −g/2, a module's Land never went below half its hover thrust.
+INTEGRAL_DOWN_LIMIT_MPS2 = GRAVITY_MPS2
 
 
 class LandDescent:
@@ -54,6 +59,7 @@ class LandDescent:
         self._rng = np.random.default_rng(seed)
         self._err = float(self._rng.normal(0.0, VZ_ERROR_MPS)) if self.noise else 0.0
         self.integral_mps2 = 0.0
+        self.thrust_min_n = 0.0                # MPC_THR_MIN in N (module_fc sets it): the loop's floor
         self.v_est_mps = None                  # the last vertical-speed estimate (m/s, up) the loop flew on
         self._t_last_s = -math.inf             # the last step in Land (thrust_in_land)
 
@@ -64,15 +70,23 @@ class LandDescent:
         """The gains again from the FC's parameters (after a PARAM_SET)."""
         self.set_gains(params["MPC_LAND_SPEED"], params["MPC_Z_VEL_P_ACC"], params["MPC_Z_VEL_I_ACC"])
 
-    def thrust_in_land(self, now_s: float, landed: bool, v_up_mps, dt_s: float, open_loop_n: float) -> float:
-        """The module's thrust (N) for one control step in Land: idle once landed; the loop on v_up_mps when the
-        simulator handed one; else open_loop_n (PX4 without an altitude estimate). A step more than two steps
-        after the previous one in Land is a new entry into it: the integral starts empty (`reset`)."""
+    def thrust_in_land(self, now_s: float, landed: bool, v_up_mps, dt_s: float, open_loop_n: float,
+                       ground_contact: bool = False) -> float:
+        """The module's thrust (N) for one control step in Land: idle once landed; MPC_THR_MIN (`thrust_min_n`) in
+        ground contact (PX4's position controller then asks for a "high downwards acceleration to make sure there's
+        no thrust" and resets its integral); the loop on v_up_mps when the simulator handed one; else open_loop_n
+        (PX4 without an altitude estimate). A step more than two steps after the previous one in Land is a new entry
+        into it: the integral starts empty (`reset`)."""
         if not now_s - self._t_last_s <= 2.0 * dt_s + 1e-9:
             self.reset()
         self._t_last_s = now_s
         if landed:
             return 0.0
+        if ground_contact:
+            self.integral_mps2 = 0.0
+            if v_up_mps is not None and math.isfinite(v_up_mps):
+                self.v_est_mps = self.estimate(float(v_up_mps), dt_s)   # the land detector still reads it
+            return min(self.thrust_min_n, self.hover_n)
         if v_up_mps is not None and math.isfinite(v_up_mps):
             return self.thrust_n(v_up_mps, dt_s)
         return open_loop_n
@@ -100,9 +114,10 @@ class LandDescent:
         """The module's thrust (N, ≥ 0) for this step: hover estimate × (g + a)/g, a = P e + I ∫e, e = −speed − v̂."""
         self.v_est_mps = v_est = self.estimate(float(v_up_mps), dt_s)    # also the land detector's (fc_land_hold)
         e = -self.speed_mps - v_est
+        a_lo = -GRAVITY_MPS2 * max(0.0, 1.0 - self.thrust_min_n / self.hover_n) if self.hover_n > 0.0 else 0.0
         a = self.kp * e + self.integral_mps2
-        if abs(a) < ACCEL_LIMIT_MPS2 or a * e < 0.0:     # anti-windup: no integrating further into the limit
-            lim = INTEGRAL_LIMIT_MPS2
-            self.integral_mps2 = min(lim, max(-lim, self.integral_mps2 + self.ki * e * max(0.0, dt_s)))
-        a = min(ACCEL_LIMIT_MPS2, max(-ACCEL_LIMIT_MPS2, self.kp * e + self.integral_mps2))
+        if a_lo < a < ACCEL_LIMIT_MPS2 or a * e < 0.0:     # anti-windup: no integrating further into the limit
+            self.integral_mps2 = min(INTEGRAL_LIMIT_MPS2, max(-INTEGRAL_DOWN_LIMIT_MPS2,
+                                                              self.integral_mps2 + self.ki * e * max(0.0, dt_s)))
+        a = min(ACCEL_LIMIT_MPS2, max(a_lo, self.kp * e + self.integral_mps2))
         return max(0.0, self.hover_n * (1.0 + a / GRAVITY_MPS2))

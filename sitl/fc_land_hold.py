@@ -19,7 +19,10 @@ cut starts its Land (COM_OF_LOSS_T later) on dead reckoning, and holds the engag
     (fc_land) below min(MPC_LAND_SPEED/2, LNDMC_Z_VEL_MAX), for GROUND_CONTACT_S): "the position controller turns
     off the thrust setpoint in body x and y" (PX4 land detector docs), so None too, the integral emptied. Without it, a module whose
     feet are on the floor while the other end still flies goes on tilting to hold its point; module-1's tilt about
-    the rod pitches the whole frame.
+    the rod pitches the whole frame. This is the older PX4's velocity-only test, kept here although the FC now has
+    PX4's full land detector (fc_land_detector, whose ground contact also needs a low thrust and makes the Land
+    thrust MPC_THR_MIN): at the default MPC_Z_VEL_P_ACC the Land loop's thrust on the floor stays above that bound
+    for ≈ 0.5 s, and tilting for xy on the feet that long is what this test was added against (not re-measured).
 
 Before this, every Land of the emulation flew level (Descend). A lost module then kept the speed it had across the
 rod to the floor, and the module the supervisor still flies cannot stop that end. Seen from it, the rod's far end

@@ -131,8 +131,8 @@ class Commander:
                     maybe_landed: bool = False) -> tuple[int, str]:
         """COMPONENT_ARM_DISARM. Returns (MAV_RESULT, reason or '').
 
-        maybe_landed: the thrust demand is at idle (PX4's land detector "ground contact / maybe landed"
-        state, in which its commander lets a disarm through although touchdown is not yet confirmed)."""
+        maybe_landed: the FC's land detector says maybe landed (fc_land_detector): PX4's commander lets a disarm
+        through then, although "landed" is not yet confirmed."""
         if not arm:
             if not self.armed:
                 return ACCEPTED, ""

@@ -205,13 +205,10 @@ class LockstepSim:
             self.clock.set(t)
             if k % me == 0:
                 dt_mod = me * dt
-                landed = plant.on_ground()     # the FCs' land detector, at their own rate: never when someone
-                for fc in fcs:                 # happened to read the truth (an observer changed the flight)
-                    fc.set_landed(landed)
                 for i, fc in enumerate(fcs):
                     fc.service()
                     R_wi, omega_i = plant.imu_lists(i)
-                    motion = plant.module_motion(i) if fc.wants_motion else None   # Land only
+                    motion = plant.module_motion(i) if fc.wants_motion else None   # Land, low thrust
                     plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, dt_mod, motion))
                 plant.set_servo_target(fcs[0].servo_target_rad)
                 for fn in self.hooks.on_module_tick:

@@ -31,8 +31,11 @@ Land (failsafe or NAV_LAND): descending at MPC_LAND_SPEED on the vertical speed 
 simulator hands `control_step` (PX4's vertical-velocity loop, fc_land.py; without one, an open-loop
 LAND_THRUST_FRACTION of the module's hover share, as PX4 descends without an altitude estimate), heading kept;
 with a local position (ODOMETRY fused within EKF2_NOAID_TOUT, EKF2_EV_CTRL bit 0) it holds the engage point on
-its dead-reckoned estimate (PX4's Land, fc_land_hold.py), without one it flies level (PX4's Descend); once the
-land detector (`set_landed`) says landed: idle, and auto-disarm after COM_DISARM_LAND (< 0 disables it, as PX4).
+its dead-reckoned estimate (PX4's Land, fc_land_hold.py), without one it flies level (PX4's Descend); once its
+land detector says ground contact: MPC_THR_MIN; landed: idle, and auto-disarm after COM_DISARM_LAND (< 0 disables
+it, as PX4).
+Land detector: PX4's, per module, on its own thrust demand, vertical-speed estimate and gyro (fc_land_detector.py;
+the simulator hands `control_step` the module's motion while the thrust demand is low enough to need it).
 """
 
 from __future__ import annotations
@@ -56,6 +59,7 @@ from famdq_link.thrust_curve import newtons_from_normalized  # noqa: E402
 from famdq_sitl import fc_telemetry as tm  # noqa: E402
 from famdq_sitl.fc_commands import handle_command  # noqa: E402
 from famdq_sitl.fc_land import LandDescent  # noqa: E402
+from famdq_sitl.fc_land_detector import UPDATE_PERIOD_S as _LD_PERIOD_S, LandDetector  # noqa: E402
 from famdq_sitl.fc_land_hold import LandHold, tilted_attitude  # noqa: E402
 from famdq_sitl.fc_setpoints import on_ff, on_setpoint  # noqa: E402
 from famdq_sitl.fc_modes import AutoSub, Commander, Main  # noqa: E402
@@ -63,7 +67,6 @@ from famdq_sitl.fc_params import ParamProtocol, ParamStore  # noqa: E402
 from famdq_sitl.imu import ImuModel  # noqa: E402
 
 MAX_RX_PER_SERVICE = 256        # bound the work of one service() call
-MAYBE_LANDED_THRUST_FRACTION = 0.15  # offboard thrust below this share of hover: "maybe landed" (disarm allowed)
 LAND_THRUST_FRACTION = 0.93     # of the module's hover share: Land without a vertical speed (≈ −0.7 m/s², open loop)
 ATT_KI_PER_S = 2.0              # k_I = 2/s · k_R: integral time 0.5 s (chosen; no PX4 parameter carries it)
 ATT_I_LIMIT_NM = 0.04           # integral torque clamp per axis, ≈ half a module's roll/pitch authority
@@ -118,6 +121,7 @@ class ModuleFC:
         self._c = {k: 0 for k in ("rx_msgs", "rx_bad_crc", "rx_bad_data", "rx_unknown_cmd", "rx_nonfinite",
                                   "rx_out_of_range", "rx_not_for_us", "rx_truncated", "rx_setpoints", "rx_ff",
                                   "rx_vision", "imu_nonfinite", "land_hold_steps", "land_level_steps",
+                                  "land_contact_steps",
                                   "mix_saturated", "thrust_dropped_generic", "control_steps")}
         # setpoint (z-up/FLU), feed-forward, estimate, outputs
         self.sp_thrust_n = 0.0
@@ -140,6 +144,9 @@ class ModuleFC:
                                 noise=imu_noise)       # its gains from the parameters: _cache_params
         self.land_hold = LandHold(seed=int(seed) * 7919 + 211 * self.sysid, noise=imu_noise)
         self._descend_warned = False    # this Land's "no local position" STATUSTEXT went out
+        self.land_detector = LandDetector()     # PX4's, on this module's own thrust and estimates (fc_land_detector)
+        self._wants_vz = False          # the thrust demand is low enough for the land detector to need a vertical speed
+        self._t_vz_s = -math.inf        # the last vertical-speed estimate outside Land (its error process's step)
         self._cache_params()
         for w in self.params.load_warnings:
             self.statustext(4, w)
@@ -197,19 +204,11 @@ class ModuleFC:
         """The attitude controller's last body torque demand, N·m, F_i (before the mixer)."""
         return np.array(self._torque)
 
-    def thrust_at_idle(self) -> bool:
-        """The module is commanded to (near) idle: offboard thrust below MAYBE_LANDED_THRUST_FRACTION of its
-        hover share. PX4's land detector calls this "maybe landed" and lets a disarm through."""
-        if self.commander.main != Main.OFFBOARD:
-            return False
-        return self.sp_thrust_n < MAYBE_LANDED_THRUST_FRACTION * 0.5 * self.vehicle.weight_n
-
-    def set_landed(self, landed: bool) -> None:
-        """The land detector's verdict (from the simulator's contacts): drives EXTENDED_SYS_STATE and auto-disarm.
-        The lock-step loop tells it at every event; only a change does anything (Commander.set_landed)."""
-        landed = bool(landed)
-        if landed is not self.commander.landed:
-            self.commander.set_landed(landed, self.clock.now_s())
+    @property
+    def maybe_landed(self) -> bool:
+        """The land detector's "maybe landed" (or landed): PX4's commander lets a disarm through."""
+        d = self.land_detector
+        return d.maybe_landed or d.landed
 
     def time_boot_ms(self) -> int:
         return int((self.clock.now_s() - self._t0_s) * 1000) & 0xFFFFFFFF
@@ -366,7 +365,9 @@ class ModuleFC:
         self._airmode = int(self.params["MC_AIRMODE"]) != 0     # PX4's default 0: thrust never raised (mix)
         self._mav_type_generic = int(self.params["MAV_TYPE"]) == 0
         self.land.set_params(self.params)
+        self.land.thrust_min_n = float(self.params["MPC_THR_MIN"]) * 4.0 * self._rotor_max_n
         self.land_hold.set_params(self.params)
+        self.land_detector.set_params(self.params)
 
     def _on_param_change(self, name: str, value) -> None:
         if name in ("FDQ_ATT_KR", "FDQ_ATT_KW"):
@@ -393,10 +394,11 @@ class ModuleFC:
     # ---- the 250 Hz attitude loop ---------------------------------------------------------------
     @property
     def wants_motion(self) -> bool:
-        """In Land and airborne: the next `control_step` flies PX4's position controller, so the simulator hands it
-        the module's true position and velocity (the FC adds its estimator's error). Otherwise none is needed."""
+        """In Land and airborne: the next `control_step` flies PX4's position controller; at a thrust demand low
+        enough for ground contact: the land detector needs the vertical speed. Either way the simulator hands it the
+        module's true position and velocity (the FC adds its estimator's error). Otherwise none is needed."""
         cm = self.commander
-        return cm.armed and cm.main == _AUTO and cm.sub == _LAND and cm.landed is not True
+        return cm.armed and (self._wants_vz or (cm.main == _AUTO and cm.sub == _LAND and cm.landed is not True))
 
     def control_step(self, R_wi, omega_i, dt_s: float, motion=None) -> np.ndarray:
         """True module attitude R_wi (z-up world ← FLU) and rates omega_i (rad/s, F_i), time step dt_s (s)
@@ -419,6 +421,8 @@ class ModuleFC:
         cm = self.commander
         cm.last_attitude_s = now
         if not cm.armed:
+            if now - self.land_detector._t_last_s >= _LD_PERIOD_S - 1e-9:
+                self._detect_land(now, 0.0, None, wl)       # disarmed: landed
             self.ctrl.reset_integral()
             self._ff_last_i = self._ff_in_integral = None
             self.u4 = u = np.zeros(4)
@@ -436,16 +440,21 @@ class ModuleFC:
             yaw = math.atan2(Rl[1][0], Rl[0][0])                    # level, keep heading (frames.rot_z)
             cy, sy = math.cos(yaw), math.sin(yaw)
             Rd = [[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]
-            if main == _AUTO and cm.sub == _LAND:      # touched down: idle (PX4 land detector)
-                thrust_n = self.land.thrust_in_land(now, cm.landed is True, None if motion is None else motion[1][2],
-                                                    dt_s, LAND_THRUST_FRACTION * hover_share_n)
-                if motion is not None and cm.landed is not True:
+            if main == _AUTO and cm.sub == _LAND:
+                # ground contact: minimum thrust (PX4's mc_pos_control: "flying but ground contact"), idle once landed
+                det = self.land_detector
+                thrust_n = self.land.thrust_in_land(now, det.landed, None if motion is None else motion[1][2], dt_s,
+                                                    LAND_THRUST_FRACTION * hover_share_n,
+                                                    det.ground_contact or det.maybe_landed)
+                if motion is not None and not self.maybe_landed:
                     a = self.land_hold.accel(now, motion[0], motion[1], dt_s, self.land.v_est_mps)
                     if a is not None:                  # PX4's Land: the engage point held on the local position
                         c["land_hold_steps"] += 1
                         Rd, cos_tilt = tilted_attitude(a[0], a[1], cy, sy)
                         thrust_n /= cos_tilt
                         self._descend_warned = False
+                    elif self.land_hold.valid(now):    # ground contact: no horizontal thrust
+                        c["land_contact_steps"] += 1
                     else:                              # PX4's Descend: level
                         c["land_level_steps"] += 1
                         if not self._descend_warned:
@@ -475,7 +484,9 @@ class ModuleFC:
         # (maybe) landed. A reset at touchdown dropped the EE weight's moment module-1 was holding (0.02 N·m) while
         # the vehicle was still light on its feet: it pitched over on them (fault sweep cases 6008, 6022, 6029 tipped
         # after touchdown; 6022 had pitched 14° on its feet before the disarm — held, ≤ 1° and all three land).
-        airborne = cm.landed is not True and thrust_n >= 0.3 * self._hover_share_n
+        if now - self.land_detector._t_last_s >= _LD_PERIOD_S - 1e-9:
+            self._detect_land(now, thrust_n, motion, wl)
+        airborne = not self.maybe_landed and thrust_n >= 0.3 * self._hover_share_n
         if airborne and main == _OFFBOARD:
             self.land.learn_hover(thrust_n, dt_s)       # PX4's hover-thrust estimator (fc_land.py)
         tau = self.ctrl.torque(Rl, wl, Rd, omega_d, z_c_i, tau_ff_i, dt_s if airborne else 0.0)
@@ -486,6 +497,31 @@ class ModuleFC:
         self.u4 = u = np.array(rotor_commands_scalar(thrusts, self._rotor_max_n, self._thr_mdl_fac))
         self.battery.step(thrusts[0] + thrusts[1] + thrusts[2] + thrusts[3], dt_s)
         return u
+
+
+    def _detect_land(self, now: float, thrust_n: float, motion, wl) -> None:
+        """One step of the land detector (50 Hz) on this module's thrust demand, vertical-speed estimate (Land's,
+        or the same error process on the motion's v_z), horizontal speed (with a local position) and gyro."""
+        cm, det = self.commander, self.land_detector
+        full_n = 4.0 * self._rotor_max_n
+        climb = cm.main == _AUTO                      # Land and Hold control the climb rate
+        land = climb and cm.sub == _LAND
+        v_up = v_xy = None
+        if motion is not None:
+            v_w = motion[1]
+            if land and self.land.v_est_mps is not None and self.land._t_last_s == now:
+                v_up = self.land.v_est_mps            # this step's, from the Land loop
+            else:
+                v_up = self.land.estimate(float(v_w[2]), min(1.0, now - self._t_vz_s))
+                self._t_vz_s = now
+            if self.land_hold.valid(now):
+                v_xy = math.hypot(v_w[0], v_w[1])
+        throttle = thrust_n / full_n
+        hte = self.land.hover_n / full_n
+        det.update(now, cm.armed, throttle, hte, climb, land, v_up, v_xy, math.hypot(wl[0], wl[1]))
+        self._wants_vz = cm.armed and throttle <= det.low_throttle(det.hover_throttle(hte), climb)
+        if det.landed is not cm.landed:
+            cm.set_landed(det.landed, now)
 
 
 # Message type → handler(fc, msg, now) for ModuleFC._handle (PARAM_* go to the parameter protocol).

@@ -234,7 +234,7 @@ class RealtimeSitl:
             for i, fc in enumerate(fcs):
                 fc.service()
                 R_wi, omega_i = plant.imu_lists(i)       # plain floats: the FC's float path (as lock-step)
-                motion = plant.module_motion(i) if fc.wants_motion else None   # Land only
+                motion = plant.module_motion(i) if fc.wants_motion else None   # Land, low thrust
                 plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, self.module_dt_s, motion))
             if clock.now_s() >= self._frame_due:  # a frame due mid-tick goes out now, not after the tick (jitter)
                 natnet.poll(commands=False)
@@ -242,9 +242,6 @@ class RealtimeSitl:
                 line.poll(now)
             plant.set_servo_target(fcs[0].servo_target_rad)
             plant.step(steps_per_tick)
-            landed = plant.on_ground()        # PlantTruth.on_ground without building the whole truth
-            for fc in fcs:
-                fc.set_landed(landed)
             self.ticks += 1
             if status is not None and now >= next_status:
                 next_status += 5.0

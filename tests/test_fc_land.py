@@ -125,7 +125,6 @@ def _set(rig, name, value):
 def _into_land(rig):
     """Offboard, armed, airborne, then the setpoint stream stops: COM_OF_LOSS_T later the FC is in Land."""
     assert rig.offboard_and_arm() == (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_ACCEPTED)
-    rig.fc.set_landed(False)
     rig.step(0.5, setpoint=lambda: rig.setpoint(thrust=0.5), every=5)
     assert not rig.fc.wants_motion                  # offboard: the FC flies the setpoint's thrust
     rig.step(rig.fc.params["COM_OF_LOSS_T"] + 0.1)
@@ -162,8 +161,31 @@ def test_fc_land_flies_its_vertical_speed_only_when_handed_one(tmp_path):
         assert _thrust(rig) == pytest.approx(hover, rel=1e-6)               # Land does not learn the hover
         echo = _set(rig, "MPC_LAND_SPEED", 0.3)                             # below PX4's 0.6 minimum: refused
         assert echo[0].param_value == pytest.approx(1.0) and rig.fc.params["MPC_LAND_SPEED"] == pytest.approx(1.0)
-        rig.fc.set_landed(True)                                             # on the floor: idle, nothing wanted
-        assert not rig.fc.wants_motion
+        # On the floor, still: the loop winds the thrust down until its land detector (fc_land_detector) sees ground
+        # contact — then MPC_THR_MIN, as PX4's position controller — maybe landed, and landed — then idle.
+        rig.fc.land.reset()
+        rig.motion = ((0.0, 0.0, 0.12), (0.0, 0.0, 0.0))
+        floor_n = rig.fc.params["MPC_THR_MIN"] * 4 * VEH.rotor.max_thrust_n
+        idle_n = 4 * VEH.rotor.min_thrust_n
+        stages = []                                                         # (ground contact, landed, thrust)
+        for _ in range(int(5.0 / rig.dt_s)):
+            det = rig.fc.land_detector
+            gc, landed = det.ground_contact, det.landed                     # what this step's thrust is made from
+            stages.append((gc, landed, _thrust(rig)))
+            if landed:
+                break
+        assert stages[-1][1], "not landed within 5 s"
+        assert stages[0][2] > 1.5 * floor_n                                 # still the loop's at touchdown
+        assert all(f == pytest.approx(floor_n, rel=1e-6) for gc, landed, f in stages if gc and not landed)
+        assert stages[-1][2] == pytest.approx(idle_n, rel=1e-6)
+        t_gc = next(i for i, s in enumerate(stages) if s[0]) * rig.dt_s
+        # at MPC_LAND_SPEED 1 m/s the loop's thrust is below the bound at once: ground contact LNDMC_TRIG_TIME / 3
+        # later (0.1 s in the module file; + up to two 50 Hz updates), landed in as long again twice more (measured
+        # 0.13 s and 0.41 s)
+        stage_s = rig.fc.params["LNDMC_TRIG_TIME"] / 3.0
+        assert stage_s <= t_gc <= stage_s + 0.045, t_gc
+        assert 3 * stage_s <= len(stages) * rig.dt_s <= 3 * stage_s + 0.13, len(stages) * rig.dt_s
+        assert rig.fc.wants_motion                                          # landed at idle: the detector still reads v_z
     finally:
         rig.close()
 

@@ -135,7 +135,6 @@ def _odometry(rig, x=0.0):
 def _into_land(rig, odometry: bool):
     """Offboard, armed, airborne with (or without) the mocap forwarded, then the link goes quiet: Land."""
     assert rig.offboard_and_arm() == (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_ACCEPTED)
-    rig.fc.set_landed(False)
 
     def stream():
         rig.setpoint(thrust=0.5)

@@ -154,10 +154,9 @@ def _fly(rig, max_s=40.0, on_tick=None):
         for _ in range(int(round(1 / RATE / dt_fc))):      # FCs at 250 Hz, the point mass with them
             forces = []
             for k, fc in enumerate(fcs):
-                fc.set_landed(bool(body.p[2] <= Z_GROUND + 1e-6))
                 fc.service()
-                if k == 0 or fc2_attitude:
-                    fc.control_step(np.eye(3), np.zeros(3), dt_fc)
+                if k == 0 or fc2_attitude:       # the FC's own land detector reads the body's motion when it asks
+                    fc.control_step(np.eye(3), np.zeros(3), dt_fc, (body.p, body.v) if fc.wants_motion else None)
                 if fc.armed and fc.sp_R_wi_d is not None and fc.mode_name == "OFFBOARD":
                     forces.append(fc.sp_thrust_n * fc.sp_R_wi_d[:, 2])
                     body.max_tilt = max(body.max_tilt, math.degrees(math.acos(min(1.0, fc.sp_R_wi_d[2, 2]))))

@@ -199,7 +199,7 @@ def test_mocap_dropout_to_the_ground_from_half_a_metre_lands_level_and_cuts_at_c
     rod rolled at 9.5°/s² to 12° by touchdown, module-2's feet struck first and the thrust still on pitched the
     frame over its feet. Now: the split from the rod's statics (roll ≈ 1° at touchdown), and the first
     contact cue near the predicted touchdown cuts the thrust."""
-    sim, log, _ = fly(scenario(mocap={"dropouts": [[T_FAULT, 30.0]]}, duration_s=9.0))
+    sim, log, _ = fly(scenario(mocap={"dropouts": [[T_FAULT, 30.0]]}, duration_s=10.0))   # disarm: PX4 maybe landed
     events = assert_safe_end(sim, log, "mocap_stale")
     order = [p for i, p in enumerate(log.phase) if i == 0 or p != log.phase[i - 1]]
     assert order[order.index("mocap_hold"):][:3] == ["mocap_hold", "blind_land", "disarm"], order

@@ -141,7 +141,6 @@ def test_offboard_needs_a_stream_then_fails_safe_to_land(rig):
     assert rig.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6, 0) == mavlink.MAV_RESULT_DENIED
     assert any("Offboard" in t for t in rig.texts())
     assert rig.offboard_and_arm() == (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_ACCEPTED)       # after 0.3 s of a 50 Hz stream
-    rig.fc.set_landed(False)
     rig.step(1.0, setpoint=lambda: rig.setpoint(thrust=0.6), every=5)
     hb = rig.take("HEARTBEAT")[-1]
     assert hb.custom_mode == 6 << 16 and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
@@ -160,9 +159,15 @@ def test_offboard_needs_a_stream_then_fails_safe_to_land(rig):
     u = rig.step(0.1)
     total = thrust_from_command(u, VEH.rotor.max_thrust_n, rig.fc.params["THR_MDL_FAC"]).sum()
     assert math.isclose(total, LAND_THRUST_FRACTION * VEH.weight_n / 2, rel_tol=1e-6)     # reduced, level
-    # landed: auto-disarm after COM_DISARM_LAND (set here: the module file disables it with −1)
+    # on the floor, still (the motion handed: the land detector has a vertical speed), until it says landed; then
+    # auto-disarm after COM_DISARM_LAND (set here: the module file disables it with −1)
     _set(rig, "COM_DISARM_LAND", 1.0, mavlink.MAV_PARAM_TYPE_REAL32)
-    rig.fc.set_landed(True)
+    rig.motion = ((0.0, 0.0, 0.12), (0.0, 0.0, 0.0))
+    for _ in range(int(5.0 / rig.dt_s)):
+        if rig.fc.land_detector.landed:
+            break
+        rig.step()
+    assert rig.fc.land_detector.landed
     rig.step(0.9)
     assert rig.fc.armed
     u = rig.step()                                                    # on the ground: idle, not 93 % of hover
@@ -195,17 +200,27 @@ def test_arming_checks_refuse_with_reasons(tmp_path):
     assert any("thrust" in t for t in rig.texts())
     rig.setpoint(thrust=0.7)
     assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196) == mavlink.MAV_RESULT_ACCEPTED  # forced
-    rig.fc.set_landed(False)
+    rig.step(0.1, setpoint=lambda: rig.setpoint(thrust=0.7), every=5)      # the land detector: in the air
+    assert not rig.fc.land_detector.landed and not rig.fc.maybe_landed
     rig.setpoint(thrust=0.7)
     assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED   # in the air
     assert any("not landed" in t for t in rig.texts())
     rig.setpoint(thrust=0.7)
     assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196) == mavlink.MAV_RESULT_ACCEPTED
     assert not rig.fc.armed
-    # thrust cut to idle at touchdown, before the land detector has confirmed: "maybe landed" → disarm passes
-    rig.setpoint(thrust=0.02)
-    rig.step()
+    # Thrust cut to idle at touchdown: refused until the land detector says "maybe landed" (ground contact for
+    # LNDMC_TRIG_TIME / 3, then idle and still for as long again), accepted then, before "landed" (PX4's commander).
+    rig.setpoint(thrust=0.7)
     assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1, 21196) == mavlink.MAV_RESULT_ACCEPTED
+    rig.step(0.1, setpoint=lambda: rig.setpoint(thrust=0.7), every=5)      # in the air
+    rig.motion = ((0.0, 0.0, 0.12), (0.0, 0.0, 0.0))                         # on the floor, still
+    rig.step(0.1, setpoint=lambda: rig.setpoint(thrust=0.02), every=5)
+    assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+    for _ in range(int(2.0 / rig.dt_s)):
+        if rig.fc.land_detector.maybe_landed:
+            break
+        rig.step(setpoint=lambda: rig.setpoint(thrust=0.02), every=5)
+    assert rig.fc.land_detector.maybe_landed and not rig.fc.land_detector.landed
     rig.setpoint(thrust=0.02)
     assert rig.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_ACCEPTED
     assert not rig.fc.armed

@@ -113,11 +113,10 @@ class PlantFcsRig:
                 for i, fc in enumerate(fcs):
                     fc.service()
                     R_wi, omega_i = plant.imu_lists(i)
-                    plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, me * dt))
+                    motion = plant.module_motion(i) if fc.wants_motion else None   # as lock-step
+                    plant.set_rotor_commands(i, fc.control_step(R_wi, omega_i, me * dt, motion))
                 plant.set_servo_target(fcs[0].servo_target_rad)
                 self.truth = plant.truth()
-                for fc in fcs:
-                    fc.set_landed(self.truth.on_ground)
             k_next = min(k_end, (k // me + 1) * me, (k // se + 1) * se)
             plant.step(k_next - k)
             self.k = k_next
