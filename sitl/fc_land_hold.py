@@ -15,14 +15,12 @@ cut starts its Land (COM_OF_LOSS_T later) on dead reckoning, and holds the engag
     per horizontal axis, drawn once per FC: it is that IMU's), integrated since the last fused sample:
     δv = b τ, δp = b τ²/2;
   * no vision bit, or EKF2_NOAID_TOUT passed: no local position, `accel` says None and the FC flies level;
-  * ground contact (PX4's land detector: descending in Land but not moving vertically, the FC's estimate of |v_z|
-    (fc_land) below min(MPC_LAND_SPEED/2, LNDMC_Z_VEL_MAX), for GROUND_CONTACT_S): "the position controller turns
-    off the thrust setpoint in body x and y" (PX4 land detector docs), so None too, the integral emptied. Without it, a module whose
+  * ground contact (the FC's land detector, fc_land_detector: the thrust low and not moving, in Land): PX4's position
+    controller drops its setpoints, so no xy thrust — None too, the integral emptied. Without it, a module whose
     feet are on the floor while the other end still flies goes on tilting to hold its point; module-1's tilt about
-    the rod pitches the whole frame. This is the older PX4's velocity-only test, kept here although the FC now has
-    PX4's full land detector (fc_land_detector, whose ground contact also needs a low thrust and makes the Land
-    thrust MPC_THR_MIN): at the default MPC_Z_VEL_P_ACC the Land loop's thrust on the floor stays above that bound
-    for ≈ 0.5 s, and tilting for xy on the feet that long is what this test was added against (not re-measured).
+    the rod pitches the whole frame. (Until the FC had PX4's land detector, this module ran its own test on |v_z|
+    alone for 0.35 s; the detector's, which also needs the thrust low, left the link-cut grids where they were:
+    10 of 224 cuts tipped either way.)
 
 Before this, every Land of the emulation flew level (Descend). A lost module then kept the speed it had across the
 rod to the floor, and the module the supervisor still flies cannot stop that end. Seen from it, the rod's far end
@@ -40,8 +38,6 @@ import numpy as np
 from famdq_link.vehicle import GRAVITY_MPS2
 
 ACCEL_BIAS_MPS2 = 0.05   # chosen: σ of a MEMS accelerometer's residual bias per axis after EKF2's calibration
-GROUND_CONTACT_S = 0.35  # PX4 land detector's GROUND_CONTACT_TRIGGER_TIME_US
-LNDMC_Z_VEL_MAX_MPS = 0.5   # PX4's LNDMC_Z_VEL_MAX default (not a parameter of the emulation)
 EV_HORIZONTAL_POSITION = 1   # EKF2_EV_CTRL bit 0
 
 
@@ -62,8 +58,6 @@ class LandHold:
         self._t_last_s = -math.inf
         self._v_last = None                # the last velocity estimate, for the D term
         self._v_dot = [0.0, 0.0]           # its low-passed derivative, m/s²
-        self._still_since = None           # not moving vertically since (ground contact after GROUND_CONTACT_S)
-        self.land_speed_mps = 0.7          # MPC_LAND_SPEED (the ground-contact test's speed)
         self.set_gains(0.95, 1.8, 0.4, 0.2, 12.0, 12.0, 5.0, 5.0, EV_HORIZONTAL_POSITION)
 
     def set_gains(self, xy_p: float, vel_p: float, vel_i: float, vel_d: float, vel_max_mps: float,
@@ -78,7 +72,6 @@ class LandHold:
         self.set_gains(params["MPC_XY_P"], params["MPC_XY_VEL_P_ACC"], params["MPC_XY_VEL_I_ACC"],
                        params["MPC_XY_VEL_D_ACC"], params["MPC_XY_VEL_MAX"], params["MPC_TILTMAX_LND"],
                        params["EKF2_NOAID_TOUT"] * 1e-6, params["MPC_VELD_LP"], params["EKF2_EV_CTRL"])
-        self.land_speed_mps = float(params["MPC_LAND_SPEED"])
 
     def vision(self, now_s: float) -> None:
         """An external-vision sample was fused at now_s (s)."""
@@ -95,10 +88,9 @@ class LandHold:
         h = 0.5 * tau * tau
         return p_w[0] + bx * h, p_w[1] + by * h, v_w[0] + bx * tau, v_w[1] + by * tau
 
-    def accel(self, now_s: float, p_w, v_w, dt_s: float, v_up_est_mps: float | None = None):
+    def accel(self, now_s: float, p_w, v_w, dt_s: float, ground_contact: bool = False):
         """(a_x, a_y) m/s² for this step in Land, within the tilt limit; None without a local position or in ground
-        contact (level). v_up_est_mps: the FC's vertical-speed estimate for the ground-contact test (default: the
-        truth's v_w[2])."""
+        contact (the FC's land detector, fc_land_detector: level, the integral emptied)."""
         if not self.valid(now_s):
             self._t_last_s = -math.inf
             return None
@@ -106,17 +98,12 @@ class LandHold:
         if not now_s - self._t_last_s <= 2.0 * dt_s + 1e-9:       # a new entry into Land
             self.target_xy = (x, y)
             self.integral_mps2 = [0.0, 0.0]
-            self._v_last, self._v_dot, self._still_since = None, [0.0, 0.0], None
+            self._v_last, self._v_dot = None, [0.0, 0.0]
         self._t_last_s = now_s
-        v_up = v_w[2] if v_up_est_mps is None else v_up_est_mps
-        if abs(v_up) < min(0.5 * self.land_speed_mps, LNDMC_Z_VEL_MAX_MPS):
-            self._still_since = now_s if self._still_since is None else self._still_since
-            if now_s - self._still_since >= GROUND_CONTACT_S - 1e-9:   # ground contact: no xy thrust
-                self.integral_mps2 = [0.0, 0.0]
-                self._v_last = None
-                return None
-        else:
-            self._still_since = None
+        if ground_contact:                                         # PX4: no xy thrust, the integral reset
+            self.integral_mps2 = [0.0, 0.0]
+            self._v_last = None
+            return None
         dt = max(0.0, float(dt_s))
         if self._v_last is not None and dt > 0.0:                 # the D term's derivative, low-passed
             k = min(1.0, 2.0 * math.pi * self.veld_lp_hz * dt)

@@ -447,7 +447,7 @@ class ModuleFC:
                                                     LAND_THRUST_FRACTION * hover_share_n,
                                                     det.ground_contact or det.maybe_landed)
                 if motion is not None and not self.maybe_landed:
-                    a = self.land_hold.accel(now, motion[0], motion[1], dt_s, self.land.v_est_mps)
+                    a = self.land_hold.accel(now, motion[0], motion[1], dt_s, det.ground_contact)
                     if a is not None:                  # PX4's Land: the engage point held on the local position
                         c["land_hold_steps"] += 1
                         Rd, cos_tilt = tilted_attitude(a[0], a[1], cy, sy)

@@ -107,20 +107,17 @@ def test_a_new_entry_takes_the_engage_point_again():
 
 
 def test_ground_contact_turns_the_horizontal_thrust_off():
-    """PX4's land detector: in Land, not moving vertically (|v_z| < min(MPC_LAND_SPEED/2, LNDMC_Z_VEL_MAX) = 0.3 m/s
-    at 0.6 m/s) for 350 ms is ground contact; the position controller then has no xy thrust."""
+    """The land detector's ground contact (fc_land_detector): PX4's position controller then has no xy thrust and
+    empties its integral; out of it again (a bounce), the hold resumes on the same engage point."""
     law = hold(MPC_LAND_SPEED=0.6)
-    drift = ((0.0, 0.0, 0.2), (0.3, 0.0, -0.29))                         # feet down, still sliding
-    got = [law.accel(k * DT, *drift, DT) for k in range(int(0.5 / DT))]
-    n_on = sum(a is not None for a in got)
-    assert n_on == pytest.approx(0.35 / DT, abs=1) and all(a is None for a in got[n_on:])
+    drift = ((0.3, 0.0, 0.2), (0.3, 0.0, -0.29))                         # feet down, still sliding
+    got = [law.accel(k * DT, *drift, DT) for k in range(50)]
+    assert all(a is not None for a in got) and law.integral_mps2 != [0.0, 0.0]
+    target = law.target_xy
+    assert law.accel(50 * DT, *drift, DT, ground_contact=True) is None
     assert law.integral_mps2 == [0.0, 0.0]
-    assert law.accel(0.5, (0.0, 0.0, 0.2), (0.3, 0.0, -0.5), DT) is not None   # sinking again: in the air
-    law = hold(MPC_LAND_SPEED=0.6)
-    assert all(law.accel(k * DT, (0.0, 0.0, 1.0), (0.3, 0.0, -0.31), DT) is not None for k in range(250))
-    law = hold(MPC_LAND_SPEED=0.6)                                      # the FC's estimate decides, when handed one
-    got = [law.accel(k * DT, (0.0, 0.0, 1.0), (0.3, 0.0, -0.6), DT, v_up_est_mps=-0.1) for k in range(125)]
-    assert got[0] is not None and got[-1] is None
+    a = law.accel(51 * DT, *drift, DT)                                   # in the air again: the same point
+    assert a is not None and a[0] < 0.0 and law.target_xy == target
 
 
 # ---- the FC ------------------------------------------------------------------------------------------
