@@ -80,15 +80,16 @@ class LandDescent:
         if not now_s - self._t_last_s <= 2.0 * dt_s + 1e-9:
             self.reset()
         self._t_last_s = now_s
+        v_est = None
+        if v_up_mps is not None and math.isfinite(v_up_mps):     # every step: the land detector reads it too
+            self.v_est_mps = v_est = self.estimate(float(v_up_mps), dt_s)
         if landed:
             return 0.0
         if ground_contact:
             self.integral_mps2 = 0.0
-            if v_up_mps is not None and math.isfinite(v_up_mps):
-                self.v_est_mps = self.estimate(float(v_up_mps), dt_s)   # the land detector still reads it
             return min(self.thrust_min_n, self.hover_n)
-        if v_up_mps is not None and math.isfinite(v_up_mps):
-            return self.thrust_n(v_up_mps, dt_s)
+        if v_est is not None:
+            return self._loop_thrust(v_est, dt_s)
         return open_loop_n
 
     def learn_hover(self, thrust_n: float, dt_s: float) -> None:
@@ -112,7 +113,10 @@ class LandDescent:
 
     def thrust_n(self, v_up_mps: float, dt_s: float) -> float:
         """The module's thrust (N, ≥ 0) for this step: hover estimate × (g + a)/g, a = P e + I ∫e, e = −speed − v̂."""
-        self.v_est_mps = v_est = self.estimate(float(v_up_mps), dt_s)    # also the land detector's (fc_land_hold)
+        self.v_est_mps = v_est = self.estimate(float(v_up_mps), dt_s)
+        return self._loop_thrust(v_est, dt_s)
+
+    def _loop_thrust(self, v_est: float, dt_s: float) -> float:
         e = -self.speed_mps - v_est
         a_lo = -GRAVITY_MPS2 * max(0.0, 1.0 - self.thrust_min_n / self.hover_n) if self.hover_n > 0.0 else 0.0
         a = self.kp * e + self.integral_mps2

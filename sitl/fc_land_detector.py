@@ -94,6 +94,10 @@ class LandDetector:
     def landed(self) -> bool:
         return self._landed.state
 
+    def due(self, now_s: float) -> bool:
+        """An update at now_s would run (UPDATE_PERIOD_S since the last)."""
+        return now_s - self._t_last_s >= UPDATE_PERIOD_S - 1e-9
+
     def hover_throttle(self, hte_throttle: float) -> float:
         return hte_throttle if self.use_hte else self.thr_hover
 
@@ -114,7 +118,7 @@ class LandDetector:
         (normalised); climb_rate_control: the mode controls the climb rate (Land, Hold); descending: it commands
         a descent faster than 1.1 LNDMC_Z_VEL_MAX; v_up_mps: vertical speed estimate (None: none); v_xy_mps:
         horizontal speed (None: no local position); rate_xy_rad_s: |(ω_x, ω_y)| of the gyro."""
-        if now_s - self._t_last_s < UPDATE_PERIOD_S - 1e-9:
+        if not self.due(now_s):
             return
         self._t_last_s = now_s
         hover = self.hover_throttle(hte_throttle)

@@ -59,7 +59,7 @@ from famdq_link.thrust_curve import newtons_from_normalized  # noqa: E402
 from famdq_sitl import fc_telemetry as tm  # noqa: E402
 from famdq_sitl.fc_commands import handle_command  # noqa: E402
 from famdq_sitl.fc_land import LandDescent  # noqa: E402
-from famdq_sitl.fc_land_detector import UPDATE_PERIOD_S as _LD_PERIOD_S, LandDetector  # noqa: E402
+from famdq_sitl.fc_land_detector import LandDetector  # noqa: E402
 from famdq_sitl.fc_land_hold import LandHold, tilted_attitude  # noqa: E402
 from famdq_sitl.fc_setpoints import on_ff, on_setpoint  # noqa: E402
 from famdq_sitl.fc_modes import AutoSub, Commander, Main  # noqa: E402
@@ -421,7 +421,7 @@ class ModuleFC:
         cm = self.commander
         cm.last_attitude_s = now
         if not cm.armed:
-            if now - self.land_detector._t_last_s >= _LD_PERIOD_S - 1e-9:
+            if self.land_detector.due(now):
                 self._detect_land(now, 0.0, None, wl)       # disarmed: landed
             self.ctrl.reset_integral()
             self._ff_last_i = self._ff_in_integral = None
@@ -484,7 +484,7 @@ class ModuleFC:
         # (maybe) landed. A reset at touchdown dropped the EE weight's moment module-1 was holding (0.02 N·m) while
         # the vehicle was still light on its feet: it pitched over on them (fault sweep cases 6008, 6022, 6029 tipped
         # after touchdown; 6022 had pitched 14° on its feet before the disarm — held, ≤ 1° and all three land).
-        if now - self.land_detector._t_last_s >= _LD_PERIOD_S - 1e-9:
+        if self.land_detector.due(now):
             self._detect_land(now, thrust_n, motion, wl)
         airborne = not self.maybe_landed and thrust_n >= 0.3 * self._hover_share_n
         if airborne and main == _OFFBOARD:
@@ -509,8 +509,8 @@ class ModuleFC:
         v_up = v_xy = None
         if motion is not None:
             v_w = motion[1]
-            if land and self.land.v_est_mps is not None and self.land._t_last_s == now:
-                v_up = self.land.v_est_mps            # this step's, from the Land loop
+            if land:
+                v_up = self.land.v_est_mps            # this step's, from Land (thrust_in_land estimates every step)
             else:
                 v_up = self.land.estimate(float(v_w[2]), min(1.0, now - self._t_vz_s))
                 self._t_vz_s = now
