@@ -60,7 +60,8 @@ from famdq_sitl import fc_telemetry as tm  # noqa: E402
 from famdq_sitl.fc_commands import handle_command  # noqa: E402
 from famdq_sitl.fc_land import LandDescent  # noqa: E402
 from famdq_sitl.fc_land_detector import LandDetector  # noqa: E402
-from famdq_sitl.fc_land_hold import LandHold, tilted_attitude  # noqa: E402
+from famdq_sitl.fc_land_hold import LandHold  # noqa: E402
+from famdq_sitl.fc_land_mode import detect_land, land_setpoint  # noqa: E402
 from famdq_sitl.fc_setpoints import on_ff, on_setpoint  # noqa: E402
 from famdq_sitl.fc_modes import AutoSub, Commander, Main  # noqa: E402
 from famdq_sitl.fc_params import ParamProtocol, ParamStore  # noqa: E402
@@ -139,14 +140,15 @@ class ModuleFC:
         self._ff_last_i = None          # the feed-forward of the last step it was fresh (F_i), None once handed over
         self._ff_in_integral = None     # the part of it the integral took over when it went stale (F_i)
         self._rotor_max_n = float(vehicle.rotor.max_thrust_n)
+        self.full_thrust_n = 4.0 * self._rotor_max_n      # four rotors at full: thrust 1 (normalised)
         self._hover_share_n = 0.5 * float(vehicle.weight_n)
         self.land = LandDescent(self._hover_share_n, 0.0, 0.0, 0.0, seed=int(seed) * 7919 + 101 * self.sysid,
                                 noise=imu_noise)       # its gains from the parameters: _cache_params
         self.land_hold = LandHold(seed=int(seed) * 7919 + 211 * self.sysid, noise=imu_noise)
-        self._descend_warned = False    # this Land's "no local position" STATUSTEXT went out
+        self.descend_warned = False     # this Land's "no local position" STATUSTEXT went out (fc_land_mode)
         self.land_detector = LandDetector()     # PX4's, on this module's own thrust and estimates (fc_land_detector)
-        self._wants_vz = False          # the thrust demand is low enough for the land detector to need a vertical speed
-        self._t_vz_s = -math.inf        # the last vertical-speed estimate outside Land (its error process's step)
+        self.wants_vz = False           # the thrust demand is low enough for the land detector to need v_z (fc_land_mode)
+        self.t_vz_s = -math.inf         # the last vertical-speed estimate outside Land (its error process's step)
         self._cache_params()
         for w in self.params.load_warnings:
             self.statustext(4, w)
@@ -398,7 +400,7 @@ class ModuleFC:
         enough for ground contact: the land detector needs the vertical speed. Either way the simulator hands it the
         module's true position and velocity (the FC adds its estimator's error). Otherwise none is needed."""
         cm = self.commander
-        return cm.armed and (self._wants_vz or (cm.main == _AUTO and cm.sub == _LAND and cm.landed is not True))
+        return cm.armed and (self.wants_vz or (cm.main == _AUTO and cm.sub == _LAND and cm.landed is not True))
 
     def control_step(self, R_wi, omega_i, dt_s: float, motion=None) -> np.ndarray:
         """True module attitude R_wi (z-up world ← FLU) and rates omega_i (rad/s, F_i), time step dt_s (s)
@@ -422,7 +424,7 @@ class ModuleFC:
         cm.last_attitude_s = now
         if not cm.armed:
             if self.land_detector.due(now):
-                self._detect_land(now, 0.0, None, wl)       # disarmed: landed
+                detect_land(self, now, 0.0, None, wl)       # disarmed: landed
             self.ctrl.reset_integral()
             self._ff_last_i = self._ff_in_integral = None
             self.u4 = u = np.zeros(4)
@@ -441,25 +443,7 @@ class ModuleFC:
             cy, sy = math.cos(yaw), math.sin(yaw)
             Rd = [[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]]
             if main == _AUTO and cm.sub == _LAND:
-                # ground contact: minimum thrust (PX4's mc_pos_control: "flying but ground contact"), idle once landed
-                det = self.land_detector
-                thrust_n = self.land.thrust_in_land(now, det.landed, None if motion is None else motion[1][2], dt_s,
-                                                    LAND_THRUST_FRACTION * hover_share_n,
-                                                    det.ground_contact or det.maybe_landed)
-                if motion is not None and not self.maybe_landed:
-                    a = self.land_hold.accel(now, motion[0], motion[1], dt_s, det.ground_contact)
-                    if a is not None:                  # PX4's Land: the engage point held on the local position
-                        c["land_hold_steps"] += 1
-                        Rd, cos_tilt = tilted_attitude(a[0], a[1], cy, sy)
-                        thrust_n /= cos_tilt
-                        self._descend_warned = False
-                    elif self.land_hold.valid(now):    # ground contact: no horizontal thrust
-                        c["land_contact_steps"] += 1
-                    else:                              # PX4's Descend: level
-                        c["land_level_steps"] += 1
-                        if not self._descend_warned:
-                            self._descend_warned = True
-                            self.statustext(4, "Land: no local position, descending level")
+                Rd, thrust_n = land_setpoint(self, now, Rd, cy, sy, motion, dt_s, LAND_THRUST_FRACTION * hover_share_n)
             else:                                                    # Hold: idle on the ground, hover share aloft
                 thrust_n = hover_share_n if cm.landed is False else 0.0
         if self.ff_t_s is not None and now - self.ff_t_s <= self._ff_timeout_s:
@@ -485,7 +469,7 @@ class ModuleFC:
         # the vehicle was still light on its feet: it pitched over on them (fault sweep cases 6008, 6022, 6029 tipped
         # after touchdown; 6022 had pitched 14° on its feet before the disarm — held, ≤ 1° and all three land).
         if self.land_detector.due(now):
-            self._detect_land(now, thrust_n, motion, wl)
+            detect_land(self, now, thrust_n, motion, wl)
         airborne = not self.maybe_landed and thrust_n >= 0.3 * self._hover_share_n
         if airborne and main == _OFFBOARD:
             self.land.learn_hover(thrust_n, dt_s)       # PX4's hover-thrust estimator (fc_land.py)
@@ -497,31 +481,6 @@ class ModuleFC:
         self.u4 = u = np.array(rotor_commands_scalar(thrusts, self._rotor_max_n, self._thr_mdl_fac))
         self.battery.step(thrusts[0] + thrusts[1] + thrusts[2] + thrusts[3], dt_s)
         return u
-
-
-    def _detect_land(self, now: float, thrust_n: float, motion, wl) -> None:
-        """One step of the land detector (50 Hz) on this module's thrust demand, vertical-speed estimate (Land's,
-        or the same error process on the motion's v_z), horizontal speed (with a local position) and gyro."""
-        cm, det = self.commander, self.land_detector
-        full_n = 4.0 * self._rotor_max_n
-        climb = cm.main == _AUTO                      # Land and Hold control the climb rate
-        land = climb and cm.sub == _LAND
-        v_up = v_xy = None
-        if motion is not None:
-            v_w = motion[1]
-            if land:
-                v_up = self.land.v_est_mps            # this step's, from Land (thrust_in_land estimates every step)
-            else:
-                v_up = self.land.estimate(float(v_w[2]), min(1.0, now - self._t_vz_s))
-                self._t_vz_s = now
-            if self.land_hold.valid(now):
-                v_xy = math.hypot(v_w[0], v_w[1])
-        throttle = thrust_n / full_n
-        hte = self.land.hover_n / full_n
-        det.update(now, cm.armed, throttle, hte, climb, land, v_up, v_xy, math.hypot(wl[0], wl[1]))
-        self._wants_vz = cm.armed and throttle <= det.low_throttle(det.hover_throttle(hte), climb)
-        if det.landed is not cm.landed:
-            cm.set_landed(det.landed, now)
 
 
 # Message type → handler(fc, msg, now) for ModuleFC._handle (PARAM_* go to the parameter protocol).
