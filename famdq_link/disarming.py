@@ -67,8 +67,8 @@ class DisarmPhase:
             return Output(self.phase)
         for i, m in enumerate(inp.modules):   # a disarm judged done on a stale heartbeat: ask again
             r = inp.results.get(("disarm", i))
-            # "refused": PX4 denies a disarm it judges in the air ("not landed": the last setpoint's thrust,
-            # a bounce at touchdown); at idle on the floor it accepts — ask again rather than wait to force.
+            # "refused": PX4 denies a disarm until its land detector says maybe landed ("not landed": the thrust
+            # not yet low and still for LNDMC_TRIG_TIME/3, a bounce at touchdown) — ask again rather than force.
             status = getattr(r, "status", "")
             if m.armed and (status == "refused" or (m.heartbeat_t_s >= self._t_disarm0 and status in ("done", "superseded"))) \
                     and t - self._redisarm.get(i, -math.inf) > REDISARM_S:
