@@ -58,7 +58,7 @@ def test_mavsdk_discovers_reads_sets_streams_and_flies_offboard(tmp_path, monkey
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
     from mavsdk.asyncio.plugins.param import ParamAsync
-    from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
     veh = load_vehicle()
     port = free_udp_port()
@@ -109,6 +109,11 @@ def test_mavsdk_discovers_reads_sets_streams_and_flies_offboard(tmp_path, monkey
                 return q if math.isfinite(q.w) else None
             q = await _wait_for(quat, 5.0, "an attitude quaternion")
             assert math.isclose(abs(q.w), math.sqrt(0.5), abs_tol=0.02) and math.isclose(abs(q.z), math.sqrt(0.5), abs_tol=0.02)
+
+            # ---- the land detector's verdict (EXTENDED_SYS_STATE): disarmed is on the ground -------
+            async def on_ground():
+                return await telem.landed_state() == LandedState.ON_GROUND
+            await _wait_for(on_ground, 3.0, "MAVSDK to see the disarmed module ON_GROUND")
 
             # ---- offboard on module-2: stream first, then start; the stream stops → it leaves ----
             off = OffboardAsync(systems[2])
