@@ -367,7 +367,7 @@ class ModuleFC:
         self._airmode = int(self.params["MC_AIRMODE"]) != 0     # PX4's default 0: thrust never raised (mix)
         self._mav_type_generic = int(self.params["MAV_TYPE"]) == 0
         self.land.set_params(self.params)
-        self.land.thrust_min_n = float(self.params["MPC_THR_MIN"]) * 4.0 * self._rotor_max_n
+        self.land.thrust_min_n = float(self.params["MPC_THR_MIN"]) * self.full_thrust_n
         self.land_hold.set_params(self.params)
         self.land_detector.set_params(self.params)
 

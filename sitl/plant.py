@@ -386,10 +386,6 @@ class Plant:
         self._truth_key, self._truth = key, tr
         return tr
 
-    def on_ground(self) -> bool:
-        """A foot touches the floor (PlantTruth.on_ground, without building the whole truth)."""
-        return max(self._touch.tolist()) > 0.0     # touch forces are ≥ 0: some > 0 ⇔ their sum > 0
-
     def mocap_poses(self) -> dict:
         """The mocap rigid bodies now, as plain floats for the mocap emulator: name → (p_w [x, y, z] m,
         R_w body → world as nested lists 3×3) for frame, module1, module2, end_effector (lockstep.truth_poses

@@ -146,7 +146,8 @@ def test_parameters_change_the_timing_and_z_vel_max_is_capped_by_the_land_speed(
 
 def test_updates_faster_than_50_hz_are_ignored():
     det = LandDetector()
-    t = take_off(det)
-    det.update(t + 0.001, armed=False, throttle=0.0, hte_throttle=HOVER, climb_rate_control=False,
+    t_last = take_off(det) - DT                                # its last update
+    assert not det.due(t_last + 0.001) and det.due(t_last + DT)
+    det.update(t_last + 0.001, armed=False, throttle=0.0, hte_throttle=HOVER, climb_rate_control=False,
                descending=False, v_up_mps=0.0, v_xy_mps=None, rate_xy_rad_s=0.0)
-    assert not det.ground_contact                              # too soon after the last: nothing changed
+    assert det.due(t_last + DT)                                # ignored: the 50 Hz schedule did not move

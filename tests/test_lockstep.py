@@ -136,7 +136,7 @@ def test_sim_truth_is_the_plants_and_hooks_see_the_tick_instant():
         assert all(abs(t_s - k * sim.dt_s) < 1e-9 and same for k, t_s, same in seen)
         sim.invalidate_truth()
         tr = sim.truth
-        assert tr is sim.plant.truth() and tr.on_ground == sim.plant.on_ground()
+        assert tr is sim.plant.truth()
     finally:
         sim.close()
 

@@ -409,7 +409,7 @@ def test_mass_override_is_the_plants_own(vehicle):
 
 
 def test_float_readers_equal_the_array_ones_and_the_truth_is_cached_per_step(vehicle):
-    """imu_lists / mocap_poses / on_ground read the same numbers as imu / truth; truth() is one snapshot
+    """imu_lists / mocap_poses read the same numbers as imu / truth; truth() is one snapshot
     until the plant steps or a joint is placed."""
     from famdq_sitl.lockstep import truth_poses
     p = Plant(vehicle, start_z_m=1.0)
@@ -425,7 +425,7 @@ def test_float_readers_equal_the_array_ones_and_the_truth_is_cached_per_step(veh
     assert list(poses) == list(ref)
     for name, (p_w, R_w) in poses.items():
         assert type(p_w) is list and np.array_equal(p_w, ref[name][0]) and np.array_equal(R_w, ref[name][1])
-    assert p.on_ground() is tr.on_ground is False
+    assert tr.on_ground is False
     assert p.truth() is tr                                   # no step in between: the same snapshot
     p.set_joint_angle("phi1", 0.1)
     tr2 = p.truth()
@@ -435,8 +435,3 @@ def test_float_readers_equal_the_array_ones_and_the_truth_is_cached_per_step(veh
     with pytest.raises(IndexError):
         p.imu_lists(2)
 
-
-def test_on_ground_agrees_with_the_truth_at_rest(vehicle):
-    p = Plant(vehicle)
-    p.step(50)
-    assert p.on_ground() is True and p.truth().on_ground is True
