@@ -75,9 +75,10 @@ def logm_so3(R) -> np.ndarray:
 
 
 def rotation_angle(R_a, R_b) -> float:
-    """Geodesic angle between two rotations, rad in [0, π]."""
-    c = (np.trace(R_a.T @ R_b) - 1.0) * 0.5
-    return math.acos(min(1.0, max(-1.0, c)))
+    """Geodesic angle between two rotations, rad in [0, π]: atan2(sin, cos) of M = R_aᵀR_b, sin from its skew part,
+    cos from its trace — exact near 0, where acos of the trace alone resolves only ≈ 2e-8 rad (one ulp of 3 in the
+    trace reads 3e-8, so equal rotations came out apart by a numpy build's rounding)."""
+    return rotation_angle_rows(np.asarray(R_a, dtype=float).tolist(), np.asarray(R_b, dtype=float).tolist())
 
 
 def quat_to_rot(q) -> np.ndarray:
@@ -203,11 +204,21 @@ def quat_to_rot_rows(w: float, x: float, y: float, z: float) -> tuple:
 
 
 def rotation_angle_rows(A, B) -> float:
-    """rotation_angle on rows: geodesic angle between two rotations, rad in [0, π] (only tr(AᵀB) is formed)."""
-    tr = (A[0][0] * B[0][0] + A[1][0] * B[1][0] + A[2][0] * B[2][0]
-          + A[0][1] * B[0][1] + A[1][1] * B[1][1] + A[2][1] * B[2][1]
-          + A[0][2] * B[0][2] + A[1][2] * B[1][2] + A[2][2] * B[2][2])
-    return math.acos(min(1.0, max(-1.0, (tr - 1.0) * 0.5)))
+    """rotation_angle on rows (nested lists 3×3): geodesic angle between two rotations, rad in [0, π]."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = A
+    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = B
+    # M = AᵀB: M_ij = Σ_k A_ki B_kj — the trace and the three skew differences are all that is needed.
+    m00 = a00 * b00 + a10 * b10 + a20 * b20
+    m11 = a01 * b01 + a11 * b11 + a21 * b21
+    m22 = a02 * b02 + a12 * b12 + a22 * b22
+    m12 = a01 * b02 + a11 * b12 + a21 * b22
+    m21 = a02 * b01 + a12 * b11 + a22 * b21
+    m20 = a02 * b00 + a12 * b10 + a22 * b20
+    m02 = a00 * b02 + a10 * b12 + a20 * b22
+    m01 = a00 * b01 + a10 * b11 + a20 * b21
+    m10 = a01 * b00 + a11 * b10 + a21 * b20
+    s = 0.5 * math.sqrt((m21 - m12) ** 2 + (m02 - m20) ** 2 + (m10 - m01) ** 2)
+    return math.atan2(s, 0.5 * (m00 + m11 + m22 - 1.0))
 
 
 # ---- display only --------------------------------------------------------------------------

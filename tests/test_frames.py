@@ -47,8 +47,18 @@ def test_expm_logm_round_trip(w):
     R = F.expm_so3(w)
     _is_rotation(R)
     np.testing.assert_allclose(F.logm_so3(R), w, atol=1e-9)
-    # rotation_angle goes through acos(·) near 1: ≈ 1e-8 rad resolution at tiny angles.
-    assert F.rotation_angle(np.eye(3), R) == pytest.approx(np.linalg.norm(w), abs=3e-8)
+    assert F.rotation_angle(np.eye(3), R) == pytest.approx(np.linalg.norm(w), abs=1e-12)
+    assert F.rotation_angle(R, R) < 1e-15            # equal rotations: 0, whatever the trace's rounding
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-12, 1e-9, 1e-6, 1.0, math.pi - 1e-6, math.pi])
+def test_rotation_angle_is_exact_near_zero_and_a_half_turn(angle):
+    # acos of the trace alone resolved only ≈ 2e-8 rad near 0 (one ulp of 3 in the trace reads 3e-8).
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    R0 = F.expm_so3(np.array([0.4, 1.1, -2.0]))
+    R1 = R0 @ F.expm_so3(angle * axis)
+    assert F.rotation_angle(R0, R1) == pytest.approx(angle, rel=1e-9, abs=1e-15)
+    assert F.rotation_angle(R1, R0) == pytest.approx(angle, rel=1e-9, abs=1e-15)
 
 
 @pytest.mark.parametrize("angle", [0.0, 1e-10, 1e-6, 0.5, math.pi - 1e-4, math.pi])
@@ -149,7 +159,6 @@ def test_row_versions_equal_the_numpy_versions(rv, rv2, q):
     R, R2 = fr.expm_so3(rv), fr.expm_so3(rv2)
     np.testing.assert_allclose(fr.logm_so3_rows(R.tolist()), fr.logm_so3(R), atol=1e-9)
     np.testing.assert_allclose(fr.quat_to_rot_rows(*q), fr.quat_to_rot(np.array(q)), atol=1e-12)
-    assert fr.rotation_angle_rows(R.tolist(), R2.tolist()) == pytest.approx(fr.rotation_angle(R, R2), abs=1e-7)
 
 
 def test_row_logm_at_and_near_a_half_turn():
