@@ -9,11 +9,11 @@ hold for LNDMC_TRIG_TIME / 3 and is left at once when its conditions fail:
 
 1. **ground contact**: the thrust demand is low — at most MPC_THR_MIN + k (hover − MPC_THR_MIN), k = 0.6 where
    the hover-thrust estimate runs (modes that control the climb rate: Land), 0.3 otherwise — the vertical speed
-   estimate is within LNDMC_Z_VEL_MAX (× 2.5 once landed), the horizontal one (when a local position exists)
+   estimate is within LNDMC_Z_VEL_MAX (× 2.5 once maybe landed), the horizontal one (when a local position exists)
    within LNDMC_XY_VEL_MAX; in a climb-rate mode a descent must be commanded (until maybe landed);
 2. **maybe landed**: ground contact, the thrust demand at its minimum — MPC_THR_MIN + 0.1 (hover − MPC_THR_MIN)
    in a climb-rate mode, MPC_MANTHR_MIN + 0.01 otherwise (offboard attitude) — and no roll/pitch rotation above
-   LNDMC_ROT_MAX (× 2.5 once landed). Without a vertical speed estimate: the minimum thrust for 8 s instead;
+   LNDMC_ROT_MAX (× 2.5 once maybe landed). Without a vertical speed estimate: the minimum thrust for 8 s instead;
 3. **landed**: maybe landed, held.
 
 Disarmed, all three are true. PX4 lets a disarm through when landed or maybe landed, idles Land at maybe landed
@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 
 UPDATE_PERIOD_S = 0.02          # PX4's land_detector runs at 50 Hz
-WIDEN_WHEN_LANDED = 2.5         # PX4: thresholds × 2.5 while landed, against a false "in air" on spool-up
+WIDEN_WHEN_MAYBE_LANDED = 2.5   # PX4: thresholds × 2.5 while maybe landed, against a false "in air" on spool-up
 NO_VZ_MIN_THRUST_S = 8.0        # PX4: maybe landed without a vertical speed estimate after 8 s at minimum thrust
 DEFAULTS = {"LNDMC_TRIG_TIME": 1.0, "LNDMC_Z_VEL_MAX": 0.25, "LNDMC_XY_VEL_MAX": 1.5, "LNDMC_ROT_MAX": 20.0,
             "MPC_THR_MIN": 0.12, "MPC_MANTHR_MIN": 0.08, "MPC_THR_HOVER": 0.5, "MPC_USE_HTE": 1,
@@ -122,13 +122,13 @@ class LandDetector:
             return
         self._t_last_s = now_s
         hover = self.hover_throttle(hte_throttle)
-        landed_now = self._landed.state
+        landed_now, maybe_now = self._landed.state, self._maybe.state   # PX4 widens on maybe landed
         # every stage reads the others' previous states, then all update (PX4's LandDetector::Run)
         if not armed:
             gc = maybe = landed = True
             self._min_thrust_8s.update(True, now_s)
         else:
-            v_thr = self.z_vel_max_mps * (WIDEN_WHEN_LANDED if landed_now else 1.0)
+            v_thr = self.z_vel_max_mps * (WIDEN_WHEN_MAYBE_LANDED if maybe_now else 1.0)
             vertical_movement = v_up_mps is None or not abs(v_up_mps) < v_thr
             horizontal_movement = v_xy_mps is not None and v_xy_mps > self.xy_vel_max_mps
             gc = throttle <= self.low_throttle(hover, climb_rate_control)
@@ -137,7 +137,7 @@ class LandDetector:
             gc = gc and not horizontal_movement and not vertical_movement
             min_thrust = throttle <= self.min_throttle(hover, climb_rate_control)
             self._min_thrust_8s.update(min_thrust, now_s)
-            r_thr = self.rot_max_rad_s * (WIDEN_WHEN_LANDED if landed_now else 1.0)
+            r_thr = self.rot_max_rad_s * (WIDEN_WHEN_MAYBE_LANDED if maybe_now else 1.0)
             still = min_thrust and not rate_xy_rad_s > r_thr
             maybe = still and (self._gc.state if v_up_mps is not None else self._min_thrust_8s.state)
             landed = self._maybe.state

@@ -123,8 +123,9 @@ def test_in_land_ground_contact_needs_a_commanded_descent():
     assert "ground_contact" in first
 
 
-def test_landed_widens_the_thresholds_against_a_spool_up_twitch():
-    """Once landed, LNDMC_Z_VEL_MAX and LNDMC_ROT_MAX count × 2.5: a 0.4 m/s or 30°/s twitch keeps it landed."""
+def test_maybe_landed_widens_the_thresholds_against_a_spool_up_twitch():
+    """Once maybe landed, LNDMC_Z_VEL_MAX and LNDMC_ROT_MAX count × 2.5 (PX4 widens on _maybe_landed_hysteresis, not
+    on landed): a 0.4 m/s or 30°/s twitch keeps the stages, also in the third of the trigger time before landed."""
     det = LandDetector()
     t = take_off(det)
     t, _ = run(det, t, 1.5)
@@ -133,6 +134,17 @@ def test_landed_widens_the_thresholds_against_a_spool_up_twitch():
     assert det.landed
     run(det, t + 0.3, 0.1, v_up_mps=0.7)                      # beyond 2.5 ×: in the air
     assert not det.ground_contact
+    # maybe landed but not yet landed: widened already
+    det = LandDetector()
+    t = take_off(det)
+    _, first = run(det, t, 1.5)
+    t_maybe = first["maybe_landed"]
+    det = LandDetector()
+    t = take_off(det)
+    t_end, _ = run(det, t, t_maybe - t + DT)                     # up to one update past maybe landed
+    assert det.maybe_landed and not det.landed
+    run(det, t_end + DT, DT, v_up_mps=0.4, rate_xy_rad_s=math.radians(30.0))
+    assert det.ground_contact and det.maybe_landed
 
 
 def test_parameters_change_the_timing_and_z_vel_max_is_capped_by_the_land_speed():
