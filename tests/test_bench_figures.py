@@ -55,6 +55,10 @@ def test_lockstep_rtf_counts_the_controller_ticks():
     # the loop alone is part of the whole run: never slower than it
     assert figs["loop_cpu_real_time_factor"][0] >= figs["cpu_real_time_factor"][0] * 0.98
     assert figs["loop_cpu_per_sim_s_ms"][0] == pytest.approx(1000.0 / figs["loop_cpu_real_time_factor"][0])
+    # three identical flights: the headline is the median one, between the best and the worst
+    assert figs["repeats"][0] == 3.0
+    assert figs["loop_cpu_real_time_factor_worst"][0] <= figs["loop_cpu_real_time_factor"][0] \
+        <= figs["loop_cpu_real_time_factor_best"][0]
 
 
 @pytest.mark.timeout(180)

@@ -25,6 +25,9 @@ def test_short_run_flies_and_reports_cpu_figures(short_run):
     assert 0.3 < figs["final_altitude_m"][0] < 1.5                  # taking off toward the 1 m hover
     assert figs["cpu_real_time_factor"][0] == pytest.approx(0.5 / figs["cpu_s"][0])
     assert figs["fc_rx_msgs_per_s"][0] > 2 * 2 * 200 * 0.9          # SET_ATTITUDE_TARGET + FF, 200 Hz, both
+    assert figs["repeats"][0] == 3.0                               # three spans: the median one, best and worst
+    assert figs["cpu_real_time_factor_worst"][0] <= figs["cpu_real_time_factor"][0] \
+        <= figs["cpu_real_time_factor_best"][0]
 
 
 def test_floor_parts_are_measured_and_each_below_the_whole_run(short_run):

@@ -234,17 +234,30 @@ def _timed_run(scenario, out_dir=None, loop: dict | None = None) -> tuple[float,
 
 
 @benchmark("lockstep_rtf")
-def bench_lockstep_rtf(sim_s: float = 10.0) -> dict:
+def bench_lockstep_rtf(sim_s: float = 10.0, repeats: int = 3) -> dict:
     """The whole loop (plant, both FCs, mocap emulation, central controller, every MAVLink frame encoded and
-    decoded) on the circle: real-time factors of the whole run (set-up included) and of the loop alone."""
-    loop: dict = {}
-    sim, wall, cpu, ticks = _timed_run(_short_circle(sim_s), loop=loop)
+    decoded) on the circle: real-time factors of the whole run (set-up included) and of the loop alone.
+
+    `repeats` runs of the same (seeded, identical) flight; the figures are the run with the median loop CPU, and
+    the loop's best and worst beside them: on a shared VM the same code costs up to 2× more from one minute to the
+    next, so one run says little (measured: 47 to 110 ms per simulated second within ten minutes)."""
+    runs = []
+    for _ in range(max(1, int(repeats))):
+        loop: dict = {}
+        sim, wall, cpu, ticks = _timed_run(_short_circle(sim_s), loop=loop)
+        loop_rtf = loop["sim_s"] / loop["cpu_s"] if loop.get("cpu_s", 0.0) > 0.0 else sim / cpu
+        runs.append((loop_rtf, sim, wall, cpu, ticks, loop))
+    runs.sort(key=lambda r: r[0])
+    loop_rtf, sim, wall, cpu, ticks, loop = runs[(len(runs) - 1) // 2]      # the median run (the lower of two)
     figs = {"sim_s": (sim, "s"), "wall_s": (wall, "s"), "real_time_factor": (sim / wall, "×"),
             "cpu_real_time_factor": (sim / cpu, "×"), "cpu_per_controller_tick_us": (cpu / max(1, ticks) * 1e6, "µs"),
             "controller_ticks": (float(ticks), "")}
     if loop.get("cpu_s", 0.0) > 0.0:
         figs["loop_cpu_real_time_factor"] = (loop["sim_s"] / loop["cpu_s"], "×")
         figs["loop_cpu_per_sim_s_ms"] = (loop["cpu_s"] / loop["sim_s"] * 1000.0, "ms")
+    figs["loop_cpu_real_time_factor_best"] = (runs[-1][0], "×")
+    figs["loop_cpu_real_time_factor_worst"] = (runs[0][0], "×")
+    figs["repeats"] = (float(len(runs)), "")
     figs["target_rtf"] = (20.0, "×")
     return figs
 

@@ -18,7 +18,9 @@ the module controller, the lean MAVLink codec), each timed alone
 
 Figures use this process's CPU time (`time.process_time`), which a shared machine disturbs far less
 than wall time: `cpu_real_time_factor` = simulated s / CPU s. Target ≥ 50× (bare MuJoCo at 1 kHz
-caps near 65× here). Also the final altitude and tilt, to show the run flew.
+caps near 65× here). Three spans of the hover are timed one after another: the figures are the
+median span's, with the best and worst real-time factor beside them. Also the final altitude and tilt, to show the
+run flew.
 """
 
 from __future__ import annotations
@@ -144,32 +146,42 @@ class PlantFcsRig:
             link.close()
 
 
-def run_plant_fcs(sim_s: float = 10.0, settle_s: float = 2.0) -> dict:
-    """Take off, settle, then time sim_s of hover. Returns the figures (see module docstring)."""
+def run_plant_fcs(sim_s: float = 10.0, settle_s: float = 2.0, repeats: int = 3) -> dict:
+    """Take off, settle, then time `repeats` spans of sim_s of the hover, one after the other. Returns the figures
+    (see module docstring) of the median span, with the best and worst real-time factor beside them (on a shared VM
+    one span alone swings up to 2×)."""
     with tempfile.TemporaryDirectory(prefix="famdq-bench-sim-") as state:
         rig = PlantFcsRig(state)
         try:
             rig.take_off()
             rig.step_to(rig.k + int(settle_s * PHYSICS_HZ))
-            gc.collect()
-            k0 = rig.k
-            msgs0 = [fc.counters_raw["rx_msgs"] for fc in rig.fcs]
-            tx0 = [fc.tx_count for fc in rig.fcs]
-            c0, w0 = time.process_time(), time.perf_counter()
-            rig.step_to(k0 + int(sim_s * PHYSICS_HZ))
-            w1, c1 = time.perf_counter(), time.process_time()
-            sim = (rig.k - k0) / PHYSICS_HZ
+            spans = []
+            for _ in range(max(1, int(repeats))):
+                gc.collect()
+                k0 = rig.k
+                rx0 = sum(fc.counters_raw["rx_msgs"] for fc in rig.fcs)
+                tx0 = sum(fc.tx_count for fc in rig.fcs)
+                c0, w0 = time.process_time(), time.perf_counter()
+                rig.step_to(k0 + int(sim_s * PHYSICS_HZ))
+                w1, c1 = time.perf_counter(), time.process_time()
+                sim = (rig.k - k0) / PHYSICS_HZ
+                rx = sum(fc.counters_raw["rx_msgs"] for fc in rig.fcs) - rx0
+                tx = sum(fc.tx_count for fc in rig.fcs) - tx0
+                spans.append((sim / (c1 - c0), sim, c1 - c0, w1 - w0, rx, tx))
+            spans.sort(key=lambda x: x[0])
+            rtf, sim, cpu, wall, rx, tx = spans[(len(spans) - 1) // 2]       # the median span (the lower of two)
             tr = rig.plant.truth()
             tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(tr.R_w[0][2][2])))))
-            rx_fc = sum(fc.counters_raw["rx_msgs"] for fc in rig.fcs) - sum(msgs0)
-            return {"sim_s": (sim, "s"), "cpu_s": (c1 - c0, "s"), "cpu_real_time_factor": (sim / (c1 - c0), "×"),
-                    "wall_real_time_factor": (sim / (w1 - w0), "×"),
-                    "cpu_per_sim_s_ms": ((c1 - c0) / sim * 1000.0, "ms"),
-                    "fc_rx_msgs_per_s": (rx_fc / sim, "1/s"),
-                    "fc_tx_msgs_per_s": ((sum(fc.tx_count for fc in rig.fcs) - sum(tx0)) / sim, "1/s"),
+            return {"sim_s": (sim, "s"), "cpu_s": (cpu, "s"), "cpu_real_time_factor": (rtf, "×"),
+                    "cpu_real_time_factor_best": (spans[-1][0], "×"),
+                    "cpu_real_time_factor_worst": (spans[0][0], "×"), "repeats": (float(len(spans)), ""),
+                    "wall_real_time_factor": (sim / wall, "×"),
+                    "cpu_per_sim_s_ms": (cpu / sim * 1000.0, "ms"),
+                    "fc_rx_msgs_per_s": (rx / sim, "1/s"),
+                    "fc_tx_msgs_per_s": (tx / sim, "1/s"),
                     "final_altitude_m": (float(tr.p_w[0][2]), "m"), "final_tilt_deg": (tilt, "°"),
                     "crashed": (float(tr.crashed), ""), "target_rtf": (50.0, "×"),
-                    **floor_figures(rig, rx_fc / sim, (sum(fc.tx_count for fc in rig.fcs) - sum(tx0)) / sim)}
+                    **floor_figures(rig, rx / sim, tx / sim)}
         finally:
             rig.close()
 
