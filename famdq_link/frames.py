@@ -205,18 +205,8 @@ def quat_to_rot_rows(w: float, x: float, y: float, z: float) -> tuple:
 
 def rotation_angle_rows(A, B) -> float:
     """rotation_angle on rows (nested lists 3×3): geodesic angle between two rotations, rad in [0, π]."""
-    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = A
-    (b00, b01, b02), (b10, b11, b12), (b20, b21, b22) = B
-    # M = AᵀB: M_ij = Σ_k A_ki B_kj — the trace and the three skew differences are all that is needed.
-    m00 = a00 * b00 + a10 * b10 + a20 * b20
-    m11 = a01 * b01 + a11 * b11 + a21 * b21
-    m22 = a02 * b02 + a12 * b12 + a22 * b22
-    m12 = a01 * b02 + a11 * b12 + a21 * b22
-    m21 = a02 * b01 + a12 * b11 + a22 * b21
-    m20 = a02 * b00 + a12 * b10 + a22 * b20
-    m02 = a00 * b02 + a10 * b12 + a20 * b22
-    m01 = a00 * b01 + a10 * b11 + a20 * b21
-    m10 = a01 * b00 + a11 * b10 + a21 * b20
+    from famdq_link.control.linalg3 import mtm      # not at the top: famdq_link.control imports this module
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = mtm(A, B)
     s = 0.5 * math.sqrt((m21 - m12) ** 2 + (m02 - m20) ** 2 + (m10 - m01) ** 2)
     return math.atan2(s, 0.5 * (m00 + m11 + m22 - 1.0))
 
