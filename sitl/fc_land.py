@@ -10,8 +10,10 @@ this, the emulation flew a constant 0.93 of the hover share, open loop: a heavy 
 faster, and the coordinated descent that follows the lost module reached the floor at 0.7–1.1 m/s
 (fault sweep, session 7: case 8029 at 1.14 m/s).
 
-The hover thrust it flies around: PX4's hover-thrust estimator (MPC_USE_HTE) learns it in flight. Here it is
-the commanded thrust low-passed over HOVER_TAU_S while the module flies offboard in the air (the vertical
+The hover thrust it flies around (`loop_hover_n`): PX4's position controller takes the hover-thrust estimator's
+(MPC_USE_HTE) last valid estimate, else MPC_THR_HOVER — fc_hte.py says when it is valid: on this vehicle, flown
+below 1 m over its take-off point, never. The estimate itself (`hover_n`, `learn_hover`) is here the commanded thrust
+low-passed over HOVER_TAU_S while the module flies offboard in the air (the vertical
 acceleration averages out over seconds), starting from the model's share and kept within HOVER_LIMITS of it:
 with only the integral to find the weight, a 15 % heavier point mass overshot to 0.92 m/s (tests/test_fc_land.py).
 
@@ -54,6 +56,9 @@ class LandDescent:
                  noise: bool = True):
         self.hover_share_n = float(hover_share_n)
         self.hover_n = self.hover_share_n          # the hover-thrust estimate
+        # The hover thrust the loop flies around (N): PX4's position controller takes the last valid estimate, else
+        # MPC_THR_HOVER (fc_hte.py; the FC sets it). None: the estimate itself.
+        self.loop_hover_n: float | None = None
         self.set_gains(speed_mps, kp, ki)
         self.noise = bool(noise)
         self._rng = np.random.default_rng(seed)
@@ -87,7 +92,7 @@ class LandDescent:
             return 0.0
         if ground_contact:
             self.integral_mps2 = 0.0
-            return min(self.thrust_min_n, self.hover_n)
+            return min(self.thrust_min_n, self._flown_hover_n())
         if v_est is not None:
             return self._loop_thrust(v_est, dt_s)
         return open_loop_n
@@ -112,16 +117,20 @@ class LandDescent:
         return v_up_mps
 
     def thrust_n(self, v_up_mps: float, dt_s: float) -> float:
-        """The module's thrust (N, ≥ 0) for this step: hover estimate × (g + a)/g, a = P e + I ∫e, e = −speed − v̂."""
+        """The module's thrust (N, ≥ 0) for this step: hover thrust × (g + a)/g, a = P e + I ∫e, e = −speed − v̂."""
         self.v_est_mps = v_est = self.estimate(float(v_up_mps), dt_s)
         return self._loop_thrust(v_est, dt_s)
 
+    def _flown_hover_n(self) -> float:
+        return self.hover_n if self.loop_hover_n is None else self.loop_hover_n
+
     def _loop_thrust(self, v_est: float, dt_s: float) -> float:
         e = -self.speed_mps - v_est
-        a_lo = -GRAVITY_MPS2 * max(0.0, 1.0 - self.thrust_min_n / self.hover_n) if self.hover_n > 0.0 else 0.0
+        hover_n = self._flown_hover_n()
+        a_lo = -GRAVITY_MPS2 * max(0.0, 1.0 - self.thrust_min_n / hover_n) if hover_n > 0.0 else 0.0
         a = self.kp * e + self.integral_mps2
         if a_lo < a < ACCEL_LIMIT_MPS2 or a * e < 0.0:     # anti-windup: no integrating further into the limit
             self.integral_mps2 = min(INTEGRAL_LIMIT_MPS2, max(-INTEGRAL_DOWN_LIMIT_MPS2,
                                                               self.integral_mps2 + self.ki * e * max(0.0, dt_s)))
         a = min(ACCEL_LIMIT_MPS2, max(a_lo, self.kp * e + self.integral_mps2))
-        return max(0.0, self.hover_n * (1.0 + a / GRAVITY_MPS2))
+        return max(0.0, hover_n * (1.0 + a / GRAVITY_MPS2))

@@ -1,8 +1,9 @@
 """The emulated module FC's Land mode and land detection, on the FC's state (issue 3, "PX4 conventions").
 
 Owner: H3. Glue, like fc_setpoints and fc_commands: functions of a ModuleFC that put its three pure landing parts
-together — fc_land (the vertical-velocity loop), fc_land_hold (the horizontal hold on the local position) and
-fc_land_detector (PX4's land detector). module_fc calls `land_setpoint` each control step in Land and
+together — fc_land (the vertical-velocity loop), fc_land_hold (the horizontal hold on the local position),
+fc_land_detector (PX4's land detector) and fc_hte (when PX4 trusts its hover-thrust estimate). module_fc calls
+`land_setpoint` each control step in Land and
 `detect_land` whenever the detector is due (50 Hz).
 """
 
@@ -59,8 +60,11 @@ def detect_land(fc, now: float, thrust_n: float, motion, wl) -> None:
         if fc.land_hold.valid(now):
             v_xy = math.hypot(v_w[0], v_w[1])
     throttle = thrust_n / full_n
-    hte = land_loop.hover_n / full_n
-    det.update(now, cm.armed, throttle, hte, climb, land, v_up, v_xy, math.hypot(wl[0], wl[1]))
-    fc.wants_vz = cm.armed and throttle <= det.low_throttle(det.hover_throttle(hte), climb)
+    hte = fc.hte
+    hte.update(now, cm.armed, det.landed, fc.vision_up_m, land_loop.hover_n / full_n)
+    hover = hte.hover_throttle(fc.thr_hover_param, fc.use_hte)
+    land_loop.loop_hover_n = hover * full_n                  # what PX4's position controller flies around
+    det.update(now, cm.armed, throttle, hover, hte.valid, climb, land, v_up, v_xy, math.hypot(wl[0], wl[1]))
+    fc.wants_vz = cm.armed and throttle <= det.low_throttle(hover, True)     # (the wider of its two bounds)
     if det.landed is not cm.landed:
         cm.set_landed(det.landed, now)

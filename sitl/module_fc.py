@@ -35,7 +35,8 @@ its dead-reckoned estimate (PX4's Land, fc_land_hold.py), without one it flies l
 land detector says ground contact: MPC_THR_MIN; landed: idle, and auto-disarm after COM_DISARM_LAND (< 0 disables
 it, as PX4).
 Land detector: PX4's, per module, on its own thrust demand, vertical-speed estimate and gyro (fc_land_detector.py;
-the simulator hands `control_step` the module's motion while the thrust demand is low enough to need it).
+the simulator hands `control_step` the module's motion while the thrust demand is low enough to need it), its
+bounds from the hover throttle PX4 trusts (fc_hte.py: the estimate once valid, else MPC_THR_HOVER).
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ from famdq_link.thrust_curve import newtons_from_normalized  # noqa: E402
 from famdq_sitl import fc_telemetry as tm  # noqa: E402
 from famdq_sitl.fc_commands import handle_command  # noqa: E402
 from famdq_sitl.fc_land import LandDescent  # noqa: E402
+from famdq_sitl.fc_hte import HoverThrustValidity  # noqa: E402
 from famdq_sitl.fc_land_detector import LandDetector  # noqa: E402
 from famdq_sitl.fc_land_hold import LandHold  # noqa: E402
 from famdq_sitl.fc_land_mode import detect_land, land_setpoint  # noqa: E402
@@ -147,6 +149,8 @@ class ModuleFC:
         self.land_hold = LandHold(seed=int(seed) * 7919 + 211 * self.sysid, noise=imu_noise)
         self.descend_warned = False     # this Land's "no local position" STATUSTEXT went out (fc_land_mode)
         self.land_detector = LandDetector()     # PX4's, on this module's own thrust and estimates (fc_land_detector)
+        self.hte = HoverThrustValidity()        # when PX4 trusts the hover-thrust estimate (fc_hte)
+        self.vision_up_m: float | None = None   # the last vision (ODOMETRY) height, m up: fc_hte's dist_bottom
         self.wants_vz = False           # the thrust demand is low enough for the land detector to need v_z (fc_land_mode)
         self.t_vz_s = -math.inf         # the last vertical-speed estimate outside Land (its error process's step)
         self._cache_params()
@@ -344,6 +348,7 @@ class ModuleFC:
         if msg.frame_id in (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD):
             self._c["rx_vision"] += 1
             self.land_hold.vision(now)
+            self.vision_up_m = -float(msg.z)
 
     def _on_timesync(self, msg, now: float) -> None:
         if msg.tc1 == 0:                 # a request: answer with our time (ns), echo theirs
@@ -370,6 +375,9 @@ class ModuleFC:
         self.land.thrust_min_n = float(self.params["MPC_THR_MIN"]) * self.full_thrust_n
         self.land_hold.set_params(self.params)
         self.land_detector.set_params(self.params)
+        self.thr_hover_param = float(self.params["MPC_THR_HOVER"])
+        self.use_hte = int(self.params["MPC_USE_HTE"]) == 1
+        self.land.loop_hover_n = self.hte.hover_throttle(self.thr_hover_param, self.use_hte) * self.full_thrust_n
 
     def _on_param_change(self, name: str, value) -> None:
         if name in ("FDQ_ATT_KR", "FDQ_ATT_KW"):

@@ -145,20 +145,24 @@ def test_fc_land_flies_its_vertical_speed_only_when_handed_one(tmp_path):
         offboard_n = float(newtons_from_normalized(0.5, VEH.rotor.max_thrust_n))
         hover = rig.fc.land.hover_n
         assert (hover - SHARE_N) / (offboard_n - SHARE_N) == pytest.approx(1.0 - math.exp(-0.5), abs=0.05)
-        rig.motion = ((0.0, 0.0, 1.0), (0.0, 0.0, -0.6))   # at the land speed: the hover estimate
-        assert _thrust(rig) == pytest.approx(hover, rel=1e-6)
+        # at the land speed the loop flies its hover thrust: MPC_THR_HOVER, as PX4's position controller does until
+        # its estimate is valid — never, this rig has not been 1 m above the ground (fc_hte.py)
+        assert not rig.fc.hte.valid
+        flown = rig.fc.params["MPC_THR_HOVER"] * rig.fc.full_thrust_n
+        rig.motion = ((0.0, 0.0, 1.0), (0.0, 0.0, -0.6))
+        assert _thrust(rig) == pytest.approx(flown, rel=1e-6)
         rig.motion = ((0.0, 0.0, 1.0), (0.0, 0.0, -1.0))   # sinking too fast: more thrust
-        assert _thrust(rig) > 1.1 * hover
+        assert _thrust(rig) > 1.1 * flown
         rig.fc.land.reset()
         rig.motion = ((0.0, 0.0, 1.0), (0.0, 0.0, 0.0))   # too slow: less
-        assert _thrust(rig) < 0.9 * hover
+        assert _thrust(rig) < 0.9 * flown
         rig.motion = None                                       # no motion handed: open loop
         assert _thrust(rig) == pytest.approx(LAND_THRUST_FRACTION * SHARE_N, rel=1e-6)
         echo = _set(rig, "MPC_LAND_SPEED", 1.0)                             # PARAM_SET takes effect at once
         assert echo and echo[0].param_value == pytest.approx(1.0)
         rig.fc.land.reset()
         rig.motion = ((0.0, 0.0, 1.0), (0.0, 0.0, -1.0))
-        assert _thrust(rig) == pytest.approx(hover, rel=1e-6)               # Land does not learn the hover
+        assert _thrust(rig) == pytest.approx(flown, rel=1e-6)               # at the new land speed: hover thrust
         echo = _set(rig, "MPC_LAND_SPEED", 0.3)                             # below PX4's 0.6 minimum: refused
         assert echo[0].param_value == pytest.approx(1.0) and rig.fc.params["MPC_LAND_SPEED"] == pytest.approx(1.0)
         # On the floor, still: the loop winds the thrust down until its land detector (fc_land_detector) sees ground
@@ -175,16 +179,23 @@ def test_fc_land_flies_its_vertical_speed_only_when_handed_one(tmp_path):
             if landed:
                 break
         assert stages[-1][1], "not landed within 5 s"
-        assert stages[0][2] > 1.5 * floor_n                                 # still the loop's at touchdown
+        p = rig.fc.params                                                   # still the loop's at touchdown:
+        loop_n = flown * (1.0 - p["MPC_Z_VEL_P_ACC"] * p["MPC_LAND_SPEED"] / GRAVITY_MPS2)    # H (1 − kp v / g)
+        assert stages[0][2] == pytest.approx(max(loop_n, floor_n), rel=0.01) and stages[0][2] > 1.2 * floor_n
         assert all(f == pytest.approx(floor_n, rel=1e-6) for gc, landed, f in stages if gc and not landed)
         assert stages[-1][2] == pytest.approx(idle_n, rel=1e-6)
         t_gc = next(i for i, s in enumerate(stages) if s[0]) * rig.dt_s
-        # at MPC_LAND_SPEED 1 m/s the loop's thrust is below the bound at once: ground contact LNDMC_TRIG_TIME / 3
-        # later (0.1 s in the module file; + up to two 50 Hz updates), landed in as long again twice more (measured
-        # 0.13 s and 0.41 s)
-        stage_s = rig.fc.params["LNDMC_TRIG_TIME"] / 3.0
-        assert stage_s <= t_gc <= stage_s + 0.045, t_gc
-        assert 3 * stage_s <= len(stages) * rig.dt_s <= 3 * stage_s + 0.13, len(stages) * rig.dt_s
+        # The ground-contact bound without a valid hover-thrust estimate (fc_hte): 30 % of the way from MPC_THR_MIN
+        # to MPC_THR_HOVER. At MPC_LAND_SPEED 1 m/s, still, the loop's thrust H (1 + (−kp − ki τ) v_land / g) falls
+        # to it at τ* (closed form, the FC's noise off; 0 when the P term alone takes it below, as with the module
+        # files' MPC_Z_VEL_P_ACC); ground contact LNDMC_TRIG_TIME / 3 later (0.1 s in the module file; + up to two
+        # 50 Hz updates), landed in as long again twice more (measured 0.13 s and 0.41 s).
+        bound_n = (p["MPC_THR_MIN"] + 0.3 * (p["MPC_THR_HOVER"] - p["MPC_THR_MIN"])) * rig.fc.full_thrust_n
+        tau_s = max(0.0, ((1.0 - bound_n / flown) * GRAVITY_MPS2 / p["MPC_LAND_SPEED"] - p["MPC_Z_VEL_P_ACC"])
+                    / p["MPC_Z_VEL_I_ACC"])
+        stage_s = p["LNDMC_TRIG_TIME"] / 3.0
+        assert tau_s + stage_s <= t_gc <= tau_s + stage_s + 0.045, (t_gc, tau_s)
+        assert tau_s + 3 * stage_s <= len(stages) * rig.dt_s <= tau_s + 3 * stage_s + 0.13, len(stages) * rig.dt_s
         assert rig.fc.wants_motion                                          # landed at idle: the detector still reads v_z
     finally:
         rig.close()
@@ -225,7 +236,10 @@ def test_plant_module_vertical_speed_includes_the_rotation():
 def test_link_loss_descent_follows_the_lost_module_down_at_its_land_speed():
     """Module-2's link cut at 6 s for 3 s over a 1 m hover of a plant 12 % heavier than the model: module-2 lands
     itself (Land at MPC_LAND_SPEED = 0.6 m/s), the supervisor keeps the rod level with module-1 and disarms both
-    once the link is back. Before, the open-loop Land let this vehicle sink at 1.2 m/s by the floor."""
+    once the link is back. Before, the open-loop Land let this vehicle sink at 1.2 m/s by the floor. Land flies
+    around MPC_THR_HOVER — the module files' value is the nominal vehicle's, and PX4's hover-thrust estimate never
+    becomes valid less than 1 m above the take-off point (fc_hte.py) — so this heavier plant sinks faster until
+    Land's integral has made up the 12 % (measured 0.93 m/s; 0.74 when Land flew the learned estimate)."""
     from test_lockstep_failsafes import assert_safe_end, fly, scenario
     hover = {"kind": "hover", "point_m": [0.0, 0.0, 1.0], "duration_s": 4.0}
     sim, log, _ = fly(scenario(mission=hover, duration_s=22.0, plant={"mass_scale": 1.12},
@@ -236,4 +250,4 @@ def test_link_loss_descent_follows_the_lost_module_down_at_its_land_speed():
     sink = -np.gradient(z, t)
     airborne = descent & (z > z.min() + 0.03)
     assert airborne.sum() > 50
-    assert sink[airborne].max() < 0.6 + 0.15, sink[airborne].max()
+    assert sink[airborne].max() < 0.6 + 0.4, sink[airborne].max()

@@ -13,7 +13,8 @@ DT = UPDATE_PERIOD_S
 
 def run(det, t0, seconds, **kw):
     """Update every DT for `seconds` from t0; returns the time reached and the first instants each stage held."""
-    args = dict(armed=True, throttle=0.05, hte_throttle=HOVER, climb_rate_control=False, descending=False,
+    args = dict(armed=True, throttle=0.05, hover_throttle=HOVER, hte_valid=False, climb_rate_control=False,
+                descending=False,
                 v_up_mps=0.0, v_xy_mps=None, rate_xy_rad_s=0.0)
     args.update(kw)
     first = {}
@@ -84,13 +85,6 @@ def test_thrust_bounds_are_pxs_fractions_of_the_way_from_thr_min_to_hover():
     assert "ground_contact" in first and "maybe_landed" not in first
 
 
-def test_hover_thrust_comes_from_the_estimate_unless_mpc_use_hte_is_0():
-    det = LandDetector()
-    assert det.hover_throttle(0.4) == 0.4
-    det.set_params(dict(DEFAULTS, MPC_USE_HTE=0, MPC_THR_HOVER=0.45))
-    assert det.hover_throttle(0.4) == 0.45
-
-
 @pytest.mark.parametrize("kw", [dict(v_up_mps=0.3), dict(v_up_mps=-0.3), dict(v_xy_mps=1.6),
                                 dict(rate_xy_rad_s=math.radians(25.0))])
 def test_motion_or_rotation_holds_off_the_stages(kw):
@@ -117,10 +111,28 @@ def test_in_land_ground_contact_needs_a_commanded_descent():
     det = LandDetector()
     t = take_off(det)
     low = det.low_throttle(HOVER, True) - 0.01
-    _, first = run(det, t, 1.0, throttle=low, climb_rate_control=True, descending=False)    # Hold: no
+    _, first = run(det, t, 1.0, throttle=low, hte_valid=True, climb_rate_control=True, descending=False)  # Hold
     assert first == {}
-    _, first = run(det, t + 1.0, 1.0, throttle=low, climb_rate_control=True, descending=True)
+    _, first = run(det, t + 1.0, 1.0, throttle=low, hte_valid=True, climb_rate_control=True, descending=True)
     assert "ground_contact" in first
+
+
+def test_the_ground_contact_bound_is_60_percent_only_with_a_valid_hover_thrust_estimate():
+    """PX4: thr_pct_hover 0.6 with a valid estimate, 0.3 without; a validity lost in a commanded descent is not
+    taken up (the descent keeps the wider bound), one gained is."""
+    det = LandDetector()
+    between = 0.5 * (det.low_throttle(HOVER, True) + det.low_throttle(HOVER, False))
+    land = dict(throttle=between, climb_rate_control=True, descending=True)
+    t = take_off(det)
+    _, first = run(det, t, 1.0, hte_valid=False, **land)
+    assert first == {}                                          # 30 %: too much thrust for ground contact
+    t = take_off(det, 2.0)
+    _, first = run(det, t, 1.0, hte_valid=True, **land)
+    assert "ground_contact" in first                            # 60 %
+    t = take_off(det, 4.0)
+    run(det, t, 3 * DT, hte_valid=True, **land)                 # valid going into the descent …
+    _, first = run(det, t + 3 * DT, 1.0, hte_valid=False, **land)
+    assert "ground_contact" in first                            # … stays so through it
 
 
 def test_maybe_landed_widens_the_thresholds_against_a_spool_up_twitch():
@@ -160,6 +172,6 @@ def test_updates_faster_than_50_hz_are_ignored():
     det = LandDetector()
     t_last = take_off(det) - DT                                # its last update
     assert not det.due(t_last + 0.001) and det.due(t_last + DT)
-    det.update(t_last + 0.001, armed=False, throttle=0.0, hte_throttle=HOVER, climb_rate_control=False,
-               descending=False, v_up_mps=0.0, v_xy_mps=None, rate_xy_rad_s=0.0)
+    det.update(t_last + 0.001, armed=False, throttle=0.0, hover_throttle=HOVER, hte_valid=False,
+               climb_rate_control=False, descending=False, v_up_mps=0.0, v_xy_mps=None, rate_xy_rad_s=0.0)
     assert det.due(t_last + DT)                                # ignored: the 50 Hz schedule did not move
