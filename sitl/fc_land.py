@@ -12,8 +12,8 @@ faster, and the coordinated descent that follows the lost module reached the flo
 
 The hover thrust it flies around (`loop_hover_n`): PX4's position controller takes the hover-thrust estimator's
 (MPC_USE_HTE) last valid estimate, else MPC_THR_HOVER — fc_hte.py says when it is valid: on this vehicle, flown
-below 1 m over its take-off point, never. The estimate itself (`hover_n`, `learn_hover`) is here the commanded thrust
-low-passed over HOVER_TAU_S while the module flies offboard in the air (the vertical
+below 1 m over its take-off point, never. The estimate itself (`hover_n`, `learn_hover`) is here the commanded
+thrust low-passed over HOVER_TAU_S while the module flies offboard in the air (the vertical
 acceleration averages out over seconds), starting from the model's share and kept within HOVER_LIMITS of it:
 with only the integral to find the weight, a 15 % heavier point mass overshot to 0.92 m/s (tests/test_fc_land.py).
 

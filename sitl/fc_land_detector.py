@@ -8,8 +8,8 @@ tilted touchdown idled the other module's Land too. A PX4 module knows nothing o
 hold for LNDMC_TRIG_TIME / 3 and is left at once when its conditions fail:
 
 1. **ground contact**: the thrust demand is low — at most MPC_THR_MIN + k (hover − MPC_THR_MIN), k = 0.6 while
-   the hover-thrust estimate is valid (fc_hte.py; latched through a commanded descent), 0.3 otherwise — the vertical speed
-   estimate is within LNDMC_Z_VEL_MAX (× 2.5 once maybe landed), the horizontal one (when a local position exists)
+   the hover-thrust estimate is valid (fc_hte.py; latched through a commanded descent), 0.3 otherwise — the
+   vertical speed estimate is within LNDMC_Z_VEL_MAX (× 2.5 once maybe landed), the horizontal one (when a local position exists)
    within LNDMC_XY_VEL_MAX; in a climb-rate mode a descent must be commanded (until maybe landed);
 2. **maybe landed**: ground contact, the thrust demand at its minimum — MPC_THR_MIN + 0.1 (hover − MPC_THR_MIN)
    in a climb-rate mode, MPC_MANTHR_MIN + 0.01 otherwise (offboard attitude) — and no roll/pitch rotation above
@@ -21,8 +21,8 @@ Disarmed, all three are true. PX4 lets a disarm through when landed or maybe lan
 
 Inputs per update (PX4 runs it at 50 Hz, UPDATE_PERIOD_S): the collective thrust demand normalised to [0, 1]
 (four rotors at full), the hover throttle (the last valid hover-thrust estimate, else MPC_THR_HOVER: fc_hte.py) and
-whether the estimate is valid now, the vertical speed estimate (None: the FC has none this step — the detector then sees vertical movement, as
-PX4 without a local position), the horizontal speed (None: no local position), the gyro's roll/pitch rate.
+whether the estimate is valid now, the vertical speed estimate (None: the FC has none this step — the detector then
+sees vertical movement, as PX4 without a local position), the horizontal speed (None: no local position), the gyro's roll/pitch rate.
 Not emulated: the free-fall check (no accelerometer in the emulation) and the distance-sensor stages.
 """
 
@@ -113,8 +113,8 @@ class LandDetector:
                climb_rate_control: bool, descending: bool, v_up_mps: float | None, v_xy_mps: float | None,
                rate_xy_rad_s: float) -> None:
         """One step at now_s (s). throttle: thrust demand ∈ [0, 1]; hover_throttle: the hover throttle to judge by
-        (normalised; fc_hte's); hte_valid: the hover-thrust estimate is valid now; climb_rate_control: the mode controls the climb rate (Land, Hold); descending: it commands
-        a descent faster than 1.1 LNDMC_Z_VEL_MAX; v_up_mps: vertical speed estimate (None: none); v_xy_mps:
+        (normalised; fc_hte's); hte_valid: the hover-thrust estimate is valid now; climb_rate_control: the mode
+        controls the climb rate (Land, Hold); descending: it commands a descent faster than 1.1 LNDMC_Z_VEL_MAX; v_up_mps: vertical speed estimate (None: none); v_xy_mps:
         horizontal speed (None: no local position); rate_xy_rad_s: |(ω_x, ω_y)| of the gyro."""
         if not self.due(now_s):
             return
