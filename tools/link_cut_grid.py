@@ -14,6 +14,8 @@ by a script before this tool): 60 of the 128 hover cuts (seeds 3–6, 3–6 s) t
 its fixes, 7 after (tests/test_lockstep_link_cuts.py); in the circle (seeds 3–4, 6–8.8 s) 12 of 32 before,
 13 after, for the drift across the rod at touchdown. Session 10: the lost module's Land holds its engage point on
 its dead-reckoned position, as PX4's Land does (sitl/fc_land_hold.py). Hover 1 of 128 tipped, circle 3 of 32.
+Session 12, the FCs' ground contact judged without a valid hover-thrust estimate, as PX4 on this vehicle
+(sitl/fc_hte.py), with the files' MPC_THR_HOVER 0.56 and MPC_Z_VEL_P_ACC 7: hover 2 of 128, circle 2 of 32.
 """
 
 from __future__ import annotations
