@@ -6,8 +6,8 @@ PX4's mc_hover_thrust_estimator learns the hover throttle in flight; the estimat
 `LandDescent.learn_hover` (fc_land.py). What this part adds is PX4's rule for *when* the estimate counts
 (MulticopterHoverThrustEstimator::Run): it runs only armed and "in air" — in air once the height above the ground
 (the local position's dist_bottom) has exceeded 1 m since the land detector last said landed; it is valid after its
-condition has held for 2 s (a hysteresis; the filter's own variance test is taken as met once it runs) — in every
-mode since v1.14 (PX4 pull requests 16404: "only start to run once truly in air", 19633: any mode). Disarmed,
+condition has held for 2 s (a hysteresis; the filter's own variance test is taken as met once it runs) — in any
+mode in v1.14, which the FCs report (PX4 pull requests 16404: "only start to run once truly in air"; 19633). Disarmed,
 it starts again. Its users keep the last valid value (the land detector's hover throttle, the position controller's
 hover thrust); before any, they use MPC_THR_HOVER. The land detector also reads whether it is valid now: its
 ground-contact bound is 60 % of the way from MPC_THR_MIN to hover with a valid estimate, 30 % without.
