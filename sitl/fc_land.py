@@ -10,7 +10,7 @@ this, the emulation flew a constant 0.93 of the hover share, open loop: a heavy 
 faster, and the coordinated descent that follows the lost module reached the floor at 0.7–1.1 m/s
 (fault sweep, session 7: case 8029 at 1.14 m/s).
 
-The hover thrust it flies around (`loop_hover_n`): PX4's position controller takes the hover-thrust estimator's
+The hover thrust it flies around (`thrust_in_land`'s hover_n): PX4's position controller takes the hover-thrust estimator's
 (MPC_USE_HTE) last valid estimate, else MPC_THR_HOVER — fc_hte.py says when it is valid: on this vehicle, flown
 below 1 m over its take-off point, never. The estimate itself (`hover_n`, `learn_hover`) is here the commanded
 thrust low-passed over HOVER_TAU_S while the module flies offboard in the air (the vertical
@@ -56,9 +56,6 @@ class LandDescent:
                  noise: bool = True):
         self.hover_share_n = float(hover_share_n)
         self.hover_n = self.hover_share_n          # the hover-thrust estimate
-        # The hover thrust the loop flies around (N): PX4's position controller takes the last valid estimate, else
-        # MPC_THR_HOVER (fc_hte.py; the FC sets it). None: the estimate itself.
-        self.loop_hover_n: float | None = None
         self.set_gains(speed_mps, kp, ki)
         self.noise = bool(noise)
         self._rng = np.random.default_rng(seed)
@@ -76,15 +73,18 @@ class LandDescent:
         self.set_gains(params["MPC_LAND_SPEED"], params["MPC_Z_VEL_P_ACC"], params["MPC_Z_VEL_I_ACC"])
 
     def thrust_in_land(self, now_s: float, landed: bool, v_up_mps, dt_s: float, open_loop_n: float,
-                       ground_contact: bool = False) -> float:
+                       ground_contact: bool = False, hover_n: float | None = None) -> float:
         """The module's thrust (N) for one control step in Land: idle once landed; MPC_THR_MIN (`thrust_min_n`) in
         ground contact (PX4's position controller then asks for a "high downwards acceleration to make sure there's
         no thrust" and resets its integral); the loop on v_up_mps when the simulator handed one; else open_loop_n
         (PX4 without an altitude estimate). A step more than two steps after the previous one in Land is a new entry
-        into it: the integral starts empty (`reset`)."""
+        into it: the integral starts empty (`reset`). hover_n: the hover thrust the loop flies around (N) — PX4's
+        position controller takes the last valid estimate, else MPC_THR_HOVER (fc_hte.py); None: the estimate."""
         if not now_s - self._t_last_s <= 2.0 * dt_s + 1e-9:
             self.reset()
         self._t_last_s = now_s
+        if hover_n is None:
+            hover_n = self.hover_n
         v_est = None
         if v_up_mps is not None and math.isfinite(v_up_mps):     # every step: the land detector reads it too
             self.v_est_mps = v_est = self.estimate(float(v_up_mps), dt_s)
@@ -92,9 +92,9 @@ class LandDescent:
             return 0.0
         if ground_contact:
             self.integral_mps2 = 0.0
-            return min(self.thrust_min_n, self._flown_hover_n())
+            return min(self.thrust_min_n, hover_n)
         if v_est is not None:
-            return self._loop_thrust(v_est, dt_s)
+            return self._loop_thrust(v_est, dt_s, hover_n)
         return open_loop_n
 
     def learn_hover(self, thrust_n: float, dt_s: float) -> None:
@@ -119,14 +119,10 @@ class LandDescent:
     def thrust_n(self, v_up_mps: float, dt_s: float) -> float:
         """The module's thrust (N, ≥ 0) for this step: hover thrust × (g + a)/g, a = P e + I ∫e, e = −speed − v̂."""
         self.v_est_mps = v_est = self.estimate(float(v_up_mps), dt_s)
-        return self._loop_thrust(v_est, dt_s)
+        return self._loop_thrust(v_est, dt_s, self.hover_n)
 
-    def _flown_hover_n(self) -> float:
-        return self.hover_n if self.loop_hover_n is None else self.loop_hover_n
-
-    def _loop_thrust(self, v_est: float, dt_s: float) -> float:
+    def _loop_thrust(self, v_est: float, dt_s: float, hover_n: float) -> float:
         e = -self.speed_mps - v_est
-        hover_n = self._flown_hover_n()
         a_lo = -GRAVITY_MPS2 * max(0.0, 1.0 - self.thrust_min_n / hover_n) if hover_n > 0.0 else 0.0
         a = self.kp * e + self.integral_mps2
         if a_lo < a < ACCEL_LIMIT_MPS2 or a * e < 0.0:     # anti-windup: no integrating further into the limit

@@ -23,7 +23,7 @@ def land_setpoint(fc, now: float, Rd, cy: float, sy: float, motion, dt_s: float,
     MPC_THR_MIN (PX4's mc_pos_control: "flying but ground contact"); landed: idle."""
     det, c = fc.land_detector, fc.counters_raw
     thrust_n = fc.land.thrust_in_land(now, det.landed, None if motion is None else motion[1][2], dt_s, open_loop_n,
-                                      det.ground_contact or det.maybe_landed)
+                                      det.ground_contact or det.maybe_landed, hover_throttle(fc) * fc.full_thrust_n)
     if motion is not None and not fc.maybe_landed:
         a = fc.land_hold.accel(now, motion[0], motion[1], dt_s, det.ground_contact)
         if a is not None:                  # PX4's Land: the engage point held on the local position
@@ -39,6 +39,11 @@ def land_setpoint(fc, now: float, Rd, cy: float, sy: float, motion, dt_s: float,
                 fc.descend_warned = True
                 fc.statustext(4, "Land: no local position, descending level")
     return Rd, thrust_n
+
+
+def hover_throttle(fc) -> float:
+    """The hover throttle PX4 judges and flies Land by: the last valid hover-thrust estimate, else MPC_THR_HOVER."""
+    return fc.hte.hover_throttle(fc.thr_hover_param, fc.use_hte)
 
 
 def detect_land(fc, now: float, thrust_n: float, motion, wl) -> None:
@@ -62,8 +67,7 @@ def detect_land(fc, now: float, thrust_n: float, motion, wl) -> None:
     throttle = thrust_n / full_n
     hte = fc.hte
     hte.update(now, cm.armed, det.landed, fc.vision_up_m, land_loop.hover_n / full_n)
-    hover = hte.hover_throttle(fc.thr_hover_param, fc.use_hte)
-    land_loop.loop_hover_n = hover * full_n                  # what PX4's position controller flies around
+    hover = hover_throttle(fc)
     det.update(now, cm.armed, throttle, hover, hte.valid, climb, land, v_up, v_xy, math.hypot(wl[0], wl[1]))
     fc.wants_vz = cm.armed and throttle <= det.low_throttle(hover, True)     # (the wider of its two bounds)
     if det.landed is not cm.landed:

@@ -377,7 +377,6 @@ class ModuleFC:
         self.land_detector.set_params(self.params)
         self.thr_hover_param = float(self.params["MPC_THR_HOVER"])
         self.use_hte = int(self.params["MPC_USE_HTE"]) == 1
-        self.land.loop_hover_n = self.hte.hover_throttle(self.thr_hover_param, self.use_hte) * self.full_thrust_n
 
     def _on_param_change(self, name: str, value) -> None:
         if name in ("FDQ_ATT_KR", "FDQ_ATT_KW"):
